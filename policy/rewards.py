@@ -1,0 +1,104 @@
+"""Reward candidates (eq. 4 and the binary obstacle reward) and the context-dependent reward
+profile extracted from a demonstration by GMM/GMR (Section II-A, IV-A)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from policy.gmm import GMM
+
+
+def _point3(value, name: str) -> np.ndarray:
+    point = np.asarray(value, dtype=float)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ValueError(f"{name} must be 3 finite coordinates in metres, got {value!r}")
+    return point
+
+
+@dataclass(frozen=True)
+class ViaPointReward:
+    """r = exp(-α ‖y − y^v‖) of the tracked point y (eq. 4); α in 1/m."""
+
+    point: np.ndarray
+    alpha: float
+    name: str = "viapoint"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "point", _point3(self.point, f"via-point {self.name!r}"))
+        if not (np.isfinite(self.alpha) and self.alpha > 0):
+            raise ValueError(f"alpha must be a positive bandwidth in 1/m, got {self.alpha!r}")
+
+    def __call__(self, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
+        """tracked (..., N, 3) → (..., N)."""
+        return np.exp(-self.alpha * np.linalg.norm(tracked - self.point, axis=-1))
+
+    def scaled(self, factor: float) -> "ViaPointReward":
+        """The same reward in a frame scaled by ``factor`` (point × factor, α / factor)."""
+        return ViaPointReward(self.point * factor, self.alpha / factor, self.name)
+
+
+@dataclass(frozen=True)
+class ObstacleReward:
+    """1 when no body point is inside the sphere grown by ``body_radius``, else 0 (binary reward)."""
+
+    center: np.ndarray
+    radius: float
+    body_radius: float = 0.0
+    name: str = "obstacle"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _point3(self.center, "obstacle center"))
+        if not (np.isfinite(self.radius) and self.radius > 0 and self.body_radius >= 0):
+            raise ValueError(f"obstacle radius must be positive (got {self.radius!r}), body radius >= 0")
+
+    def clearance(self, body: np.ndarray) -> np.ndarray:
+        """Smallest distance from the body surface to the sphere surface, body (..., N, P, 3) → (..., N)."""
+        distance = np.linalg.norm(body - self.center, axis=-1).min(axis=-1)
+        return distance - self.radius - self.body_radius
+
+    def __call__(self, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
+        """body (..., N, P, 3) → (..., N) of 0/1; without body points the tracked point alone is checked."""
+        points = tracked[..., None, :] if body is None else body
+        return (self.clearance(points) > 0).astype(float)
+
+    def scaled(self, factor: float, body_radius: float | None = None) -> "ObstacleReward":
+        """The same obstacle in a frame scaled by ``factor``, for a body of ``body_radius``."""
+        radius = self.body_radius if body_radius is None else body_radius
+        return ObstacleReward(self.center * factor, self.radius * factor, radius, self.name)
+
+
+def evaluate_rewards(candidates, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
+    """Stack the candidates' values: tracked (..., N, 3), body (..., N, P, 3) → r (..., N, P_candidates)."""
+    return np.stack([candidate(tracked, body) for candidate in candidates], axis=-1)
+
+
+@dataclass
+class RewardProfile:
+    """μ̂^r(x): the expected activation of each reward candidate along the context (eq. 2 on Ω^r)."""
+
+    gmm: GMM
+    context: np.ndarray  # (N, I) contexts at which the profile is evaluated
+    profile: np.ndarray = field(init=False)  # (N, P)
+
+    def __post_init__(self) -> None:
+        # GMR can undershoot a little below 0 next to a peak; activations of rewards in [0, 1]
+        # are non-negative, and clipping keeps the returns of eq. 3 non-negative.
+        mean, _ = self.gmm.regress(self.context)
+        self.profile = np.clip(mean, 0.0, None)
+
+    @classmethod
+    def fit(cls, context: np.ndarray, rewards: np.ndarray, n_components: int = 5, seed: int = 0) -> "RewardProfile":
+        """Fit Ω^r on [x, r] (context (N,) or (N, I), rewards (N, P)) and evaluate μ̂^r at the same x."""
+        context = np.asarray(context, dtype=float)
+        context = context[:, None] if context.ndim == 1 else context
+        rewards = np.asarray(rewards, dtype=float)
+        if rewards.ndim != 2 or len(rewards) != len(context):
+            raise ValueError(f"rewards must be (N, P) with N = {len(context)}, got {rewards.shape}")
+        gmm = GMM.fit(np.hstack([context, rewards]), n_components, context.shape[1], seed)
+        return cls(gmm, context)
+
+    def weigh(self, rewards: np.ndarray) -> np.ndarray:
+        """Return R = Σ_i Σ_j μ̂^r_ij r_ij (eq. 3) of rewards (..., N, P) → (...)."""
+        return np.sum(self.profile * rewards, axis=(-2, -1))

@@ -1,0 +1,179 @@
+"""GMM/GMR (eqs. 1-2), reward candidates and profile (eq. 4), encoding of Θ and eq. 3."""
+
+import numpy as np
+import pytest
+
+from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, ViaPointReward, evaluate_rewards, gmr
+
+
+def random_spd(rng, D):
+    A = rng.normal(size=(D, D))
+    return A @ A.T + D * np.eye(D) * 0.1
+
+
+def test_gmr_of_one_gaussian_is_the_closed_form_conditional():
+    rng = np.random.default_rng(0)
+    mean, cov = rng.normal(size=3), random_spd(rng, 3)
+    gmm = GMM(np.ones(1), mean[None], cov[None], n_inputs=1)
+    x = rng.normal(size=(5, 1))
+    mu, sigma = gmm.regress(x)
+    expected_mu = mean[1:] + (x - mean[0]) * cov[1:, 0] / cov[0, 0]
+    expected_sigma = cov[1:, 1:] - np.outer(cov[1:, 0], cov[0, 1:]) / cov[0, 0]
+    np.testing.assert_allclose(mu, expected_mu, atol=1e-12)
+    np.testing.assert_allclose(sigma, np.broadcast_to(expected_sigma, (5, 2, 2)), atol=1e-12)
+
+
+def direct_gmr(priors, means, covs, x, I):
+    """Eq. 2 written as a loop over query points and components."""
+    out_mu, out_cov = [], []
+    for xq in x:
+        weights = []
+        for p, m, S in zip(priors, means, covs):
+            d = xq - m[:I]
+            Sii = S[:I, :I]
+            weights.append(p * np.exp(-0.5 * d @ np.linalg.solve(Sii, d)) / np.sqrt(np.linalg.det(2 * np.pi * Sii)))
+        h = np.array(weights) / np.sum(weights)
+        mu = sum(hi * (m[I:] + S[I:, :I] @ np.linalg.solve(S[:I, :I], xq - m[:I])) for hi, m, S in zip(h, means, covs))
+        cov = sum(
+            hi**2 * (S[I:, I:] - S[I:, :I] @ np.linalg.solve(S[:I, :I], S[:I, I:])) for hi, m, S in zip(h, means, covs)
+        )
+        out_mu.append(mu)
+        out_cov.append(cov)
+    return np.array(out_mu), np.array(out_cov)
+
+
+@pytest.mark.parametrize("n_inputs", [1, 2])
+def test_gmr_matches_direct_loop(n_inputs):
+    rng = np.random.default_rng(1)
+    K, D = 4, 5
+    priors = rng.dirichlet(np.ones(K))
+    means = rng.normal(size=(K, D))
+    covs = np.array([random_spd(rng, D) for _ in range(K)])
+    x = rng.normal(size=(7, n_inputs))
+    mu, cov = GMM(priors, means, covs, n_inputs).regress(x)
+    ref_mu, ref_cov = direct_gmr(priors, means, covs, x, n_inputs)
+    np.testing.assert_allclose(mu, ref_mu, atol=1e-12)
+    np.testing.assert_allclose(cov, ref_cov, atol=1e-12)
+
+
+def test_gmr_far_from_every_component_is_finite():
+    gmm = GMM(np.array([0.5, 0.5]), np.array([[0.0, 1.0], [1.0, -1.0]]), np.tile(1e-4 * np.eye(2), (2, 1, 1)))
+    mu, cov = gmm.regress(np.array([[1e3], [-1e3]]))
+    assert np.all(np.isfinite(mu)) and np.all(np.isfinite(cov))
+    np.testing.assert_allclose(mu[:, 0], [-1.0, 1.0])  # the nearer component takes over
+
+
+def test_em_recovers_a_known_mixture():
+    rng = np.random.default_rng(2)
+    a = rng.multivariate_normal([0.0, 0.0], [[0.1, 0.05], [0.05, 0.1]], size=2000)
+    b = rng.multivariate_normal([3.0, -2.0], [[0.2, 0.0], [0.0, 0.05]], size=1000)
+    gmm = GMM.fit(np.vstack([a, b]), 2, n_inputs=1, seed=0)
+    np.testing.assert_allclose(gmm.priors, [2 / 3, 1 / 3], atol=0.02)
+    np.testing.assert_allclose(gmm.means, [[0, 0], [3, -2]], atol=0.05)
+    np.testing.assert_allclose(gmm.covariances[1], [[0.2, 0.0], [0.0, 0.05]], atol=0.03)
+
+
+def test_bad_gmm_input():
+    with pytest.raises(ValueError, match="NaN"):
+        GMM.fit(np.array([[0.0, np.nan], [1.0, 2.0]]), 1)
+    with pytest.raises(ValueError, match="n_components"):
+        GMM.fit(np.zeros((3, 2)), 5)
+
+
+def test_viapoint_reward_is_eq4_and_batched():
+    reward = ViaPointReward(np.array([0.1, 0.0, 0.2]), alpha=10.0)
+    y = np.random.default_rng(3).normal(size=(4, 6, 3))
+    expected = np.exp(-10.0 * np.linalg.norm(y - [0.1, 0.0, 0.2], axis=-1))
+    np.testing.assert_allclose(reward(y), expected)
+    np.testing.assert_allclose(reward(y[1]), expected[1])
+    scaled = reward.scaled(0.5)
+    np.testing.assert_allclose(scaled(0.5 * y), expected)  # same values in the scaled frame
+
+
+def test_obstacle_reward_checks_every_body_point_with_the_body_radius():
+    obstacle = ObstacleReward(np.zeros(3), radius=0.1, body_radius=0.02)
+    body = np.array([[[0.5, 0, 0], [0.13, 0, 0]], [[0.5, 0, 0], [0.11, 0, 0]]])  # (N=2, P=2, 3)
+    np.testing.assert_array_equal(obstacle(body[:, 0], body), [1.0, 0.0])
+    r = evaluate_rewards([ViaPointReward(np.ones(3), 1.0), obstacle], body[:, -1], body)
+    assert r.shape == (2, 2)
+
+
+def test_reward_profile_weighs_by_eq3():
+    t = np.linspace(0, 1, 100)
+    r = np.stack([np.exp(-((t - 0.3) ** 2) / 0.005), np.zeros_like(t) + 1e-3, np.ones_like(t)], axis=1)
+    profile = RewardProfile.fit(t, r, n_components=5)
+    assert profile.profile.shape == (100, 3)
+    assert profile.profile[:, 0].max() > 0.5 and abs(t[np.argmax(profile.profile[:, 0])] - 0.3) < 0.05
+    assert profile.profile[:, 0][np.abs(t - 0.3) > 0.3].max() < 0.05  # inactive away from the peak
+    assert profile.profile.min() >= 0.0
+    assert profile.profile[:, 1].max() < 0.01
+    np.testing.assert_allclose(profile.profile[:, 2], 1.0, atol=1e-3)
+    np.testing.assert_allclose(profile.weigh(r), np.sum(profile.profile * r))
+    np.testing.assert_allclose(profile.weigh(np.stack([r, 2 * r])), np.array([1, 2]) * profile.weigh(r))
+
+
+@pytest.fixture
+def policy():
+    rng = np.random.default_rng(4)
+    t = np.linspace(0, 2, 200)
+    q = np.stack([np.sin(t), np.cos(2 * t), 0.1 * t], axis=1) + 0.01 * rng.normal(size=(200, 3))
+    return GMMPolicy(GMM.fit(np.column_stack([t, q]), 3, 1, seed=0)), t
+
+
+def test_encode_decode_round_trip(policy):
+    policy, t = policy
+    priors, means, covs = policy.decode(policy.encode()[None])
+    np.testing.assert_allclose(covs[0], policy.gmm.covariances, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(means[0], policy.gmm.means)
+    np.testing.assert_array_equal(priors[0], policy.gmm.priors)
+    np.testing.assert_allclose(policy.rollout(policy.encode()[None], t)[0], policy.gmm.regress(t)[0], atol=1e-12)
+
+
+def test_random_parameters_decode_to_spd(policy):
+    policy, _ = policy
+    thetas = policy.encode() + np.random.default_rng(5).normal(scale=3.0, size=(50, policy.dim))
+    _, _, covs = policy.decode(thetas)
+    np.testing.assert_allclose(covs, covs.transpose(0, 1, 3, 2))
+    assert np.linalg.eigvalsh(covs).min() > 0
+
+
+def synthetic_return(thetas, optimum):
+    return np.exp(-np.sum((thetas - optimum) ** 2, axis=-1) / 0.5)
+
+
+def run_refinement(runs, seeds, iterations=300, dim=8):
+    optimum = np.linspace(-1, 1, dim)
+    search = RewardWeightedEM(np.zeros(dim), initial_std=0.5, min_std=0.1, n_best=10, runs=runs, seeds=seeds)
+    search.tell(search.mean.copy(), synthetic_return(search.mean, optimum))
+    for _ in range(iterations):
+        thetas = search.ask()
+        search.tell(thetas, synthetic_return(thetas, optimum))
+    return search, optimum
+
+
+def test_refinement_converges_to_known_optimum():
+    """8-D Gaussian return, optimum at linspace(-1, 1), started at 0 (return 0.02):
+    after 300 iterations every run's Θ̂ is within 0.1 of it and its best return above 0.9."""
+    search, optimum = run_refinement(runs=5, seeds=0)
+    best, returns = search.best
+    assert np.all(returns > 0.9)
+    assert np.abs(search.mean - optimum).max() < 0.1
+
+
+def test_refinement_is_reproducible_and_lockstep_equals_separate_runs():
+    sequences = np.random.SeedSequence(7).spawn(3)
+    together, _ = run_refinement(runs=3, seeds=sequences, iterations=50)
+    again, _ = run_refinement(runs=3, seeds=np.random.SeedSequence(7).spawn(3), iterations=50)
+    np.testing.assert_array_equal(together.mean, again.mean)
+    for b, sequence in enumerate(np.random.SeedSequence(7).spawn(3)):
+        alone, _ = run_refinement(runs=1, seeds=[sequence], iterations=50)
+        np.testing.assert_array_equal(alone.mean[0], together.mean[b])
+        np.testing.assert_array_equal(alone.best[1][0], together.best[1][b])
+
+
+def test_negative_or_nan_returns_are_rejected():
+    search = RewardWeightedEM(np.zeros(2), 1.0, 0.1, runs=2)
+    with pytest.raises(ValueError, match="run 1 got -1"):
+        search.tell(np.zeros((2, 2)), np.array([1.0, -1.0]))
+    with pytest.raises(ValueError, match="non-negative"):
+        search.tell(np.zeros((2, 2)), np.array([np.nan, 1.0]))
