@@ -15,14 +15,20 @@ DEFAULT_REGULARIZATION = 1e-6
 
 
 def gmr(
-    priors: np.ndarray, means: np.ndarray, covariances: np.ndarray, x: np.ndarray, n_inputs: int
-) -> tuple[np.ndarray, np.ndarray]:
+    priors: np.ndarray,
+    means: np.ndarray,
+    covariances: np.ndarray,
+    x: np.ndarray,
+    n_inputs: int,
+    with_covariance: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """GMR of eq. 2 for a batch of B mixtures of K components in D dimensions.
 
     priors (B, K), means (B, K, D), covariances (B, K, D, D); x (M, I) query inputs with
     I = ``n_inputs``. Returns the conditional mean (B, M, O) and covariance (B, M, O, O),
     O = D - I. Responsibilities h_i(x) use log-sum-exp, so a query far from every component
     still gives finite numbers (the nearest component in Mahalanobis distance takes over).
+    ``with_covariance=False`` skips the covariance (returned as None): rollouts need the mean only.
     """
     I = n_inputs
     mu_in, mu_out = means[..., :I], means[..., I:]
@@ -41,6 +47,8 @@ def gmr(
     gain = s_oi @ s_ii_inv  # (B, K, O, I)
     conditional_means = mu_out[:, :, None, :] + diff @ gain.transpose(0, 1, 3, 2)  # (B, K, M, O)
     mean = np.sum(h[..., None] * conditional_means, axis=1)
+    if not with_covariance:
+        return mean, None
     conditional_cov = s_oo - gain @ s_oi.transpose(0, 1, 3, 2)  # (B, K, O, O)
     covariance = np.sum((h**2)[..., None, None] * conditional_cov[:, :, None], axis=1)
     return mean, covariance

@@ -79,7 +79,7 @@ class GMMPolicy:
         """q(x) by GMR for each Θ: thetas (B, dim), context (N, I) → (B, N, O)."""
         context = np.asarray(context, dtype=float)
         context = context[:, None] if context.ndim == 1 else context
-        mean, _ = gmr(*self.decode(thetas), context, self.n_inputs)
+        mean, _ = gmr(*self.decode(thetas), context, self.n_inputs, with_covariance=False)
         return mean
 
 

@@ -17,6 +17,17 @@ def _point3(value, name: str) -> np.ndarray:
     return point
 
 
+def segment_distance(points: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Distance from ``center (3,)`` to the polyline through points (..., P, 3) → (...)."""
+    if points.shape[-2] == 1:
+        return np.linalg.norm(points[..., 0, :] - center, axis=-1)
+    start, segment = points[..., :-1, :], np.diff(points, axis=-2)
+    length2 = np.sum(segment * segment, axis=-1)
+    along = np.sum((center - start) * segment, axis=-1) / np.where(length2 > 0, length2, 1.0)
+    closest = start + np.clip(along, 0.0, 1.0)[..., None] * segment
+    return np.sqrt(np.min(np.sum((closest - center) ** 2, axis=-1), axis=-1))
+
+
 @dataclass(frozen=True)
 class ViaPointReward:
     """r = exp(-α ‖y − y^v‖) of the tracked point y (eq. 4); α in 1/m."""
@@ -54,9 +65,12 @@ class ObstacleReward:
             raise ValueError(f"obstacle radius must be positive (got {self.radius!r}), body radius >= 0")
 
     def clearance(self, body: np.ndarray) -> np.ndarray:
-        """Smallest distance from the body surface to the sphere surface, body (..., N, P, 3) → (..., N)."""
-        distance = np.linalg.norm(body - self.center, axis=-1).min(axis=-1)
-        return distance - self.radius - self.body_radius
+        """Smallest distance from the body surface to the sphere surface: body (..., N, P, 3) → (..., N).
+
+        The body is the polyline through its P points (a backbone, or the links of an arm): the
+        distance is to its segments, not only to the sample points.
+        """
+        return segment_distance(body, self.center) - self.radius - self.body_radius
 
     def __call__(self, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
         """body (..., N, P, 3) → (..., N) of 0/1; without body points the tracked point alone is checked."""

@@ -1,0 +1,144 @@
+"""rerun recording of a study: every exploration trial of every run on an ``iteration`` timeline.
+
+Entity layout (trials are logged under fixed per-run paths, never one entity per trial):
+
+    scene/viapoints, scene/obstacle            static: the scaled scene (3-D)
+    demo/tracked                               static: the scaled demonstration (3-D)
+    profile/<candidate>                        static: learned reward profile μ̂^r(t) (2-D: x = t [s], y = −r)
+    policy/initial, policy/final               static: Ω^q 1-σ ellipses in every (t, q_k) plane and q(t) (2-D)
+    runs/<b>/tracked   iteration               tracked-point trajectory of the trial (3-D)
+    runs/<b>/body      iteration               backbone at a few time steps of the trial (3-D)
+    runs/<b>/rewards   iteration               reward values r_j(t) of the trial (2-D: x = t, y = −r)
+    runs/<b>/return    iteration               the trial's return R (eq. 3)
+
+Rows are buffered per run and sent with ``send_columns`` (one call per entity and run).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from policy import GMM
+
+BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
+REWARD_POINTS = 100  # samples of each reward curve per trial
+
+
+def _ellipse(mean: np.ndarray, covariance: np.ndarray, points: int = 40) -> np.ndarray:
+    angle = np.linspace(0.0, 2 * np.pi, points)
+    values, vectors = np.linalg.eigh(covariance)
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return mean + circle @ (vectors * np.sqrt(np.maximum(values, 0))).T
+
+
+def gmm_ellipses(gmm: GMM) -> list[np.ndarray]:
+    """1-σ ellipses of every component in every (x, output_k) plane, as (40, 2) strips (y = −q)."""
+    strips = []
+    for mean, cov in zip(gmm.means, gmm.covariances):
+        for k in range(gmm.n_inputs, gmm.n_dims):
+            index = [0, k]
+            strips.append(_ellipse(mean[index], cov[np.ix_(index, index)]) * [1, -1])
+    return strips
+
+
+class StudyRecording:
+    """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``."""
+
+    def __init__(self, path: Path, study: str, seed: int, runs: int, iterations: int, t: np.ndarray):
+        self.path = Path(path)
+        self.runs, self.iterations, self.t = runs, iterations, t
+        self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
+        self.stream.save(str(self.path), default_blueprint=self.blueprint())
+        self.snapshot_steps = np.linspace(0, len(t) - 1, BODY_SNAPSHOTS).round().astype(int)
+        self.reward_steps = np.linspace(0, len(t) - 1, min(REWARD_POINTS, len(t))).round().astype(int)
+        self._buffers: dict[int, dict[str, list]] = {b: {"tracked": [], "body": [], "rewards": [], "return": []} for b in range(runs)}
+        self._iterations: dict[int, list[int]] = {b: [] for b in range(runs)}
+
+    @staticmethod
+    def blueprint() -> rrb.Blueprint:
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Spatial3DView(name="robot", origin="/", contents=["scene/**", "demo/**", "runs/*/tracked", "runs/*/body"]),
+                rrb.Vertical(
+                    rrb.Spatial2DView(name="rewards (x = t [s], y = −r)", origin="/", contents=["profile/**", "runs/*/rewards"]),
+                    rrb.TimeSeriesView(name="return", origin="/runs", contents=["/runs/*/return"]),
+                    rrb.Spatial2DView(name="policy Ω^q (x = t, y = −q)", origin="/policy"),
+                ),
+                column_shares=[3, 2],
+            ),
+            collapse_panels=True,
+        )
+
+    def log_static(self, viapoints: np.ndarray, obstacles: list[tuple[np.ndarray, float]], demo: np.ndarray,
+                   profile: np.ndarray, names: list[str], initial_gmm: GMM, initial_q: np.ndarray) -> None:
+        s = self.stream
+        s.log("scene/viapoints", rr.Points3D(viapoints, radii=0.003, colors=[200, 30, 30],
+                                              labels=[f"viapoint_{i + 1}" for i in range(len(viapoints))]), static=True)
+        if obstacles:
+            s.log("scene/obstacle", rr.Ellipsoids3D(centers=[c for c, _ in obstacles], half_sizes=[[r] * 3 for _, r in obstacles],
+                                                    colors=[128, 128, 128], fill_mode="solid"), static=True)
+        s.log("demo/tracked", rr.LineStrips3D([demo], colors=[40, 90, 220], radii=0.001), static=True)
+        for j, name in enumerate(names):
+            s.log(f"profile/{name}", rr.LineStrips2D([np.column_stack([self.t, -profile[:, j]])], colors=[30, 160, 60]), static=True)
+        self.log_policy("initial", initial_gmm, initial_q, [40, 160, 60])
+
+    def log_policy(self, label: str, gmm: GMM, q: np.ndarray, color) -> None:
+        curves = [np.column_stack([self.t, -q[:, k]]) for k in range(q.shape[1])]
+        self.stream.log(f"policy/{label}", rr.LineStrips2D(gmm_ellipses(gmm) + curves, colors=color), static=True)
+
+    def trials(self, iteration: int, runs: np.ndarray, tracked: np.ndarray, body: np.ndarray,
+               rewards: np.ndarray, returns: np.ndarray) -> None:
+        """Buffer one trial of each run in ``runs``: tracked (B, N, 3), body (B, N, P, 3), rewards (B, N, P), returns (B,)."""
+        for i, b in enumerate(runs):
+            buffer = self._buffers[int(b)]
+            buffer["tracked"].append(tracked[i].astype(np.float32))
+            buffer["body"].extend(body[i, self.snapshot_steps].astype(np.float32))
+            t = self.t[self.reward_steps]
+            buffer["rewards"].extend(np.stack([t, -rewards[i, self.reward_steps, j]], axis=1).astype(np.float32)
+                                     for j in range(rewards.shape[-1]))
+            buffer["return"].append(float(returns[i]))
+            self._iterations[int(b)].append(iteration)
+
+    def flush_runs(self) -> None:
+        """Send every buffered row (one ``send_columns`` per entity and run) and empty the buffers."""
+        for b, buffer in self._buffers.items():
+            if not buffer["return"]:
+                continue
+            count = len(buffer["return"])
+            index = [rr.TimeColumn("iteration", sequence=np.array(self._iterations[b]))]
+            s = self.stream
+            s.send_columns(f"runs/{b:02d}/tracked", indexes=index, columns=rr.LineStrips3D.columns(strips=buffer["tracked"]))
+            s.send_columns(f"runs/{b:02d}/body", indexes=index,
+                           columns=rr.LineStrips3D.columns(strips=buffer["body"]).partition(np.full(count, BODY_SNAPSHOTS)))
+            per_trial = len(buffer["rewards"]) // count
+            s.send_columns(f"runs/{b:02d}/rewards", indexes=index,
+                           columns=rr.LineStrips2D.columns(strips=buffer["rewards"]).partition(np.full(count, per_trial)))
+            s.send_columns(f"runs/{b:02d}/return", indexes=index, columns=rr.Scalars.columns(scalars=np.array(buffer["return"])))
+            self._buffers[b] = {key: [] for key in buffer}
+            self._iterations[b] = []
+
+    def close(self) -> None:
+        self.flush_runs()
+        self.stream.flush()
+        self.stream.disconnect()
+
+    def __enter__(self) -> "StudyRecording":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def count_trials(path: Path) -> dict[str, int]:
+    """Rows logged on the ``iteration`` timeline per ``runs/<b>/return`` entity of an rrd file."""
+    from rerun.chunk import RrdReader
+
+    counts: dict[str, int] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.endswith("/return") and "iteration" in chunk.timeline_names:
+            counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
+    return counts
