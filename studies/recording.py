@@ -11,7 +11,8 @@ Entity layout (trials are logged under fixed per-run paths, never one entity per
     runs/<b>/rewards   iteration               reward values r_j(t) of the trial (2-D: x = t, y = −r)
     runs/<b>/return    iteration               the trial's return R (eq. 3)
 
-Rows are buffered per run and sent with ``send_columns`` (one call per entity and run).
+Trials are collected in a :class:`TrialLog` (decimated, float32) while a study runs, and sent with
+``send_columns``: one call per entity and run.
 """
 
 from __future__ import annotations
@@ -45,18 +46,52 @@ def gmm_ellipses(gmm: GMM) -> list[np.ndarray]:
     return strips
 
 
+class TrialLog:
+    """What the recording keeps of every trial of some runs: arrays (runs, iterations, ...).
+
+    tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
+    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
+    """
+
+    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int):
+        N = len(t)
+        self.runs = np.asarray(runs)
+        self.snapshot_steps = np.linspace(0, N - 1, BODY_SNAPSHOTS).round().astype(int)
+        self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
+        self.reward_times = t[self.reward_steps].astype(np.float32)
+        R = len(self.runs)
+        self.tracked = np.zeros((R, iterations, N, 3), np.float32)
+        self.body = np.zeros((R, iterations, BODY_SNAPSHOTS, body_points, 3), np.float32)
+        self.rewards = np.zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
+        self.returns = np.zeros((R, iterations))
+        self.filled = 0
+
+    def add(self, iteration: int, tracked: np.ndarray, body: np.ndarray, rewards: np.ndarray, returns: np.ndarray) -> None:
+        """One trial of every run: tracked (R, N, 3), body (R, N, P, 3), rewards (R, N, P_c), returns (R,)."""
+        self.tracked[:, iteration] = tracked
+        self.body[:, iteration] = body[:, self.snapshot_steps]
+        self.rewards[:, iteration] = rewards[:, self.reward_steps].transpose(0, 2, 1)
+        self.returns[:, iteration] = returns
+        self.filled = iteration + 1
+
+    @staticmethod
+    def merge(logs: list["TrialLog"]) -> "TrialLog":
+        """One log of the runs of several (same shapes but the run axis)."""
+        merged = logs[0]
+        for name in ("runs", "tracked", "body", "rewards", "returns"):
+            setattr(merged, name, np.concatenate([getattr(log, name) for log in logs]))
+        merged.filled = min(log.filled for log in logs)
+        return merged
+
+
 class StudyRecording:
     """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``."""
 
-    def __init__(self, path: Path, study: str, seed: int, runs: int, iterations: int, t: np.ndarray):
+    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray):
         self.path = Path(path)
-        self.runs, self.iterations, self.t = runs, iterations, t
+        self.t = t
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
         self.stream.save(str(self.path), default_blueprint=self.blueprint())
-        self.snapshot_steps = np.linspace(0, len(t) - 1, BODY_SNAPSHOTS).round().astype(int)
-        self.reward_steps = np.linspace(0, len(t) - 1, min(REWARD_POINTS, len(t))).round().astype(int)
-        self._buffers: dict[int, dict[str, list]] = {b: {"tracked": [], "body": [], "rewards": [], "return": []} for b in range(runs)}
-        self._iterations: dict[int, list[int]] = {b: [] for b in range(runs)}
 
     @staticmethod
     def blueprint() -> rrb.Blueprint:
@@ -90,39 +125,26 @@ class StudyRecording:
         curves = [np.column_stack([self.t, -q[:, k]]) for k in range(q.shape[1])]
         self.stream.log(f"policy/{label}", rr.LineStrips2D(gmm_ellipses(gmm) + curves, colors=color), static=True)
 
-    def trials(self, iteration: int, runs: np.ndarray, tracked: np.ndarray, body: np.ndarray,
-               rewards: np.ndarray, returns: np.ndarray) -> None:
-        """Buffer one trial of each run in ``runs``: tracked (B, N, 3), body (B, N, P, 3), rewards (B, N, P), returns (B,)."""
-        for i, b in enumerate(runs):
-            buffer = self._buffers[int(b)]
-            buffer["tracked"].append(tracked[i].astype(np.float32))
-            buffer["body"].extend(body[i, self.snapshot_steps].astype(np.float32))
-            t = self.t[self.reward_steps]
-            buffer["rewards"].extend(np.stack([t, -rewards[i, self.reward_steps, j]], axis=1).astype(np.float32)
-                                     for j in range(rewards.shape[-1]))
-            buffer["return"].append(float(returns[i]))
-            self._iterations[int(b)].append(iteration)
-
-    def flush_runs(self) -> None:
-        """Send every buffered row (one ``send_columns`` per entity and run) and empty the buffers."""
-        for b, buffer in self._buffers.items():
-            if not buffer["return"]:
+    def log_trials(self, log: "TrialLog") -> None:
+        """Send every trial of ``log`` (one ``send_columns`` call per entity and run)."""
+        s = self.stream
+        for i, b in enumerate(log.runs):
+            count = log.filled
+            if count == 0:
                 continue
-            count = len(buffer["return"])
-            index = [rr.TimeColumn("iteration", sequence=np.array(self._iterations[b]))]
-            s = self.stream
-            s.send_columns(f"runs/{b:02d}/tracked", indexes=index, columns=rr.LineStrips3D.columns(strips=buffer["tracked"]))
-            s.send_columns(f"runs/{b:02d}/body", indexes=index,
-                           columns=rr.LineStrips3D.columns(strips=buffer["body"]).partition(np.full(count, BODY_SNAPSHOTS)))
-            per_trial = len(buffer["rewards"]) // count
-            s.send_columns(f"runs/{b:02d}/rewards", indexes=index,
-                           columns=rr.LineStrips2D.columns(strips=buffer["rewards"]).partition(np.full(count, per_trial)))
-            s.send_columns(f"runs/{b:02d}/return", indexes=index, columns=rr.Scalars.columns(scalars=np.array(buffer["return"])))
-            self._buffers[b] = {key: [] for key in buffer}
-            self._iterations[b] = []
+            index = [rr.TimeColumn("iteration", sequence=np.arange(count))]
+            path = f"runs/{int(b):02d}"
+            s.send_columns(f"{path}/tracked", indexes=index, columns=rr.LineStrips3D.columns(strips=list(log.tracked[i, :count])))
+            snapshots = log.body.shape[2]
+            s.send_columns(f"{path}/body", indexes=index, columns=rr.LineStrips3D.columns(
+                strips=list(log.body[i, :count].reshape(count * snapshots, -1, 3))).partition(np.full(count, snapshots)))
+            candidates = log.rewards.shape[2]
+            reward_strips = np.stack([np.broadcast_to(log.reward_times, log.rewards[i, :count].shape), -log.rewards[i, :count]], axis=-1)
+            s.send_columns(f"{path}/rewards", indexes=index, columns=rr.LineStrips2D.columns(
+                strips=list(reward_strips.reshape(count * candidates, -1, 2))).partition(np.full(count, candidates)))
+            s.send_columns(f"{path}/return", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
 
     def close(self) -> None:
-        self.flush_runs()
         self.stream.flush()
         self.stream.disconnect()
 

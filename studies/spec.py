@@ -1,0 +1,77 @@
+"""A study described by a few picklable values, and the deterministic construction of its problem.
+
+The same :class:`StudySpec` builds the same problem in any process, so the runs of a study can be
+split over worker processes (``--jobs``) or cluster workers and give the same numbers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from kinematics import WamArm
+from studies.demo import load_demonstration
+from studies.problem import Problem, TipProblem
+from studies.refinement import RefinementSettings
+from studies.scene import DEFAULT_SCENE, Scene, load_scene
+from studies.transfer import DemonstrationRewards, extract_rewards, make_robot, scaled_candidates, tip_transfer
+
+STUDIES = ("tip", "generalize", "midpoint")
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    study: str  # "tip" (also each set of "generalize") or "midpoint"
+    scene_path: Path = DEFAULT_SCENE
+    demo_path: Path | None = None  # default: the scene's demonstration file
+    seed: int = 0
+    runs: int | None = None  # default: the scene's
+    iterations: int | None = None
+    viapoints: tuple | None = None  # displaced via-points (demonstration coordinates) for refinement
+    point: float | None = None  # midpoint: arc parameter of the tracked body point
+
+    def with_(self, **changes) -> "StudySpec":
+        return replace(self, **changes)
+
+
+@dataclass
+class StudySetup:
+    """Everything a study needs besides the refinement itself."""
+
+    spec: StudySpec
+    scene: Scene
+    demo_rewards: DemonstrationRewards
+    problem: Problem
+    scale: float
+    demo_tracked: np.ndarray  # (N, 3) the demonstration in the robot's frame (scaled)
+    settings: RefinementSettings
+    demo_sha256: str
+    demo_file: Path
+
+
+def build_setup(spec: StudySpec) -> StudySetup:
+    """Load the inputs, extract the reward profile, transfer the skill; deterministic in ``spec``."""
+    scene = load_scene(spec.scene_path)
+    arm = WamArm()
+    demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
+    demo = load_demonstration(demo_file, arm)
+    if spec.study == "midpoint":
+        from nullspace.study import build_midpoint_setup
+
+        return build_midpoint_setup(spec, scene, arm, demo, demo_file)
+    demo_rewards = extract_rewards(scene, demo, arm, seed=0)
+    robot = make_robot(scene)
+    scale, _, policy = tip_transfer(robot, demo_rewards, arm.reach(), scene.policy.components)
+    candidates = demo_rewards.candidates
+    if spec.viapoints is not None:
+        from studies.transfer import demo_candidates
+
+        candidates = demo_candidates(scene, viapoints=spec.viapoints)
+    problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius), demo_rewards.profile)
+    r = scene.refinement
+    settings = RefinementSettings(
+        spec.runs or r.runs, spec.iterations or r.iterations, r.best, r.initial_exploration, r.min_exploration
+    )
+    return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, demo.sha256, demo_file)
