@@ -56,7 +56,7 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
         if rows and values[0] <= rows[-1][0]:
             raise DemonstrationError(f"{path}, line {number}: time {values[0]} does not increase (previous {rows[-1][0]})")
         outside = [
-            (arm.joint_names[j], v, arm.lower[j], arm.upper[j])
+            (f"q{j + 1} ({arm.joint_names[j]})", v, arm.lower[j], arm.upper[j])
             for j, v in enumerate(values[1:])
             if not arm.lower[j] <= v <= arm.upper[j]
         ]

@@ -1,0 +1,74 @@
+"""Scene and demonstration files: every malformed input is a clear error naming what is wrong."""
+
+import shutil
+
+import pytest
+
+from studies.demo import DemonstrationError, load_demonstration
+from studies.scene import DEFAULT_SCENE, SceneError, load_scene
+
+
+def edited_scene(tmp_path, old, new):
+    text = DEFAULT_SCENE.read_text()
+    assert old in text
+    path = tmp_path / "scene.toml"
+    path.write_text(text.replace(old, new).replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")))
+    return path
+
+
+def test_default_scene_loads():
+    scene = load_scene()
+    assert len(scene.rewards.viapoints) == 3 and scene.robot.modules == 3 and scene.policy.components == 3
+    assert scene.demonstration.file.is_file()
+
+
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("alpha = 20.0", "alfa = 20.0", r"unknown key\(s\) \['alfa'\] in \[rewards\]"),
+        ("\nradius = 0.04\n", "\n", r"missing key\(s\) \['radius'\] in \[obstacle\]"),
+        ("[robot]", "[robots]", "unknown section"),
+        ("modules = 3", "modules = 2.5", r"\[robot\] modules must be an integer"),
+        ("rest_length = 0.1", "rest_length = -0.1", "positive"),
+        ("center = [0.38, -0.04, 0.45]", "center = [0.38, -0.04]", r"\[obstacle\] center must be \[x, y, z\]"),
+        ("viapoints = [2, 3]", "viapoints = [2, 7]", r"\[midpoint\] viapoints must be indices in 1..3"),
+        ("name = \"paper\"", "name = \"paper", "not valid TOML"),
+    ],
+)
+def test_bad_scene(tmp_path, old, new, message):
+    with pytest.raises(SceneError, match=message):
+        load_scene(edited_scene(tmp_path, old, new))
+
+
+def test_missing_scene(tmp_path):
+    with pytest.raises(SceneError, match="not found"):
+        load_scene(tmp_path / "nothing.toml")
+
+
+def demo_lines():
+    return (DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").read_text().splitlines()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda lines: ["time,q1,q2,q3,q4,q5,q6,q7"] + lines[1:], "line 1: header"),
+        (lambda lines: lines[:3] + [lines[3] + ",0.1"] + lines[4:], "line 4: 9 values, expected 8"),
+        (lambda lines: lines[:4] + [lines[2]] + lines[5:], "line 5: time .* does not increase"),
+        (lambda lines: lines[:5] + ["0.5,nan,0,0,0,0,0,0"] + lines[6:], "line 6: values must be finite"),
+        (lambda lines: lines[:6] + ["0.13,0,0,0,3.5,0,0,0"] + lines[7:], r"line 7: q4 \(joint4\) = 3.5 rad is outside its limits"),
+        (lambda lines: lines[:7] + ["0.15,a,0,0,0,0,0,0"] + lines[8:], "line 8: not all values are numbers"),
+        (lambda lines: lines[:2], "at least 2 samples"),
+    ],
+)
+def test_bad_demonstration(tmp_path, edit, message):
+    path = tmp_path / "demo.csv"
+    path.write_text("\n".join(edit(demo_lines())) + "\n")
+    with pytest.raises(DemonstrationError, match=message):
+        load_demonstration(path)
+
+
+def test_demonstration_loads_and_resamples():
+    demo = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")
+    t, joints = demo.resampled(200)
+    assert t.shape == (200,) and joints.shape == (200, 7) and t[0] == 0.0 and t[-1] == demo.t[-1]

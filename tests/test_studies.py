@@ -1,0 +1,101 @@
+"""End-to-end studies: outputs, the rerun recording read back, reproducibility, the paper's claims."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from studies.cli import main, parse_viapoints
+from studies.recording import count_trials
+from studies.run import run_study
+from studies.spec import StudySpec
+
+
+@pytest.fixture(scope="module")
+def small_tip(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tip")
+    summary = run_study(StudySpec("tip", runs=3, iterations=12, seed=5), out, rrd=True, quiet=True)
+    return out, summary
+
+
+def test_study_writes_every_output(small_tip):
+    out, summary = small_tip
+    for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "trials.rrd"):
+        assert (out / name).stat().st_size > 0
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["return"]["final"] == summary["return"]["final"]
+    assert on_disk["partial"] is False and len(on_disk["return"]["curve_mean"]) == 12
+    assert on_disk["candidates"] == ["viapoint_1", "viapoint_2", "viapoint_3", "obstacle"]
+    with np.load(out / "results.npz") as results:
+        assert results["final_q"].shape == (3, 200, 9) and results["curve"].shape == (3, 12)
+
+
+def test_recording_holds_every_trial(small_tip):
+    out, _ = small_tip
+    counts = count_trials(out / "trials.rrd")
+    assert sorted(counts) == [f"/runs/{b:02d}/return" for b in range(3)]
+    assert sum(counts.values()) == 3 * 12
+
+
+def test_recorded_returns_are_the_study_returns(small_tip):
+    from rerun.chunk import RrdReader
+
+    out, summary = small_tip
+    curve = np.load(out / "results.npz")["curve"]
+    for chunk in RrdReader(out / "trials.rrd").stream():
+        if chunk.entity_path == "/runs/01/return":
+            table = chunk.to_record_batch().to_pydict()
+            column = next(k for k in table if k.endswith("scalars"))
+            np.testing.assert_allclose(np.ravel(table[column]), curve[1])
+
+
+def test_same_seed_same_numbers_any_jobs(tmp_path):
+    spec = StudySpec("tip", runs=4, iterations=10, seed=3)
+    one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
+    two = run_study(spec, tmp_path / "b", rrd=False, jobs=2, quiet=True)
+    again = run_study(spec, tmp_path / "c", rrd=False, quiet=True)
+    for key in ("return", "viapoint_distance", "contact_free"):
+        assert one[key] == two[key] == again[key]
+
+
+def test_tip_study_shows_the_papers_claims(tmp_path):
+    """Default scene, 30 runs × 300 iterations (Sections IV-A, IV-B)."""
+    s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True)
+    c = s["claims"]
+    names = s["candidates"]
+    assert s["reward_profile_max"][names.index("viapoint_1")] < 0.05
+    assert min(s["reward_profile_max"][names.index(v)] for v in ("viapoint_2", "viapoint_3")) > 0.2
+    assert c["relevant_viapoints"] == ["viapoint_2", "viapoint_3"]
+    assert s["contact_free"]["demo"] and c["initial_contact_steps"] > 0  # as in Fig. 3
+    assert c["runs_improved"] == 30
+    assert c["runs_closer_than_demo"] >= 27 and c["runs_contact_free"] == 30
+
+
+def test_generalize_shows_the_papers_claims(tmp_path):
+    """The three displaced via-point sets of the scene (Section IV-C)."""
+    assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+    top = json.loads((tmp_path / "summary.json").read_text())
+    assert len(top["sets"]) == 3
+    for s in top["sets"]:
+        c = s["claims"]
+        assert c["runs_improved"] == 30 and c["runs_closer_than_demo"] >= 27 and c["runs_contact_free"] == 30
+        assert (tmp_path / "set_1" / "summary.json").exists()
+
+
+def test_viapoint_string():
+    assert parse_viapoints("1,2,3; 4,5,6") == ((1.0, 2.0, 3.0), (4.0, 5.0, 6.0))
+    with pytest.raises(ValueError, match="point 2"):
+        parse_viapoints("1,2,3;4,5")
+
+
+def test_console_command_reports_bad_input_in_one_line(tmp_path):
+    scene = tmp_path / "bad.toml"
+    scene.write_text('name = "x"\n[rewards]\nalfa = 3\n')
+    result = subprocess.run(
+        [sys.executable, "-m", "studies.cli", "study", "tip", "--scene", str(scene), "--quiet"],
+        capture_output=True, text=True,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
