@@ -26,6 +26,7 @@ class Evaluation:
     body: np.ndarray  # (B, N, P_body, 3) m
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
+    drift: dict[str, np.ndarray] | None = None  # locked-task drift, largest over the N steps: name → (B,)
 
 
 class Problem:

@@ -27,12 +27,18 @@ class RefinementResult:
     final_thetas: np.ndarray  # (B, dim) best policy of each run
     final: Evaluation  # B runs
     curve: np.ndarray  # (B, iterations) return of each trial
+    drift: dict[str, np.ndarray] | None = None  # largest locked-task drift of every trial of each run: name → (B,)
 
 
 def exploration_units(problem: Problem) -> np.ndarray:
     """Per-parameter unit of exploration: the duration for time, the module rest length for q."""
     duration = float(problem.t[-1] - problem.t[0])
     return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
+
+
+def _accumulate(name: str, so_far: np.ndarray, trial: np.ndarray) -> np.ndarray:
+    """Counts (names ending in ``_steps``) add up over trials; magnitudes keep their largest value."""
+    return so_far + trial if name.endswith("_steps") else np.maximum(so_far, trial)
 
 
 def refine(
@@ -57,14 +63,17 @@ def refine(
     initial = problem.evaluate(theta0[None])
     search.tell(np.tile(theta0, (runs, 1)), np.repeat(initial.returns, runs))
     curve = np.empty((runs, settings.iterations))
+    drift = None if initial.drift is None else {k: np.repeat(v, runs) for k, v in initial.drift.items()}
     for iteration in range(settings.iterations):
         thetas = search.ask()
         trials = problem.evaluate(thetas)
         search.tell(thetas, trials.returns)
         curve[:, iteration] = trials.returns
+        if drift is not None:
+            drift = {k: _accumulate(k, v, trials.drift[k]) for k, v in drift.items()}
         if on_trials is not None:
             on_trials(iteration, trials)
         if on_iteration is not None:
             on_iteration(iteration)
     final_thetas, _ = search.best
-    return RefinementResult(theta0, initial, final_thetas, problem.evaluate(final_thetas), curve)
+    return RefinementResult(theta0, initial, final_thetas, problem.evaluate(final_thetas), curve, drift)

@@ -108,6 +108,9 @@ def summarize(setup, result: RefinementResult, wall_time: float) -> dict:
             "runs_contact_free": int(np.sum(final_free)),
         },
     }
+    if result.drift is not None:
+        summary["tip_drift"] = {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in result.drift.items()}
+        summary["tip_drift_per_run"] = {k: _list(v) for k, v in result.drift.items()}
     return summary
 
 
@@ -176,5 +179,6 @@ def report_markdown(summary: dict) -> str:
     ]
     if "tip_drift" in summary:
         drift = summary["tip_drift"]
-        lines += ["", f"- largest tip drift over every step of every trial: {drift['position_m']:.2e} m, {drift['axis_rad']:.2e} rad"]
+        lines += ["", f"- largest tip drift over every step of every trial: {drift['position_m']:.2e} m, {drift['axis_rad']:.2e} rad"
+                  f" ({drift.get('refused_steps', 0)} steps refused by the lock guard, all trials together)"]
     return "\n".join(lines) + "\n"

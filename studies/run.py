@@ -47,9 +47,10 @@ def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None
     if len(chunks) == 1:
         return first, chunks[0].log
     final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns")))
+    drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
     merged = RefinementResult(
         first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,
-        np.concatenate([c.result.curve for c in chunks]),
+        np.concatenate([c.result.curve for c in chunks]), drift,
     )
     logs = [c.log for c in chunks]
     return merged, (TrialLog.merge(logs) if logs[0] is not None else None)

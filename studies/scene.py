@@ -73,6 +73,10 @@ class Midpoint:
     viapoints: tuple  # 1-based indices of the via-points used as candidates
     tip_position: tuple  # (x, y, z) robot frame, metres: the locked tip
     tip_angles: tuple  # (θ1, θ2) radians: the locked tip axis
+    tracking_gain: float  # 1/s: pull of the nullspace motion towards the policy's configuration
+    obstacle_center: tuple  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
+    obstacle_radius: float  # m, demonstration coordinates
+    best: int  # M
     runs: int
     iterations: int
     initial_exploration: float
@@ -143,7 +147,7 @@ def _convert(section: str, key: str, value, path: Path):
         if not isinstance(value, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in value):
             raise SceneError(f"{where} must be a list of 1-based via-point indices, got {value!r}")
         return tuple(value)
-    if key in ("center", "tip_position"):
+    if key in ("center", "tip_position", "obstacle_center"):
         return _point(value, where)
     if key == "tip_angles":
         array = np.asarray(value, dtype=float) if _is_numeric_list(value) else None
@@ -152,7 +156,7 @@ def _convert(section: str, key: str, value, path: Path):
         return tuple(float(v) for v in array)
     if key in ("modules", "components", "time_steps", "best", "runs", "iterations"):
         return _number(value, where, int)
-    if key == "point":
+    if key in ("point", "tracking_gain"):
         return _number(value, where, float, positive=False)
     return _number(value, where)
 

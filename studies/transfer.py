@@ -22,15 +22,19 @@ def make_robot(scene: Scene) -> ContinuumRobot:
     return ContinuumRobot(scene.robot.modules, scene.robot.rest_length, scene.robot.body_radius)
 
 
-def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None) -> list:
-    """Reward candidates in demonstration coordinates: via-points (eq. 4) and the obstacle."""
+def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None, obstacle: tuple | None = None) -> list:
+    """Reward candidates in demonstration coordinates: via-points (eq. 4) and the obstacle.
+
+    ``keep``: 1-based indices of the via-points to use (default all); ``obstacle``: (center, radius)
+    instead of the scene's [obstacle]."""
     viapoints = scene.rewards.viapoints if viapoints is None else viapoints
+    center, radius = (scene.obstacle.center, scene.obstacle.radius) if obstacle is None else obstacle
     indices = range(1, len(viapoints) + 1) if keep is None else keep
     candidates: list = [
         ViaPointReward(np.array(viapoints[i - 1]), scene.rewards.alpha, f"viapoint_{i}") for i in indices
     ]
     candidates.append(
-        ObstacleReward(np.array(scene.obstacle.center), scene.obstacle.radius, scene.demonstration.link_radius)
+        ObstacleReward(np.array(center), radius, scene.demonstration.link_radius)
     )
     return candidates
 
@@ -48,13 +52,14 @@ class DemonstrationRewards:
 
 
 def extract_rewards(
-    scene: Scene, demo: JointDemonstration, arm: WamArm, keep: tuple | None = None, seed: int = 0
+    scene: Scene, demo: JointDemonstration, arm: WamArm, keep: tuple | None = None, seed: int = 0,
+    obstacle: tuple | None = None,
 ) -> DemonstrationRewards:
     """Steps 1–2: FK, candidates along the demonstration, Ω^r with K^r components, μ̂^r(t)."""
     t, joints = demo.resampled(scene.policy.time_steps)
     tool = arm.tool_positions(joints)
     links = arm.link_points(joints)
-    candidates = demo_candidates(scene, keep=keep)
+    candidates = demo_candidates(scene, keep=keep, obstacle=obstacle)
     rewards = evaluate_rewards(candidates, tool, links)
     profile = RewardProfile.fit(t, rewards, scene.rewards.components, seed=seed)
     return DemonstrationRewards(t, tool, links, candidates, rewards, profile)
