@@ -10,7 +10,7 @@ import numpy as np
 
 from kinematics import ContinuumRobot, WamArm
 from nullspace.projection import NullspaceIntegrator
-from nullspace.tasks import Task, TipPoseTask
+from nullspace.tasks import LOCKS, Task
 from studies.problem import Evaluation, Problem
 from studies.refinement import RefinementSettings
 from studies.transfer import extract_rewards, fit_policy, make_robot, scaled_candidates
@@ -77,7 +77,11 @@ def build_midpoint_setup(spec, scene, arm: WamArm, demo, demo_file: Path):
         raise ValueError(f"--point must be an arc parameter in (0, {robot.n_modules}], got {s}")
     demo_rewards = extract_rewards(scene, demo, arm, keep=m.viapoints, seed=0, obstacle=(m.obstacle_center, m.obstacle_radius))
     scale = s * robot.rest_length / arm.reach()  # rest arc length to the tracked point / WAM reach
-    locked = TipPoseTask(robot, np.array(m.tip_position), np.array(m.tip_angles))
+    lock = spec.lock if spec.lock is not None else m.lock
+    if isinstance(lock, str) and lock not in LOCKS:
+        raise ValueError(f"unknown lock {lock!r}; expected one of {sorted(LOCKS)} or a callable (robot, position, angles) -> Task")
+    factory = LOCKS[lock] if isinstance(lock, str) else lock
+    locked = factory(robot, np.array(m.tip_position), np.array(m.tip_angles))
     start = _start_on_task(robot, locked)
     q_init = track_in_nullspace(robot, locked, s, scale * demo_rewards.tool, start)
     policy = fit_policy(demo_rewards.t, q_init, scene.policy.components)

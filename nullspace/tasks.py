@@ -118,3 +118,18 @@ def axis_angle_between(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Angle (rad) between the axes of two θ's, accurate for tiny angles: (..., 2) → (...)."""
     a, b = tip_axis(angles), tip_axis(np.broadcast_to(reference, angles.shape))
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+def tip_pose_lock(robot: ContinuumRobot, position, angles) -> Task:
+    """Lock the 5-D tip pose (position and tip axis): the paper's Section IV-D."""
+    return TipPoseTask(robot, position, angles)
+
+
+def tip_position_lock(robot: ContinuumRobot, position, angles) -> Task:
+    """Lock the tip position only; the tip axis is free (``angles`` unused)."""
+    return TipPositionTask(robot, position)
+
+
+# Locks a scene can name in ``[midpoint] lock``; a study spec may also carry any callable
+# ``(robot, position, angles) -> Task`` defined at module level (picklable for worker processes).
+LOCKS = {"tip_pose": tip_pose_lock, "tip_position": tip_position_lock}

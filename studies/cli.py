@@ -129,7 +129,9 @@ def headline(summary: dict) -> str:
         f"closer than initial {c['runs_closer_than_initial']}/{summary['runs']}, contact-free {c['runs_contact_free']}/{summary['runs']}"
     )
     if "tip_drift" in summary:
-        text += f"; tip drift {summary['tip_drift']['position_m']:.1e} m, {summary['tip_drift']['axis_rad']:.1e} rad"
+        from studies.results import drift_text
+
+        text += f"; drift of the locked task {drift_text(summary['tip_drift'])}"
     return text
 
 

@@ -149,6 +149,13 @@ def write_results(setup, result: RefinementResult, out: Path, wall_time: float, 
     return summary
 
 
+def drift_text(drift: dict) -> str:
+    """'3.1e-16 m, 8.0e-16 rad (0 steps refused)' from a summary's tip_drift."""
+    units = {"position_m": "m", "axis_rad": "rad", "error": ""}
+    parts = [f"{drift[k]:.1e} {units[k]}".strip() for k in units if k in drift]
+    return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
+
+
 def report_markdown(summary: dict) -> str:
     c = summary["claims"]
     distance = summary["viapoint_distance"]
@@ -178,7 +185,5 @@ def report_markdown(summary: dict) -> str:
         ],
     ]
     if "tip_drift" in summary:
-        drift = summary["tip_drift"]
-        lines += ["", f"- largest tip drift over every step of every trial: {drift['position_m']:.2e} m, {drift['axis_rad']:.2e} rad"
-                  f" ({drift.get('refused_steps', 0)} steps refused by the lock guard, all trials together)"]
+        lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary['tip_drift'])}"]
     return "\n".join(lines) + "\n"

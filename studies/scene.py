@@ -70,6 +70,7 @@ class Generalize:
 @dataclass(frozen=True)
 class Midpoint:
     point: float  # arc parameter s of the tracked body point
+    lock: str  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)
     viapoints: tuple  # 1-based indices of the via-points used as candidates
     tip_position: tuple  # (x, y, z) robot frame, metres: the locked tip
     tip_angles: tuple  # (θ1, θ2) radians: the locked tip axis
@@ -131,6 +132,12 @@ def _number(value, where: str, kind=float, positive: bool = True) -> float | int
 
 def _convert(section: str, key: str, value, path: Path):
     where = f"[{section}] {key}"
+    if (section, key) == ("midpoint", "lock"):
+        from nullspace.tasks import LOCKS
+
+        if value not in LOCKS:
+            raise SceneError(f"{where} must be one of {sorted(LOCKS)}, got {value!r}")
+        return value
     if (section, key) == ("demonstration", "file"):
         if not isinstance(value, str):
             raise SceneError(f"{where} must be a path string, got {value!r}")

@@ -31,6 +31,7 @@ class StudySpec:
     iterations: int | None = None
     viapoints: tuple | None = None  # displaced via-points (demonstration coordinates) for refinement
     point: float | None = None  # midpoint: arc parameter of the tracked body point
+    lock: object = None  # midpoint: a name in nullspace.tasks.LOCKS or a callable (robot, position, angles) -> Task
 
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)

@@ -1,0 +1,137 @@
+"""Redundancy tasks (exact Jacobians), the tip-locked projection, and the midpoint study."""
+
+import json
+
+import numpy as np
+import pytest
+
+from kinematics import ContinuumRobot
+from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
+from nullspace.tasks import axis_angle_between
+from studies.recording import count_trials
+from studies.run import run_study
+from studies.spec import StudySpec
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return ContinuumRobot(3, 0.1, 0.012)
+
+
+def configurations(robot, count, seed=0, spread=0.02):
+    return robot.straight() + np.random.default_rng(seed).normal(scale=spread, size=(count, robot.n_q))
+
+
+def central_difference(f, q, h=1e-6):
+    return np.stack([(f(q + h * e) - f(q - h * e)) / (2 * h) for e in np.eye(q.size)], axis=-1)
+
+
+@pytest.mark.parametrize("make", [
+    lambda r: TipPoseTask(r, [0.01, 0.0, 0.29], [0.05, -0.02]),
+    lambda r: TipPositionTask(r, [0.0, 0.01, 0.3]),
+    lambda r: BodyPointTask(r, 1.5, [0.02, 0.0, 0.15]),
+])
+def test_task_errors_and_exact_jacobians(robot, make):
+    task = make(robot)
+    q = configurations(robot, 4)
+    errors, jacobians = task.error(q), task.jacobian(q)
+    assert errors.shape == (4, task.dim) and jacobians.shape == (4, task.dim, 9)
+    for qi, e, J in zip(q, errors, jacobians):
+        np.testing.assert_array_equal(e, task.error(qi))
+        np.testing.assert_allclose(J, central_difference(task.error, qi), atol=1e-7)
+    if isinstance(task, BodyPointTask):
+        np.testing.assert_allclose(errors, robot.point(q, 1.5) - task.target, atol=1e-15)
+
+
+def test_axis_angle_is_the_angle_between_unit_axes():
+    a, b = np.array([0.3, -0.2]), np.array([0.0, 0.1])
+    za = np.array([np.tan(0.3), np.tan(-0.2), 1.0])
+    zb = np.array([0.0, np.tan(0.1), 1.0])
+    expected = np.arccos(za @ zb / np.linalg.norm(za) / np.linalg.norm(zb))
+    np.testing.assert_allclose(axis_angle_between(a, b), expected, rtol=1e-12)
+    assert axis_angle_between(b + 1e-12, b) < 1e-11
+
+
+def tip_locked_rollout(robot, integrator, runs=6, steps=150, seed=1):
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, steps)
+    amplitude = rng.normal(scale=0.03, size=(runs, 1, robot.n_q))
+    velocities = amplitude * np.cos(2 * np.pi * t[None, :-1, None])
+    start = np.tile(robot.straight(), (runs, 1))
+    return integrator.integrate(start, velocities, float(t[1] - t[0]))
+
+
+def test_projection_holds_the_tip_and_moves_the_body(robot):
+    task = TipPoseTask(robot, [0.0, 0.0, 0.3])
+    q, errors, refused = tip_locked_rollout(robot, NullspaceIntegrator(task))
+    drift = task.drift(errors)
+    assert drift["position_m"].max() < 1e-9 and drift["axis_rad"].max() < 1e-9
+    assert refused.sum() == 0
+    # independent check on the configurations themselves
+    np.testing.assert_allclose(robot.tip_position(q.reshape(-1, 9)), np.tile([0, 0, 0.3], (q.shape[0] * q.shape[1], 1)), atol=1e-9)
+    mid = robot.point(q.reshape(-1, 9), 1.5).reshape(q.shape[0], q.shape[1], 3)
+    assert np.linalg.norm(mid - mid[:, :1], axis=-1).max() > 5e-3  # the body did move
+
+
+def test_single_first_order_correction_drifts(robot):
+    """Without the Gauss–Newton corrections the tip is not held to 1e-6 (FACTS.md)."""
+    task = TipPoseTask(robot, [0.0, 0.0, 0.3])
+    q, errors, _ = tip_locked_rollout(robot, NullspaceIntegrator(task, corrections=0, tolerance=1.0))
+    assert task.drift(errors)["position_m"].max() > 1e-6
+
+
+def test_batch_equals_separate_runs(robot):
+    task = TipPoseTask(robot, [0.0, 0.0, 0.3])
+    integrator = NullspaceIntegrator(task)
+    q, errors, _ = tip_locked_rollout(robot, integrator, runs=3)
+    rng = np.random.default_rng(1)
+    amplitude = rng.normal(scale=0.03, size=(3, 1, robot.n_q))
+    t = np.linspace(0, 1, 150)
+    velocities = amplitude * np.cos(2 * np.pi * t[None, :-1, None])
+    for b in range(3):
+        qb, _, _ = integrator.integrate(robot.straight()[None], velocities[b : b + 1], float(t[1] - t[0]))
+        np.testing.assert_array_equal(qb[0], q[b])
+
+
+def test_lock_guard_holds_where_corrections_fail(robot):
+    """A step that would break the lock beyond the tolerance is refused: the configuration holds."""
+    task = TipPoseTask(robot, [0.0, 0.0, 0.3])
+    integrator = NullspaceIntegrator(task, corrections=0, tolerance=1e-7)
+    q, errors, refused = tip_locked_rollout(robot, integrator)
+    assert refused.sum() > 0
+    assert np.abs(errors).max() <= 1e-7
+
+
+def test_midpoint_study_shows_the_papers_claims(tmp_path):
+    """Default scene, 20 runs × 100 iterations (Section IV-D), rerun recording included."""
+    s = run_study(StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
+    c = s["claims"]
+    assert s["candidates"] == ["viapoint_2", "viapoint_3", "obstacle"] and s["tracked_point"] == 1.5
+    assert s["tip_drift"]["position_m"] <= 1e-6 and s["tip_drift"]["axis_rad"] <= 1e-6
+    assert c["initial_contact_steps"] > 0 and c["runs_contact_free"] == 20
+    assert c["runs_closer_than_initial"] >= 18 and c["runs_improved"] == 20
+    assert sum(count_trials(tmp_path / "trials.rrd").values()) == 20 * 100
+
+
+def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
+    from studies.cli import main
+
+    assert main(["study", "midpoint", "--scene", "studies/scenes/four_modules.toml", "--runs", "3", "--iterations", "5",
+                 "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["tracked_point"] == 2.0 and set(s["tip_drift"]) == {"position_m", "refused_steps"}
+    assert s["tip_drift"]["position_m"] <= 1e-6
+    q = np.load(tmp_path / "results.npz")["final_q"]
+    robot = ContinuumRobot(4, 0.075, 0.012)
+    np.testing.assert_allclose(robot.tip_position(q.reshape(-1, 12)), np.tile([0, 0, 0.3], (q.size // 12, 1)), atol=1e-6)
+
+
+def test_custom_lock_example(tmp_path):
+    from studies.examples.custom_lock import main
+
+    s = main(tmp_path, runs=2, iterations=4, rrd=False, quiet=True)
+    assert s["tip_drift"]["position_m"] <= 1e-6
+    q = np.load(tmp_path / "results.npz")["final_q"].reshape(-1, 12)
+    tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)
+    np.testing.assert_allclose(tip[:, :2], 0.0, atol=1e-6)
+    assert np.ptp(tip[:, 2]) > 1e-4  # the height is free
