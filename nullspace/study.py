@@ -20,6 +20,8 @@ class NullspaceProblem(Problem):
     """q(t) integrated from the GMR velocities of Ω^q, projected into the nullspace of ``locked``;
     the tracked point is the backbone point at arc parameter ``tracked_point``."""
 
+    body_snapshots = 20  # backbone drawn at 20 steps of every trial: the locked tip is visible
+
     def __init__(self, robot, t, policy, candidates, profile, locked: Task, tracked_point: float,
                  start: np.ndarray, integrator: NullspaceIntegrator | None = None):
         super().__init__(robot, t, policy, candidates, profile)

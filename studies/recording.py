@@ -10,6 +10,8 @@ Entity layout (trials are logged under fixed per-run paths, never one entity per
     runs/<b>/body      iteration               backbone at a few time steps of the trial (3-D)
     runs/<b>/rewards   iteration               reward values r_j(t) of the trial (2-D: x = t, y = −r)
     runs/<b>/return    iteration               the trial's return R (eq. 3)
+    motion/initial, motion/best   step         the body and tracked point at every time step of the
+                                               transferred policy and of the best refined one
 
 Trials are collected in a :class:`TrialLog` (decimated, float32) while a study runs, and sent with
 ``send_columns``: one call per entity and run.
@@ -53,15 +55,16 @@ class TrialLog:
     (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
     """
 
-    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int):
+    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
+                 snapshots: int = BODY_SNAPSHOTS):
         N = len(t)
         self.runs = np.asarray(runs)
-        self.snapshot_steps = np.linspace(0, N - 1, BODY_SNAPSHOTS).round().astype(int)
+        self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
         R = len(self.runs)
         self.tracked = np.zeros((R, iterations, N, 3), np.float32)
-        self.body = np.zeros((R, iterations, BODY_SNAPSHOTS, body_points, 3), np.float32)
+        self.body = np.zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
         self.rewards = np.zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
         self.returns = np.zeros((R, iterations))
         self.filled = 0
@@ -97,7 +100,12 @@ class StudyRecording:
     def blueprint() -> rrb.Blueprint:
         return rrb.Blueprint(
             rrb.Horizontal(
-                rrb.Spatial3DView(name="robot", origin="/", contents=["scene/**", "demo/**", "runs/*/tracked", "runs/*/body"]),
+                rrb.Vertical(
+                    rrb.Spatial3DView(name="trials (iteration timeline)", origin="/",
+                                      contents=["scene/**", "demo/**", "runs/*/tracked", "runs/*/body"]),
+                    rrb.Spatial3DView(name="motion (step timeline)", origin="/", contents=["scene/**", "motion/**"]),
+                    row_shares=[3, 2],
+                ),
                 rrb.Vertical(
                     rrb.Spatial2DView(name="rewards (x = t [s], y = −r)", origin="/", contents=["profile/**", "runs/*/rewards"]),
                     rrb.TimeSeriesView(name="return", origin="/runs", contents=["/runs/*/return"]),
@@ -124,6 +132,14 @@ class StudyRecording:
     def log_policy(self, label: str, gmm: GMM, q: np.ndarray, color) -> None:
         curves = [np.column_stack([self.t, -q[:, k]]) for k in range(q.shape[1])]
         self.stream.log(f"policy/{label}", rr.LineStrips2D(gmm_ellipses(gmm) + curves, colors=color), static=True)
+
+    def log_motion(self, label: str, body: np.ndarray, tracked: np.ndarray) -> None:
+        """The body (N, P, 3) and tracked point (N, 3) of one rollout at every step (``step`` timeline)."""
+        steps = [rr.TimeColumn("step", sequence=np.arange(len(body)))]
+        self.stream.send_columns(f"motion/{label}/body", indexes=steps,
+                                 columns=rr.LineStrips3D.columns(strips=list(body.astype(np.float32))))
+        self.stream.send_columns(f"motion/{label}/point", indexes=steps,
+                                 columns=rr.Points3D.columns(positions=tracked.astype(np.float32)))
 
     def log_trials(self, log: "TrialLog") -> None:
         """Send every trial of ``log`` (one ``send_columns`` call per entity and run)."""

@@ -30,7 +30,8 @@ def run_seeds(spec: StudySpec, seed_sequences: list[np.random.SeedSequence], run
     log = None
     if keep_trials:
         body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
-        log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates))
+        log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
+                       snapshots=getattr(problem, "body_snapshots", 6))
 
     def on_trials(iteration: int, trials: Evaluation) -> None:
         if log is not None:
@@ -99,6 +100,8 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     )
     best = int(np.argmax(result.final.returns))
     recording.log_policy("final", problem.policy.decode_gmm(result.final_thetas[best]), result.final.q[best], [60, 60, 60])
+    recording.log_motion("initial", result.initial.body[0], result.initial.tracked[0])
+    recording.log_motion("best", result.final.body[best], result.final.tracked[best])
 
 
 def _progress(total: int, label: str, quiet: bool):
