@@ -72,3 +72,28 @@ def test_demonstration_loads_and_resamples():
     demo = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")
     t, joints = demo.resampled(200)
     assert t.shape == (200,) and joints.shape == (200, 7) and t[0] == 0.0 and t[-1] == demo.t[-1]
+
+
+def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
+    """make_demo regenerates the CSV; the path passes near (not through) via-points 2 and 3,
+    far from 1, and no WAM link (grown by the scene's link radius) touches the obstacle."""
+    import numpy as np
+
+    from kinematics import WamArm
+    from policy import ObstacleReward
+    from studies.make_demo import make_demonstration
+
+    arm = WamArm()
+    shipped = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv", arm)
+    t, joints = make_demonstration(arm)
+    np.testing.assert_allclose(shipped.t, t, atol=1e-9)
+    np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
+    scene = load_scene()
+    tool = arm.tool_positions(shipped.joints)
+    distance = [np.linalg.norm(tool - v, axis=1).min() for v in scene.rewards.viapoints]
+    assert distance[0] > 0.3 and all(0.02 < d < 0.04 for d in distance[1:])
+    obstacle = ObstacleReward(np.array(scene.obstacle.center), scene.obstacle.radius, scene.demonstration.link_radius)
+    midpoint_obstacle = ObstacleReward(np.array(scene.midpoint.obstacle_center), scene.midpoint.obstacle_radius,
+                                       scene.demonstration.link_radius)
+    links = arm.link_points(shipped.joints)
+    assert obstacle.clearance(links).min() > 0 and midpoint_obstacle.clearance(links).min() > 0
