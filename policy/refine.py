@@ -178,6 +178,28 @@ class RewardWeightedEM:
             full[:, None, None], spread + self.min_covariance, self.initial_covariance[None]
         )
 
+    def state(self) -> dict:
+        """Everything the search needs to continue bit for bit (arrays and generator states)."""
+        return {
+            "mean": self.mean.copy(),
+            "covariance": self.covariance.copy(),
+            "elite_thetas": self.elite_thetas.copy(),
+            "elite_returns": self.elite_returns.copy(),
+            "iterations": self.iterations,
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def restore(self, state: dict) -> None:
+        """Continue from a :meth:`state` of a search with the same settings and runs."""
+        if state["mean"].shape != self.mean.shape or len(state["rngs"]) != self.runs:
+            raise ValueError(f"saved search state is for {len(state['rngs'])} runs × {state['mean'].shape[-1]} parameters, "
+                             f"this search has {self.runs} × {self.dim}")
+        self.mean, self.covariance = state["mean"].copy(), state["covariance"].copy()
+        self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
+        self.iterations = state["iterations"]
+        for rng, rng_state in zip(self.rngs, state["rngs"]):
+            rng.bit_generator.state = rng_state
+
     @property
     def best(self) -> tuple[np.ndarray, np.ndarray]:
         """Best Θ (B, dim) and its return (B,) found so far by each run."""

@@ -95,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
         sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
         sub.add_argument("--quiet", action="store_true", help="no progress bar")
+        sub.add_argument("--resume", type=Path, metavar="OUT",
+                         help="continue the interrupted study in OUT (its settings are read from OUT)")
         if name == "generalize":
             sub.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets)')
         if name == "midpoint":
@@ -105,18 +107,29 @@ def build_parser() -> argparse.ArgumentParser:
 def run_command(args: argparse.Namespace) -> dict:
     from studies.spec import StudySpec
 
-    spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations)
-    out = args.out or Path("results") / args.study
+    if args.resume is not None:
+        from studies.checkpoint import read_spec, spec_from_record
+
+        record = read_spec(args.resume)
+        if record["study"] != args.study and not (args.study == "generalize" and record["study"] == "generalize"):
+            raise InputError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
+        spec, out = spec_from_record(record), args.resume
+    else:
+        spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations)
+        out = args.out or Path("results") / args.study
+    options = {"rrd": not args.no_rrd, "jobs": args.jobs, "quiet": args.quiet, "resume": args.resume is not None}
     if args.study == "generalize":
         from studies.generalize import run_generalize
 
-        sets = parse_viapoints(args.viapoints) if args.viapoints else None
-        return run_generalize(spec, out, [sets] if sets else None, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet)
-    if args.study == "midpoint" and args.point is not None:
+        sets = parse_viapoints(args.viapoints) if getattr(args, "viapoints", None) else None
+        if args.resume is not None:
+            sets = record.get("viapoint_sets")
+        return run_generalize(spec, out, [sets] if sets and args.resume is None else sets, **options)
+    if args.study == "midpoint" and args.point is not None and args.resume is None:
         spec = spec.with_(point=args.point)
     from studies.run import run_study
 
-    return run_study(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet)
+    return run_study(spec, out, **options)
 
 
 def headline(summary: dict) -> str:
@@ -138,9 +151,14 @@ def headline(summary: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     from kinematics.compiled import jit_available  # noqa: F401  (fail early on a broken install)
 
+    from studies.run import StudyInterrupted
+
     args = build_parser().parse_args(argv)
     try:
         summary = run_command(args)
+    except StudyInterrupted as interrupted:
+        sys.stderr.write(f"ctxreward: {interrupted}\n")
+        return 128 + int(interrupted.signal_number)
     except (ValueError, FileNotFoundError) as error:
         sys.stderr.write(f"ctxreward: error: {error}\n")
         return 2

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from studies import checkpoint
 from studies.results import atomic_write
 from studies.run import run_study
 from studies.scene import load_scene
@@ -12,8 +13,10 @@ from studies.spec import StudySpec
 
 
 def run_generalize(spec: StudySpec, out: Path, viapoint_sets: list | None = None, rrd: bool = True,
-                   jobs: int = 1, quiet: bool = False) -> dict:
-    """One refinement study per via-point set (default: the scene's), each in ``out/set_<k>``."""
+                   jobs: int = 1, quiet: bool = False, resume: bool = False) -> dict:
+    """One refinement study per via-point set (default: the scene's), each in ``out/set_<k>``.
+
+    With ``resume``, finished sets are read back and the interrupted one continues."""
     scene = load_scene(spec.scene_path)
     sets = viapoint_sets or list(scene.generalize.viapoint_sets)
     for k, viapoints in enumerate(sets):
@@ -21,10 +24,21 @@ def run_generalize(spec: StudySpec, out: Path, viapoint_sets: list | None = None
             raise ValueError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    record = {"study": "generalize", "scene": str(Path(spec.scene_path).resolve()),
+              "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()), "seed": spec.seed,
+              "runs": spec.runs, "iterations": spec.iterations, "viapoints": None, "point": None, "lock": None,
+              "viapoint_sets": [[list(p) for p in s] for s in sets]}
+    checkpoint.write_spec(out, record)
     summaries = []
     for k, viapoints in enumerate(sets, start=1):
-        summary = run_study(spec.with_(study="generalize", viapoints=tuple(viapoints)), out / f"set_{k}", rrd, jobs, quiet)
-        summaries.append(summary)
+        directory = out / f"set_{k}"
+        finished = directory / "summary.json"
+        if resume and finished.is_file() and not (directory / checkpoint.DIRECTORY).exists():
+            summaries.append(json.loads(finished.read_text()))
+            continue
+        set_resume = resume and (directory / checkpoint.DIRECTORY / "run.json").is_file()
+        summaries.append(run_study(spec.with_(study="generalize", viapoints=tuple(viapoints)), directory, rrd, jobs, quiet, set_resume))
     top = {"study": "generalize", "sets": summaries}
     atomic_write(out / "summary.json", json.dumps(top, indent=2).encode())
+    checkpoint.clear(out)
     return top

@@ -77,6 +77,19 @@ class TrialLog:
         self.returns[:, iteration] = returns
         self.filled = iteration + 1
 
+    ARRAYS = ("tracked", "body", "rewards", "returns")
+
+    def block(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """The trials of iterations [start, stop) of every run, for a checkpoint."""
+        return {name: getattr(self, name)[:, start:stop] for name in self.ARRAYS}
+
+    def fill(self, start: int, block: dict[str, np.ndarray]) -> None:
+        """Put back a :meth:`block` saved earlier."""
+        stop = start + block["returns"].shape[1]
+        for name in self.ARRAYS:
+            getattr(self, name)[:, start:stop] = block[name]
+        self.filled = max(self.filled, stop)
+
     @staticmethod
     def merge(logs: list["TrialLog"]) -> "TrialLog":
         """One log of the runs of several (same shapes but the run axis)."""
@@ -93,8 +106,10 @@ class StudyRecording:
     def __init__(self, path: Path, study: str, seed: int, t: np.ndarray):
         self.path = Path(path)
         self.t = t
+        # Written beside the target and renamed on close: an interrupted write never leaves a broken trials.rrd.
+        self._writing = self.path.with_name(f".{self.path.name}.partial")
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
-        self.stream.save(str(self.path), default_blueprint=self.blueprint())
+        self.stream.save(str(self._writing), default_blueprint=self.blueprint())
 
     @staticmethod
     def blueprint() -> rrb.Blueprint:
@@ -163,6 +178,9 @@ class StudyRecording:
     def close(self) -> None:
         self.stream.flush()
         self.stream.disconnect()
+        import os
+
+        os.replace(self._writing, self.path)
 
     def __enter__(self) -> "StudyRecording":
         return self

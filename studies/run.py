@@ -1,18 +1,39 @@
-"""Run one refinement study (tip, one generalisation set, or midpoint) and write its results."""
+"""Run one refinement study (tip, one generalisation set, or midpoint) and write its results.
+
+The runs are split into chunks (one per job); each chunk checkpoints its progress every
+``CHECKPOINT_EVERY`` iterations (``studies.checkpoint``). SIGINT or SIGTERM stops the study at the
+end of the current iteration (with ``--jobs`` > 1: at the workers' last checkpoint), writes every
+output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=True`` continues.
+"""
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from studies import checkpoint
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.recording import StudyRecording, TrialLog
-from studies.refinement import RefinementResult, refine
+from studies.refinement import Refinement, RefinementResult
 from studies.results import write_results
 from studies.spec import StudySetup, StudySpec, build_setup
+
+CHECKPOINT_EVERY = 25  # iterations
+_STOP = threading.Event()
+
+
+class StudyInterrupted(Exception):
+    """A study stopped by a signal; its outputs are written and marked partial."""
+
+    def __init__(self, summary: dict, signal_number: int, out: Path):
+        super().__init__(f"interrupted after {summary['iterations_done']} of {summary['iterations']} iterations; "
+                         f"partial results in {out}; continue with --resume {out}")
+        self.summary, self.signal_number = summary, signal_number
 
 
 @dataclass
@@ -20,11 +41,13 @@ class ChunkResult:
     runs: np.ndarray
     result: RefinementResult
     log: TrialLog | None
+    iterations_done: int
 
 
-def run_seeds(spec: StudySpec, seed_sequences: list[np.random.SeedSequence], runs: np.ndarray,
-              keep_trials: bool, progress=None, setup: StudySetup | None = None) -> ChunkResult:
-    """Refine the given runs of a study (in this process) and keep their trials for the recording."""
+def run_chunk(spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int, out: Path,
+              keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
+              setup: StudySetup | None = None) -> ChunkResult:
+    """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes."""
     setup = setup or build_setup(spec)
     problem = setup.problem
     log = None
@@ -32,59 +55,115 @@ def run_seeds(spec: StudySpec, seed_sequences: list[np.random.SeedSequence], run
         body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
         log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
                        snapshots=getattr(problem, "body_snapshots", 6))
-
-    def on_trials(iteration: int, trials: Evaluation) -> None:
+    saved = checkpoint.ChunkCheckpoint(out, chunk)
+    progress = saved.load(log) if (resume or not advance) and saved.exists() else None
+    refinement = Refinement(problem, setup.settings, sequences, progress)
+    if progress_bar is not None:
+        progress_bar.update(refinement.iteration)
+    last_saved = refinement.iteration
+    while advance and not refinement.done and not _STOP.is_set():
+        trials = refinement.step()
         if log is not None:
-            log.add(iteration, trials.tracked, trials.body, trials.rewards, trials.returns)
-        if progress is not None:
-            progress.update(1)
+            log.add(refinement.iteration - 1, trials.tracked, trials.body, trials.rewards, trials.returns)
+        if progress_bar is not None:
+            progress_bar.update(1)
+        if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
+            saved.save(refinement.progress(), log, last_saved)
+            last_saved = refinement.iteration
+    if advance and refinement.iteration > last_saved:
+        saved.save(refinement.progress(), log, last_saved)
+    return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
-    result = refine(problem, setup.settings, seed_sequences, on_trials=on_trials)
-    return ChunkResult(np.asarray(runs), result, log)
 
-
-def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None]:
+def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None, int]:
+    done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    if len(chunks) == 1:
-        return first, chunks[0].log
     final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns")))
     drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
     merged = RefinementResult(
         first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,
-        np.concatenate([c.result.curve for c in chunks]), drift,
+        np.concatenate([c.result.curve[:, :done] for c in chunks]), drift,
     )
     logs = [c.log for c in chunks]
-    return merged, (TrialLog.merge(logs) if logs[0] is not None else None)
+    log = None if logs[0] is None else (logs[0] if len(logs) == 1 else TrialLog.merge(logs))
+    if log is not None:
+        log.filled = done
+    return merged, log, done
 
 
-def run_study(spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False) -> dict:
+class _Signals:
+    """SIGINT/SIGTERM set the stop flag (one process) or interrupt the wait for the workers."""
+
+    def __init__(self, jobs: int):
+        self.jobs, self.received = jobs, None
+
+    def _handle(self, number, frame):
+        self.received = number
+        _STOP.set()
+        if self.jobs > 1:
+            raise KeyboardInterrupt
+
+    def __enter__(self):
+        _STOP.clear()
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc):
+        for number, handler in self.previous.items():
+            signal.signal(number, handler)
+        _STOP.clear()
+
+
+def run_study(spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
+              resume: bool = False) -> dict:
     """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``)."""
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     setup = build_setup(spec)
+    record = checkpoint.spec_record(spec, setup)
+    if resume:
+        saved = checkpoint.read_spec(out)
+        for key in ("scene_sha256", "demo_sha256"):
+            if saved[key] != record[key]:
+                raise ValueError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
+        rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
+    else:
+        checkpoint.clear(out)
+    record["rrd"] = rrd
+    checkpoint.write_spec(out, record)
     settings = setup.settings
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
-    runs = np.arange(settings.runs)
-    jobs = max(1, min(jobs, settings.runs))
-    if jobs == 1:
-        progress = _progress(settings.iterations, f"{spec.study} ({settings.runs} runs)", quiet)
-        chunks = [run_seeds(spec, sequences, runs, rrd, progress, setup)]
-        if progress is not None:
-            progress.close()
-    else:
-        from joblib import Parallel, delayed
+    parts = np.array_split(np.arange(settings.runs), max(1, min(jobs, settings.runs)))
+    with _Signals(len(parts)) as signals:
+        if len(parts) == 1:
+            bar = _progress(settings.iterations, f"{spec.study} ({settings.runs} runs)", quiet)
+            chunks = [run_chunk(spec, sequences, parts[0], 0, out, rrd, resume, progress_bar=bar, setup=setup)]
+            if bar is not None:
+                bar.close()
+        else:
+            try:
+                from joblib import Parallel, delayed
 
-        parts = np.array_split(runs, jobs)
-        chunks = Parallel(n_jobs=jobs, verbose=0 if quiet else 5)(
-            delayed(run_seeds)(spec, [sequences[i] for i in part], part, rrd) for part in parts
-        )
-    result, log = _merge(chunks)
+                chunks = Parallel(n_jobs=len(parts), verbose=0 if quiet else 5)(
+                    delayed(run_chunk)(spec, [sequences[i] for i in part], part, k, out, rrd, resume)
+                    for k, part in enumerate(parts)
+                )
+            except KeyboardInterrupt:
+                chunks = [run_chunk(spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
+                          for k, part in enumerate(parts)]
+    result, log, done = _merge(chunks)
+    partial = done < settings.iterations
     if rrd:
         with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
             _log_static(recording, setup, result)
             recording.log_trials(log)
-    return write_results(setup, result, out, wall_time=time.perf_counter() - start)
+    summary = write_results(setup, result, out, wall_time=time.perf_counter() - start,
+                            extra={"partial": partial, "iterations_done": done})
+    if partial:
+        raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
+    checkpoint.clear(out)
+    return summary
 
 
 def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:

@@ -1,0 +1,108 @@
+"""Checkpoints of a running study, so that an interrupted study loses nothing it has finished.
+
+``OUT/.checkpoint/`` holds ``run.json`` (the study's spec and the hashes of its inputs) and, per
+chunk of runs, ``chunk_<k>.pkl`` (the refinement's :class:`~studies.refinement.Progress`: search
+state with generator states, returns) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
+trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
+and ends with exactly the numbers of an uninterrupted run; a finished study removes them.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from studies.recording import TrialLog
+from studies.refinement import Progress
+from studies.results import atomic_write
+
+DIRECTORY = ".checkpoint"
+
+
+class ChunkCheckpoint:
+    """Checkpoint files of one chunk (a subset of the runs) of a study in ``out``."""
+
+    def __init__(self, out: Path, chunk: int):
+        self.directory = Path(out) / DIRECTORY
+        self.chunk = chunk
+        self.state_path = self.directory / f"chunk_{chunk}.pkl"
+
+    def exists(self) -> bool:
+        return self.state_path.is_file()
+
+    def save(self, progress: Progress, log: TrialLog | None, since: int) -> None:
+        """Write the trials of iterations [since, progress.iteration) and then the state."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        if log is not None and progress.iteration > since:
+            buffer = io.BytesIO()
+            np.savez(buffer, **log.block(since, progress.iteration))
+            atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
+        atomic_write(self.state_path, pickle.dumps(progress))
+
+    def load(self, log: TrialLog | None) -> Progress:
+        """The saved progress; fills ``log`` with every saved block of trials it covers."""
+        progress = pickle.loads(self.state_path.read_bytes())
+        if log is not None:
+            for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
+                start = int(path.stem.rsplit("_", 1)[1])
+                if start < progress.iteration:
+                    with np.load(path) as block:
+                        log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+        return progress
+
+
+def spec_record(spec, setup) -> dict:
+    """run.json: what is needed to resume (and to check that the inputs did not change)."""
+    lock = spec.lock
+    return {
+        "study": spec.study,
+        "scene": str(Path(spec.scene_path).resolve()),
+        "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()),
+        "seed": spec.seed,
+        "runs": setup.settings.runs,
+        "iterations": setup.settings.iterations,
+        "viapoints": None if spec.viapoints is None else [list(p) for p in spec.viapoints],
+        "point": spec.point,
+        "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}",
+        "scene_sha256": setup.scene.sha256,
+        "demo_sha256": setup.demo_sha256,
+    }
+
+
+def write_spec(out: Path, record: dict) -> None:
+    directory = Path(out) / DIRECTORY
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write(directory / "run.json", json.dumps(record, indent=2).encode())
+
+
+def read_spec(out: Path) -> dict:
+    path = Path(out) / DIRECTORY / "run.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
+    return json.loads(path.read_text())
+
+
+def spec_from_record(record: dict):
+    """The StudySpec of a run.json (a lock given as 'module:function' is imported)."""
+    import importlib
+
+    from studies.spec import StudySpec
+
+    lock = record["lock"]
+    if isinstance(lock, str) and ":" in lock:
+        module, name = lock.split(":")
+        lock = getattr(importlib.import_module(module), name)
+    return StudySpec(
+        record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
+        record["runs"], record["iterations"],
+        None if record["viapoints"] is None else tuple(tuple(p) for p in record["viapoints"]), record["point"], lock,
+    )
+
+
+def clear(out: Path) -> None:
+    shutil.rmtree(Path(out) / DIRECTORY, ignore_errors=True)

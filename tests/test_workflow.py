@@ -1,0 +1,65 @@
+"""Research workflow: interrupted studies keep what they finished and resume to identical numbers."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from studies.recording import count_trials
+
+
+def start_study(out, *options):
+    return subprocess.Popen(
+        [sys.executable, "-m", "studies.cli", "study", "tip", "--out", str(out), "--quiet", "--runs", "4",
+         "--iterations", "3000", "--seed", "2", *options],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def wait_for_checkpoint(out, process, seconds=60):
+    deadline = time.monotonic() + seconds
+    while not (out / ".checkpoint" / "chunk_0.pkl").exists():
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
+def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, sig, jobs):
+    out = tmp_path / "interrupted"
+    process = start_study(out, "--jobs", jobs)
+    wait_for_checkpoint(out, process)
+    time.sleep(0.5)
+    process.send_signal(sig)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 128 + sig, stderr
+    assert "--resume" in stderr and "Traceback" not in stderr
+
+    partial = json.loads((out / "summary.json").read_text())
+    done = partial["iterations_done"]
+    assert partial["partial"] is True and 25 <= done < 3000
+    assert len(partial["return"]["curve_mean"]) == done
+    assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
+
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet", "--jobs", jobs],
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    reference = tmp_path / "reference"
+    straight = start_study(reference, "--no-rrd")
+    straight.communicate(timeout=120)
+    assert straight.returncode == 0
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
+    assert a["partial"] is False and a["iterations_done"] == 3000
+    for key in ("return", "viapoint_distance", "contact_free", "claims"):
+        assert a[key] == b[key]
+    assert sum(count_trials(out / "trials.rrd").values()) == 4 * 3000
+    assert not (out / ".checkpoint").exists()
+
+
+def test_resume_without_a_study_is_a_clear_error(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(tmp_path)],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "nothing to resume" in result.stderr
