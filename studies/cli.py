@@ -3,6 +3,8 @@
     ctxreward study tip        [--runs R] [--iterations I] [--seed S] [--scene FILE] [--demo FILE] [--out DIR] [--no-rrd] [--jobs N] [--quiet]
     ctxreward study generalize [--viapoints "x,y,z;x,y,z;x,y,z"] ... (same options)
     ctxreward study midpoint   [--point 1.5] ... (same options)
+    ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
+                    [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd]
 
 Bad input (scene, demonstration, via-point string, URDF, option values) exits with status 2 and
 one line saying what is wrong.
@@ -37,6 +39,23 @@ def parse_viapoints(text: str) -> tuple:
             raise InputError(f"--viapoints: point {i + 1} {part.strip()!r} is not three numbers x,y,z (expected \"x,y,z;x,y,z;...\")")
         points.append(point)
     return tuple(points)
+
+
+def parse_int_list(text: str, what: str, minimum: int) -> list[int]:
+    """``"0,1,2"`` or ``"0-4"`` → a list of integers ≥ ``minimum``."""
+    values: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                first, last = part.split("-", 1)
+                values += list(range(int(first), int(last) + 1))
+            else:
+                values.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be integers like 0,1,2 or 0-4, got {text!r}") from None
+    if not values or min(values) < minimum:
+        raise argparse.ArgumentTypeError(f"{what} must be integers >= {minimum}, got {text!r}")
+    return values
 
 
 def _positive_int(text: str) -> int:
@@ -91,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--seed", type=_non_negative_int, default=0)
         sub.add_argument("--scene", type=Path, default=DEFAULT_SCENE, help="scene TOML file")
         sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
+        sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
+        sub.add_argument("--tool-frame", default="tool", help="its end-effector frame (default: tool)")
         sub.add_argument("--out", type=Path, help=f"output directory (default: results/{name})")
         sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
         sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
@@ -101,7 +122,29 @@ def build_parser() -> argparse.ArgumentParser:
             sub.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets)')
         if name == "midpoint":
             sub.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point (default: the scene's)")
+    sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
+    sweep.add_argument("--study", choices=["tip", "midpoint"], default="tip")
+    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0])
+    sweep.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
+    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1), help="runs per study, e.g. 10,30")
+    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
+    sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
+    sweep.add_argument("--scheduler", help="address of a Dask distributed scheduler (tcp://host:8786)")
+    sweep.add_argument("--out", type=Path, default=Path("results") / "sweep")
+    sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
+    sweep.add_argument("--quiet", action="store_true")
     return parser
+
+
+def run_sweep_command(args: argparse.Namespace) -> list[dict]:
+    from studies.scene import load_scene
+    from studies.sweep import grid, run_sweep
+
+    scenes = args.scene or [DEFAULT_SCENE]
+    for scene in scenes:
+        load_scene(scene)  # a bad scene fails here, before any study starts
+    specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
+    return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd, quiet=args.quiet)
 
 
 def run_command(args: argparse.Namespace) -> dict:
@@ -115,7 +158,8 @@ def run_command(args: argparse.Namespace) -> dict:
             raise InputError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
         spec, out = spec_from_record(record), args.resume
     else:
-        spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations)
+        spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations,
+                         urdf=args.urdf, tool_frame=args.tool_frame)
         out = args.out or Path("results") / args.study
     options = {"rrd": not args.no_rrd, "jobs": args.jobs, "quiet": args.quiet, "resume": args.resume is not None}
     if args.study == "generalize":
@@ -155,6 +199,10 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "sweep":
+            rows = run_sweep_command(args)
+            print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")
+            return 0
         summary = run_command(args)
     except StudyInterrupted as interrupted:
         sys.stderr.write(f"ctxreward: {interrupted}\n")

@@ -105,7 +105,9 @@ class _Signals:
 
     def __enter__(self):
         _STOP.clear()
-        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        # Signals reach the main thread only; a study run in a worker thread (Dask) is stopped by its host.
+        in_main = threading.current_thread() is threading.main_thread()
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
         return self
 
     def __exit__(self, *exc):

@@ -32,6 +32,8 @@ class StudySpec:
     viapoints: tuple | None = None  # displaced via-points (demonstration coordinates) for refinement
     point: float | None = None  # midpoint: arc parameter of the tracked body point
     lock: object = None  # midpoint: a name in nullspace.tasks.LOCKS or a callable (robot, position, angles) -> Task
+    urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
+    tool_frame: str = "tool"  # its end-effector frame
 
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)
@@ -55,7 +57,7 @@ class StudySetup:
 def build_setup(spec: StudySpec) -> StudySetup:
     """Load the inputs, extract the reward profile, transfer the skill; deterministic in ``spec``."""
     scene = load_scene(spec.scene_path)
-    arm = WamArm()
+    arm = WamArm(spec.urdf, spec.tool_frame)
     demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
     demo = load_demonstration(demo_file, arm)
     if spec.study == "midpoint":

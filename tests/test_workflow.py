@@ -9,6 +9,7 @@ import time
 import pytest
 
 from studies.recording import count_trials
+from studies.scene import DEFAULT_SCENE
 
 
 def start_study(out, *options):
@@ -63,3 +64,31 @@ def test_resume_without_a_study_is_a_clear_error(tmp_path):
     result = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(tmp_path)],
                             capture_output=True, text=True)
     assert result.returncode == 2 and "nothing to resume" in result.stderr
+
+
+def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
+    from dask.distributed import LocalCluster
+
+    from studies.sweep import grid, run_sweep
+
+    specs = grid("tip", [DEFAULT_SCENE], seeds=[0, 1], runs=[3], iterations=[8])
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        on_cluster = run_sweep(specs, tmp_path / "cluster", scheduler=cluster.scheduler_address, quiet=True)
+    local = run_sweep(specs, tmp_path / "local", jobs=2, quiet=True)
+    assert len(on_cluster) == 2 and [r["seed"] for r in on_cluster] == [0, 1]
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
+    assert strip(on_cluster) == strip(local)
+    table = (tmp_path / "cluster" / "sweep.csv").read_text().splitlines()
+    assert len(table) == 3 and table[0].startswith("study,scene,seed")
+    assert (tmp_path / "cluster" / "sweep.md").read_text().count("\n") == 4
+
+
+def test_sweep_skips_finished_studies(tmp_path):
+    from studies.sweep import grid, run_sweep
+
+    specs = grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
+    first = run_sweep(specs, tmp_path, quiet=True)
+    summary = tmp_path / first[0]["directory"] / "summary.json"
+    stamp = summary.stat().st_mtime_ns
+    again = run_sweep(specs, tmp_path, quiet=True)
+    assert again == first and summary.stat().st_mtime_ns == stamp

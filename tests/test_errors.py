@@ -1,0 +1,54 @@
+"""The catalogue of bad input: each exits with status 2 and one line saying what is wrong."""
+
+import pytest
+
+from studies.cli import main
+from studies.scene import DEFAULT_SCENE
+
+DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
+
+
+def bad_files(tmp_path):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(DEFAULT_SCENE.read_text().replace("alpha = 20.0", "alfa = 20.0").replace("../data/wam_demo.csv", str(DEMO)))
+    demo = tmp_path / "demo.csv"
+    lines = DEMO.read_text().splitlines()
+    demo.write_text("\n".join(lines[:5] + ["0.1,0,0,0,nan,0,0,0"] + lines[6:]) + "\n")
+    urdf = tmp_path / "robot.urdf"
+    urdf.write_text("<robot name='x'><link name='a'></robot>")
+    return {"scene": scene, "demo": demo, "urdf": urdf}
+
+
+CASES = [
+    (["study", "tip", "--scene", "{scene}"], "unknown key(s) ['alfa'] in [rewards]"),
+    (["study", "tip", "--scene", "{tmp}/missing.toml"], "scene file not found"),
+    (["study", "tip", "--demo", "{demo}"], "line 6: values must be finite"),
+    (["study", "tip", "--demo", "{tmp}/missing.csv"], "demonstration file not found"),
+    (["study", "generalize", "--viapoints", "1,2,3;4,5"], "--viapoints: point 2"),
+    (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),
+    (["study", "tip", "--urdf", "{tmp}/missing.urdf"], "URDF file not found"),
+    (["study", "tip", "--tool-frame", "flange"], "has no frame 'flange'"),
+    (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got 0"),
+    (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
+    (["study", "midpoint", "--point", "abc"], "argument --point"),
+    (["study", "midpoint", "--point", "9"], "--point must be an arc parameter in (0, 3]"),
+    (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
+    (["sweep", "--seeds", "a,b"], "--seeds must be integers"),
+    (["study", "nothing"], "invalid choice"),
+]
+
+
+@pytest.mark.parametrize("argv, message", CASES, ids=[" ".join(c[0][:3]) for c in CASES])
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
+    files = bad_files(tmp_path)
+    argv = [a.format(tmp=tmp_path, **files) for a in argv] + ["--out", str(tmp_path / "out"), "--quiet"]
+    if argv[0] == "sweep":
+        argv = argv[:-1]
+    try:
+        status = main(argv)
+    except SystemExit as exit:  # argparse
+        status = exit.code
+    err = capsys.readouterr().err
+    assert status == 2
+    assert err.count("\n") == 1 and err.startswith("ctxreward: error: ")
+    assert message in err
