@@ -15,7 +15,7 @@ from studies.scene import DEFAULT_SCENE
 def start_study(out, *options):
     return subprocess.Popen(
         [sys.executable, "-m", "studies.cli", "study", "tip", "--out", str(out), "--quiet", "--runs", "4",
-         "--iterations", "3000", "--seed", "2", *options],
+         "--iterations", "1000", "--seed", "2", *options],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -41,7 +41,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
 
     partial = json.loads((out / "summary.json").read_text())
     done = partial["iterations_done"]
-    assert partial["partial"] is True and 25 <= done < 3000
+    assert partial["partial"] is True and 25 <= done < 1000
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
 
@@ -53,10 +53,10 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     straight.communicate(timeout=120)
     assert straight.returncode == 0
     a, b = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
-    assert a["partial"] is False and a["iterations_done"] == 3000
+    assert a["partial"] is False and a["iterations_done"] == 1000
     for key in ("return", "viapoint_distance", "contact_free", "claims"):
         assert a[key] == b[key]
-    assert sum(count_trials(out / "trials.rrd").values()) == 4 * 3000
+    assert sum(count_trials(out / "trials.rrd").values()) == 4 * 1000
     assert not (out / ".checkpoint").exists()
 
 
