@@ -77,7 +77,8 @@ def build_midpoint_setup(spec, scene, arm: WamArm, demo, demo_file: Path):
     robot = make_robot(scene)
     if not 0 < s <= robot.n_modules:
         raise ValueError(f"--point must be an arc parameter in (0, {robot.n_modules}], got {s}")
-    demo_rewards = extract_rewards(scene, demo, arm, keep=m.viapoints, seed=0, obstacle=(m.obstacle_center, m.obstacle_radius))
+    demo_rewards = extract_rewards(scene, demo, arm, keep=m.viapoints, seed=0, obstacle=(m.obstacle_center, m.obstacle_radius),
+                                   components=spec.reward_components)
     scale = s * robot.rest_length / arm.reach()  # rest arc length to the tracked point / WAM reach
     lock = spec.lock if spec.lock is not None else m.lock
     if isinstance(lock, str) and lock not in LOCKS:
@@ -90,6 +91,9 @@ def build_midpoint_setup(spec, scene, arm: WamArm, demo, demo_file: Path):
     candidates = scaled_candidates(demo_rewards.candidates, scale, robot.body_radius)
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)
     problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, locked, s, q_init[0], integrator)
+    from studies.spec import set_reward_context
+
+    set_reward_context(problem, scene, demo_rewards, scale)
     settings = RefinementSettings(spec.runs or m.runs, spec.iterations or m.iterations, m.best,
                                   m.initial_exploration, m.min_exploration)
     return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, demo.sha256, demo_file)

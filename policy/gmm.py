@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import logsumexp
-from sklearn.mixture import GaussianMixture
+from sklearn.mixture import BayesianGaussianMixture, GaussianMixture
 
 # Added to the covariance diagonals by EM (scikit-learn's reg_covar): keeps components fitted to
 # a constant reward (the obstacle reward of a contact-free demonstration is 1 throughout) invertible.
@@ -115,6 +115,38 @@ class GMM:
         ).fit(data)
         order = np.argsort(mixture.means_[:, 0], kind="stable")  # components ordered along x
         return cls(mixture.weights_[order], mixture.means_[order], mixture.covariances_[order], n_inputs)
+
+    @classmethod
+    def fit_bic(cls, data: np.ndarray, n_inputs: int = 1, max_components: int = 10, seed: int = 0,
+                regularization: float = DEFAULT_REGULARIZATION) -> tuple["GMM", np.ndarray]:
+        """The number of components K ∈ [1, max_components] with the lowest BIC; returns (GMM, BIC per K)."""
+        data = np.asarray(data, dtype=float)
+        fits = [cls.fit(data, k, n_inputs, seed, regularization) for k in range(1, min(max_components, len(data)) + 1)]
+        scores = np.array([gmm._as_sklearn(regularization).bic(data) for gmm in fits])
+        return fits[int(np.argmin(scores))], scores
+
+    @classmethod
+    def fit_dirichlet(cls, data: np.ndarray, n_inputs: int = 1, max_components: int = 10, seed: int = 0,
+                      regularization: float = DEFAULT_REGULARIZATION, min_weight: float = 0.01) -> "GMM":
+        """Dirichlet-process mixture (variational, scikit-learn's BayesianGaussianMixture): the
+        components that keep a weight above ``min_weight`` (renormalised) are the mixture."""
+        data = np.asarray(data, dtype=float)
+        mixture = BayesianGaussianMixture(
+            n_components=min(max_components, len(data)), covariance_type="full", init_params="kmeans",
+            weight_concentration_prior_type="dirichlet_process", reg_covar=regularization, max_iter=1000,
+            random_state=seed,
+        ).fit(data)
+        keep = mixture.weights_ > min_weight
+        order = np.flatnonzero(keep)[np.argsort(mixture.means_[keep, 0], kind="stable")]
+        priors = mixture.weights_[order] / mixture.weights_[order].sum()
+        return cls(priors, mixture.means_[order], mixture.covariances_[order], n_inputs)
+
+    def _as_sklearn(self, regularization: float) -> GaussianMixture:
+        """This mixture as a fitted scikit-learn object (for its score and BIC)."""
+        mixture = GaussianMixture(self.n_components, covariance_type="full", reg_covar=regularization)
+        mixture.weights_, mixture.means_, mixture.covariances_ = self.priors, self.means, self.covariances
+        mixture.precisions_cholesky_ = np.linalg.cholesky(np.linalg.inv(self.covariances))
+        return mixture
 
     def regress(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """GMR (eq. 2) at ``x (M, n_inputs)`` (or (M,) for one input): mean (M, O), covariance (M, O, O)."""

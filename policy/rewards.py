@@ -97,22 +97,49 @@ class RewardProfile:
     profile: np.ndarray = field(init=False)  # (N, P)
 
     def __post_init__(self) -> None:
-        # GMR can undershoot a little below 0 next to a peak; activations of rewards in [0, 1]
-        # are non-negative, and clipping keeps the returns of eq. 3 non-negative.
-        mean, _ = self.gmm.regress(self.context)
-        self.profile = np.clip(mean, 0.0, None)
+        self.profile = self.at(self.context)
+
+    def at(self, context: np.ndarray) -> np.ndarray:
+        """μ̂^r at other contexts: (..., I) → (..., P).
+
+        GMR can undershoot a little below 0 next to a peak; activations of rewards in [0, 1] are
+        non-negative, and clipping keeps the returns of eq. 3 non-negative."""
+        context = np.asarray(context, dtype=float)
+        flat = context.reshape(-1, self.gmm.n_inputs)
+        mean, _ = self.gmm.regress(flat)
+        return np.clip(mean, 0.0, None).reshape(*context.shape[:-1], -1)
+
+    @property
+    def n_components(self) -> int:
+        return self.gmm.n_components
 
     @classmethod
-    def fit(cls, context: np.ndarray, rewards: np.ndarray, n_components: int = 5, seed: int = 0) -> "RewardProfile":
-        """Fit Ω^r on [x, r] (context (N,) or (N, I), rewards (N, P)) and evaluate μ̂^r at the same x."""
+    def fit(cls, context: np.ndarray, rewards: np.ndarray, n_components: int | str = 5, seed: int = 0) -> "RewardProfile":
+        """Fit Ω^r on [x, r] (context (N,) or (N, I), rewards (N, P)) and evaluate μ̂^r at the same x.
+
+        ``n_components``: K^r, or ``"bic"`` (the K in 1..10 of lowest BIC) or ``"dirichlet"``
+        (a Dirichlet-process mixture keeps the components it needs): the number of phases from the data.
+        """
         context = np.asarray(context, dtype=float)
         context = context[:, None] if context.ndim == 1 else context
         rewards = np.asarray(rewards, dtype=float)
         if rewards.ndim != 2 or len(rewards) != len(context):
             raise ValueError(f"rewards must be (N, P) with N = {len(context)}, got {rewards.shape}")
-        gmm = GMM.fit(np.hstack([context, rewards]), n_components, context.shape[1], seed)
+        data, inputs = np.hstack([context, rewards]), context.shape[1]
+        if n_components == "bic":
+            gmm, _ = GMM.fit_bic(data, inputs, seed=seed)
+        elif n_components == "dirichlet":
+            gmm = GMM.fit_dirichlet(data, inputs, seed=seed)
+        elif isinstance(n_components, (int, np.integer)):
+            gmm = GMM.fit(data, int(n_components), inputs, seed)
+        else:
+            raise ValueError(f"n_components must be a number of components, 'bic' or 'dirichlet', got {n_components!r}")
         return cls(gmm, context)
 
-    def weigh(self, rewards: np.ndarray) -> np.ndarray:
-        """Return R = Σ_i Σ_j μ̂^r_ij r_ij (eq. 3) of rewards (..., N, P) → (...)."""
-        return np.sum(self.profile * rewards, axis=(-2, -1))
+    def weigh(self, rewards: np.ndarray, context: np.ndarray | None = None) -> np.ndarray:
+        """Return R = Σ_i Σ_j μ̂^r_ij r_ij (eq. 3) of rewards (..., N, P) → (...).
+
+        With ``context`` (..., N, I), the profile is evaluated at the trial's own contexts (a context
+        that depends on the motion, like a distance to the obstacle); otherwise at the demonstration's."""
+        profile = self.profile if context is None else self.at(context)
+        return np.sum(profile * rewards, axis=(-2, -1))

@@ -69,6 +69,7 @@ def spec_record(spec, setup) -> dict:
         "viapoints": None if spec.viapoints is None else [list(p) for p in spec.viapoints],
         "point": spec.point,
         "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}",
+        "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
         "scene_sha256": setup.scene.sha256,
@@ -103,7 +104,8 @@ def spec_from_record(record: dict):
         record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
         record["runs"], record["iterations"],
         None if record["viapoints"] is None else tuple(tuple(p) for p in record["viapoints"]), record["point"], lock,
-        None if record.get("urdf") is None else Path(record["urdf"]), record.get("tool_frame", "tool"),
+        record.get("reward_components"), None if record.get("urdf") is None else Path(record["urdf"]),
+        record.get("tool_frame", "tool"),
     )
 
 

@@ -78,6 +78,18 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _reward_components(text: str) -> int | str:
+    if text in ("auto", "dirichlet"):
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of components, 'auto' or 'dirichlet', got {text!r}")
+    return value
+
+
 def _arc(text: str) -> float:
     try:
         value = float(text)
@@ -110,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--seed", type=_non_negative_int, default=0)
         sub.add_argument("--scene", type=Path, default=DEFAULT_SCENE, help="scene TOML file")
         sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
+        sub.add_argument("--reward-components", type=_reward_components,
+                         help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
         sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
         sub.add_argument("--tool-frame", default="tool", help="its end-effector frame (default: tool)")
         sub.add_argument("--out", type=Path, help=f"output directory (default: results/{name})")
@@ -122,6 +136,14 @@ def build_parser() -> argparse.ArgumentParser:
             sub.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets)')
         if name == "midpoint":
             sub.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point (default: the scene's)")
+    compare = commands.add_parser("compare", help="the paper's method against a context-free ablation and CMA-ES")
+    compare.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
+    compare.add_argument("--runs", type=_positive_int)
+    compare.add_argument("--iterations", type=_positive_int, help="rollouts per run (the same budget for every method)")
+    compare.add_argument("--seed", type=_non_negative_int, default=0)
+    compare.add_argument("--reward-components", type=_reward_components)
+    compare.add_argument("--out", type=Path, default=Path("results") / "compare")
+    compare.add_argument("--quiet", action="store_true")
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
     sweep.add_argument("--study", choices=["tip", "midpoint"], default="tip")
     sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0])
@@ -159,7 +181,7 @@ def run_command(args: argparse.Namespace) -> dict:
         spec, out = spec_from_record(record), args.resume
     else:
         spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations,
-                         urdf=args.urdf, tool_frame=args.tool_frame)
+                         reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame)
         out = args.out or Path("results") / args.study
     options = {"rrd": not args.no_rrd, "jobs": args.jobs, "quiet": args.quiet, "resume": args.resume is not None}
     if args.study == "generalize":
@@ -199,6 +221,14 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "compare":
+            from studies.compare import run_compare
+            from studies.spec import StudySpec
+
+            spec = StudySpec("tip", args.scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
+            run_compare(spec, args.out, quiet=args.quiet)
+            print((args.out / "compare.md").read_text(), end="")
+            return 0
         if args.command == "sweep":
             rows = run_sweep_command(args)
             print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")

@@ -7,6 +7,7 @@ Section IV-D (``nullspace.study``) integrates projected velocities instead, and 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,8 @@ class Problem:
     ):
         self.robot, self.t, self.policy = robot, t, policy
         self.candidates, self.profile = candidates, profile
+        # Set for a context other than time: maps tracked paths (B, N, 3) to contexts (B, N, I).
+        self.context_of: Callable[[np.ndarray], np.ndarray] | None = None
 
     @property
     def viapoints(self) -> list[ViaPointReward]:
@@ -67,7 +70,8 @@ class Problem:
         else:
             tracked = self.robot.point(flat, self.tracked_point).reshape(B, N, 3)
         rewards = evaluate_rewards(self.candidates, tracked, body)
-        return Evaluation(q, tracked, body, rewards, self.profile.weigh(rewards))
+        context = None if self.context_of is None else self.context_of(tracked)
+        return Evaluation(q, tracked, body, rewards, self.profile.weigh(rewards, context))
 
     def evaluate(self, thetas: np.ndarray) -> Evaluation:
         return self.evaluate_configurations(self.configurations(np.atleast_2d(thetas)))

@@ -78,6 +78,8 @@ def summarize(setup, result: RefinementResult, wall_time: float) -> dict:
         "scale": setup.scale,
         "tracked_point": problem.tracked_point,
         "reward_profile_max": _list(profile_max),
+        "reward_components": problem.profile.n_components,
+        "reward_context": setup.scene.rewards.context,
         "return": {
             "demo": float(problem.profile.weigh(demo.rewards)) if demo.rewards.shape[1] == len(names) else None,
             "initial": _list(np.repeat(result.initial.returns, setup.settings.runs)),

@@ -17,6 +17,10 @@ PACKAGE_DIR = Path(__file__).resolve().parent
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
 
 
+REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC
+CONTEXTS = ("time", "time+obstacle_distance")
+
+
 class SceneError(ValueError):
     """A scene file that cannot be used, with what is wrong and what is expected."""
 
@@ -30,7 +34,8 @@ class Demonstration:
 @dataclass(frozen=True)
 class Rewards:
     alpha: float  # 1/m in demonstration coordinates (eq. 4)
-    components: int  # K^r
+    components: int | str  # K^r, or "auto" (by BIC) or "dirichlet" (Dirichlet-process mixture)
+    context: str  # "time", or "time+obstacle_distance" (a 2-D context, Section V)
     viapoints: tuple  # ((x, y, z), ...) demonstration coordinates
 
 
@@ -132,6 +137,14 @@ def _number(value, where: str, kind=float, positive: bool = True) -> float | int
 
 def _convert(section: str, key: str, value, path: Path):
     where = f"[{section}] {key}"
+    if (section, key) == ("rewards", "components") and isinstance(value, str):
+        if value not in REWARD_COMPONENT_CHOICES:
+            raise SceneError(f"{where} must be a number of components or one of {list(REWARD_COMPONENT_CHOICES)}, got {value!r}")
+        return value
+    if (section, key) == ("rewards", "context"):
+        if value not in CONTEXTS:
+            raise SceneError(f"{where} must be one of {list(CONTEXTS)}, got {value!r}")
+        return value
     if (section, key) == ("midpoint", "lock"):
         from nullspace.tasks import LOCKS
 
@@ -209,5 +222,6 @@ def _check_consistency(scene: Scene) -> None:
         raise SceneError(f"[midpoint] viapoints must be indices in 1..{n_via}, got {list(scene.midpoint.viapoints)}")
     if not 0 < scene.midpoint.point <= scene.robot.modules:
         raise SceneError(f"[midpoint] point must be an arc parameter in (0, {scene.robot.modules}]")
-    if scene.policy.components > scene.policy.time_steps or scene.rewards.components > scene.policy.time_steps:
+    reward_components = scene.rewards.components if isinstance(scene.rewards.components, int) else 1
+    if scene.policy.components > scene.policy.time_steps or reward_components > scene.policy.time_steps:
         raise SceneError("[policy] time_steps must be at least the number of GMM components")

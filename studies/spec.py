@@ -32,6 +32,7 @@ class StudySpec:
     viapoints: tuple | None = None  # displaced via-points (demonstration coordinates) for refinement
     point: float | None = None  # midpoint: arc parameter of the tracked body point
     lock: object = None  # midpoint: a name in nullspace.tasks.LOCKS or a callable (robot, position, angles) -> Task
+    reward_components: int | str | None = None  # K^r, "auto" or "dirichlet" (default: the scene's)
     urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
     tool_frame: str = "tool"  # its end-effector frame
 
@@ -54,6 +55,17 @@ class StudySetup:
     demo_file: Path
 
 
+def set_reward_context(problem: Problem, scene: Scene, demo_rewards: DemonstrationRewards, scale: float) -> None:
+    """For a context other than time, evaluate the profile at each trial's own context (in
+    demonstration units: the robot's paths are scaled back by 1/scale)."""
+    if scene.rewards.context == "time":
+        return
+    from studies.transfer import reward_context
+
+    obstacle = demo_rewards.candidates[-1]
+    problem.context_of = lambda tracked: reward_context(scene.rewards.context, problem.t, tracked / scale, obstacle)
+
+
 def build_setup(spec: StudySpec) -> StudySetup:
     """Load the inputs, extract the reward profile, transfer the skill; deterministic in ``spec``."""
     scene = load_scene(spec.scene_path)
@@ -64,7 +76,7 @@ def build_setup(spec: StudySpec) -> StudySetup:
         from nullspace.study import build_midpoint_setup
 
         return build_midpoint_setup(spec, scene, arm, demo, demo_file)
-    demo_rewards = extract_rewards(scene, demo, arm, seed=0)
+    demo_rewards = extract_rewards(scene, demo, arm, seed=0, components=spec.reward_components)
     robot = make_robot(scene)
     scale, _, policy = tip_transfer(robot, demo_rewards, arm.reach(), scene.policy.components)
     candidates = demo_rewards.candidates
@@ -73,6 +85,7 @@ def build_setup(spec: StudySpec) -> StudySetup:
 
         candidates = demo_candidates(scene, viapoints=spec.viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius), demo_rewards.profile)
+    set_reward_context(problem, scene, demo_rewards, scale)
     r = scene.refinement
     settings = RefinementSettings(
         spec.runs or r.runs, spec.iterations or r.iterations, r.best, r.initial_exploration, r.min_exploration

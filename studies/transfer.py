@@ -39,6 +39,23 @@ def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None, obs
     return candidates
 
 
+def reward_context(kind: str, t: np.ndarray, tracked: np.ndarray, obstacle: ObstacleReward) -> np.ndarray:
+    """The reward profile's context x for a path ``tracked`` (..., N, 3) in demonstration coordinates.
+
+    "time": t (N, 1); "time+obstacle_distance": [t, distance of the tracked point to the obstacle's
+    surface] (..., N, 2), seconds and metres."""
+    time = np.broadcast_to(t[:, None], tracked.shape[:-1] + (1,))
+    if kind == "time":
+        return time
+    distance = np.linalg.norm(tracked - obstacle.center, axis=-1) - obstacle.radius
+    return np.concatenate([time, distance[..., None]], axis=-1)
+
+
+def profile_components(components: int | str) -> int | str:
+    """Scene spelling → RewardProfile.fit's: "auto" chooses K^r by BIC."""
+    return "bic" if components == "auto" else components
+
+
 @dataclass
 class DemonstrationRewards:
     """The demonstration evaluated in its own frame and the reward profile learned from it."""
@@ -53,15 +70,17 @@ class DemonstrationRewards:
 
 def extract_rewards(
     scene: Scene, demo: JointDemonstration, arm: WamArm, keep: tuple | None = None, seed: int = 0,
-    obstacle: tuple | None = None,
+    obstacle: tuple | None = None, components: int | str | None = None,
 ) -> DemonstrationRewards:
-    """Steps 1–2: FK, candidates along the demonstration, Ω^r with K^r components, μ̂^r(t)."""
+    """Steps 1–2: FK, candidates along the demonstration, Ω^r with K^r components, μ̂^r(x)."""
     t, joints = demo.resampled(scene.policy.time_steps)
     tool = arm.tool_positions(joints)
     links = arm.link_points(joints)
     candidates = demo_candidates(scene, keep=keep, obstacle=obstacle)
     rewards = evaluate_rewards(candidates, tool, links)
-    profile = RewardProfile.fit(t, rewards, scene.rewards.components, seed=seed)
+    context = reward_context(scene.rewards.context, t, tool, candidates[-1])
+    components = scene.rewards.components if components is None else components
+    profile = RewardProfile.fit(context, rewards, profile_components(components), seed=seed)
     return DemonstrationRewards(t, tool, links, candidates, rewards, profile)
 
 
