@@ -7,7 +7,6 @@ Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project ro
 from __future__ import annotations
 
 import json
-import resource
 import subprocess
 import sys
 import tempfile

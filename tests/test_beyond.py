@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from policy import GMM, RewardProfile
+from policy import GMM
 from studies.compare import run_compare
 from studies.run import run_study
 from studies.scene import DEFAULT_SCENE

@@ -28,7 +28,7 @@ CASES = [
     (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),
     (["study", "tip", "--urdf", "{tmp}/missing.urdf"], "URDF file not found"),
     (["study", "tip", "--tool-frame", "flange"], "has no frame 'flange'"),
-    (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got 0"),
+    (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got '0'"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "--point must be an arc parameter in (0, 3]"),

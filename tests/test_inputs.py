@@ -1,6 +1,5 @@
 """Scene and demonstration files: every malformed input is a clear error naming what is wrong."""
 
-import shutil
 
 import pytest
 

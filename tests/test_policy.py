@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, ViaPointReward, evaluate_rewards, gmr
+from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, ViaPointReward, evaluate_rewards
 
 
 def random_spd(rng, D):
