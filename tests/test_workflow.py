@@ -20,9 +20,10 @@ def start_study(out, *options):
     )
 
 
-def wait_for_checkpoint(out, process, seconds=60):
+def wait_for_checkpoint(out, process, chunks, seconds=60):
+    """Until every chunk (one per job) has saved its first checkpoint."""
     deadline = time.monotonic() + seconds
-    while not (out / ".checkpoint" / "chunk_0.pkl").exists():
+    while not all((out / ".checkpoint" / f"chunk_{k}.pkl").exists() for k in range(chunks)):
         assert process.poll() is None, process.stderr.read()
         assert time.monotonic() < deadline
         time.sleep(0.05)
@@ -32,7 +33,7 @@ def wait_for_checkpoint(out, process, seconds=60):
 def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, sig, jobs):
     out = tmp_path / "interrupted"
     process = start_study(out, "--jobs", jobs)
-    wait_for_checkpoint(out, process)
+    wait_for_checkpoint(out, process, int(jobs))
     time.sleep(0.5)
     process.send_signal(sig)
     _, stderr = process.communicate(timeout=60)
