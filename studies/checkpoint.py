@@ -99,7 +99,10 @@ def spec_from_record(record: dict):
     lock = record["lock"]
     if isinstance(lock, str) and ":" in lock:
         module, name = lock.split(":")
-        lock = getattr(importlib.import_module(module), name)
+        try:
+            lock = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError):
+            raise ValueError(f"cannot resume: the study's lock {lock!r} is not an importable module-level function") from None
     return StudySpec(
         record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
         record["runs"], record["iterations"],
