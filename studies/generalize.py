@@ -7,7 +7,7 @@ from pathlib import Path
 
 from studies import checkpoint
 from studies.results import atomic_write
-from studies.run import run_study
+from studies.run import StudyInterrupted, run_study
 from studies.scene import load_scene
 from studies.spec import StudySpec
 
@@ -37,7 +37,10 @@ def run_generalize(spec: StudySpec, out: Path, viapoint_sets: list | None = None
             summaries.append(json.loads(finished.read_text()))
             continue
         set_resume = resume and (directory / checkpoint.DIRECTORY / "run.json").is_file()
-        summaries.append(run_study(spec.with_(study="generalize", viapoints=tuple(viapoints)), directory, rrd, jobs, quiet, set_resume))
+        try:
+            summaries.append(run_study(spec.with_(study="generalize", viapoints=tuple(viapoints)), directory, rrd, jobs, quiet, set_resume))
+        except StudyInterrupted as interrupted:  # resume the whole generalisation, not one set
+            raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
     top = {"study": "generalize", "sets": summaries}
     atomic_write(out / "summary.json", json.dumps(top, indent=2).encode())
     checkpoint.clear(out)
