@@ -81,7 +81,7 @@ def summarize(setup, result: RefinementResult, wall_time: float) -> dict:
         "reward_components": problem.profile.n_components,
         "reward_context": setup.scene.rewards.context,
         "return": {
-            "demo": float(problem.profile.weigh(demo.rewards)) if demo.rewards.shape[1] == len(names) else None,
+            "demo": setup.demo_return,
             "initial": _list(np.repeat(result.initial.returns, setup.settings.runs)),
             "final": _list(result.final.returns),
             "curve_mean": _list(result.curve.mean(axis=0)),

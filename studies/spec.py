@@ -54,6 +54,21 @@ class StudySetup:
     demo_sha256: str
     demo_file: Path
 
+    @property
+    def demo_return(self) -> float:
+        """Return (eq. 3) of the demonstration against the problem's candidates (displaced via-points
+        included), evaluated in demonstration coordinates with the WAM's links for contact."""
+        from policy import evaluate_rewards
+
+        demo = self.demo_rewards
+        unscaled = [c.scaled(1.0 / self.scale, demo.candidates[-1].body_radius) if c in self.problem.obstacles
+                    else c.scaled(1.0 / self.scale) for c in self.problem.candidates]
+        rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
+        context = None
+        if self.problem.context_of is not None:
+            context = self.problem.context_of(self.demo_tracked[None])[0]
+        return float(self.problem.profile.weigh(rewards, context))
+
 
 def set_reward_context(problem: Problem, scene: Scene, demo_rewards: DemonstrationRewards, scale: float) -> None:
     """For a context other than time, evaluate the profile at each trial's own context (in
