@@ -99,3 +99,18 @@ def test_console_command_reports_bad_input_in_one_line(tmp_path):
     )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "Traceback" not in result.stderr
+
+
+def test_demonstration_return_uses_the_study_candidates():
+    from policy import ViaPointReward, evaluate_rewards
+    from studies.spec import build_setup
+
+    tip = build_setup(StudySpec("tip"))
+    np.testing.assert_allclose(tip.demo_return, tip.problem.profile.weigh(tip.demo_rewards.rewards), rtol=1e-12)
+    displaced = ((-0.10, -0.30, 0.95), (0.36, -0.10, 0.74), (0.30, 0.22, 0.64))
+    moved = build_setup(StudySpec("generalize", viapoints=displaced))
+    demo = moved.demo_rewards
+    candidates = [ViaPointReward(np.array(p), 20.0) for p in displaced] + [demo.candidates[-1]]
+    expected = moved.problem.profile.weigh(evaluate_rewards(candidates, demo.tool, demo.link_points))
+    np.testing.assert_allclose(moved.demo_return, expected, rtol=1e-12)
+    assert abs(moved.demo_return - tip.demo_return) > 0.5
