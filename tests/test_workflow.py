@@ -93,3 +93,27 @@ def test_sweep_skips_finished_studies(tmp_path):
     stamp = summary.stat().st_mtime_ns
     again = run_sweep(specs, tmp_path, quiet=True)
     assert again == first and summary.stat().st_mtime_ns == stamp
+
+
+def test_interrupted_generalization_resumes_every_set(tmp_path):
+    out = tmp_path / "generalize"
+    command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd",
+               "--runs", "3", "--iterations", "800"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "set_2" / ".checkpoint" / "chunk_0.pkl").exists():  # set 1 finished, set 2 under way
+        assert process.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130 and f"--resume {out}" in stderr
+    assert json.loads((out / "set_2" / "summary.json").read_text())["partial"] is True
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "generalize", "--resume", str(out), "--quiet"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    reference = subprocess.run([c if c != str(out) else str(tmp_path / "reference") for c in command], capture_output=True, text=True, timeout=300)
+    assert reference.returncode == 0
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (out, tmp_path / "reference"))
+    assert len(a["sets"]) == 3
+    for x, y in zip(a["sets"], b["sets"]):
+        assert x["return"] == y["return"] and x["partial"] is False
