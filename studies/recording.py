@@ -131,11 +131,10 @@ class StudyRecording:
             collapse_panels=True,
         )
 
-    def log_static(self, viapoints: np.ndarray, obstacles: list[tuple[np.ndarray, float]], demo: np.ndarray,
-                   profile: np.ndarray, names: list[str], initial_gmm: GMM, initial_q: np.ndarray) -> None:
+    def log_static(self, viapoints: np.ndarray, viapoint_names: list[str], obstacles: list[tuple[np.ndarray, float]],
+                   demo: np.ndarray, profile: np.ndarray, names: list[str], initial_gmm: GMM, initial_q: np.ndarray) -> None:
         s = self.stream
-        s.log("scene/viapoints", rr.Points3D(viapoints, radii=0.003, colors=[200, 30, 30],
-                                              labels=[f"viapoint_{i + 1}" for i in range(len(viapoints))]), static=True)
+        s.log("scene/viapoints", rr.Points3D(viapoints, radii=0.003, colors=[200, 30, 30], labels=viapoint_names), static=True)
         if obstacles:
             s.log("scene/obstacle", rr.Ellipsoids3D(centers=[c for c, _ in obstacles], half_sizes=[[r] * 3 for _, r in obstacles],
                                                     colors=[128, 128, 128], fill_mode="solid"), static=True)

@@ -172,6 +172,7 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     problem = setup.problem
     recording.log_static(
         np.array([v.point for v in problem.viapoints]),
+        [v.name for v in problem.viapoints],
         [(o.center, o.radius) for o in problem.obstacles],
         setup.demo_tracked,
         setup.demo_rewards.profile.profile,
