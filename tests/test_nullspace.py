@@ -10,6 +10,7 @@ from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositi
 from nullspace.tasks import axis_angle_between
 from studies.recording import count_trials
 from studies.run import run_study
+from studies.scene import DEFAULT_SCENE
 from studies.spec import StudySpec
 
 
@@ -116,7 +117,8 @@ def test_midpoint_study_shows_the_papers_claims(tmp_path):
 def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
     from studies.cli import main
 
-    assert main(["study", "midpoint", "--scene", "studies/scenes/four_modules.toml", "--runs", "3", "--iterations", "5",
+    scene = str(DEFAULT_SCENE.parent / "four_modules.toml")
+    assert main(["study", "midpoint", "--scene", scene, "--runs", "3", "--iterations", "5",
                  "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["tracked_point"] == 2.0 and set(s["tip_drift"]) == {"position_m", "refused_steps"}
