@@ -49,7 +49,7 @@ def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
     """
     rho2 = Q[0] ** 2 + Q[1] ** 2
     norm = ca.sqrt(ca.dot(Q, Q))
-    straight = rho2 < _SMALL_BEND * Q[2] ** 2
+    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
     # Exact branch, fed a safe ρ² so that neither it nor its derivative is evaluated at 0.
     alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
     k_exact = ca.sin(fraction * alpha) / ca.sin(alpha)
@@ -163,11 +163,13 @@ class ContinuumRobot:
             raise ValueError(f"{name} contains NaN or inf; every internal variable must be finite")
         module_norms = np.linalg.norm(q.reshape(*q.shape[:-1], self.n_modules, 3), axis=-1)
         degenerate = module_norms < 1e-9 * self.rest_length
-        if np.any(degenerate):
-            index = np.argwhere(degenerate)[0]
+        modules = q.reshape(*q.shape[:-1], self.n_modules, 3)
+        folded = (np.hypot(modules[..., 0], modules[..., 1]) < 1e-12 * self.rest_length) & (modules[..., 2] < 0)
+        if np.any(degenerate) or np.any(folded):
+            index = np.argwhere(degenerate | folded)[0]
             raise ValueError(
-                f"{name}: module {int(index[-1]) + 1} is degenerate (Q_i = 0 at batch index "
-                f"{tuple(int(i) for i in index[:-1])}); a module tip must be away from its base"
+                f"{name}: module {int(index[-1]) + 1} is degenerate (Q_i = 0, or Q_i = (0, 0, <0): a full "
+                f"circle, at batch index {tuple(int(i) for i in index[:-1])}); a module tip must be away from its base"
             )
         return q
 

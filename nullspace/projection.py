@@ -17,9 +17,9 @@ projection lets the configuration wander, over a few hundred steps, in direction
 asked for (the part of q̇ it removes is not given back), sometimes into a collapsing module where
 the chain is singular; K_q > 0 (1/s) makes the nullspace motion follow the policy's own q_ref(t).
 
-The damping λ² (default 1e-12, in the task's squared units) only matters near singular
+The damping λ² (default 1e-8, in the task's squared units) only matters near singular
 configurations; K = 1 (default) removes the whole drift of the previous step. The extra
-Gauss–Newton corrections are what hold the task to ~1e-10: a single first-order term leaves
+Gauss–Newton corrections (default 3) are what hold the task to ~1e-10: a single first-order term leaves
 errors of order |q̇ Δt|² (FACTS.md). Every step uses the exact CasADi Jacobian of the task.
 
 The whole rollout, all time steps of all B runs, is one call of a compiled CasADi function

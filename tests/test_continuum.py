@@ -195,3 +195,14 @@ def test_bad_arc_parameter_and_robot():
         robot.point(robot.straight(), 3.5)
     with pytest.raises(ValueError, match="rest_length"):
         ContinuumRobot(3, -0.1)
+
+
+def test_module_bent_past_half_a_circle_matches_the_arc(robot):
+    """Q3 < 0 (bending angle > π): still the arc through Q, no Taylor branch taken."""
+    q = robot.straight()
+    q[:3] = [0.03, 0.0, -0.01]
+    for s in (0.3, 0.8, 1.0):
+        np.testing.assert_allclose(robot.point(q, s), chain(q, s), atol=1e-14)
+    q[:3] = [0.0, 0.0, -0.05]
+    with pytest.raises(ValueError, match="module 1 is degenerate"):
+        robot.point(q, 1.0)
