@@ -48,8 +48,7 @@ def _ablated(problem: Problem) -> Problem:
 
 
 def paper_returns(problem: Problem, trials: Evaluation) -> np.ndarray:
-    context = None if problem.context_of is None else problem.context_of(trials.tracked)
-    return problem.profile.weigh(trials.rewards, context)
+    return problem.weigh(trials.tracked, trials.rewards)
 
 
 def _reward_weighted_em(problem: Problem, scoring: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:

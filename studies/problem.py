@@ -70,8 +70,13 @@ class Problem:
         else:
             tracked = self.robot.point(flat, self.tracked_point).reshape(B, N, 3)
         rewards = evaluate_rewards(self.candidates, tracked, body)
+        return Evaluation(q, tracked, body, rewards, self.weigh(tracked, rewards))
+
+    def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+        """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,
+        with the profile read at the paths' own contexts when the context is not time alone."""
         context = None if self.context_of is None else self.context_of(tracked)
-        return Evaluation(q, tracked, body, rewards, self.profile.weigh(rewards, context))
+        return self.profile.weigh(rewards, context)
 
     def evaluate(self, thetas: np.ndarray) -> Evaluation:
         return self.evaluate_configurations(self.configurations(np.atleast_2d(thetas)))

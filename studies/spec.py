@@ -16,7 +16,15 @@ from studies.demo import load_demonstration
 from studies.problem import Problem, TipProblem
 from studies.refinement import RefinementSettings
 from studies.scene import DEFAULT_SCENE, Scene, load_scene
-from studies.transfer import DemonstrationRewards, extract_rewards, make_robot, scaled_candidates, tip_transfer
+from studies.transfer import (
+    DemonstrationRewards,
+    demo_candidates,
+    extract_rewards,
+    make_robot,
+    reward_context,
+    scaled_candidates,
+    tip_transfer,
+)
 
 STUDIES = ("tip", "generalize", "midpoint")
 
@@ -61,13 +69,9 @@ class StudySetup:
         from policy import evaluate_rewards
 
         demo = self.demo_rewards
-        unscaled = [c.scaled(1.0 / self.scale, demo.candidates[-1].body_radius) if c in self.problem.obstacles
-                    else c.scaled(1.0 / self.scale) for c in self.problem.candidates]
+        unscaled = scaled_candidates(self.problem.candidates, 1.0 / self.scale, demo.candidates[-1].body_radius)
         rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
-        context = None
-        if self.problem.context_of is not None:
-            context = self.problem.context_of(self.demo_tracked[None])[0]
-        return float(self.problem.profile.weigh(rewards, context))
+        return float(self.problem.weigh(self.demo_tracked, rewards))
 
 
 def set_reward_context(problem: Problem, scene: Scene, demo_rewards: DemonstrationRewards, scale: float) -> None:
@@ -75,8 +79,6 @@ def set_reward_context(problem: Problem, scene: Scene, demo_rewards: Demonstrati
     demonstration units: the robot's paths are scaled back by 1/scale)."""
     if scene.rewards.context == "time":
         return
-    from studies.transfer import reward_context
-
     obstacle = demo_rewards.candidates[-1]
     problem.context_of = lambda tracked: reward_context(scene.rewards.context, problem.t, tracked / scale, obstacle)
 
@@ -96,8 +98,6 @@ def build_setup(spec: StudySpec) -> StudySetup:
     scale, _, policy = tip_transfer(robot, demo_rewards, arm.reach(), scene.policy.components)
     candidates = demo_rewards.candidates
     if spec.viapoints is not None:
-        from studies.transfer import demo_candidates
-
         candidates = demo_candidates(scene, viapoints=spec.viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius), demo_rewards.profile)
     set_reward_context(problem, scene, demo_rewards, scale)
