@@ -56,25 +56,27 @@ class ChunkCheckpoint:
         return progress
 
 
-def spec_record(spec, setup) -> dict:
-    """run.json: what is needed to resume (and to check that the inputs did not change)."""
+def spec_record(spec, setup=None) -> dict:
+    """run.json: what is needed to resume (and, with the study's ``setup``, the settled runs and
+    iterations and the input hashes that a resume checks)."""
     lock = spec.lock
-    return {
+    record = {
         "study": spec.study,
         "scene": str(Path(spec.scene_path).resolve()),
         "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()),
         "seed": spec.seed,
-        "runs": setup.settings.runs,
-        "iterations": setup.settings.iterations,
+        "runs": spec.runs if setup is None else setup.settings.runs,
+        "iterations": spec.iterations if setup is None else setup.settings.iterations,
         "viapoints": None if spec.viapoints is None else [list(p) for p in spec.viapoints],
         "point": spec.point,
         "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}",
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
-        "scene_sha256": setup.scene.sha256,
-        "demo_sha256": setup.demo_sha256,
     }
+    if setup is not None:
+        record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256)
+    return record
 
 
 def write_spec(out: Path, record: dict) -> None:

@@ -24,10 +24,8 @@ def run_generalize(spec: StudySpec, out: Path, viapoint_sets: list | None = None
             raise ValueError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    record = {"study": "generalize", "scene": str(Path(spec.scene_path).resolve()),
-              "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()), "seed": spec.seed,
-              "runs": spec.runs, "iterations": spec.iterations, "viapoints": None, "point": None, "lock": None,
-              "viapoint_sets": [[list(p) for p in s] for s in sets]}
+    record = checkpoint.spec_record(spec.with_(study="generalize"))
+    record["viapoint_sets"] = [[list(p) for p in s] for s in sets]
     checkpoint.write_spec(out, record)
     summaries = []
     for k, viapoints in enumerate(sets, start=1):
