@@ -60,7 +60,8 @@ def summarize(setup, result: RefinementResult, wall_time: float) -> dict:
     initial_free = problem.contact_free(result.initial.body)
     final_free = problem.contact_free(result.final.body)
     viapoint_names = [v.name for v in problem.viapoints]
-    relevant = [i for i, v in enumerate(problem.viapoints) if profile_max[names.index(v.name)] >= RELEVANCE_THRESHOLD]
+    viapoint_profile_max = profile_max[[names.index(name) for name in viapoint_names]]
+    relevant = list(np.flatnonzero(viapoint_profile_max >= RELEVANCE_THRESHOLD))
     closer = np.all(final_distance[:, relevant] < demo_distance[relevant], axis=1) if relevant else np.zeros(len(final_distance), bool)
     summary = {
         "study": spec.study,
@@ -100,9 +101,7 @@ def summarize(setup, result: RefinementResult, wall_time: float) -> dict:
         },
         "claims": {
             "relevant_viapoints": [viapoint_names[i] for i in relevant],
-            "irrelevant_profile_max": float(max(
-                (profile_max[names.index(v.name)] for v in problem.viapoints if profile_max[names.index(v.name)] < RELEVANCE_THRESHOLD),
-                default=0.0)),
+            "irrelevant_profile_max": float(max(viapoint_profile_max[viapoint_profile_max < RELEVANCE_THRESHOLD], default=0.0)),
             "initial_contact_steps": int(np.sum(result.initial.rewards[0][:, obstacle_columns] == 0)) if obstacle_columns else 0,
             "runs_improved": int(np.sum(result.final.returns > result.initial.returns[0])),
             "runs_closer_than_demo": int(np.sum(closer)),
