@@ -131,7 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--resume", type=Path, metavar="OUT",
                          help="continue the interrupted study in OUT (its settings are read from OUT)")
         if name == "generalize":
-            sub.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets)')
+            sub.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets); '
+                                                        'write --viapoints="-0.1,..." when it starts with a minus sign')
         if name == "midpoint":
             sub.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point (default: the scene's)")
     compare = commands.add_parser("compare", help="the paper's method against a context-free ablation and CMA-ES")
@@ -174,7 +175,7 @@ def run_command(args: argparse.Namespace) -> dict:
         from studies.checkpoint import read_spec, spec_from_record
 
         record = read_spec(args.resume)
-        if record["study"] != args.study and not (args.study == "generalize" and record["study"] == "generalize"):
+        if record["study"] != args.study:
             raise InputError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
         spec, out = spec_from_record(record), args.resume
     else:
@@ -185,10 +186,11 @@ def run_command(args: argparse.Namespace) -> dict:
     if args.study == "generalize":
         from studies.generalize import run_generalize
 
-        sets = parse_viapoints(args.viapoints) if getattr(args, "viapoints", None) else None
         if args.resume is not None:
-            sets = record.get("viapoint_sets")
-        return run_generalize(spec, out, [sets] if sets and args.resume is None else sets, **options)
+            sets = record["viapoint_sets"]
+        else:
+            sets = [parse_viapoints(args.viapoints)] if args.viapoints else None
+        return run_generalize(spec, out, sets, **options)
     if args.study == "midpoint" and args.point is not None and args.resume is None:
         spec = spec.with_(point=args.point)
     from studies.run import run_study
