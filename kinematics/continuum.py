@@ -22,8 +22,8 @@ import casadi as ca
 import numpy as np
 
 from kinematics.compiled import BatchedFunction, build_function
+from kinematics.least_squares import DampedLeastSquares
 
-TASK_DIM = 5
 # Below this squared bending ratio (ρ/Q3)², the arc functions use their Taylor series: the exact
 # branch is finite there too, but its derivative through √(Q1²+Q2²) is not at ρ = 0.
 _SMALL_BEND = 1e-8
@@ -246,18 +246,17 @@ class ContinuumRobot:
         targets = np.asarray(targets, dtype=float)
         if targets.ndim != 2 or targets.shape[1] != 3 or not np.all(np.isfinite(targets)):
             raise ValueError(f"targets must be a finite (N, 3) array of tip positions, got {targets.shape}")
-        q = self.check_configuration(self.straight() if q0 is None else q0, "q0").copy()
+        q0 = self.check_configuration(self.straight() if q0 is None else q0, "q0")
         angles = np.zeros(2) if tip_angles is None else np.asarray(tip_angles, dtype=float)
-        solution = np.empty((len(targets), self.n_q))
-        residuals = np.empty(len(targets))
-        for step, target in enumerate(targets):
-            goal = np.concatenate([target, angles])
-            for _ in range(iterations if step else 10 * iterations):
+        goals = np.column_stack([targets, np.broadcast_to(angles, (len(targets), 2))])
+        solver = DampedLeastSquares(damping=damping, iterations=iterations, tolerance=tolerance)
+
+        def residual_to(goal: np.ndarray):
+            def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 W, J = self.task_and_jacobian(q)
-                error = goal - W
-                if error @ error < tolerance**2:
-                    break
-                q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(TASK_DIM), error)
-            solution[step] = q
-            residuals[step] = np.linalg.norm(goal - self.task(q))
+                return goal - W, J
+            return residual
+
+        solution = solver.track(residual_to, goals, q0)
+        residuals = np.linalg.norm(goals - self.task(solution), axis=1)
         return solution, residuals

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from kinematics.errors import UrdfError, UrdfNotFoundError
 from kinematics.wam_urdf import URDF_PATH
 
 
@@ -26,14 +27,14 @@ class WamArm:
     def __init__(self, urdf_path: str | Path | None = None, tool_frame: str = "tool"):
         path = Path(urdf_path) if urdf_path is not None else URDF_PATH
         if not path.is_file():
-            raise FileNotFoundError(f"URDF file not found: {path}")
+            raise UrdfNotFoundError(f"URDF file not found: {path}")
         try:
             self.model = pin.buildModelFromUrdf(str(path))
         except (RuntimeError, ValueError) as error:
-            raise ValueError(f"cannot load URDF {path}: {str(error).strip().splitlines()[0]}") from None
+            raise UrdfError(f"cannot load URDF {path}: {str(error).strip().splitlines()[0]}") from None
         if not self.model.existFrame(tool_frame):
             names = [frame.name for frame in self.model.frames]
-            raise ValueError(f"URDF {path} has no frame {tool_frame!r}; its frames are {names}")
+            raise UrdfError(f"URDF {path} has no frame {tool_frame!r}; its frames are {names}")
         self.urdf_path = path
         self.tool_frame = tool_frame
         self.tool_frame_id = self.model.getFrameId(tool_frame)

@@ -15,11 +15,15 @@ import pickle
 import shutil
 from pathlib import Path
 
+from typing import Any
+
 import numpy as np
 
+from studies.errors import ResumeError
+from studies.io import atomic_write
 from studies.recording import TrialLog
 from studies.refinement import Progress
-from studies.results import atomic_write
+from studies.setup import StudySetup, StudySpec
 
 DIRECTORY = ".checkpoint"
 
@@ -56,10 +60,10 @@ class ChunkCheckpoint:
         return progress
 
 
-def spec_record(spec, setup=None) -> dict:
-    """run.json: what is needed to resume (and, with the study's ``setup``, the settled runs and
-    iterations and the input hashes that a resume checks)."""
-    lock = spec.lock
+def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | None = None) -> dict[str, Any]:
+    """run.json: what is needed to resume: the spec, with the study's own ``options`` as JSON
+    values (and, with the study's ``setup``, the settled runs and iterations and the input hashes
+    that a resume checks)."""
     record = {
         "study": spec.study,
         "scene": str(Path(spec.scene_path).resolve()),
@@ -67,12 +71,10 @@ def spec_record(spec, setup=None) -> dict:
         "seed": spec.seed,
         "runs": spec.runs if setup is None else setup.settings.runs,
         "iterations": spec.iterations if setup is None else setup.settings.iterations,
-        "viapoints": None if spec.viapoints is None else [list(p) for p in spec.viapoints],
-        "point": spec.point,
-        "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}",
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
+        "options": options,
     }
     if setup is not None:
         record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256)
@@ -88,29 +90,26 @@ def write_spec(out: Path, record: dict) -> None:
 def read_spec(out: Path) -> dict:
     path = Path(out) / DIRECTORY / "run.json"
     if not path.is_file():
-        raise FileNotFoundError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
-    return json.loads(path.read_text())
+        raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({error})") from None
+    missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
+    if missing:
+        raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")
+    return record
 
 
-def spec_from_record(record: dict):
-    """The StudySpec of a run.json (a lock given as 'module:function' is imported)."""
-    import importlib
+RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "options")
 
-    from studies.spec import StudySpec
 
-    lock = record["lock"]
-    if isinstance(lock, str) and ":" in lock:
-        module, name = lock.split(":")
-        try:
-            lock = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError):
-            raise ValueError(f"cannot resume: the study's lock {lock!r} is not an importable module-level function") from None
+def spec_from_record(record: dict, options: Any) -> StudySpec:
+    """The StudySpec of a run.json, with the study's options already read back."""
     return StudySpec(
         record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
-        record["runs"], record["iterations"],
-        None if record["viapoints"] is None else tuple(tuple(p) for p in record["viapoints"]), record["point"], lock,
-        record.get("reward_components"), None if record.get("urdf") is None else Path(record["urdf"]),
-        record.get("tool_frame", "tool"),
+        record["runs"], record["iterations"], record["reward_components"],
+        None if record["urdf"] is None else Path(record["urdf"]), record["tool_frame"], options,
     )
 
 

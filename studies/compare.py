@@ -21,10 +21,16 @@ from pathlib import Path
 
 import numpy as np
 
-from studies.problem import Evaluation, Problem
-from studies.refinement import Refinement, exploration_units
-from studies.results import atomic_write
-from studies.spec import StudySpec, build_setup
+import cma
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from studies.io import atomic_write  # noqa: E402
+from studies.problem import Evaluation, Problem  # noqa: E402
+from studies.refinement import Refinement, exploration_units  # noqa: E402
+from studies.setup import StudyDefinition, StudySpec  # noqa: E402
 
 METHODS = ("paper", "uniform", "cma")
 
@@ -38,13 +44,6 @@ class UniformProfile:
 
     def weigh(self, rewards: np.ndarray, context=None) -> np.ndarray:
         return np.sum(rewards, axis=(-2, -1))
-
-
-def _ablated(problem: Problem) -> Problem:
-    ablated = type(problem).__new__(type(problem))
-    ablated.__dict__.update(problem.__dict__)
-    ablated.profile = UniformProfile(problem.profile)
-    return ablated
 
 
 def paper_returns(problem: Problem, trials: Evaluation) -> np.ndarray:
@@ -61,8 +60,6 @@ def _reward_weighted_em(problem: Problem, scoring: Problem, settings, seeds) -> 
 
 
 def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
-    import cma
-
     theta0 = problem.policy.encode()
     stds = settings.initial_exploration * exploration_units(problem)
     strategies = [
@@ -97,11 +94,11 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
     return int(reached[0]) + 1 if reached.size else None
 
 
-def run_compare(spec: StudySpec, out: Path, quiet: bool = False) -> dict:
+def run_compare(study: StudyDefinition, spec: StudySpec, out: Path, quiet: bool = False) -> dict:
     """Run the three methods and write compare.json, compare.md and compare.png into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    setup = build_setup(spec)
+    setup = study.build_setup(spec)
     problem, settings = setup.problem, setup.settings
     initial_return = float(problem.evaluate(problem.policy.encode()[None]).returns[0])
     results = {}
@@ -111,7 +108,7 @@ def run_compare(spec: StudySpec, out: Path, quiet: bool = False) -> dict:
         if method == "cma":
             scores, best = _cma_es(problem, settings, seeds)
         else:
-            search_problem = problem if method == "paper" else _ablated(problem)
+            search_problem = problem if method == "paper" else problem.with_profile(UniformProfile(problem.profile))
             scores, best = _reward_weighted_em(search_problem, problem, settings, seeds)
         final = problem.evaluate(best)
         best_so_far = np.maximum.accumulate(np.maximum(scores, initial_return), axis=1)
@@ -185,11 +182,6 @@ def compare_markdown(table: dict) -> str:
 
 
 def _plot(results: dict, path: Path, budget: int) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     figure, axis = plt.subplots(figsize=(6, 3.5))
     rollouts = np.arange(1, budget + 1)
     for method, r in results.items():

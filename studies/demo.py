@@ -9,10 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics import WamArm
-
-
-class DemonstrationError(ValueError):
-    """A demonstration file that cannot be used, naming the line that is wrong."""
+from studies.errors import DemonstrationError
 
 
 @dataclass(frozen=True)

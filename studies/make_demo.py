@@ -18,6 +18,7 @@ import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
 from kinematics import WamArm
+from kinematics.least_squares import DampedLeastSquares
 
 DURATION = 8.0  # s
 RATE = 50.0  # Hz
@@ -47,24 +48,24 @@ def tool_path(t: np.ndarray) -> np.ndarray:
 
 
 def position_ik(arm: WamArm, targets: np.ndarray, q0: np.ndarray, iterations: int = 200) -> np.ndarray:
-    """Joint trajectory (N, 7) whose tool follows targets (N, 3), to 1e-9 m."""
+    """Joint trajectory (N, 7) whose tool follows targets (N, 3), to 1e-10 m: damped least squares
+    with a nullspace pull towards the relaxed posture, clipped 0.05 rad inside the joint limits."""
     model, data = arm.model, arm.data
     margin = 0.05
-    lower, upper = arm.lower + margin, arm.upper - margin
-    q = q0.copy()
-    out = np.empty((len(targets), model.nq))
-    for step, target in enumerate(targets):
-        for _ in range(iterations):
+    solver = DampedLeastSquares(damping=1e-6, iterations=iterations, first_iterations=iterations, tolerance=1e-10,
+                                lower=arm.lower + margin, upper=arm.upper - margin)
+
+    def residual_to(target: np.ndarray):
+        def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             pin.framesForwardKinematics(model, data, q)
-            error = target - data.oMf[arm.tool_frame_id].translation
-            if np.linalg.norm(error) < 1e-10:
-                break
             J = pin.computeFrameJacobian(model, data, q, arm.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-            J_pinv = J.T @ np.linalg.inv(J @ J.T + 1e-6 * np.eye(3))
-            posture = 0.1 * (POSTURE - q)
-            q = np.clip(q + J_pinv @ error + (np.eye(model.nq) - J_pinv @ J) @ posture, lower, upper)
-        out[step] = q
-    return out
+            return target - data.oMf[arm.tool_frame_id].translation, J
+        return residual
+
+    def posture_pull(q, J, J_pinv, first):
+        return (np.eye(model.nq) - J_pinv @ J) @ (0.1 * (POSTURE - q))
+
+    return solver.track(residual_to, targets, q0, posture_pull)
 
 
 def make_demonstration(arm: WamArm | None = None) -> tuple[np.ndarray, np.ndarray]:

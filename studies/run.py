@@ -16,12 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
+from joblib import Parallel, delayed
+from tqdm import tqdm
+
 from studies import checkpoint
+from studies.errors import ResumeError
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.recording import StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
-from studies.results import write_results
-from studies.spec import StudySetup, StudySpec, build_setup
+from studies.results import summarize, write_results
+from studies.schema import Summary
+from studies.setup import StudyDefinition, StudySetup, StudySpec
 
 CHECKPOINT_EVERY = 25  # iterations
 _STOP = threading.Event()
@@ -30,8 +35,8 @@ _STOP = threading.Event()
 class StudyInterrupted(Exception):
     """A study stopped by a signal; its outputs are written and marked partial."""
 
-    def __init__(self, summary: dict, signal_number: int, out: Path):
-        super().__init__(f"interrupted after {summary['iterations_done']} of {summary['iterations']} iterations; "
+    def __init__(self, summary: Summary, signal_number: int, out: Path):
+        super().__init__(f"interrupted after {summary.iterations_done} of {summary.iterations} iterations; "
                          f"partial results in {out}; continue with --resume {out}")
         self.summary, self.signal_number = summary, signal_number
 
@@ -44,17 +49,17 @@ class ChunkResult:
     iterations_done: int
 
 
-def run_chunk(spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int, out: Path,
-              keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
+def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
+              chunk: int, out: Path, keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
               setup: StudySetup | None = None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes."""
-    setup = setup or build_setup(spec)
+    setup = setup or study.build_setup(spec)
     problem = setup.problem
     log = None
     if keep_trials:
         body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
         log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
-                       snapshots=getattr(problem, "body_snapshots", 6))
+                       snapshots=study.body_snapshots)
     saved = checkpoint.ChunkCheckpoint(out, chunk)
     progress = saved.load(log) if (resume or not advance) and saved.exists() else None
     refinement = Refinement(problem, setup.settings, sequences, progress)
@@ -116,19 +121,19 @@ class _Signals:
         _STOP.clear()
 
 
-def run_study(spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-              resume: bool = False) -> dict:
+def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
+              resume: bool = False) -> Summary:
     """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``)."""
     start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    setup = build_setup(spec)
-    record = checkpoint.spec_record(spec, setup)
+    setup = study.build_setup(spec)
+    record = checkpoint.spec_record(spec, study.options_record(spec.options), setup)
     if resume:
         saved = checkpoint.read_spec(out)
         for key in ("scene_sha256", "demo_sha256"):
-            if saved[key] != record[key]:
-                raise ValueError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
+            if saved.get(key) != record[key]:
+                raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
         rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
     else:
         checkpoint.clear(out)
@@ -139,30 +144,27 @@ def run_study(spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet
     parts = np.array_split(np.arange(settings.runs), max(1, min(jobs, settings.runs)))
     with _Signals(len(parts)) as signals:
         if len(parts) == 1:
-            bar = _progress(settings.iterations, f"{spec.study} ({settings.runs} runs)", quiet)
-            chunks = [run_chunk(spec, sequences, parts[0], 0, out, rrd, resume, progress_bar=bar, setup=setup)]
+            bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
+            chunks = [run_chunk(study, spec, sequences, parts[0], 0, out, rrd, resume, progress_bar=bar, setup=setup)]
             if bar is not None:
                 bar.close()
         else:
             try:
-                from joblib import Parallel, delayed
-
                 chunks = Parallel(n_jobs=len(parts), verbose=0 if quiet else 5)(
-                    delayed(run_chunk)(spec, [sequences[i] for i in part], part, k, out, rrd, resume)
+                    delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume)
                     for k, part in enumerate(parts)
                 )
             except KeyboardInterrupt:
-                chunks = [run_chunk(spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
+                chunks = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
                           for k, part in enumerate(parts)]
     result, log, done = _merge(chunks)
-    partial = done < settings.iterations
     if rrd:
         with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
             _log_static(recording, setup, result)
             recording.log_trials(log)
-    summary = write_results(setup, result, out, wall_time=time.perf_counter() - start,
-                            extra={"partial": partial, "iterations_done": done})
-    if partial:
+    summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
+    write_results(setup, result, out, summary)
+    if summary.partial:
         raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
     checkpoint.clear(out)
     return summary
@@ -184,11 +186,3 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     recording.log_policy("final", problem.policy.decode_gmm(result.final_thetas[best]), result.final.q[best], [60, 60, 60])
     recording.log_motion("initial", result.initial.body[0], result.initial.tracked[0])
     recording.log_motion("best", result.final.body[best], result.final.tracked[best])
-
-
-def _progress(total: int, label: str, quiet: bool):
-    if quiet:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=label, unit="it", leave=False)

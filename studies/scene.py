@@ -1,92 +1,187 @@
-"""A study's scene: via-points, obstacle, rewards, robot and refinement settings, from TOML.
+"""A study's scene, from TOML: the sections every study reads, and the sections of each study.
 
-Positions of via-points and the obstacle are in demonstration coordinates (WAM frame 0, metres);
-a study scales them into the continuum robot's frame. Unknown or missing keys are errors.
+Common sections: ``name``, [demonstration], [rewards], [obstacle], [robot], [policy]. A study
+declares its own sections (``[refinement]`` of the tip study, ``[midpoint]``, ...) as dataclasses
+whose fields say how each key is read (:func:`scene_field`); :func:`load_scene` validates the
+sections it is given, and a study asks for its own with :meth:`Scene.section`.
+
+Positions of via-points and obstacles are in demonstration coordinates (WAM frame 0, metres); a
+study scales them into the continuum robot's frame. Unknown or missing keys are errors.
 """
 
 from __future__ import annotations
 
 import hashlib
 import tomllib
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from studies.errors import SceneError
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
 
-
 REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC
 CONTEXTS = ("time", "time+obstacle_distance")
 
+Reader = Callable[[Any, str, Path], Any]  # (TOML value, "[section] key", scene file) -> value
 
-class SceneError(ValueError):
-    """A scene file that cannot be used, with what is wrong and what is expected."""
 
+def scene_field(read: Reader) -> Any:
+    """A dataclass field read from a scene key by ``read`` (which raises :class:`SceneError`)."""
+    return field(metadata={"read": read})
+
+
+# --- readers of one key ---------------------------------------------------------------------------
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _number(value, where: str, integer: bool, minimum: float | None, strict: bool):
+    if not _is_number(value) or (integer and not isinstance(value, int)):
+        raise SceneError(f"{where} must be {'an integer' if integer else 'a number'}, got {value!r}")
+    if not np.isfinite(value):
+        raise SceneError(f"{where} must be finite, got {value!r}")
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        kind = "an integer" if integer else "a number"
+        bound = "positive" if strict and minimum == 0 else "non-negative" if minimum == 0 else f">= {minimum:g}"
+        raise SceneError(f"{where} must be {kind} {bound}, got {value!r}" if bound.startswith(">") else
+                         f"{where} must be a {bound} {'integer' if integer else 'number'}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def positive(value, where: str, path: Path) -> float:
+    """A finite number > 0."""
+    return _number(value, where, False, 0.0, True)
+
+
+def non_negative(value, where: str, path: Path) -> float:
+    """A finite number >= 0."""
+    return _number(value, where, False, 0.0, False)
+
+
+def count(value, where: str, path: Path) -> int:
+    """An integer >= 1."""
+    return _number(value, where, True, 1, False)
+
+
+def xyz(value, where: str, path: Path | None = None) -> tuple:
+    """[x, y, z], three finite numbers (metres)."""
+    if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) and np.isfinite(v) for v in value)):
+        raise SceneError(f"{where} must be [x, y, z] (three finite numbers, metres), got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def xyz_list(value, where: str, path: Path) -> tuple:
+    """A non-empty list of [x, y, z]."""
+    if not isinstance(value, list) or not value:
+        raise SceneError(f"{where} must be a non-empty list of [x, y, z] points")
+    return tuple(xyz(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+
+def xyz_sets(value, where: str, path: Path) -> tuple:
+    """A non-empty list of non-empty lists of [x, y, z]."""
+    if not isinstance(value, list) or not value:
+        raise SceneError(f"{where} must be a non-empty list of via-point lists")
+    return tuple(xyz_list(s, f"{where}[{i}]", path) for i, s in enumerate(value))
+
+
+def _pair(value, where: str, what: str) -> tuple:
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) and np.isfinite(v) for v in value)):
+        raise SceneError(f"{where} must be {what}, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def angles(value, where: str, path: Path) -> tuple:
+    """[θ1, θ2] in radians."""
+    return _pair(value, where, "[θ1, θ2] in radians")
+
+
+def plane_point(value, where: str, path: Path) -> tuple:
+    """[x, y] in metres."""
+    return _pair(value, where, "[x, y] (two finite numbers, metres)")
+
+
+def indices(value, where: str, path: Path) -> tuple:
+    """A non-empty list of 1-based indices."""
+    if not (isinstance(value, list) and value and all(isinstance(i, int) and not isinstance(i, bool) for i in value)):
+        raise SceneError(f"{where} must be a non-empty list of 1-based via-point indices, got {value!r}")
+    return tuple(value)
+
+
+def one_of(choices) -> Reader:
+    """A string among ``choices``."""
+    def read(value, where: str, path: Path) -> str:
+        if value not in choices:
+            raise SceneError(f"{where} must be one of {sorted(choices)}, got {value!r}")
+        return value
+    return read
+
+
+def relative_path(value, where: str, path: Path) -> Path:
+    """A path string, resolved from the scene file's folder."""
+    if not isinstance(value, str):
+        raise SceneError(f"{where} must be a path string, got {value!r}")
+    return (path.parent / value).resolve()
+
+
+def reward_components(value, where: str, path: Path) -> int | str:
+    """K^r: a number, or "auto" (by BIC) or "dirichlet"."""
+    if isinstance(value, str):
+        return one_of(REWARD_COMPONENT_CHOICES)(value, where, path)
+    return count(value, where, path)
+
+
+class StudySection:
+    """Base of a study's own scene section: a frozen dataclass whose fields are made with :func:`scene_field`."""
+
+    def check(self, scene: "Scene") -> None:
+        """Rules across sections (e.g. via-point indices within [rewards]); raise :class:`SceneError`."""
+
+
+# --- the common sections --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Demonstration:
-    file: Path  # WAM joint trajectory CSV (t,q1..q7), relative paths resolved from the scene file
-    link_radius: float  # m: WAM links are grown by this for the demonstration's contact check
+    file: Path = scene_field(relative_path)  # WAM joint trajectory CSV (t,q1..q7)
+    link_radius: float = scene_field(positive)  # m: WAM links are grown by this for the demonstration's contact check
 
 
 @dataclass(frozen=True)
 class Rewards:
-    alpha: float  # 1/m in demonstration coordinates (eq. 4)
-    components: int | str  # K^r, or "auto" (by BIC) or "dirichlet" (Dirichlet-process mixture)
-    context: str  # "time", or "time+obstacle_distance" (a 2-D context, Section V)
-    viapoints: tuple  # ((x, y, z), ...) demonstration coordinates
+    alpha: float = scene_field(positive)  # 1/m in demonstration coordinates (eq. 4)
+    components: int | str = scene_field(reward_components)  # K^r, "auto" (by BIC) or "dirichlet"
+    context: str = scene_field(one_of(CONTEXTS))  # "time", or "time+obstacle_distance" (a 2-D context)
+    viapoints: tuple = scene_field(xyz_list)  # ((x, y, z), ...) demonstration coordinates
 
 
 @dataclass(frozen=True)
 class Obstacle:
-    center: tuple  # (x, y, z) demonstration coordinates
-    radius: float  # m, demonstration coordinates
+    center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates
+    radius: float = scene_field(positive)  # m, demonstration coordinates
 
 
 @dataclass(frozen=True)
 class Robot:
-    modules: int
-    rest_length: float  # m
-    body_radius: float  # m
+    modules: int = scene_field(count)
+    rest_length: float = scene_field(positive)  # m
+    body_radius: float = scene_field(positive)  # m
 
 
 @dataclass(frozen=True)
 class Policy:
-    time_steps: int  # N: the demonstration is resampled to N steps
-    components: int  # K^q
+    time_steps: int = scene_field(count)  # N: the demonstration is resampled to N steps
+    components: int = scene_field(count)  # K^q
 
 
-@dataclass(frozen=True)
-class Refinement:
-    best: int  # M
-    initial_exploration: float  # std of the first samples, in rest lengths (q) and durations (t)
-    min_exploration: float  # std of Σ0, same units
-    runs: int
-    iterations: int
-
-
-@dataclass(frozen=True)
-class Generalize:
-    viapoint_sets: tuple  # (((x, y, z), ...), ...): displaced via-points, demonstration coordinates
-
-
-@dataclass(frozen=True)
-class Midpoint:
-    point: float  # arc parameter s of the tracked body point
-    lock: str  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)
-    viapoints: tuple  # 1-based indices of the via-points used as candidates
-    tip_position: tuple  # (x, y, z) robot frame, metres: the locked tip
-    tip_angles: tuple  # (θ1, θ2) radians: the locked tip axis
-    tracking_gain: float  # 1/s: pull of the nullspace motion towards the policy's configuration
-    obstacle_center: tuple  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
-    obstacle_radius: float  # m, demonstration coordinates
-    best: int  # M
-    runs: int
-    iterations: int
-    initial_exploration: float
-    min_exploration: float
+COMMON_SECTIONS: dict[str, type] = {
+    "demonstration": Demonstration, "rewards": Rewards, "obstacle": Obstacle, "robot": Robot, "policy": Policy,
+}
 
 
 @dataclass(frozen=True)
@@ -98,92 +193,41 @@ class Scene:
     obstacle: Obstacle
     robot: Robot
     policy: Policy
-    refinement: Refinement
-    generalize: Generalize
-    midpoint: Midpoint
-    sha256: str = field(default="")
+    sections: Mapping[str, Any] = field(default_factory=dict)  # the study sections present, read
+    sha256: str = ""
+
+    def section(self, name: str) -> Any:
+        """A study section, e.g. ``scene.section("midpoint")``; a clear error if the file has none."""
+        if name not in self.sections:
+            raise SceneError(f"scene {self.path} has no [{name}] section, which this study needs")
+        return self.sections[name]
 
 
-_SECTIONS = {
-    "demonstration": Demonstration,
-    "rewards": Rewards,
-    "obstacle": Obstacle,
-    "robot": Robot,
-    "policy": Policy,
-    "refinement": Refinement,
-    "generalize": Generalize,
-    "midpoint": Midpoint,
-}
+def read_section(cls: type, table, section: str, path: Path) -> Any:
+    """One TOML table as the dataclass ``cls`` (every field read by its :func:`scene_field` reader)."""
+    if not isinstance(table, dict):
+        raise SceneError(f"scene {path}: [{section}] must be a table")
+    expected = [f.name for f in fields(cls)]
+    extra, missing = sorted(set(table) - set(expected)), [k for k in expected if k not in table]
+    if extra:
+        raise SceneError(f"scene {path}: unknown key(s) {extra} in [{section}]; expected {expected}")
+    if missing:
+        raise SceneError(f"scene {path}: missing key(s) {missing} in [{section}]")
+    try:
+        return cls(**{f.name: f.metadata["read"](table[f.name], f"[{section}] {f.name}", path) for f in fields(cls)})
+    except SceneError as error:
+        raise SceneError(f"scene {path}: {error}") from None
 
 
-def _point(value, where: str) -> tuple:
-    array = np.asarray(value, dtype=float) if _is_numeric_list(value) else None
-    if array is None or array.shape != (3,) or not np.all(np.isfinite(array)):
-        raise SceneError(f"{where} must be [x, y, z] (three finite numbers, metres), got {value!r}")
-    return tuple(float(v) for v in array)
+def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | None = None,
+               other_sections: bool = False) -> Scene:
+    """Read and validate a scene TOML file; raises :class:`SceneError` saying what is wrong.
 
-
-def _is_numeric_list(value) -> bool:
-    return isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-
-
-def _number(value, where: str, kind=float, positive: bool = True) -> float | int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind is int and not isinstance(value, int)):
-        raise SceneError(f"{where} must be {'an integer' if kind is int else 'a number'}, got {value!r}")
-    if not np.isfinite(value) or (positive and value <= 0):
-        raise SceneError(f"{where} must be a positive finite number, got {value!r}")
-    return kind(value)
-
-
-def _convert(section: str, key: str, value, path: Path):
-    where = f"[{section}] {key}"
-    if (section, key) == ("rewards", "components") and isinstance(value, str):
-        if value not in REWARD_COMPONENT_CHOICES:
-            raise SceneError(f"{where} must be a number of components or one of {list(REWARD_COMPONENT_CHOICES)}, got {value!r}")
-        return value
-    if (section, key) == ("rewards", "context"):
-        if value not in CONTEXTS:
-            raise SceneError(f"{where} must be one of {list(CONTEXTS)}, got {value!r}")
-        return value
-    if (section, key) == ("midpoint", "lock"):
-        from nullspace.tasks import LOCKS
-
-        if value not in LOCKS:
-            raise SceneError(f"{where} must be one of {sorted(LOCKS)}, got {value!r}")
-        return value
-    if (section, key) == ("demonstration", "file"):
-        if not isinstance(value, str):
-            raise SceneError(f"{where} must be a path string, got {value!r}")
-        return (path.parent / value).resolve()
-    if key in ("viapoints",) and section == "rewards":
-        if not isinstance(value, list) or not value:
-            raise SceneError(f"{where} must be a non-empty list of [x, y, z] points")
-        return tuple(_point(v, f"{where}[{i}]") for i, v in enumerate(value))
-    if key == "viapoint_sets":
-        if not isinstance(value, list) or not value:
-            raise SceneError(f"{where} must be a non-empty list of via-point lists")
-        return tuple(tuple(_point(p, f"{where}[{i}][{j}]") for j, p in enumerate(s)) for i, s in enumerate(value))
-    if (section, key) == ("midpoint", "viapoints"):
-        if not isinstance(value, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in value):
-            raise SceneError(f"{where} must be a list of 1-based via-point indices, got {value!r}")
-        return tuple(value)
-    if key in ("center", "tip_position", "obstacle_center"):
-        return _point(value, where)
-    if key == "tip_angles":
-        array = np.asarray(value, dtype=float) if _is_numeric_list(value) else None
-        if array is None or array.shape != (2,):
-            raise SceneError(f"{where} must be [θ1, θ2] in radians, got {value!r}")
-        return tuple(float(v) for v in array)
-    if key in ("modules", "components", "time_steps", "best", "runs", "iterations"):
-        return _number(value, where, int)
-    if key in ("point", "tracking_gain"):
-        return _number(value, where, float, positive=False)
-    return _number(value, where)
-
-
-def load_scene(path: str | Path = DEFAULT_SCENE) -> Scene:
-    """Read and validate a scene TOML file; raises :class:`SceneError` saying what is wrong."""
+    ``sections``: the study sections to read (name → dataclass), each checked if the file has it.
+    A section that is neither common nor in ``sections`` is an error, unless ``other_sections``
+    (a study reading only its own sections of a file that also serves other studies)."""
     path = Path(path)
+    sections = dict(sections or {})
     if not path.is_file():
         raise SceneError(f"scene file not found: {path}")
     raw = path.read_bytes()
@@ -191,37 +235,27 @@ def load_scene(path: str | Path = DEFAULT_SCENE) -> Scene:
         document = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise SceneError(f"scene {path} is not valid TOML: {error}") from None
-    unknown = sorted(set(document) - set(_SECTIONS) - {"name"})
-    if unknown:
-        raise SceneError(f"scene {path}: unknown section(s) {unknown}; expected {sorted(_SECTIONS)} and 'name'")
+    known = set(COMMON_SECTIONS) | set(sections) | {"name"}
+    unknown = sorted(set(document) - known)
+    if unknown and not other_sections:
+        raise SceneError(f"scene {path}: unknown section(s) {unknown}; expected {sorted(known - {'name'})} and 'name'")
     if not isinstance(document.get("name"), str):
         raise SceneError(f"scene {path}: missing 'name' (a string)")
-    sections = {}
-    for section, cls in _SECTIONS.items():
-        table = document.get(section)
-        if not isinstance(table, dict):
-            raise SceneError(f"scene {path}: missing section [{section}]")
-        expected = [f.name for f in fields(cls)]
-        extra, missing = sorted(set(table) - set(expected)), [k for k in expected if k not in table]
-        if extra:
-            raise SceneError(f"scene {path}: unknown key(s) {extra} in [{section}]; expected {expected}")
-        if missing:
-            raise SceneError(f"scene {path}: missing key(s) {missing} in [{section}]")
-        sections[section] = cls(**{k: _convert(section, k, table[k], path) for k in expected})
-    scene = Scene(path=path.resolve(), name=document["name"], sha256=hashlib.sha256(raw).hexdigest(), **sections)
-    _check_consistency(scene)
+    common = {}
+    for name, cls in COMMON_SECTIONS.items():
+        if name not in document:
+            raise SceneError(f"scene {path}: missing section [{name}]")
+        common[name] = read_section(cls, document[name], name, path)
+    study = {name: read_section(cls, document[name], name, path) for name, cls in sections.items() if name in document}
+    scene = Scene(path=path.resolve(), name=document["name"], sections=study, sha256=hashlib.sha256(raw).hexdigest(), **common)
+    _check_common(scene)
+    for value in study.values():
+        value.check(scene)
     return scene
 
 
-def _check_consistency(scene: Scene) -> None:
-    n_via = len(scene.rewards.viapoints)
-    for i, viapoints in enumerate(scene.generalize.viapoint_sets):
-        if len(viapoints) != n_via:
-            raise SceneError(f"[generalize] viapoint_sets[{i}] has {len(viapoints)} points; [rewards] has {n_via}")
-    if not all(1 <= i <= n_via for i in scene.midpoint.viapoints) or not scene.midpoint.viapoints:
-        raise SceneError(f"[midpoint] viapoints must be indices in 1..{n_via}, got {list(scene.midpoint.viapoints)}")
-    if not 0 < scene.midpoint.point <= scene.robot.modules:
-        raise SceneError(f"[midpoint] point must be an arc parameter in (0, {scene.robot.modules}]")
+def _check_common(scene: Scene) -> None:
     reward_components = scene.rewards.components if isinstance(scene.rewards.components, int) else 1
     if scene.policy.components > scene.policy.time_steps or reward_components > scene.policy.time_steps:
-        raise SceneError("[policy] time_steps must be at least the number of GMM components")
+        raise SceneError(f"scene {scene.path}: [policy] time_steps must be at least the number of GMM components")
+

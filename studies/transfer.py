@@ -63,9 +63,14 @@ class DemonstrationRewards:
     t: np.ndarray  # (N,) s
     tool: np.ndarray  # (N, 3) m, WAM frame 0
     link_points: np.ndarray  # (N, P, 3)
-    candidates: list
+    candidates: list  # the via-points (eq. 4), then the obstacle
     rewards: np.ndarray  # (N, P_candidates)
     profile: RewardProfile
+
+    @property
+    def obstacle(self) -> ObstacleReward:
+        """The obstacle candidate, in demonstration coordinates with the WAM's link radius."""
+        return next(c for c in self.candidates if isinstance(c, ObstacleReward))
 
 
 def extract_rewards(
@@ -78,7 +83,8 @@ def extract_rewards(
     links = arm.link_points(joints)
     candidates = demo_candidates(scene, keep=keep, obstacle=obstacle)
     rewards = evaluate_rewards(candidates, tool, links)
-    context = reward_context(scene.rewards.context, t, tool, candidates[-1])
+    obstacle = next(c for c in candidates if isinstance(c, ObstacleReward))
+    context = reward_context(scene.rewards.context, t, tool, obstacle)
     components = scene.rewards.components if components is None else components
     profile = RewardProfile.fit(context, rewards, profile_components(components), seed=seed)
     return DemonstrationRewards(t, tool, links, candidates, rewards, profile)
@@ -94,6 +100,15 @@ def scaled_candidates(candidates: list, scale: float, body_radius: float) -> lis
 def fit_policy(t: np.ndarray, q: np.ndarray, components: int, seed: int = 0) -> GMMPolicy:
     """Ω^q on [t, q] (eq. 1) as a policy with parameters Θ = {μ_i^q, a_i,1}."""
     return GMMPolicy(GMM.fit(np.column_stack([t, q]), components, 1, seed=seed))
+
+
+def context_function(scene: Scene, demo: DemonstrationRewards, t: np.ndarray, scale: float):
+    """For a reward context other than time, a function giving each trial's own contexts (in
+    demonstration units: the robot's paths are scaled back by 1/scale); None for time alone."""
+    if scene.rewards.context == "time":
+        return None
+    kind, obstacle = scene.rewards.context, demo.obstacle
+    return lambda tracked: reward_context(kind, t, tracked / scale, obstacle)
 
 
 def tip_transfer(

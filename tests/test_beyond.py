@@ -6,21 +6,23 @@ import numpy as np
 import pytest
 
 from policy import GMM
+from studies import registry
 from studies.compare import run_compare
-from studies.run import run_study
 from studies.scene import DEFAULT_SCENE
-from studies.spec import StudySpec
+from studies.setup import StudySpec
+
+TIP = registry.get("tip")
 
 
 def test_compare_runs_three_methods_on_the_same_budget(tmp_path):
     spec = StudySpec("tip", runs=3, iterations=24, seed=4)
-    table = run_compare(spec, tmp_path, quiet=True)
+    table = run_compare(TIP, spec, tmp_path, quiet=True)
     assert list(table["methods"]) == ["paper", "uniform", "cma"]
     for name in ("compare.json", "compare.md", "compare.png"):
         assert (tmp_path / name).stat().st_size > 0
     # the paper's method in `compare` is exactly the tip study with the same seed and budget
-    study = run_study(spec, tmp_path / "study", rrd=False, quiet=True)
-    np.testing.assert_allclose(table["methods"]["paper"]["final_return_mean"], np.mean(study["return"]["final"]), rtol=1e-12)
+    study = TIP.run(spec, tmp_path / "study", rrd=False, quiet=True)
+    np.testing.assert_allclose(table["methods"]["paper"]["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
     for method in table["methods"].values():
         assert method["final_return_mean"] > table["initial_return"]
     goal = table["goal"]
@@ -49,10 +51,10 @@ def test_dirichlet_process_keeps_the_components_it_needs():
 
 @pytest.mark.parametrize("method, expected", [("auto", 8), ("dirichlet", 4)])
 def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method, expected):
-    s = run_study(StudySpec("tip", runs=2, iterations=3, reward_components=method), tmp_path, rrd=False, quiet=True)
-    assert s["reward_components"] == expected
-    names = s["candidates"]
-    assert s["reward_profile_max"][names.index("viapoint_1")] < 0.05  # still irrelevant
+    s = TIP.run(StudySpec("tip", runs=2, iterations=3, reward_components=method), tmp_path, rrd=False, quiet=True)
+    assert s.reward_components == expected
+    names = s.candidates
+    assert s.reward_profile_max[names.index("viapoint_1")] < 0.05  # still irrelevant
 
 
 def test_study_with_a_two_dimensional_context(tmp_path):
@@ -60,17 +62,15 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     text = DEFAULT_SCENE.read_text().replace('context = "time" ', 'context = "time+obstacle_distance" ')
     scene.write_text(text.replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")))
     spec = StudySpec("tip", scene_path=scene, runs=3, iterations=20)
-    s = run_study(spec, tmp_path / "out", rrd=False, quiet=True)
-    assert s["reward_context"] == "time+obstacle_distance" and s["claims"]["runs_improved"] == 3
+    s = TIP.run(spec, tmp_path / "out", rrd=False, quiet=True)
+    assert s.reward_context == "time+obstacle_distance" and s.claims.runs_improved == 3
 
-    from studies.spec import build_setup
-
-    setup = build_setup(spec)
+    setup = TIP.build_setup(spec)
     problem = setup.problem
     assert problem.profile.gmm.n_inputs == 2
     trials = problem.evaluate(problem.policy.encode()[None])
     # the profile is read at the trial's own (t, distance) contexts, not at the demonstration's
-    obstacle = setup.demo_rewards.candidates[-1]
+    obstacle = setup.demo_rewards.obstacle
     distance = np.linalg.norm(trials.tracked[0] / setup.scale - obstacle.center, axis=-1) - obstacle.radius
     context = np.column_stack([problem.t, distance])
     expected = np.sum(problem.profile.at(context) * trials.rewards[0])

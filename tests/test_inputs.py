@@ -4,7 +4,8 @@
 import pytest
 
 from studies.demo import DemonstrationError, load_demonstration
-from studies.scene import DEFAULT_SCENE, SceneError, load_scene
+from studies.registry import load_scene
+from studies.scene import DEFAULT_SCENE, SceneError
 
 
 def edited_scene(tmp_path, old, new):
@@ -92,7 +93,8 @@ def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
     distance = [np.linalg.norm(tool - v, axis=1).min() for v in scene.rewards.viapoints]
     assert distance[0] > 0.3 and all(0.02 < d < 0.04 for d in distance[1:])
     obstacle = ObstacleReward(np.array(scene.obstacle.center), scene.obstacle.radius, scene.demonstration.link_radius)
-    midpoint_obstacle = ObstacleReward(np.array(scene.midpoint.obstacle_center), scene.midpoint.obstacle_radius,
+    midpoint = scene.section("midpoint")
+    midpoint_obstacle = ObstacleReward(np.array(midpoint.obstacle_center), midpoint.obstacle_radius,
                                        scene.demonstration.link_radius)
     links = arm.link_points(shipped.joints)
     assert obstacle.clearance(links).min() > 0 and midpoint_obstacle.clearance(links).min() > 0

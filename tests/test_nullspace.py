@@ -9,9 +9,9 @@ from kinematics import ContinuumRobot
 from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
 from nullspace.tasks import axis_angle_between
 from studies.recording import count_trials
-from studies.run import run_study
+from studies.midpoint import STUDY as MIDPOINT
 from studies.scene import DEFAULT_SCENE
-from studies.spec import StudySpec
+from studies.setup import StudySpec
 
 
 @pytest.fixture(scope="module")
@@ -105,12 +105,12 @@ def test_lock_guard_holds_where_corrections_fail(robot):
 
 def test_midpoint_study_shows_the_papers_claims(tmp_path):
     """Default scene, 20 runs × 100 iterations (Section IV-D), rerun recording included."""
-    s = run_study(StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
-    c = s["claims"]
-    assert s["candidates"] == ["viapoint_2", "viapoint_3", "obstacle"] and s["tracked_point"] == 1.5
-    assert s["tip_drift"]["position_m"] <= 1e-6 and s["tip_drift"]["axis_rad"] <= 1e-6
-    assert c["initial_contact_steps"] > 0 and c["runs_contact_free"] == 20
-    assert c["runs_closer_than_initial"] >= 18 and c["runs_improved"] == 20
+    s = MIDPOINT.run(StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
+    c = s.claims
+    assert s.candidates == ["viapoint_2", "viapoint_3", "obstacle"] and s.tracked_point == 1.5
+    assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
+    assert c.initial_contact_steps > 0 and c.runs_contact_free == 20
+    assert c.runs_closer_than_initial >= 18 and c.runs_improved == 20
     assert sum(count_trials(tmp_path / "trials.rrd").values()) == 20 * 100
 
 
@@ -132,7 +132,7 @@ def test_custom_lock_example(tmp_path):
     from studies.examples.custom_lock import main
 
     s = main(tmp_path, runs=2, iterations=4, rrd=False, quiet=True)
-    assert s["tip_drift"]["position_m"] <= 1e-6
+    assert s.tip_drift["position_m"] <= 1e-6
     q = np.load(tmp_path / "results.npz")["final_q"].reshape(-1, 12)
     tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)
     np.testing.assert_allclose(tip[:, :2], 0.0, atol=1e-6)

@@ -7,10 +7,15 @@ import sys
 import numpy as np
 import pytest
 
+from studies import registry
 from studies.cli import main, parse_viapoints
+from studies.generalize import GeneralizeOptions
 from studies.recording import count_trials
-from studies.run import run_study
-from studies.spec import StudySpec
+from studies.setup import StudySpec
+
+
+def run_study(spec, out, **options):
+    return registry.get(spec.study).run(spec, out, **options)
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +30,7 @@ def test_study_writes_every_output(small_tip):
     for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "trials.rrd"):
         assert (out / name).stat().st_size > 0
     on_disk = json.loads((out / "summary.json").read_text())
-    assert on_disk["return"]["final"] == summary["return"]["final"]
+    assert on_disk["return"]["final"] == summary.returns.final
     assert on_disk["partial"] is False and len(on_disk["return"]["curve_mean"]) == 12
     assert on_disk["candidates"] == ["viapoint_1", "viapoint_2", "viapoint_3", "obstacle"]
     with np.load(out / "results.npz") as results:
@@ -56,21 +61,21 @@ def test_same_seed_same_numbers_any_jobs(tmp_path):
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
     two = run_study(spec, tmp_path / "b", rrd=False, jobs=2, quiet=True)
     again = run_study(spec, tmp_path / "c", rrd=False, quiet=True)
-    for key in ("return", "viapoint_distance", "contact_free"):
-        assert one[key] == two[key] == again[key]
+    for key in ("returns", "viapoint_distance", "contact_free"):
+        assert getattr(one, key) == getattr(two, key) == getattr(again, key)
 
 
 def test_tip_study_shows_the_papers_claims(tmp_path):
     """Default scene, 30 runs × 300 iterations (Sections IV-A, IV-B)."""
     s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True)
-    c = s["claims"]
-    names = s["candidates"]
-    assert s["reward_profile_max"][names.index("viapoint_1")] < 0.05
-    assert min(s["reward_profile_max"][names.index(v)] for v in ("viapoint_2", "viapoint_3")) > 0.2
-    assert c["relevant_viapoints"] == ["viapoint_2", "viapoint_3"]
-    assert s["contact_free"]["demo"] and c["initial_contact_steps"] > 0  # as in Fig. 3
-    assert c["runs_improved"] == 30
-    assert c["runs_closer_than_demo"] >= 27 and c["runs_contact_free"] == 30
+    c = s.claims
+    names = s.candidates
+    assert s.reward_profile_max[names.index("viapoint_1")] < 0.05
+    assert min(s.reward_profile_max[names.index(v)] for v in ("viapoint_2", "viapoint_3")) > 0.2
+    assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"]
+    assert s.contact_free.demo and c.initial_contact_steps > 0  # as in Fig. 3
+    assert c.runs_improved == 30
+    assert c.runs_closer_than_demo >= 27 and c.runs_contact_free == 30
 
 
 def test_generalize_shows_the_papers_claims(tmp_path):
@@ -103,12 +108,10 @@ def test_console_command_reports_bad_input_in_one_line(tmp_path):
 
 def test_demonstration_return_uses_the_study_candidates():
     from policy import ViaPointReward, evaluate_rewards
-    from studies.spec import build_setup
-
-    tip = build_setup(StudySpec("tip"))
+    tip = registry.get("tip").build_setup(StudySpec("tip"))
     np.testing.assert_allclose(tip.demo_return, tip.problem.profile.weigh(tip.demo_rewards.rewards), rtol=1e-12)
     displaced = ((-0.10, -0.30, 0.95), (0.36, -0.10, 0.74), (0.30, 0.22, 0.64))
-    moved = build_setup(StudySpec("generalize", viapoints=displaced))
+    moved = registry.get("generalize").build_setup(StudySpec("generalize", options=GeneralizeOptions(viapoints=displaced)))
     demo = moved.demo_rewards
     candidates = [ViaPointReward(np.array(p), 20.0) for p in displaced] + [demo.candidates[-1]]
     expected = moved.problem.profile.weigh(evaluate_rewards(candidates, demo.tool, demo.link_points))

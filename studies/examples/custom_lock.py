@@ -1,10 +1,9 @@
-"""Extending ctxreward with a new redundancy task, in a few lines.
+"""A new redundancy task for the midpoint study, given in code rather than by name.
 
 The 4-module robot of ``scenes/four_modules.toml`` keeps its tip on the vertical line through the
-scene's tip position (x and y held, the height and the tip axis free: a 2-D lock), while the
-backbone point at s = 2 passes the via-points and the body avoids the obstacle. A task only needs
-its function f(q) in CasADi; its exact Jacobian, the nullspace projection, the drift correction,
-the refinement, the outputs and the rerun recording come with it.
+scene's tip position (the task of ``vertical_line.py``) while the backbone point at s = 2 passes
+the via-points. A lock is any module-level function (robot, tip position, tip angles) -> Task; a
+study resumed later imports it again by name.
 
     python -m studies.examples.custom_lock [OUT]
 """
@@ -16,38 +15,28 @@ from pathlib import Path
 
 import numpy as np
 
+from kinematics import ContinuumRobot
 from nullspace.tasks import Task
-from studies.run import run_study
+from studies.examples.vertical_line import TipOnVerticalLine
+from studies.midpoint import STUDY as MIDPOINT, MidpointOptions
 from studies.scene import PACKAGE_DIR
-from studies.spec import StudySpec
+from studies.schema import Summary
+from studies.setup import StudySpec
 
 FOUR_MODULES = PACKAGE_DIR / "scenes" / "four_modules.toml"
 
 
-class TipOnVerticalLine(Task):
-    """Tip (x, y) held at the target; height and axis free."""
-
-    name = "tip_on_vertical_line"
-    dim = 2
-
-    def expression(self, q):
-        positions, _ = self.robot.frames(q)
-        return positions[-1][:2]
-
-    def drift(self, error):
-        return {"position_m": np.linalg.norm(error, axis=-1)}
-
-
-def vertical_line_lock(robot, position, angles) -> Task:
-    """The lock factory a study spec takes: (robot, tip position, tip angles) → task."""
+def vertical_line_lock(robot: ContinuumRobot, position, angles) -> Task:
+    """The lock factory a midpoint study takes: (robot, tip position, tip angles) → task."""
     return TipOnVerticalLine(robot, np.asarray(position)[:2])
 
 
-def main(out: str | Path = "results/custom_lock", runs: int = 20, iterations: int = 100, **options) -> dict:
-    spec = StudySpec("midpoint", scene_path=FOUR_MODULES, point=2.0, lock=vertical_line_lock, runs=runs, iterations=iterations)
-    return run_study(spec, Path(out), **options)
+def main(out: str | Path = "results/custom_lock", runs: int = 20, iterations: int = 100, **options) -> Summary:
+    spec = StudySpec("midpoint", scene_path=FOUR_MODULES, runs=runs, iterations=iterations,
+                     options=MidpointOptions(point=2.0, lock=vertical_line_lock))
+    return MIDPOINT.run(spec, Path(out), **options)
 
 
 if __name__ == "__main__":
     summary = main(*sys.argv[1:2])
-    print(f"locked-task drift: {summary['tip_drift']}; contact-free runs: {summary['claims']['runs_contact_free']}")
+    print(f"locked-task drift: {summary.tip_drift}; contact-free runs: {summary.claims.runs_contact_free}")

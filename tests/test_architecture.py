@@ -1,0 +1,156 @@
+"""The shape of the code: imports go one way down, studies come from one registry, and the results
+schema round-trips."""
+
+import ast
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kinematics.least_squares import DampedLeastSquares
+from studies import registry
+from studies.schema import GeneralizeSummary, Summary, read_summary
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Every project module → the project modules it imports, at any level of the file."""
+    modules = {module_name(p): p for layer in LAYERS for p in (ROOT / layer).rglob("*.py")}
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                found = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+            else:
+                continue
+            targets |= {f for f in found if f in modules and f != name}
+        graph[name] = targets
+    return graph
+
+
+def upward_imports(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
+    rank = lambda module: LAYERS.index(module.split(".")[0])  # noqa: E731
+    return sorted((m, t) for m, targets in graph.items() for t in targets if rank(t) > rank(m))
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+
+    def visit(node: str, path: list[str]) -> list[str] | None:
+        state[node] = 1
+        for target in sorted(graph.get(node, ())):
+            if state.get(target) == 1:
+                return path[path.index(target):] + [target]
+            if target not in state and (cycle := visit(target, path + [target])):
+                return cycle
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (cycle := visit(node, [node])):
+            return cycle
+    return None
+
+
+def test_no_import_points_up_a_layer():
+    assert upward_imports(import_graph()) == []
+
+
+def test_import_graph_has_no_cycle():
+    assert find_cycle(import_graph()) is None
+
+
+def test_the_checks_catch_a_cycle_and_an_upward_arrow():
+    graph = import_graph()
+    assert "studies.setup" in graph["studies.run"] and "kinematics" in graph["nullspace.tasks"]
+    assert find_cycle({"studies.a": {"studies.b"}, "studies.b": {"studies.c"}, "studies.c": {"studies.a"}}) == [
+        "studies.a", "studies.b", "studies.c", "studies.a"]
+    assert upward_imports({"nullspace.x": {"studies.run"}, "studies.run": {"policy"}}) == [("nullspace.x", "studies.run")]
+
+
+def test_registry_finds_the_built_in_studies_and_the_example():
+    assert registry.names()[:3] == ["tip", "generalize", "midpoint"]
+    assert "vertical_line" in registry.names()
+    sections = registry.scene_sections()
+    assert {"refinement", "generalize", "midpoint", "vertical_line"} <= set(sections)
+
+
+def test_a_new_study_runs_from_its_one_module(tmp_path):
+    """``studies/examples/vertical_line.py`` is picked up by the CLI; its lock holds."""
+    from kinematics import ContinuumRobot
+    from studies.cli import main
+
+    scene = ROOT / "studies" / "scenes" / "four_modules.toml"
+    assert main(["study", "vertical_line", "--scene", str(scene), "--runs", "2", "--iterations", "4",
+                 "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+    s = read_summary(tmp_path / "summary.json")
+    assert s.study == "vertical_line" and s.study_fields["locked_task"] == "tip_on_vertical_line"
+    assert s.tip_drift["position_m"] <= 1e-6
+    q = np.load(tmp_path / "results.npz")["final_q"].reshape(-1, 12)
+    tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)
+    np.testing.assert_allclose(tip[:, :2], 0.0, atol=1e-6)
+
+
+def test_a_scene_without_the_study_section_is_a_clear_error(tmp_path, capsys):
+    from studies.cli import main
+
+    scene = ROOT / "studies" / "scenes" / "paper.toml"
+    assert main(["study", "vertical_line", "--scene", str(scene), "--out", str(tmp_path), "--quiet"]) == 2
+    assert "has no [vertical_line] section" in capsys.readouterr().err
+
+
+def test_summary_round_trips_through_json(tmp_path):
+    record = {
+        "study": "midpoint", "seed": 1, "runs": 2, "iterations": 3, "scene": "s.toml", "demo": "d.csv",
+        "hashes": {"scene_sha256": "a", "demo_sha256": "b"}, "versions": {"ctxreward": "0"}, "wall_time_s": 1.5,
+        "partial": False, "candidates": ["viapoint_2", "obstacle"], "viapoints": [[0.0, 0.1, 0.2]], "scale": 0.2,
+        "tracked_point": 1.5, "reward_profile_max": [0.4, 1.0], "reward_components": 5, "reward_context": "time",
+        "return": {"demo": 1.0, "initial": [2.0, 2.0], "final": [3.0, 4.0], "curve_mean": [1, 2, 3], "curve_std": [0, 0, 0]},
+        "viapoint_distance": {"names": ["viapoint_2"], "demo": [0.03], "initial": [[0.02], [0.02]], "final": [[0.01], [0.01]]},
+        "contact_free": {"demo": True, "initial": [False, False], "final": [True, True]},
+        "claims": {"relevant_viapoints": ["viapoint_2"], "irrelevant_profile_max": 0.0, "initial_contact_steps": 4,
+                   "runs_improved": 2, "runs_closer_than_demo": 2, "runs_closer_than_initial": 2, "runs_contact_free": 2},
+        "iterations_done": 3, "update_rule": {"name": "paper"}, "tip_drift": {"position_m": 1e-9},
+        "tip_drift_per_run": {"position_m": [1e-9, 1e-10]}, "schema_version": 1, "locked_task": "tip_pose",
+    }
+    summary = Summary.from_json(record)
+    assert summary.returns.final == [3.0, 4.0] and summary.study_fields == {"locked_task": "tip_pose"}
+    assert summary.to_json() == record
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps(GeneralizeSummary([summary, summary]).to_json()))
+    back = read_summary(path)
+    assert isinstance(back, GeneralizeSummary) and back.sets[1].to_json() == record
+    summary.study_fields["claims"] = 1
+    with pytest.raises(ValueError, match="overwrite"):
+        summary.to_json()
+
+
+def test_damped_least_squares_against_the_closed_form():
+    """One step of the solver is Jᵀ(JJᵀ + λI)⁻¹e; on a linear residual it converges to the
+    minimum-norm solution, and a nullspace motion moves along the nullspace only."""
+    rng = np.random.default_rng(0)
+    A, b = rng.normal(size=(2, 4)), rng.normal(size=2)
+    solver = DampedLeastSquares(damping=1e-3, iterations=1)
+    step = solver.step(np.zeros(4), b, A)
+    np.testing.assert_allclose(step, A.T @ np.linalg.solve(A @ A.T + 1e-3 * np.eye(2), b), rtol=1e-12)
+    exact = DampedLeastSquares(damping=0.0, iterations=50, tolerance=1e-12)
+    q, converged = exact.solve(lambda q: (b - A @ q, A), np.zeros(4))
+    assert converged
+    np.testing.assert_allclose(q, np.linalg.pinv(A) @ b, atol=1e-10)
+    pull = rng.normal(size=4)
+    q2, _ = exact.solve(lambda q: (b - A @ q, A), np.zeros(4), nullspace=lambda q, J, J_pinv, first: (np.eye(4) - J_pinv @ J) @ (pull - q))
+    np.testing.assert_allclose(A @ q2, b, atol=1e-10)
+    np.testing.assert_allclose(q2 - np.linalg.pinv(A) @ b, (np.eye(4) - np.linalg.pinv(A) @ A) @ pull, atol=1e-8)
+    bounded = DampedLeastSquares(damping=0.0, iterations=5, lower=np.full(4, -0.01), upper=np.full(4, 0.01))
+    assert np.all(np.abs(bounded.solve(lambda q: (b - A @ q, A), np.zeros(4))[0]) <= 0.01)
