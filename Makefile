@@ -16,6 +16,7 @@ run: $(STAMP)
 	$(BIN)/ctxreward study midpoint --out results/midpoint
 
 test: $(STAMP)
+	$(BIN)/python -m mypy
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)

@@ -79,7 +79,7 @@ class BatchedFunction:
             self._evaluators[batch] = (mapped, *mapped.buffer())
         return self._evaluators[batch]
 
-    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+    def __call__(self, *inputs: np.ndarray | float) -> list[np.ndarray]:
         first = np.asarray(inputs[0], dtype=float)
         single = first.ndim == 1
         batch = 1 if single else first.shape[0]
@@ -91,9 +91,9 @@ class BatchedFunction:
         ]
         results = [np.empty((batch, cols, rows)) for rows, cols in self.output_shapes]
         for i, argument in enumerate(arguments):
-            buffer.set_arg(i, memoryview(argument))
+            buffer.set_arg(i, memoryview(argument))  # type: ignore[arg-type]  # numpy arrays are buffers
         for i, result in enumerate(results):
-            buffer.set_res(i, memoryview(result))
+            buffer.set_res(i, memoryview(result))  # type: ignore[arg-type]
         evaluate()
         outputs = []
         for (rows, cols), result in zip(self.output_shapes, results):

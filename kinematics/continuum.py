@@ -174,7 +174,8 @@ class ContinuumRobot:
         return q
 
     def _check_arc(self, s: float) -> tuple[int, float]:
-        if not (np.isscalar(s) and np.isfinite(s) and 0.0 <= s <= self.n_modules):
+        if not (isinstance(s, (int, float, np.integer, np.floating)) and not isinstance(s, bool)
+                and np.isfinite(s) and 0.0 <= s <= self.n_modules):
             raise ValueError(f"arc parameter s must be a number in [0, {self.n_modules}], got {s!r}")
         module = min(int(np.floor(s)), self.n_modules - 1)
         return module, float(s) - module

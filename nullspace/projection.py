@@ -20,7 +20,7 @@ the chain is singular; K_q > 0 (1/s) makes the nullspace motion follow the polic
 The damping λ² (default 1e-8, in the task's squared units) only matters near singular
 configurations; K = 1 (default) removes the whole drift of the previous step. The extra
 Gauss–Newton corrections (default 3) are what hold the task to ~1e-10: a single first-order term leaves
-errors of order |q̇ Δt|² (FACTS.md). Every step uses the exact CasADi Jacobian of the task.
+errors of order |q̇ Δt|² (measured in tests/test_nullspace.py). Every step uses the exact CasADi Jacobian of the task.
 
 The whole rollout, all time steps of all B runs, is one call of a compiled CasADi function
 (``mapaccum`` over time, ``map`` over runs).
@@ -104,7 +104,8 @@ class NullspaceIntegrator:
 
     def settle_onto_task(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gauss–Newton from q (B, n) onto the locked task: q (B, n) and the remaining errors (B, dim)."""
-        return self._settle(q)
+        q_settled, errors = self._settle(q)
+        return q_settled, errors
 
     def integrate(self, q_start: np.ndarray, qdot: np.ndarray, dt: float,
                   reference: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

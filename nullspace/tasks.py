@@ -62,7 +62,7 @@ class TipPoseTask(Task):
     name = "tip_pose"
     dim = 5
 
-    def __init__(self, robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray = (0.0, 0.0)):
+    def __init__(self, robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray | tuple[float, float] = (0.0, 0.0)):
         super().__init__(robot, np.concatenate([np.asarray(position, float), np.asarray(angles, float)]))
 
     def expression(self, q: ca.SX) -> ca.SX:

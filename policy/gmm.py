@@ -155,4 +155,5 @@ class GMM:
         if x.ndim != 2 or x.shape[1] != self.n_inputs:
             raise ValueError(f"x must have shape (M, {self.n_inputs}), got {x.shape}")
         mean, covariance = gmr(self.priors[None], self.means[None], self.covariances[None], x, self.n_inputs)
+        assert covariance is not None
         return mean[0], covariance[0]

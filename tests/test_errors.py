@@ -52,3 +52,16 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
     assert status == 2
     assert err.count("\n") == 1 and err.startswith("ctxreward: error: ")
     assert message in err
+
+
+@pytest.mark.parametrize("bug", [RuntimeError("bug"), ValueError("an internal ValueError is a bug, not bad input")])
+def test_a_bug_is_not_reported_as_bad_input(tmp_path, monkeypatch, bug):
+    """Only InputError exits 2; anything else keeps its traceback (exit status 1 from Python)."""
+    from studies import registry
+
+    def broken(spec):
+        raise bug
+
+    monkeypatch.setattr(registry.get("tip"), "build_setup", broken)
+    with pytest.raises(type(bug)):
+        main(["study", "tip", "--out", str(tmp_path), "--quiet"])

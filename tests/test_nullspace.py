@@ -75,7 +75,7 @@ def test_projection_holds_the_tip_and_moves_the_body(robot):
 
 
 def test_single_first_order_correction_drifts(robot):
-    """Without the Gauss–Newton corrections the tip is not held to 1e-6 (FACTS.md)."""
+    """Without the Gauss–Newton corrections the tip is not held to 1e-6."""
     task = TipPoseTask(robot, [0.0, 0.0, 0.3])
     q, errors, _ = tip_locked_rollout(robot, NullspaceIntegrator(task, corrections=0, tolerance=1.0))
     assert task.drift(errors)["position_m"].max() > 1e-6

@@ -1,0 +1,263 @@
+"""The STIFF-FLOP continuum robot: constant-curvature modules chained (paper, Section III).
+
+Internal variables ``q = [Q_1, ..., Q_n]`` (``3n`` numbers, metres): ``Q_i`` is the tip of module
+``i`` in the tip frame of module ``i-1``. The module rotation ``R_(i-1)i`` is the paper's matrix,
+
+    R = 1/(QᵀQ) [[-Q1²+Q2²+Q3², -2Q1Q2, 2Q1Q3], [-2Q1Q2, Q1²-Q2²+Q3², 2Q2Q3], [-2Q1Q3, -2Q2Q3, Q3²-Q1²-Q2²]],
+
+and the chain gives ``y = Q_1 + R_01 Q_2 + R_01 R_12 Q_3 + ...``, ``R_0n = R_01 R_12 ... R_(n-1)n``.
+
+Task vector (5-D): ``W = [y, θ1, θ2]`` with ``z = R_0n e3`` the tip axis and
+``θ1 = atan2(z_x, z_z)``, ``θ2 = atan2(z_y, z_z)``: the tilt of the tip axis seen in the xz and
+yz planes. At the upright straight pose ``dθ/dz_xy`` is the identity, and the map stays smooth and
+well conditioned for every axis in the upper half space (``z_z > 0``), which covers the studies.
+
+Everything is built once as CasADi SX expressions with exact Jacobians, compiled, and evaluated on
+one configuration ``(3n,)`` or a batch ``(B, 3n)`` in a single mapped call.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from kinematics.compiled import BatchedFunction, build_function
+from kinematics.least_squares import DampedLeastSquares
+
+# Below this squared bending ratio (ρ/Q3)², the arc functions use their Taylor series: the exact
+# branch is finite there too, but its derivative through √(Q1²+Q2²) is not at ρ = 0.
+_SMALL_BEND = 1e-8
+
+
+def module_rotation(Q: ca.SX) -> ca.SX:
+    """The paper's R_(i-1)i for a module tip ``Q (3,)``: a proper rotation for every Q ≠ 0."""
+    a, b, c = Q[0], Q[1], Q[2]
+    rows = [
+        ca.horzcat(-a * a + b * b + c * c, -2 * a * b, 2 * a * c),
+        ca.horzcat(-2 * a * b, a * a + c * c - b * b, 2 * b * c),
+        ca.horzcat(-2 * a * c, -2 * b * c, c * c - a * a - b * b),
+    ]
+    return ca.vertcat(*rows) / ca.dot(Q, Q)
+
+
+def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
+    """Point at ``fraction`` ∈ [0, 1] of the module's arc, in the module's base frame.
+
+    With α = atan2(ρ, Q3) (half the bending angle), ρ = √(Q1²+Q2²) and k = sin(fα)/sin α:
+    p = k (|Q| cos(fα) e3 + k (Q1, Q2, 0)); p(1) = Q. Smooth and finite at ρ = 0 in value and
+    derivative (Taylor branch in α² there).
+    """
+    rho2 = Q[0] ** 2 + Q[1] ** 2
+    norm = ca.sqrt(ca.dot(Q, Q))
+    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
+    # Exact branch, fed a safe ρ² so that neither it nor its derivative is evaluated at 0.
+    alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
+    k_exact = ca.sin(fraction * alpha) / ca.sin(alpha)
+    cos_exact = ca.cos(fraction * alpha)
+    # Series branch: α² = x² - 2x⁴/3 with x² = ρ²/Q3² (atan² series); k and cos to O(α⁴).
+    x2 = rho2 / Q[2] ** 2
+    alpha2 = x2 - 2.0 * x2**2 / 3.0
+    f2 = fraction**2
+    k_series = fraction * (1 + (1 - f2) * alpha2 / 6 + (1 - f2) * (7 - 3 * f2) * alpha2**2 / 360)
+    cos_series = 1 - f2 * alpha2 / 2 + f2**2 * alpha2**2 / 24
+    k = ca.if_else(straight, k_series, k_exact)
+    cos_f = ca.if_else(straight, cos_series, cos_exact)
+    return k * ca.vertcat(k * Q[0], k * Q[1], norm * cos_f)
+
+
+def tip_axis_angles(axis: ca.SX) -> ca.SX:
+    """θ = [atan2(z_x, z_z), atan2(z_y, z_z)] of a unit axis ``z (3,)``."""
+    return ca.vertcat(ca.atan2(axis[0], axis[2]), ca.atan2(axis[1], axis[2]))
+
+
+class ContinuumRobot:
+    """A chain of ``n_modules`` constant-curvature modules.
+
+    Parameters
+    ----------
+    n_modules : number of modules n (the STIFF-FLOP prototype has 3).
+    rest_length : length L0 of one module at rest (metres); the straight pose is Q_i = (0, 0, L0).
+    body_radius : radius of the soft body around the backbone (metres), for contact checks.
+    """
+
+    def __init__(self, n_modules: int = 3, rest_length: float = 0.1, body_radius: float = 0.0125):
+        if not (isinstance(n_modules, (int, np.integer)) and n_modules >= 1):
+            raise ValueError(f"n_modules must be a positive integer, got {n_modules!r}")
+        for name, value in (("rest_length", rest_length), ("body_radius", body_radius)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite length in metres, got {value!r}")
+        self.n_modules = int(n_modules)
+        self.rest_length = float(rest_length)
+        self.body_radius = float(body_radius)
+        self.n_q = 3 * self.n_modules
+        self._q = ca.SX.sym("q", self.n_q)
+        self._functions: dict[tuple, BatchedFunction] = {}
+
+    # ------------------------------------------------------------------ symbolic chain
+    def module_tip(self, q: ca.SX, i: int) -> ca.SX:
+        """Q_i (3,) of module i (0-based) from the symbolic configuration."""
+        return q[3 * i : 3 * i + 3]
+
+    def frames(self, q: ca.SX) -> tuple[list[ca.SX], list[ca.SX]]:
+        """Base positions p_i (3,) and rotations R_0i (3, 3) of every module, i = 0..n."""
+        positions, rotations = [ca.SX.zeros(3)], [ca.SX.eye(3)]
+        for i in range(self.n_modules):
+            Q = self.module_tip(q, i)
+            positions.append(positions[-1] + rotations[-1] @ Q)
+            rotations.append(rotations[-1] @ module_rotation(Q))
+        return positions, rotations
+
+    def symbolic_task(self, q: ca.SX) -> ca.SX:
+        """W(q) (5,) as a CasADi expression: tip position and the two tip-axis angles."""
+        positions, rotations = self.frames(q)
+        return ca.vertcat(positions[-1], tip_axis_angles(rotations[-1][:, 2]))
+
+    def symbolic_point(self, q: ca.SX, module: int, fraction: ca.SX | float) -> ca.SX:
+        """Backbone point at ``fraction`` of module ``module`` (0-based), in the base frame."""
+        positions, rotations = self.frames(q)
+        return positions[module] + rotations[module] @ module_point(self.module_tip(q, module), fraction)
+
+    # ------------------------------------------------------------------ compiled functions
+    def _function(self, key: tuple) -> BatchedFunction:
+        if key not in self._functions:
+            self._functions[key] = BatchedFunction(self._build(key))
+        return self._functions[key]
+
+    def _build(self, key: tuple) -> ca.Function:
+        q = self._q
+        kind = key[0]
+        if kind == "tip":
+            positions, rotations = self.frames(q)
+            return build_function("tip", [q], [positions[-1], rotations[-1]], ["q"], ["y", "R"])
+        if kind == "task":
+            W = self.symbolic_task(q)
+            return build_function("task", [q], [W, ca.jacobian(W, q)], ["q"], ["W", "J"])
+        if kind == "point":
+            module = key[1]
+            fraction = ca.SX.sym("fraction")
+            p = self.symbolic_point(q, module, fraction)
+            return build_function(
+                f"point_{module}", [q, fraction], [p, ca.jacobian(p, q)], ["q", "f"], ["p", "J"]
+            )
+        if kind == "body":
+            per_module = key[1]
+            fractions = np.linspace(0.0, 1.0, per_module + 1)[1:]
+            positions, rotations = self.frames(q)
+            points = [positions[0]]
+            for i in range(self.n_modules):
+                Q = self.module_tip(q, i)
+                points += [positions[i] + rotations[i] @ module_point(Q, f) for f in fractions]
+            return build_function(f"body_{per_module}", [q], [ca.horzcat(*points).T], ["q"], ["points"])
+        raise KeyError(key)
+
+    # ------------------------------------------------------------------ validation
+    def check_configuration(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """Validate ``q`` of shape (3n,) or (B, 3n): finite, no degenerate module (Q_i = 0)."""
+        q = np.asarray(q, dtype=float)
+        if q.ndim not in (1, 2) or q.shape[-1] != self.n_q:
+            raise ValueError(
+                f"{name} must have shape ({self.n_q},) or (B, {self.n_q}) for {self.n_modules} modules, "
+                f"got {q.shape}"
+            )
+        if not np.all(np.isfinite(q)):
+            raise ValueError(f"{name} contains NaN or inf; every internal variable must be finite")
+        module_norms = np.linalg.norm(q.reshape(*q.shape[:-1], self.n_modules, 3), axis=-1)
+        degenerate = module_norms < 1e-9 * self.rest_length
+        modules = q.reshape(*q.shape[:-1], self.n_modules, 3)
+        folded = (np.hypot(modules[..., 0], modules[..., 1]) < 1e-12 * self.rest_length) & (modules[..., 2] < 0)
+        if np.any(degenerate) or np.any(folded):
+            index = np.argwhere(degenerate | folded)[0]
+            raise ValueError(
+                f"{name}: module {int(index[-1]) + 1} is degenerate (Q_i = 0, or Q_i = (0, 0, <0): a full "
+                f"circle, at batch index {tuple(int(i) for i in index[:-1])}); a module tip must be away from its base"
+            )
+        return q
+
+    def _check_arc(self, s: float) -> tuple[int, float]:
+        if not (isinstance(s, (int, float, np.integer, np.floating)) and not isinstance(s, bool)
+                and np.isfinite(s) and 0.0 <= s <= self.n_modules):
+            raise ValueError(f"arc parameter s must be a number in [0, {self.n_modules}], got {s!r}")
+        module = min(int(np.floor(s)), self.n_modules - 1)
+        return module, float(s) - module
+
+    # ------------------------------------------------------------------ public evaluation
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        """Tip position y, (3,) or (B, 3) metres."""
+        return self._function(("tip",))(self.check_configuration(q))[0]
+
+    def tip_rotation(self, q: np.ndarray) -> np.ndarray:
+        """Tip rotation R_0n, (3, 3) or (B, 3, 3)."""
+        return self._function(("tip",))(self.check_configuration(q))[1]
+
+    def task(self, q: np.ndarray) -> np.ndarray:
+        """Task vector W = [y, θ1, θ2], (5,) or (B, 5): metres and radians."""
+        return self._function(("task",))(self.check_configuration(q))[0]
+
+    def task_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Exact dW/dq, (5, 3n) or (B, 5, 3n)."""
+        return self._function(("task",))(self.check_configuration(q))[1]
+
+    def task_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """W and dW/dq from one evaluation (the fast path of loops that need both)."""
+        W, J = self._function(("task",))(self.check_configuration(q))
+        return W, J
+
+    def point(self, q: np.ndarray, s: float) -> np.ndarray:
+        """Backbone point at arc parameter s ∈ [0, n] (s = n: the tip), (3,) or (B, 3)."""
+        module, fraction = self._check_arc(s)
+        return self._function(("point", module))(self.check_configuration(q), fraction)[0]
+
+    def point_jacobian(self, q: np.ndarray, s: float) -> np.ndarray:
+        """Exact d point(q, s)/dq, (3, 3n) or (B, 3, 3n)."""
+        module, fraction = self._check_arc(s)
+        return self._function(("point", module))(self.check_configuration(q), fraction)[1]
+
+    def body_points(self, q: np.ndarray, per_module: int = 8) -> np.ndarray:
+        """Points along the whole backbone, base first: (1 + n·per_module, 3) or (B, ·, 3)."""
+        if not (isinstance(per_module, (int, np.integer)) and per_module >= 1):
+            raise ValueError(f"per_module must be a positive integer, got {per_module!r}")
+        return self._function(("body", int(per_module)))(self.check_configuration(q))[0]
+
+    # ------------------------------------------------------------------ configurations
+    def straight(self) -> np.ndarray:
+        """The rest pose: every module straight at its rest length, (3n,)."""
+        return np.tile([0.0, 0.0, self.rest_length], self.n_modules)
+
+    @property
+    def total_length(self) -> float:
+        """Backbone length at rest, n·L0 (metres)."""
+        return self.n_modules * self.rest_length
+
+    def inverse_kinematics(
+        self,
+        targets: np.ndarray,
+        q0: np.ndarray | None = None,
+        tip_angles: np.ndarray | None = None,
+        damping: float = 1e-6,
+        iterations: int = 50,
+        tolerance: float = 1e-10,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Damped least squares tracking of tip positions with a fixed tip orientation.
+
+        targets : (N, 3) tip positions (metres). tip_angles : (2,) θ held fixed (default: upright).
+        Each step starts from the previous solution (the first from ``q0``, default straight) and
+        iterates q ← q + Jᵀ(JJᵀ + λ²I)⁻¹ (W* − W(q)) with λ² = ``damping``.
+        Returns q (N, 3n) and the task residual norms (N,).
+        """
+        targets = np.asarray(targets, dtype=float)
+        if targets.ndim != 2 or targets.shape[1] != 3 or not np.all(np.isfinite(targets)):
+            raise ValueError(f"targets must be a finite (N, 3) array of tip positions, got {targets.shape}")
+        q0 = self.check_configuration(self.straight() if q0 is None else q0, "q0")
+        angles = np.zeros(2) if tip_angles is None else np.asarray(tip_angles, dtype=float)
+        goals = np.column_stack([targets, np.broadcast_to(angles, (len(targets), 2))])
+        solver = DampedLeastSquares(damping=damping, iterations=iterations, tolerance=tolerance)
+
+        def residual_to(goal: np.ndarray):
+            def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                W, J = self.task_and_jacobian(q)
+                return goal - W, J
+            return residual
+
+        solution = solver.track(residual_to, goals, q0)
+        residuals = np.linalg.norm(goals - self.task(solution), axis=1)
+        return solution, residuals

@@ -1,0 +1,135 @@
+"""Redundancy tasks for the continuum robot, in the style of pink's tasks.
+
+A task is a small object with a function f(q) written in CasADi (exact Jacobian by automatic
+differentiation) and a target: ``error(q) = f(q) − target`` and ``jacobian(q) = ∂f/∂q``, for one
+configuration ``(3n,)`` or a batch ``(B, 3n)``. A new task is a new small class that implements
+:meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from kinematics import ContinuumRobot
+from kinematics.compiled import BatchedFunction, build_function
+
+
+class Task:
+    """Base class: subclasses set ``self.target`` and implement :meth:`expression`."""
+
+    name = "task"
+
+    def __init__(self, robot: ContinuumRobot, target: np.ndarray):
+        self.robot = robot
+        self.target = np.asarray(target, dtype=float)
+        if self.target.shape != (self.dim,) or not np.all(np.isfinite(self.target)):
+            raise ValueError(f"{self.name}: target must be {self.dim} finite numbers, got {target!r}")
+        self._compiled: BatchedFunction | None = None
+
+    dim: int = 0
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        """f(q) (dim,) as a CasADi expression of the symbolic configuration q (3n,)."""
+        raise NotImplementedError
+
+    def symbolic_error(self, q: ca.SX) -> ca.SX:
+        return self.expression(q) - self.target
+
+    def _function(self) -> BatchedFunction:
+        if self._compiled is None:
+            q = ca.SX.sym("q", self.robot.n_q)
+            e = self.symbolic_error(q)
+            self._compiled = BatchedFunction(build_function(self.name, [q], [e, ca.jacobian(e, q)], ["q"], ["e", "J"]))
+        return self._compiled
+
+    def error(self, q: np.ndarray) -> np.ndarray:
+        """f(q) − target: (dim,) or (B, dim)."""
+        return self._function()(self.robot.check_configuration(q))[0]
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """∂f/∂q: (dim, 3n) or (B, dim, 3n), exact."""
+        return self._function()(self.robot.check_configuration(q))[1]
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        """Named magnitudes of errors (..., dim) → (...): how far the task has drifted."""
+        return {"error": np.linalg.norm(error, axis=-1)}
+
+
+class TipPoseTask(Task):
+    """The 5-D tip pose W = [y, θ1, θ2] (position and tip axis) held at a target."""
+
+    name = "tip_pose"
+    dim = 5
+
+    def __init__(self, robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray | tuple[float, float] = (0.0, 0.0)):
+        super().__init__(robot, np.concatenate([np.asarray(position, float), np.asarray(angles, float)]))
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        return self.robot.symbolic_task(q)
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        """Tip position error (m) and the angle between the tip axis and its target (rad)."""
+        return {
+            "position_m": np.linalg.norm(error[..., :3], axis=-1),
+            "axis_rad": axis_angle_between(error[..., 3:] + self.target[3:], self.target[3:]),
+        }
+
+
+class TipPositionTask(Task):
+    """The 3-D tip position held at a target (the tip axis is free)."""
+
+    name = "tip_position"
+    dim = 3
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        positions, _ = self.robot.frames(q)
+        return positions[-1]
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        return {"position_m": np.linalg.norm(error, axis=-1)}
+
+
+class BodyPointTask(Task):
+    """The backbone point at arc parameter s ∈ [0, n] at a target position."""
+
+    dim = 3
+
+    def __init__(self, robot: ContinuumRobot, s: float, target: np.ndarray):
+        self.module, self.fraction = robot._check_arc(s)
+        self.s = float(s)
+        self.name = f"body_point_{self.s:g}".replace(".", "_")
+        super().__init__(robot, target)
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        return self.robot.symbolic_point(q, self.module, self.fraction)
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        return {"position_m": np.linalg.norm(error, axis=-1)}
+
+
+def tip_axis(angles: np.ndarray) -> np.ndarray:
+    """Unit tip axis z (..., 3) of θ = [atan2(z_x, z_z), atan2(z_y, z_z)] (..., 2), z_z > 0."""
+    z = np.concatenate([np.tan(angles), np.ones(angles.shape[:-1] + (1,))], axis=-1)
+    return z / np.linalg.norm(z, axis=-1, keepdims=True)
+
+
+def axis_angle_between(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Angle (rad) between the axes of two θ's, accurate for tiny angles: (..., 2) → (...)."""
+    a, b = tip_axis(angles), tip_axis(np.broadcast_to(reference, angles.shape))
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
+
+
+def tip_pose_lock(robot: ContinuumRobot, position, angles) -> Task:
+    """Lock the 5-D tip pose (position and tip axis): the paper's Section IV-D."""
+    return TipPoseTask(robot, position, angles)
+
+
+def tip_position_lock(robot: ContinuumRobot, position, angles) -> Task:
+    """Lock the tip position only; the tip axis is free (``angles`` unused)."""
+    return TipPositionTask(robot, position)
+
+
+# Locks a scene can name in ``[midpoint] lock``; a study spec may also carry any callable
+# ``(robot, position, angles) -> Task`` defined at module level (picklable for worker processes).
+LOCKS = {"tip_pose": tip_pose_lock, "tip_position": tip_position_lock}

@@ -1,0 +1,159 @@
+"""Gaussian mixture models fitted by EM with k-means initialisation (eq. 1) and Gaussian mixture
+regression (eq. 2), vectorised over query points, components and a batch of mixtures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+from sklearn.mixture import BayesianGaussianMixture, GaussianMixture
+
+# Added to the covariance diagonals by EM (scikit-learn's reg_covar): keeps components fitted to
+# a constant reward (the obstacle reward of a contact-free demonstration is 1 throughout) invertible.
+DEFAULT_REGULARIZATION = 1e-6
+
+
+def gmr(
+    priors: np.ndarray,
+    means: np.ndarray,
+    covariances: np.ndarray,
+    x: np.ndarray,
+    n_inputs: int,
+    with_covariance: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """GMR of eq. 2 for a batch of B mixtures of K components in D dimensions.
+
+    priors (B, K), means (B, K, D), covariances (B, K, D, D); x (M, I) query inputs with
+    I = ``n_inputs``. Returns the conditional mean (B, M, O) and covariance (B, M, O, O),
+    O = D - I. Responsibilities h_i(x) use log-sum-exp, so a query far from every component
+    still gives finite numbers (the nearest component in Mahalanobis distance takes over).
+    ``with_covariance=False`` skips the covariance (returned as None): rollouts need the mean only.
+    """
+    I = n_inputs
+    mu_in, mu_out = means[..., :I], means[..., I:]
+    s_ii = covariances[..., :I, :I]
+    s_oi = covariances[..., I:, :I]
+    s_oo = covariances[..., I:, I:]
+    s_ii_inv = np.linalg.inv(s_ii)  # (B, K, I, I)
+    diff = x[None, None, :, :] - mu_in[:, :, None, :]  # (B, K, M, I)
+    solved = diff @ s_ii_inv  # (B, K, M, I); Σ_II symmetric
+    mahalanobis = np.sum(solved * diff, axis=-1)  # (B, K, M)
+    _, logdet = np.linalg.slogdet(s_ii)
+    log_weight = (
+        np.log(priors)[..., None] - 0.5 * (mahalanobis + logdet[..., None] + I * np.log(2 * np.pi))
+    )
+    h = np.exp(log_weight - logsumexp(log_weight, axis=1, keepdims=True))  # (B, K, M)
+    gain = s_oi @ s_ii_inv  # (B, K, O, I)
+    conditional_means = mu_out[:, :, None, :] + diff @ gain.transpose(0, 1, 3, 2)  # (B, K, M, O)
+    mean = np.sum(h[..., None] * conditional_means, axis=1)
+    if not with_covariance:
+        return mean, None
+    conditional_cov = s_oo - gain @ s_oi.transpose(0, 1, 3, 2)  # (B, K, O, O)
+    covariance = np.sum((h**2)[..., None, None] * conditional_cov[:, :, None], axis=1)
+    return mean, covariance
+
+
+@dataclass
+class GMM:
+    """A Gaussian mixture over [inputs, outputs]: priors (K,), means (K, D), covariances (K, D, D).
+
+    The first ``n_inputs`` dimensions are the context x (e.g. time), the rest the outputs.
+    """
+
+    priors: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+    n_inputs: int = 1
+
+    def __post_init__(self) -> None:
+        self.priors = np.asarray(self.priors, dtype=float)
+        self.means = np.asarray(self.means, dtype=float)
+        self.covariances = np.asarray(self.covariances, dtype=float)
+        K, D = self.means.shape if self.means.ndim == 2 else (None, None)
+        if K is None or self.priors.shape != (K,) or self.covariances.shape != (K, D, D):
+            raise ValueError(
+                "GMM needs priors (K,), means (K, D) and covariances (K, D, D); got "
+                f"{self.priors.shape}, {self.means.shape}, {self.covariances.shape}"
+            )
+        if not 1 <= self.n_inputs < D:
+            raise ValueError(f"n_inputs must be in [1, {D - 1}] for D = {D}, got {self.n_inputs}")
+
+    @property
+    def n_components(self) -> int:
+        return len(self.priors)
+
+    @property
+    def n_dims(self) -> int:
+        return self.means.shape[1]
+
+    @classmethod
+    def fit(
+        cls,
+        data: np.ndarray,
+        n_components: int,
+        n_inputs: int = 1,
+        seed: int = 0,
+        regularization: float = DEFAULT_REGULARIZATION,
+    ) -> "GMM":
+        """EM (eq. 1) with k-means initialisation on ``data (N, D)`` = [x, outputs], full covariances."""
+        data = np.asarray(data, dtype=float)
+        if data.ndim != 2 or data.shape[1] <= n_inputs:
+            raise ValueError(f"data must be (N, D) with D > n_inputs = {n_inputs}, got {data.shape}")
+        if not np.all(np.isfinite(data)):
+            raise ValueError("data contains NaN or inf")
+        if not 1 <= n_components <= len(data):
+            raise ValueError(f"n_components must be in [1, N = {len(data)}], got {n_components}")
+        mixture = GaussianMixture(
+            n_components=n_components,
+            covariance_type="full",
+            init_params="kmeans",
+            reg_covar=regularization,
+            max_iter=500,
+            tol=1e-8,
+            random_state=seed,
+        ).fit(data)
+        order = np.argsort(mixture.means_[:, 0], kind="stable")  # components ordered along x
+        return cls(mixture.weights_[order], mixture.means_[order], mixture.covariances_[order], n_inputs)
+
+    @classmethod
+    def fit_bic(cls, data: np.ndarray, n_inputs: int = 1, max_components: int = 10, seed: int = 0,
+                regularization: float = DEFAULT_REGULARIZATION) -> tuple["GMM", np.ndarray]:
+        """The number of components K ∈ [1, max_components] with the lowest BIC; returns (GMM, BIC per K)."""
+        data = np.asarray(data, dtype=float)
+        fits = [cls.fit(data, k, n_inputs, seed, regularization) for k in range(1, min(max_components, len(data)) + 1)]
+        scores = np.array([gmm._as_sklearn(regularization).bic(data) for gmm in fits])
+        return fits[int(np.argmin(scores))], scores
+
+    @classmethod
+    def fit_dirichlet(cls, data: np.ndarray, n_inputs: int = 1, max_components: int = 10, seed: int = 0,
+                      regularization: float = DEFAULT_REGULARIZATION, min_weight: float = 0.01) -> "GMM":
+        """Dirichlet-process mixture (variational, scikit-learn's BayesianGaussianMixture): the
+        components that keep a weight above ``min_weight`` (renormalised) are the mixture."""
+        data = np.asarray(data, dtype=float)
+        mixture = BayesianGaussianMixture(
+            n_components=min(max_components, len(data)), covariance_type="full", init_params="kmeans",
+            weight_concentration_prior_type="dirichlet_process", reg_covar=regularization, max_iter=1000,
+            random_state=seed,
+        ).fit(data)
+        keep = mixture.weights_ > min_weight
+        order = np.flatnonzero(keep)[np.argsort(mixture.means_[keep, 0], kind="stable")]
+        priors = mixture.weights_[order] / mixture.weights_[order].sum()
+        return cls(priors, mixture.means_[order], mixture.covariances_[order], n_inputs)
+
+    def _as_sklearn(self, regularization: float) -> GaussianMixture:
+        """This mixture as a fitted scikit-learn object (for its score and BIC)."""
+        mixture = GaussianMixture(self.n_components, covariance_type="full", reg_covar=regularization)
+        mixture.weights_, mixture.means_, mixture.covariances_ = self.priors, self.means, self.covariances
+        mixture.precisions_cholesky_ = np.linalg.cholesky(np.linalg.inv(self.covariances))
+        return mixture
+
+    def regress(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """GMR (eq. 2) at ``x (M, n_inputs)`` (or (M,) for one input): mean (M, O), covariance (M, O, O)."""
+        x = np.asarray(x, dtype=float)
+        x = x[:, None] if x.ndim == 1 else x
+        if x.ndim != 2 or x.shape[1] != self.n_inputs:
+            raise ValueError(f"x must have shape (M, {self.n_inputs}), got {x.shape}")
+        mean, covariance = gmr(self.priors[None], self.means[None], self.covariances[None], x, self.n_inputs)
+        assert covariance is not None
+        return mean[0], covariance[0]

@@ -1,0 +1,206 @@
+"""Self-refinement of a GMM policy by reward-weighted EM (Section II-B, eq. 3).
+
+The policy is Ω^q, a GMM over [x, q]; its parameters Θ = {μ_i^qO, a_i,1} are the output parts of
+the centres and the first eigencomponent of each covariance, Σ_i = A_i A_iᵀ with A_i ordered by
+decreasing eigenvalue. :class:`RewardWeightedEM` is an ask/tell optimiser (as in pycma) that runs
+B independent runs in lockstep on arrays ``(B, dim)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from policy.gmm import GMM, gmr
+
+
+class GMMPolicy:
+    """Encode a fitted Ω^q as a vector Θ and decode any Θ back to a GMM with SPD covariances.
+
+    Decoding writes Σ_i = F_i + a_i,1 a_i,1ᵀ with the fixed part F_i = Σ_(k≥2) a_i,k a_i,kᵀ +
+    λ_i,min v_i,1 v_i,1ᵀ, which is positive definite; the encoded a_i,1 = √(λ_i,1 − λ_i,min) v_i,1,
+    so that decode(encode()) gives back Σ_i. Priors and the input parts of the centres stay fixed.
+    """
+
+    def __init__(self, gmm: GMM):
+        self.gmm = gmm
+        self.n_inputs = gmm.n_inputs
+        K, D = gmm.means.shape
+        self.n_components, self.n_dims, self.n_outputs = K, D, D - gmm.n_inputs
+        eigenvalues, eigenvectors = np.linalg.eigh(gmm.covariances)  # ascending
+        smallest = eigenvalues[:, :1]
+        v1 = eigenvectors[:, :, -1]
+        rest = eigenvectors[:, :, :-1] * eigenvalues[:, None, :-1]
+        self.fixed_covariance = rest @ eigenvectors[:, :, :-1].transpose(0, 2, 1) + smallest[:, :, None] * (
+            v1[:, :, None] * v1[:, None, :]
+        )
+        self.initial_eigencomponent = np.sqrt(eigenvalues[:, -1:] - smallest) * v1  # (K, D)
+
+    @property
+    def dim(self) -> int:
+        """Number of policy parameters: K · (O + D)."""
+        return self.n_components * (self.n_outputs + self.n_dims)
+
+    def encode(self) -> np.ndarray:
+        """Θ of the fitted GMM, (dim,): per component [μ_i^O (O), a_i,1 (D)]."""
+        parts = np.concatenate([self.gmm.means[:, self.n_inputs :], self.initial_eigencomponent], axis=1)
+        return parts.reshape(-1)
+
+    def parameter_scale(self, input_scale: float, output_scale: float) -> np.ndarray:
+        """Per-parameter unit (dim,) for exploration noise: ``output_scale`` for output coordinates
+        (e.g. metres of q), ``input_scale`` for the input coordinates of a_i,1 (e.g. seconds)."""
+        per_component = np.concatenate(
+            [np.full(self.n_outputs, output_scale), np.full(self.n_inputs, input_scale), np.full(self.n_outputs, output_scale)]
+        )
+        return np.tile(per_component, self.n_components)
+
+    def decode(self, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Θ (B, dim) → priors (B, K), means (B, K, D), covariances (B, K, D, D), all SPD."""
+        thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+        if thetas.shape[1] != self.dim:
+            raise ValueError(f"policy parameters must have {self.dim} entries, got {thetas.shape[1]}")
+        B, K, O = len(thetas), self.n_components, self.n_outputs
+        parts = thetas.reshape(B, K, O + self.n_dims)
+        means = np.concatenate(
+            [np.broadcast_to(self.gmm.means[:, : self.n_inputs], (B, K, self.n_inputs)), parts[:, :, :O]], axis=2
+        )
+        a1 = parts[:, :, O:]
+        covariances = self.fixed_covariance[None] + a1[..., :, None] * a1[..., None, :]
+        priors = np.broadcast_to(self.gmm.priors, (B, K))
+        return priors, means, covariances
+
+    def decode_gmm(self, theta: np.ndarray) -> GMM:
+        """One Θ (dim,) as a :class:`GMM`."""
+        priors, means, covariances = self.decode(theta)
+        return GMM(priors[0].copy(), means[0], covariances[0], self.n_inputs)
+
+    def rollout(self, thetas: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """q(x) by GMR for each Θ: thetas (B, dim), context (N, I) → (B, N, O)."""
+        context = np.asarray(context, dtype=float)
+        context = context[:, None] if context.ndim == 1 else context
+        mean, _ = gmr(*self.decode(thetas), context, self.n_inputs, with_covariance=False)
+        return mean
+
+
+def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.random.Generator]:
+    if isinstance(seeds, (int, np.integer)):
+        sequences = np.random.SeedSequence(int(seeds)).spawn(runs)
+    else:
+        sequences = list(seeds)
+        if len(sequences) != runs:
+            raise ValueError(f"need one seed sequence per run ({runs}), got {len(sequences)}")
+    return [np.random.default_rng(sequence) for sequence in sequences]
+
+
+class RewardWeightedEM:
+    """Reward-weighted EM policy search (eq. 3) with an ask/tell loop, B runs in lockstep.
+
+    Parameters
+    ----------
+    mean : initial Θ̂, (dim,) shared by every run or (B, dim).
+    initial_std : (dim,) standard deviations of the exploration until M policies are known.
+    min_std : (dim,) standard deviations of the minimum exploration noise Σ_0 = diag(min_std²).
+    n_best : M, the size of the ordered set of best policies used as importance sampling.
+    runs : B. seeds : an int (spawns one stream per run) or B ``numpy.random.SeedSequence``.
+
+    Each run keeps its M best (Θ_m, R_m) found so far; after every ``tell`` its Θ̂ and Σ̂^Θ
+    follow eq. 3 (Σ̂ = Σ_m w_m (Θ_m − Θ̂)(Θ_m − Θ̂)ᵀ + Σ_0, w_m = R_m / Σ R). Until M policies
+    are known, the exploration covariance stays diag(initial_std²). Returns must be ≥ 0.
+    """
+
+    def __init__(
+        self,
+        mean: np.ndarray,
+        initial_std: np.ndarray,
+        min_std: np.ndarray,
+        n_best: int = 10,
+        runs: int = 1,
+        seeds: int | Sequence[np.random.SeedSequence] = 0,
+    ):
+        mean = np.asarray(mean, dtype=float)
+        dim = mean.shape[-1]
+        self.mean = np.array(np.broadcast_to(mean, (runs, dim)))
+        initial_std = np.broadcast_to(np.asarray(initial_std, dtype=float), (dim,))
+        min_std = np.broadcast_to(np.asarray(min_std, dtype=float), (dim,))
+        if np.any(initial_std <= 0) or np.any(min_std < 0):
+            raise ValueError("initial_std must be positive and min_std non-negative")
+        if n_best < 1:
+            raise ValueError(f"n_best (M) must be at least 1, got {n_best}")
+        self.runs, self.dim, self.n_best = runs, dim, int(n_best)
+        self.initial_covariance = np.diag(initial_std**2)
+        self.min_covariance = np.diag(min_std**2)
+        self.covariance = np.array(np.broadcast_to(self.initial_covariance, (runs, dim, dim)))
+        self.elite_thetas = np.zeros((runs, self.n_best, dim))
+        self.elite_returns = np.full((runs, self.n_best), -np.inf)
+        self.rngs = _spawn(seeds, runs)
+        self.iterations = 0
+
+    def ask(self) -> np.ndarray:
+        """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim)."""
+        noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs])
+        factor = np.linalg.cholesky(self.covariance)
+        return self.mean + (factor @ noise[:, :, None])[:, :, 0]
+
+    def tell(self, thetas: np.ndarray, returns: np.ndarray) -> None:
+        """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3)."""
+        thetas = np.asarray(thetas, dtype=float)
+        returns = np.asarray(returns, dtype=float)
+        if thetas.shape != (self.runs, self.dim) or returns.shape != (self.runs,):
+            raise ValueError(
+                f"tell needs thetas ({self.runs}, {self.dim}) and returns ({self.runs},), "
+                f"got {thetas.shape} and {returns.shape}"
+            )
+        if not np.all(np.isfinite(returns)) or np.any(returns < 0):
+            bad = int(np.flatnonzero(~(np.isfinite(returns) & (returns >= 0)))[0])
+            raise ValueError(
+                f"returns must be finite and non-negative (eq. 3 weighs by them); run {bad} got {float(returns[bad])}"
+            )
+        all_thetas = np.concatenate([self.elite_thetas, thetas[:, None, :]], axis=1)
+        all_returns = np.concatenate([self.elite_returns, returns[:, None]], axis=1)
+        order = np.argsort(-all_returns, axis=1, kind="stable")[:, : self.n_best]
+        self.elite_returns = np.take_along_axis(all_returns, order, axis=1)
+        self.elite_thetas = np.take_along_axis(all_thetas, order[:, :, None], axis=1)
+        self.iterations += 1
+        self._update()
+
+    def _update(self) -> None:
+        known = np.isfinite(self.elite_returns)
+        weights = np.where(known, self.elite_returns, 0.0)
+        total = weights.sum(axis=1, keepdims=True)
+        # All-zero returns carry no preference: weigh the known policies equally.
+        weights = np.where(total > 0, weights / np.where(total > 0, total, 1.0), known / known.sum(axis=1, keepdims=True))
+        self.mean = np.sum(weights[:, :, None] * self.elite_thetas, axis=1)
+        deviations = self.elite_thetas - self.mean[:, None, :]
+        spread = (deviations * weights[:, :, None]).transpose(0, 2, 1) @ deviations
+        full = known.all(axis=1)
+        self.covariance = np.where(
+            full[:, None, None], spread + self.min_covariance, self.initial_covariance[None]
+        )
+
+    def state(self) -> dict:
+        """Everything the search needs to continue bit for bit (arrays and generator states)."""
+        return {
+            "mean": self.mean.copy(),
+            "covariance": self.covariance.copy(),
+            "elite_thetas": self.elite_thetas.copy(),
+            "elite_returns": self.elite_returns.copy(),
+            "iterations": self.iterations,
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def restore(self, state: dict) -> None:
+        """Continue from a :meth:`state` of a search with the same settings and runs."""
+        if state["mean"].shape != self.mean.shape or len(state["rngs"]) != self.runs:
+            raise ValueError(f"saved search state is for {len(state['rngs'])} runs × {state['mean'].shape[-1]} parameters, "
+                             f"this search has {self.runs} × {self.dim}")
+        self.mean, self.covariance = state["mean"].copy(), state["covariance"].copy()
+        self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
+        self.iterations = state["iterations"]
+        for rng, rng_state in zip(self.rngs, state["rngs"]):
+            rng.bit_generator.state = rng_state
+
+    @property
+    def best(self) -> tuple[np.ndarray, np.ndarray]:
+        """Best Θ (B, dim) and its return (B,) found so far by each run."""
+        return self.elite_thetas[:, 0].copy(), self.elite_returns[:, 0].copy()

@@ -1,0 +1,117 @@
+"""Checkpoints of a running study, so that an interrupted study loses nothing it has finished.
+
+``OUT/.checkpoint/`` holds ``run.json`` (the study's spec and the hashes of its inputs) and, per
+chunk of runs, ``chunk_<k>.pkl`` (the refinement's :class:`~studies.refinement.Progress`: search
+state with generator states, returns) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
+trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
+and ends with exactly the numbers of an uninterrupted run; a finished study removes them.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import shutil
+from pathlib import Path
+
+from typing import Any
+
+import numpy as np
+
+from studies.errors import ResumeError
+from studies.io import atomic_write
+from studies.recording import TrialLog
+from studies.refinement import Progress
+from studies.setup import StudySetup, StudySpec
+
+DIRECTORY = ".checkpoint"
+
+
+class ChunkCheckpoint:
+    """Checkpoint files of one chunk (a subset of the runs) of a study in ``out``."""
+
+    def __init__(self, out: Path, chunk: int):
+        self.directory = Path(out) / DIRECTORY
+        self.chunk = chunk
+        self.state_path = self.directory / f"chunk_{chunk}.pkl"
+
+    def exists(self) -> bool:
+        return self.state_path.is_file()
+
+    def save(self, progress: Progress, log: TrialLog | None, since: int) -> None:
+        """Write the trials of iterations [since, progress.iteration) and then the state."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        if log is not None and progress.iteration > since:
+            buffer = io.BytesIO()
+            np.savez(buffer, **log.block(since, progress.iteration))
+            atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
+        atomic_write(self.state_path, pickle.dumps(progress))
+
+    def load(self, log: TrialLog | None) -> Progress:
+        """The saved progress; fills ``log`` with every saved block of trials it covers."""
+        progress = pickle.loads(self.state_path.read_bytes())
+        if log is not None:
+            for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
+                start = int(path.stem.rsplit("_", 1)[1])
+                if start < progress.iteration:
+                    with np.load(path) as block:
+                        log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+        return progress
+
+
+def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | None = None) -> dict[str, Any]:
+    """run.json: what is needed to resume: the spec, with the study's own ``options`` as JSON
+    values (and, with the study's ``setup``, the settled runs and iterations and the input hashes
+    that a resume checks)."""
+    record = {
+        "study": spec.study,
+        "scene": str(Path(spec.scene_path).resolve()),
+        "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()),
+        "seed": spec.seed,
+        "runs": spec.runs if setup is None else setup.settings.runs,
+        "iterations": spec.iterations if setup is None else setup.settings.iterations,
+        "reward_components": spec.reward_components,
+        "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
+        "tool_frame": spec.tool_frame,
+        "options": options,
+    }
+    if setup is not None:
+        record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256)
+    return record
+
+
+def write_spec(out: Path, record: dict) -> None:
+    directory = Path(out) / DIRECTORY
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write(directory / "run.json", json.dumps(record, indent=2).encode())
+
+
+def read_spec(out: Path) -> dict:
+    path = Path(out) / DIRECTORY / "run.json"
+    if not path.is_file():
+        raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
+    try:
+        record = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({error})") from None
+    missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
+    if missing:
+        raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")
+    return record
+
+
+RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "options")
+
+
+def spec_from_record(record: dict, options: Any) -> StudySpec:
+    """The StudySpec of a run.json, with the study's options already read back."""
+    return StudySpec(
+        record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
+        record["runs"], record["iterations"], record["reward_components"],
+        None if record["urdf"] is None else Path(record["urdf"]), record["tool_frame"], options,
+    )
+
+
+def clear(out: Path) -> None:
+    shutil.rmtree(Path(out) / DIRECTORY, ignore_errors=True)

@@ -1,0 +1,194 @@
+"""The ``ctxreward`` command.
+
+    ctxreward study <name> [--runs R] [--iterations I] [--seed S] [--scene FILE] [--demo FILE] [--out DIR]
+                           [--no-rrd] [--jobs N] [--quiet] [--resume OUT] [study options]
+        tip, generalize [--viapoints "x,y,z;x,y,z;x,y,z"], midpoint [--point 1.5], and every study
+        the registry finds (``studies.registry``)
+    ctxreward compare [--study tip] [--scene FILE] [--runs R] [--iterations I] [--seed S]
+    ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
+                    [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd]
+
+Bad input (an :class:`~kinematics.errors.InputError`: scene, demonstration, via-point string, URDF,
+option values, a directory to resume) exits with status 2 and one line saying what is wrong; any
+other error is a bug and shows its traceback (status 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from studies import registry
+from studies.checkpoint import read_spec, spec_from_record
+from studies.compare import run_compare
+from studies.errors import InputError, ResumeError
+from studies.generalize import parse_viapoints
+from studies.results import headline
+from studies.run import StudyInterrupted
+from studies.scene import DEFAULT_SCENE
+from studies.schema import GeneralizeSummary, Summary
+from studies.setup import StudySpec
+from studies.sweep import grid, run_sweep
+
+__all__ = ["main", "build_parser", "parse_viapoints"]
+
+
+def parse_int_list(text: str, what: str, minimum: int) -> list[int]:
+    """``"0,1,2"`` or ``"0-4"`` → a list of integers ≥ ``minimum``."""
+    values: list[int] = []
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                first, last = part.split("-", 1)
+                values += list(range(int(first), int(last) + 1))
+            else:
+                values.append(int(part))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be integers like 0,1,2 or 0-4, got {text!r}") from None
+    if not values or min(values) < minimum:
+        raise argparse.ArgumentTypeError(f"{what} must be integers >= {minimum}, got {text!r}")
+    return values
+
+
+def _integer_at_least(minimum: int, kind: str):
+    """An argparse type: an integer ≥ ``minimum`` (``kind`` names it in the error)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"expected a {kind} integer, got {text!r}")
+        return value
+
+    return parse
+
+
+_positive_int = _integer_at_least(1, "positive")
+_non_negative_int = _integer_at_least(0, "non-negative")
+
+
+def _reward_components(text: str) -> int | str:
+    if text in ("auto", "dirichlet"):
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of components, 'auto' or 'dirichlet', got {text!r}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, status 2, no usage dump
+        sys.stderr.write(f"ctxreward: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None:
+    sub.add_argument("--runs", type=_positive_int, help="independent runs (default: the scene's)")
+    sub.add_argument("--iterations", type=_positive_int, help="iterations per run (default: the scene's)")
+    sub.add_argument("--seed", type=_non_negative_int, default=0)
+    sub.add_argument("--scene", type=Path, default=DEFAULT_SCENE, help="scene TOML file")
+    sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
+    sub.add_argument("--reward-components", type=_reward_components,
+                     help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
+    sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
+    sub.add_argument("--tool-frame", default="tool", help="its end-effector frame (default: tool)")
+    sub.add_argument("--out", type=Path, help=f"output directory (default: results/{name})")
+    sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
+    sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
+    sub.add_argument("--quiet", action="store_true", help="no progress bar")
+    sub.add_argument("--resume", type=Path, metavar="OUT",
+                     help="continue the interrupted study in OUT (its settings are read from OUT)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ctxreward", description="Skill transfer by context-dependent rewards.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    study_parser = commands.add_parser("study", help="run one of the studies")
+    kinds = study_parser.add_subparsers(dest="study", required=True, parser_class=_Parser)
+    for name, study in registry.studies_by_name().items():
+        sub = kinds.add_parser(name, help=study.help)
+        _add_common_study_arguments(sub, name)
+        study.add_arguments(sub)
+    sweepable = [name for name, study in registry.studies_by_name().items() if study.sweepable]
+    compare = commands.add_parser("compare", help="the paper's method against a context-free ablation and CMA-ES")
+    compare.add_argument("--study", choices=sweepable, default="tip")
+    compare.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
+    compare.add_argument("--runs", type=_positive_int)
+    compare.add_argument("--iterations", type=_positive_int, help="rollouts per run (the same budget for every method)")
+    compare.add_argument("--seed", type=_non_negative_int, default=0)
+    compare.add_argument("--reward-components", type=_reward_components)
+    compare.add_argument("--out", type=Path, default=Path("results") / "compare")
+    compare.add_argument("--quiet", action="store_true")
+    sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
+    sweep.add_argument("--study", choices=sweepable, default="tip")
+    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0])
+    sweep.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
+    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1), help="runs per study, e.g. 10,30")
+    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
+    sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
+    sweep.add_argument("--scheduler", help="address of a Dask distributed scheduler (tcp://host:8786)")
+    sweep.add_argument("--out", type=Path, default=Path("results") / "sweep")
+    sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
+    sweep.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def run_sweep_command(args: argparse.Namespace) -> list[dict]:
+    scenes = args.scene or [DEFAULT_SCENE]
+    for scene in scenes:
+        registry.load_scene(scene)  # a bad scene fails here, before any study starts
+    specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
+    return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd, quiet=args.quiet)
+
+
+def run_command(args: argparse.Namespace) -> Summary | GeneralizeSummary:
+    study = registry.get(args.study)
+    if args.resume is not None:
+        record = read_spec(args.resume)
+        if record["study"] != args.study:
+            raise ResumeError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
+        spec, out = spec_from_record(record, study.options_from_record(record["options"])), args.resume
+    else:
+        registry.load_scene(args.scene)  # every section checked, not only this study's
+        spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations,
+                         reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame,
+                         options=study.options_from_arguments(args))
+        out = args.out or Path("results") / args.study
+    return study.run(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "compare":
+            spec = StudySpec(args.study, args.scene, None, args.seed, args.runs, args.iterations,
+                             reward_components=args.reward_components)
+            run_compare(registry.get(args.study), spec, args.out, quiet=args.quiet)
+            print((args.out / "compare.md").read_text(), end="")
+            return 0
+        if args.command == "sweep":
+            rows = run_sweep_command(args)
+            print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")
+            return 0
+        summary = run_command(args)
+    except StudyInterrupted as interrupted:
+        sys.stderr.write(f"ctxreward: {interrupted}\n")
+        return 128 + int(interrupted.signal_number)
+    except InputError as error:
+        sys.stderr.write(f"ctxreward: error: {error}\n")
+        return 2
+    sets = summary.sets if isinstance(summary, GeneralizeSummary) else [summary]
+    print("\n".join(headline(s) for s in sets))
+    if args.out is None and not args.quiet:
+        print(f"results in results/{args.study}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

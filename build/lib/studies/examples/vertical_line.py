@@ -1,0 +1,77 @@
+"""A fourth study in one file: the tip stays on a vertical line while a body point passes the via-points.
+
+Everything a study needs is declared here: its scene section ``[vertical_line]`` (see
+``scenes/four_modules.toml``), its redundancy task (``TipOnVerticalLine``, a 2-D lock: the tip's
+x and y held, its height and axis free) and its setup. ``studies.registry`` finds ``STUDY``, so
+
+    ctxreward study vertical_line --scene studies/scenes/four_modules.toml
+
+runs it with every option, checkpoint, sweep and output of the built-in studies. A task only needs
+its function f(q) in CasADi: its exact Jacobian, the nullspace projection and the drift
+correction come with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from kinematics import ContinuumRobot
+from nullspace.tasks import Task
+from studies.midpoint import build_locked_setup
+from studies.scene import (StudySection, count, indices, non_negative, plane_point, positive, scene_field, xyz)
+from studies.setup import StudySetup, StudySpec
+from studies.study import Study
+
+
+class TipOnVerticalLine(Task):
+    """Tip (x, y) held at the target (2,) m; height and axis free."""
+
+    name = "tip_on_vertical_line"
+    dim = 2
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        positions, _ = self.robot.frames(q)
+        return positions[-1][:2]
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        return {"position_m": np.linalg.norm(error, axis=-1)}
+
+
+@dataclass(frozen=True)
+class VerticalLineSection(StudySection):
+    point: float = scene_field(positive)  # arc parameter s of the tracked body point
+    line_xy: tuple = scene_field(plane_point)  # (x, y) m, robot frame: where the vertical line of the tip is
+    viapoints: tuple = scene_field(indices)  # 1-based via-point indices
+    tracking_gain: float = scene_field(non_negative)  # 1/s
+    obstacle_center: tuple = scene_field(xyz)  # demonstration coordinates
+    obstacle_radius: float = scene_field(positive)
+    best: int = scene_field(count)
+    runs: int = scene_field(count)
+    iterations: int = scene_field(count)
+    initial_exploration: float = scene_field(positive)
+    min_exploration: float = scene_field(positive)
+
+
+class VerticalLineStudy(Study):
+    name = "vertical_line"
+    help = "tip held on a vertical line, a body point passes the via-points (example of a new study)"
+    sections = {"vertical_line": VerticalLineSection}
+    body_snapshots = 20
+
+    def build_setup(self, spec: StudySpec) -> StudySetup:
+        line = np.array(self.load_scene(spec.scene_path).section("vertical_line").line_xy)
+
+        def lock(robot: ContinuumRobot) -> Task:
+            return TipOnVerticalLine(robot, line)
+
+        return build_locked_setup(self, spec, "vertical_line", None, lock)
+
+    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
+        return {"locked_task": TipOnVerticalLine.name}
+
+
+STUDY = VerticalLineStudy()

@@ -1,0 +1,121 @@
+"""The generalisation study (Section IV-C): the reward profile of the original demonstration,
+refined against displaced via-points, one tip study per via-point set in ``OUT/set_<k>``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studies import checkpoint
+from studies.errors import OptionError, SceneError
+from studies.io import atomic_write
+from studies.run import StudyInterrupted, run_study
+from studies.scene import Scene, StudySection, xyz_sets, scene_field
+from studies.schema import GeneralizeSummary, Summary
+from studies.setup import StudySetup, StudySpec
+from studies.study import Study
+from studies.tip import RefinementSection, build_tip_setup
+
+
+@dataclass(frozen=True)
+class GeneralizeSection(StudySection):
+    """``[generalize]``: the displaced via-point sets (demonstration coordinates)."""
+
+    viapoint_sets: tuple = scene_field(xyz_sets)  # (((x, y, z), ...), ...)
+
+    def check(self, scene: Scene) -> None:
+        n_via = len(scene.rewards.viapoints)
+        for i, viapoints in enumerate(self.viapoint_sets):
+            if len(viapoints) != n_via:
+                raise SceneError(f"scene {scene.path}: [generalize] viapoint_sets[{i}] has {len(viapoints)} points; [rewards] has {n_via}")
+
+
+@dataclass(frozen=True)
+class GeneralizeOptions:
+    sets: tuple | None = None  # via-point sets to refine against (default: the scene's)
+    viapoints: tuple | None = None  # the one set a set's study refines against (set by the study itself)
+
+
+def parse_viapoints(text: str) -> tuple:
+    """``"x,y,z;x,y,z"`` → ((x, y, z), ...) in metres (demonstration coordinates)."""
+    points = []
+    for i, part in enumerate(text.split(";")):
+        try:
+            point = tuple(float(v) for v in part.split(","))
+        except ValueError:
+            point = ()
+        if len(point) != 3 or not np.all(np.isfinite(point)):
+            raise OptionError(f"--viapoints: point {i + 1} {part.strip()!r} is not three numbers x,y,z (expected \"x,y,z;x,y,z;...\")")
+        points.append(point)
+    return tuple(points)
+
+
+def _as_tuples(value):
+    return tuple(_as_tuples(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+
+class GeneralizeStudy(Study):
+    name = "generalize"
+    help = "displaced via-points (Section IV-C)"
+    sections = {"refinement": RefinementSection, "generalize": GeneralizeSection}
+    Options = GeneralizeOptions
+    sweepable = False
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--viapoints", type=str, help='one displaced set "x,y,z;x,y,z;x,y,z" (default: the scene\'s sets); '
+                                                         'write --viapoints="-0.1,..." when it starts with a minus sign')
+
+    def options_from_arguments(self, args: argparse.Namespace) -> GeneralizeOptions:
+        return GeneralizeOptions(sets=(parse_viapoints(args.viapoints),) if args.viapoints else None)
+
+    def options_from_record(self, record: dict[str, Any]) -> GeneralizeOptions:
+        options = super().options_from_record(record)
+        return GeneralizeOptions(_as_tuples(options.sets), _as_tuples(options.viapoints))
+
+    def build_setup(self, spec: StudySpec) -> StudySetup:
+        options = self.options(spec)
+        if options.viapoints is None:
+            raise OptionError("a generalisation set needs its displaced via-points (GeneralizeOptions.viapoints)")
+        return build_tip_setup(self, spec, viapoints=options.viapoints)
+
+    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
+        return {"displaced_viapoints": [list(p) for p in self.options(setup.spec).viapoints]}
+
+    def run(self, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
+            resume: bool = False, resume_record: dict | None = None) -> GeneralizeSummary:
+        """One refinement study per via-point set, each in ``out/set_<k>``; with ``resume``,
+        finished sets are read back and the interrupted one continues."""
+        scene = self.load_scene(spec.scene_path)
+        sets = self.options(spec).sets or scene.section("generalize").viapoint_sets
+        for k, viapoints in enumerate(sets):
+            if len(viapoints) != len(scene.rewards.viapoints):
+                raise OptionError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        options = GeneralizeOptions(sets=tuple(sets))
+        checkpoint.write_spec(out, checkpoint.spec_record(spec, self.options_record(options)))
+        summaries: list[Summary] = []
+        for k, viapoints in enumerate(sets, start=1):
+            directory = out / f"set_{k}"
+            finished = directory / "summary.json"
+            if resume and finished.is_file() and not (directory / checkpoint.DIRECTORY).exists():
+                summaries.append(Summary.from_json(json.loads(finished.read_text())))
+                continue
+            set_resume = resume and (directory / checkpoint.DIRECTORY / "run.json").is_file()
+            set_spec = spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints)))
+            try:
+                summaries.append(run_study(self, set_spec, directory, rrd, jobs, quiet, set_resume))
+            except StudyInterrupted as interrupted:  # resume the whole generalisation, not one set
+                raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
+        top = GeneralizeSummary(summaries)
+        atomic_write(out / "summary.json", top.write_text().encode())
+        checkpoint.clear(out)
+        return top
+
+
+STUDY = GeneralizeStudy()

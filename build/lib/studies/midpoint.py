@@ -1,0 +1,176 @@
+"""The tip-locked mid-point study (Section IV-D): the tip holds a pose while a body point passes
+the via-points and the body avoids the obstacle; the policy's internal velocities are projected
+into the nullspace of the locked task (``nullspace.projection``)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from kinematics import ContinuumRobot
+from kinematics.least_squares import NoSolutionError
+from nullspace.ik import reach_task, track_in_nullspace
+from nullspace.projection import NullspaceIntegrator
+from nullspace.tasks import LOCKS, Task
+from policy import GMMPolicy, RewardProfile
+from studies.errors import OptionError, SceneError
+from studies.problem import ContextOf, Problem, Rollout
+from studies.scene import (Scene, StudySection, angles, count, indices, non_negative, one_of, positive,
+                           scene_field, xyz)
+from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
+from studies.study import Study
+from studies.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
+
+LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot, tip position, tip angles) -> task
+
+
+@dataclass(frozen=True)
+class MidpointSection(StudySection):
+    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle and its refinement."""
+
+    point: float = scene_field(positive)  # arc parameter s of the tracked body point
+    lock: str = scene_field(one_of(LOCKS))  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)
+    viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
+    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
+    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
+    tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
+    obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
+    obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
+    best: int = scene_field(count)  # M
+    runs: int = scene_field(count)
+    iterations: int = scene_field(count)
+    initial_exploration: float = scene_field(positive)
+    min_exploration: float = scene_field(positive)
+
+    def check(self, scene: Scene) -> None:
+        n_via = len(scene.rewards.viapoints)
+        if not all(1 <= i <= n_via for i in self.viapoints):
+            raise SceneError(f"scene {scene.path}: [midpoint] viapoints must be indices in 1..{n_via}, got {list(self.viapoints)}")
+        if not 0 < self.point <= scene.robot.modules:
+            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter in (0, {scene.robot.modules}]")
+
+
+@dataclass(frozen=True)
+class MidpointOptions:
+    point: float | None = None  # arc parameter s of the tracked point (default: the scene's)
+    lock: str | LockFactory | None = None  # a name in nullspace.tasks.LOCKS or a module-level factory (default: the scene's)
+
+
+class NullspaceProblem(Problem):
+    """q(t) integrated from the GMR velocities of Ω^q, projected into the nullspace of ``locked``;
+    the tracked point is the backbone point at arc parameter ``tracked_point``."""
+
+    def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list, profile: RewardProfile,
+                 tracked_point: float, integrator: NullspaceIntegrator, start: np.ndarray, context_of: ContextOf | None = None):
+        super().__init__(robot, t, policy, candidates, profile, tracked_point, context_of)
+        self.integrator = integrator
+        self.locked = integrator.locked
+        self.start = start  # (3n,) configuration on the locked task where every trial starts
+        self.dt = float(t[1] - t[0])
+
+    def rollout(self, thetas: np.ndarray) -> Rollout:
+        q_policy = self.policy.rollout(thetas, self.t)  # (B, N, n)
+        velocities = np.diff(q_policy, axis=1) / self.dt
+        start = np.broadcast_to(self.start, q_policy[:, 0].shape)
+        q, errors, refused = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1])
+        drift = {k: v.max(axis=1) for k, v in self.locked.drift(errors).items()}
+        drift["refused_steps"] = refused
+        return Rollout(q, drift)
+
+
+def lock_factory(lock: str | LockFactory) -> LockFactory:
+    if isinstance(lock, str):
+        if lock not in LOCKS:
+            raise OptionError(f"unknown lock {lock!r}; expected one of {sorted(LOCKS)} or a callable (robot, position, angles) -> Task")
+        return LOCKS[lock]
+    return lock
+
+
+def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
+                       make_lock: Callable[[ContinuumRobot], Task]) -> StudySetup:
+    """A tip-locked study's setup. The scene section ``section_name`` has the keys point, viapoints,
+    obstacle_center, obstacle_radius, tracking_gain and the refinement's (best, runs, iterations,
+    initial_exploration, min_exploration); ``make_lock(robot)`` gives the locked task."""
+    scene = study.load_scene(spec.scene_path)
+    m = scene.section(section_name)
+    inputs = load_inputs(spec, scene)
+    s = m.point if point_s is None else point_s
+    robot = make_robot(scene)
+    if not 0 < s <= robot.n_modules:
+        raise OptionError(f"--point must be an arc parameter in (0, {robot.n_modules}], got {s}")
+    demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
+                                   obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
+    scale = s * robot.rest_length / inputs.arm.reach()  # rest arc length to the tracked point / WAM reach
+    locked = make_lock(robot)
+    try:
+        start = reach_task(robot, locked)
+    except NoSolutionError as error:
+        raise SceneError(f"scene {scene.path}: [{section_name}]: {error}") from None
+    q_init = track_in_nullspace(robot, locked, s, scale * demo_rewards.tool, start)
+    policy = fit_policy(demo_rewards.t, q_init, scene.policy.components)
+    candidates = scaled_candidates(demo_rewards.candidates, scale, robot.body_radius)
+    integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)
+    problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, s, integrator, q_init[0],
+                               context_function(scene, demo_rewards, demo_rewards.t, scale))
+    settings = refinement_settings(spec, m)
+    return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, inputs.demo.sha256,
+                      inputs.demo_file)
+
+
+def _arc(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an arc parameter (a number in (0, n]), got {text!r}") from None
+    if not np.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite arc parameter, got {text!r}")
+    return value
+
+
+class MidpointStudy(Study):
+    name = "midpoint"
+    help = "tip-locked nullspace mid-point (Section IV-D)"
+    sections = {"midpoint": MidpointSection}
+    Options = MidpointOptions
+    body_snapshots = 20  # the locked tip is visible when the body is drawn at many steps
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point (default: the scene's)")
+
+    def options_from_arguments(self, args: argparse.Namespace) -> MidpointOptions:
+        return MidpointOptions(point=args.point)
+
+    def options_record(self, options: Any) -> dict[str, Any]:
+        options = options or MidpointOptions()
+        lock = options.lock
+        return {"point": options.point,
+                "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}"}
+
+    def options_from_record(self, record: dict[str, Any]) -> MidpointOptions:
+        options = super().options_from_record(record)
+        lock = options.lock
+        if isinstance(lock, str) and ":" in lock:
+            module, name = lock.split(":", 1)
+            try:
+                lock = getattr(importlib.import_module(module), name)
+            except (ImportError, AttributeError):
+                raise OptionError(f"cannot resume: the study's lock {lock!r} is not an importable module-level function") from None
+        return MidpointOptions(options.point, lock)
+
+    def build_setup(self, spec: StudySpec) -> StudySetup:
+        options = self.options(spec)
+        m = self.load_scene(spec.scene_path).section("midpoint")
+        factory = lock_factory(m.lock if options.lock is None else options.lock)
+        return build_locked_setup(self, spec, "midpoint", options.point,
+                                  lambda robot: factory(robot, np.array(m.tip_position), np.array(m.tip_angles)))
+
+    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
+        return {"locked_task": setup.problem.locked.name}
+
+
+STUDY = MidpointStudy()

@@ -1,0 +1,123 @@
+"""The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3) in lockstep."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from policy import RewardWeightedEM
+from studies.problem import Evaluation, Problem
+
+
+@dataclass(frozen=True)
+class RefinementSettings:
+    runs: int
+    iterations: int
+    best: int  # M
+    initial_exploration: float  # std in units of (duration for t, rest length for q)
+    min_exploration: float
+
+
+@dataclass
+class RefinementResult:
+    initial_theta: np.ndarray  # (dim,)
+    initial: Evaluation  # B = 1
+    final_thetas: np.ndarray  # (B, dim) best policy of each run
+    final: Evaluation  # B runs
+    curve: np.ndarray  # (B, iterations) return of each trial
+    drift: dict[str, np.ndarray] | None = None  # largest locked-task drift of every trial of each run: name → (B,)
+
+
+def exploration_units(problem: Problem) -> np.ndarray:
+    """Per-parameter unit of exploration: the duration for time, the module rest length for q."""
+    duration = float(problem.t[-1] - problem.t[0])
+    return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
+
+
+def _accumulate(name: str, so_far: np.ndarray, trial: np.ndarray) -> np.ndarray:
+    """Counts (names ending in ``_steps``) add up over trials; magnitudes keep their largest value."""
+    return so_far + trial if name.endswith("_steps") else np.maximum(so_far, trial)
+
+
+@dataclass
+class Progress:
+    """What a refinement has finished: enough to continue it bit for bit (a checkpoint)."""
+
+    iteration: int  # iterations done
+    search: dict  # RewardWeightedEM.state()
+    curve: np.ndarray  # (B, iterations) returns, filled up to ``iteration``
+    drift: dict[str, np.ndarray] | None
+
+
+class Refinement:
+    """B runs of the self-refinement, advanced one iteration (one trial per run) at a time."""
+
+    def __init__(self, problem: Problem, settings: RefinementSettings, seeds: list[np.random.SeedSequence],
+                 progress: Progress | None = None):
+        self.problem, self.settings = problem, settings
+        runs = len(seeds)
+        self.theta0 = problem.policy.encode()
+        units = exploration_units(problem)
+        self.search = RewardWeightedEM(
+            self.theta0,
+            initial_std=settings.initial_exploration * units,
+            min_std=settings.min_exploration * units,
+            n_best=settings.best,
+            runs=runs,
+            seeds=seeds,
+        )
+        self.initial = problem.evaluate(self.theta0[None])
+        if progress is None:
+            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(self.initial.returns, runs))
+            self.iteration = 0
+            self.curve = np.zeros((runs, settings.iterations))
+            self.drift = None if self.initial.drift is None else {k: np.repeat(v, runs) for k, v in self.initial.drift.items()}
+        else:
+            if progress.curve.shape != (runs, settings.iterations):
+                raise ValueError(f"checkpoint is for {progress.curve.shape[0]} runs × {progress.curve.shape[1]} iterations, "
+                                 f"this study has {runs} × {settings.iterations}")
+            self.search.restore(progress.search)
+            self.iteration, self.curve = progress.iteration, progress.curve.copy()
+            self.drift = None if progress.drift is None else {k: v.copy() for k, v in progress.drift.items()}
+
+    @property
+    def done(self) -> bool:
+        return self.iteration >= self.settings.iterations
+
+    def step(self) -> Evaluation:
+        """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
+        thetas = self.search.ask()
+        trials = self.problem.evaluate(thetas)
+        self.search.tell(thetas, trials.returns)
+        self.curve[:, self.iteration] = trials.returns
+        if self.drift is not None:
+            self.drift = {k: _accumulate(k, v, trials.drift[k]) for k, v in self.drift.items()}
+        self.iteration += 1
+        return trials
+
+    def progress(self) -> Progress:
+        return Progress(self.iteration, self.search.state(), self.curve.copy(),
+                        None if self.drift is None else {k: v.copy() for k, v in self.drift.items()})
+
+    def result(self) -> RefinementResult:
+        """The initial policy and the best policy found so far by each run (partial if not done)."""
+        final_thetas, _ = self.search.best
+        return RefinementResult(self.theta0, self.initial, final_thetas, self.problem.evaluate(final_thetas),
+                                self.curve[:, : self.iteration].copy(), self.drift)
+
+
+def refine(
+    problem: Problem,
+    settings: RefinementSettings,
+    seeds: list[np.random.SeedSequence],
+    on_trials: Callable[[int, Evaluation], None] | None = None,
+) -> RefinementResult:
+    """Run ``len(seeds)`` independent refinements from the transferred policy, one trial each per iteration."""
+    refinement = Refinement(problem, settings, seeds)
+    while not refinement.done:
+        trials = refinement.step()
+        if on_trials is not None:
+            on_trials(refinement.iteration - 1, trials)
+    return refinement.result()

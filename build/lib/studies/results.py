@@ -1,0 +1,166 @@
+"""What a study writes: summary.json (schema in ``docs/results.md``), results.npz, report.md,
+returns.png, rewards.png."""
+
+from __future__ import annotations
+
+import tempfile
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studies.figures import plot_returns, plot_rewards
+from studies.io import atomic_write
+from studies.refinement import RefinementResult
+from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
+from studies.setup import StudySetup
+
+# A candidate whose learned profile never reaches this is irrelevant for the task.
+RELEVANCE_THRESHOLD = 0.05
+
+
+def package_versions() -> dict[str, str]:
+    versions = {}
+    for name in ("ctxreward", "casadi", "pin", "rerun-sdk", "numpy", "scikit-learn"):
+        try:
+            versions[name] = version(name)
+        except PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def _list(array) -> list:
+    return np.asarray(array).tolist()
+
+
+def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, iterations_done: int,
+              study_fields: dict[str, Any] | None = None) -> Summary:
+    """The machine-readable record of a study (``docs/results.md``)."""
+    problem, spec = setup.problem, setup.spec
+    demo = setup.demo_rewards
+    runs = setup.settings.runs
+    names = [c.name for c in problem.candidates]
+    profile_max = problem.profile.profile.max(axis=0)
+    obstacle_columns = [j for j, c in enumerate(problem.candidates) if c in problem.obstacles]
+    demo_contact_free = bool(np.all(demo.rewards[:, obstacle_columns] == 1)) if obstacle_columns else True
+    initial_distance = problem.viapoint_distances(result.initial.tracked)
+    final_distance = problem.viapoint_distances(result.final.tracked)
+    demo_distance = problem.viapoint_distances(setup.demo_tracked)
+    initial_free = problem.contact_free(result.initial.body)
+    final_free = problem.contact_free(result.final.body)
+    viapoint_names = [v.name for v in problem.viapoints]
+    viapoint_profile_max = profile_max[[names.index(name) for name in viapoint_names]]
+    relevant = list(np.flatnonzero(viapoint_profile_max >= RELEVANCE_THRESHOLD))
+    closer = np.all(final_distance[:, relevant] < demo_distance[relevant], axis=1) if relevant else np.zeros(len(final_distance), bool)
+    claims = Claims(
+        relevant_viapoints=[viapoint_names[i] for i in relevant],
+        irrelevant_profile_max=float(max(viapoint_profile_max[viapoint_profile_max < RELEVANCE_THRESHOLD], default=0.0)),
+        initial_contact_steps=int(np.sum(result.initial.rewards[0][:, obstacle_columns] == 0)) if obstacle_columns else 0,
+        runs_improved=int(np.sum(result.final.returns > result.initial.returns[0])),
+        runs_closer_than_demo=int(np.sum(closer)),
+        runs_closer_than_initial=int(np.sum(np.all(final_distance[:, relevant] < initial_distance[0, relevant], axis=1))) if relevant else 0,
+        runs_contact_free=int(np.sum(final_free)),
+    )
+    drift = result.drift
+    return Summary(
+        study=spec.study, seed=spec.seed, runs=runs, iterations=setup.settings.iterations,
+        scene=str(setup.scene.path), demo=str(setup.demo_file),
+        hashes={"scene_sha256": setup.scene.sha256, "demo_sha256": setup.demo_sha256},
+        versions=package_versions(), wall_time_s=round(wall_time, 3), partial=iterations_done < setup.settings.iterations,
+        candidates=names, viapoints=_list([v.point for v in problem.viapoints]), scale=setup.scale,
+        tracked_point=problem.tracked_point, reward_profile_max=_list(profile_max),
+        reward_components=problem.profile.n_components, reward_context=setup.scene.rewards.context,
+        returns=Returns(setup.demo_return, _list(np.repeat(result.initial.returns, runs)), _list(result.final.returns),
+                        _list(result.curve.mean(axis=0)), _list(result.curve.std(axis=0))),
+        viapoint_distance=ViapointDistance(viapoint_names, _list(demo_distance),
+                                           _list(np.repeat(initial_distance, runs, axis=0)), _list(final_distance)),
+        contact_free=ContactFree(demo_contact_free, _list(np.repeat(initial_free, runs)), _list(final_free)),
+        claims=claims,
+        iterations_done=iterations_done,
+        tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in drift.items()},
+        tip_drift_per_run=None if drift is None else {k: _list(v) for k, v in drift.items()},
+        study_fields=dict(study_fields or {}),
+    )
+
+
+def write_results(setup: StudySetup, result: RefinementResult, out: Path, summary: Summary) -> None:
+    """Write every output file of a study into ``out`` (each atomically), summary.json last."""
+    out = Path(out)
+    problem = setup.problem
+    with tempfile.TemporaryFile() as buffer:
+        np.savez_compressed(
+            buffer,
+            t=problem.t,
+            profile=problem.profile.profile,
+            demo_rewards=setup.demo_rewards.rewards,
+            demo_tracked=setup.demo_tracked,
+            initial_theta=result.initial_theta,
+            initial_q=result.initial.q[0],
+            initial_tracked=result.initial.tracked[0],
+            initial_rewards=result.initial.rewards[0],
+            final_thetas=result.final_thetas,
+            final_q=result.final.q,
+            final_tracked=result.final.tracked,
+            final_rewards=result.final.rewards,
+            curve=result.curve,
+        )
+        buffer.seek(0)
+        atomic_write(out / "results.npz", buffer.read())
+    plot_returns(result.curve, out / "returns.png", title=f"{summary.study}: return per iteration")
+    plot_rewards(setup, result, out / "rewards.png")
+    atomic_write(out / "report.md", report_markdown(summary).encode())
+    atomic_write(out / "summary.json", summary.write_text().encode())
+
+
+def drift_text(drift: dict) -> str:
+    """'3.1e-16 m, 8.0e-16 rad (0 steps refused)' from a summary's tip_drift."""
+    units = {"position_m": "m", "axis_rad": "rad", "error": ""}
+    parts = [f"{drift[k]:.1e} {units[k]}".strip() for k in units if k in drift]
+    return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
+
+
+def report_markdown(summary: Summary) -> str:
+    c = summary.claims
+    distance = summary.viapoint_distance
+    final = np.array(distance.final)
+    lines = [
+        f"# {summary.study} study (seed {summary.seed}, {summary.runs} runs × {summary.iterations} iterations)",
+        "",
+        f"Scene `{summary.scene}`, demonstration `{summary.demo}`; wall time {summary.wall_time_s:.1f} s.",
+        "",
+        "| candidate | learned profile max |",
+        "|---|---|",
+        *[f"| {n} | {m:.3f} |" for n, m in zip(summary.candidates, summary.reward_profile_max)],
+        "",
+        f"- relevant via-points (profile max ≥ {RELEVANCE_THRESHOLD}): {', '.join(c.relevant_viapoints) or 'none'}; "
+        f"largest profile of an irrelevant one: {c.irrelevant_profile_max:.3g}",
+        f"- initial policy: return {summary.returns.initial[0]:.2f}, {c.initial_contact_steps} time steps in contact",
+        f"- runs whose final return beats the initial policy: {c.runs_improved} / {summary.runs}",
+        f"- runs passing closer than the demonstration to every relevant via-point: {c.runs_closer_than_demo} / {summary.runs}",
+        f"- runs passing closer than the initial policy to every relevant via-point: {c.runs_closer_than_initial} / {summary.runs}",
+        f"- contact-free final runs: {c.runs_contact_free} / {summary.runs}",
+        "",
+        "| via-point | demonstration (m) | initial (m) | final, median over runs (m) |",
+        "|---|---|---|---|",
+        *[
+            f"| {n} | {d:.4f} | {i:.4f} | {np.median(final[:, k]):.4f} |"
+            for k, (n, d, i) in enumerate(zip(distance.names, distance.demo, distance.initial[0]))
+        ],
+    ]
+    if summary.tip_drift is not None:
+        lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
+    return "\n".join(lines) + "\n"
+
+
+def headline(summary: Summary) -> str:
+    """One line of a study's claims (the command line prints it)."""
+    c, runs = summary.claims, summary.runs
+    text = (
+        f"{summary.study}: {runs} runs × {summary.iterations} iterations in {summary.wall_time_s:.1f} s; "
+        f"improved {c.runs_improved}/{runs}, closer than demo {c.runs_closer_than_demo}/{runs}, "
+        f"closer than initial {c.runs_closer_than_initial}/{runs}, contact-free {c.runs_contact_free}/{runs}"
+    )
+    if summary.tip_drift is not None:
+        text += f"; drift of the locked task {drift_text(summary.tip_drift)}"
+    return text

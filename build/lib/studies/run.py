@@ -1,0 +1,188 @@
+"""Run one refinement study (tip, one generalisation set, or midpoint) and write its results.
+
+The runs are split into chunks (one per job); each chunk checkpoints its progress every
+``CHECKPOINT_EVERY`` iterations (``studies.checkpoint``). SIGINT or SIGTERM stops the study at the
+end of the current iteration (with ``--jobs`` > 1: at the workers' last checkpoint), writes every
+output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=True`` continues.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from joblib import Parallel, delayed
+from tqdm import tqdm
+
+from studies import checkpoint
+from studies.errors import ResumeError
+from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
+from studies.recording import StudyRecording, TrialLog
+from studies.refinement import Refinement, RefinementResult
+from studies.results import summarize, write_results
+from studies.schema import Summary
+from studies.setup import StudyDefinition, StudySetup, StudySpec
+
+CHECKPOINT_EVERY = 25  # iterations
+_STOP = threading.Event()
+
+
+class StudyInterrupted(Exception):
+    """A study stopped by a signal; its outputs are written and marked partial."""
+
+    def __init__(self, summary: Summary, signal_number: int, out: Path):
+        super().__init__(f"interrupted after {summary.iterations_done} of {summary.iterations} iterations; "
+                         f"partial results in {out}; continue with --resume {out}")
+        self.summary, self.signal_number = summary, signal_number
+
+
+@dataclass
+class ChunkResult:
+    runs: np.ndarray
+    result: RefinementResult
+    log: TrialLog | None
+    iterations_done: int
+
+
+def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
+              chunk: int, out: Path, keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
+              setup: StudySetup | None = None) -> ChunkResult:
+    """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes."""
+    setup = setup or study.build_setup(spec)
+    problem = setup.problem
+    log = None
+    if keep_trials:
+        body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
+        log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
+                       snapshots=study.body_snapshots)
+    saved = checkpoint.ChunkCheckpoint(out, chunk)
+    progress = saved.load(log) if (resume or not advance) and saved.exists() else None
+    refinement = Refinement(problem, setup.settings, sequences, progress)
+    if progress_bar is not None:
+        progress_bar.update(refinement.iteration)
+    last_saved = refinement.iteration
+    while advance and not refinement.done and not _STOP.is_set():
+        trials = refinement.step()
+        if log is not None:
+            log.add(refinement.iteration - 1, trials.tracked, trials.body, trials.rewards, trials.returns)
+        if progress_bar is not None:
+            progress_bar.update(1)
+        if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
+            saved.save(refinement.progress(), log, last_saved)
+            last_saved = refinement.iteration
+    if advance and refinement.iteration > last_saved:
+        saved.save(refinement.progress(), log, last_saved)
+    return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
+
+
+def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None, int]:
+    done = min(c.iterations_done for c in chunks)
+    first = chunks[0].result
+    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns")))
+    drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
+    merged = RefinementResult(
+        first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,
+        np.concatenate([c.result.curve[:, :done] for c in chunks]), drift,
+    )
+    logs = [c.log for c in chunks]
+    log = None if logs[0] is None else (logs[0] if len(logs) == 1 else TrialLog.merge(logs))
+    if log is not None:
+        log.filled = done
+    return merged, log, done
+
+
+class _Signals:
+    """SIGINT/SIGTERM set the stop flag (one process) or interrupt the wait for the workers."""
+
+    def __init__(self, jobs: int):
+        self.jobs, self.received = jobs, None
+
+    def _handle(self, number, frame):
+        self.received = number
+        _STOP.set()
+        if self.jobs > 1:
+            raise KeyboardInterrupt
+
+    def __enter__(self):
+        _STOP.clear()
+        # Signals reach the main thread only; a study run in a worker thread (Dask) is stopped by its host.
+        in_main = threading.current_thread() is threading.main_thread()
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+        return self
+
+    def __exit__(self, *exc):
+        for number, handler in self.previous.items():
+            signal.signal(number, handler)
+        _STOP.clear()
+
+
+def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
+              resume: bool = False) -> Summary:
+    """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``)."""
+    start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    setup = study.build_setup(spec)
+    record = checkpoint.spec_record(spec, study.options_record(spec.options), setup)
+    if resume:
+        saved = checkpoint.read_spec(out)
+        for key in ("scene_sha256", "demo_sha256"):
+            if saved.get(key) != record[key]:
+                raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
+        rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
+    else:
+        checkpoint.clear(out)
+    record["rrd"] = rrd
+    checkpoint.write_spec(out, record)
+    settings = setup.settings
+    sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
+    parts = np.array_split(np.arange(settings.runs), max(1, min(jobs, settings.runs)))
+    with _Signals(len(parts)) as signals:
+        if len(parts) == 1:
+            bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
+            chunks = [run_chunk(study, spec, sequences, parts[0], 0, out, rrd, resume, progress_bar=bar, setup=setup)]
+            if bar is not None:
+                bar.close()
+        else:
+            try:
+                chunks = Parallel(n_jobs=len(parts), verbose=0 if quiet else 5)(
+                    delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume)
+                    for k, part in enumerate(parts)
+                )
+            except KeyboardInterrupt:
+                chunks = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
+                          for k, part in enumerate(parts)]
+    result, log, done = _merge(chunks)
+    if rrd:
+        with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
+            _log_static(recording, setup, result)
+            recording.log_trials(log)
+    summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
+    write_results(setup, result, out, summary)
+    if summary.partial:
+        raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
+    checkpoint.clear(out)
+    return summary
+
+
+def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:
+    problem = setup.problem
+    recording.log_static(
+        np.array([v.point for v in problem.viapoints]),
+        [v.name for v in problem.viapoints],
+        [(o.center, o.radius) for o in problem.obstacles],
+        setup.demo_tracked,
+        setup.demo_rewards.profile.profile,
+        [c.name for c in problem.candidates],
+        problem.policy.gmm,
+        result.initial.q[0],
+    )
+    best = int(np.argmax(result.final.returns))
+    recording.log_policy("final", problem.policy.decode_gmm(result.final_thetas[best]), result.final.q[best], [60, 60, 60])
+    recording.log_motion("initial", result.initial.body[0], result.initial.tracked[0])
+    recording.log_motion("best", result.final.body[best], result.final.tracked[best])

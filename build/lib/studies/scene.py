@@ -1,0 +1,261 @@
+"""A study's scene, from TOML: the sections every study reads, and the sections of each study.
+
+Common sections: ``name``, [demonstration], [rewards], [obstacle], [robot], [policy]. A study
+declares its own sections (``[refinement]`` of the tip study, ``[midpoint]``, ...) as dataclasses
+whose fields say how each key is read (:func:`scene_field`); :func:`load_scene` validates the
+sections it is given, and a study asks for its own with :meth:`Scene.section`.
+
+Positions of via-points and obstacles are in demonstration coordinates (WAM frame 0, metres); a
+study scales them into the continuum robot's frame. Unknown or missing keys are errors.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from studies.errors import SceneError
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
+
+REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC
+CONTEXTS = ("time", "time+obstacle_distance")
+
+Reader = Callable[[Any, str, Path], Any]  # (TOML value, "[section] key", scene file) -> value
+
+
+def scene_field(read: Reader) -> Any:
+    """A dataclass field read from a scene key by ``read`` (which raises :class:`SceneError`)."""
+    return field(metadata={"read": read})
+
+
+# --- readers of one key ---------------------------------------------------------------------------
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _number(value, where: str, integer: bool, minimum: float | None, strict: bool):
+    if not _is_number(value) or (integer and not isinstance(value, int)):
+        raise SceneError(f"{where} must be {'an integer' if integer else 'a number'}, got {value!r}")
+    if not np.isfinite(value):
+        raise SceneError(f"{where} must be finite, got {value!r}")
+    if minimum is not None and (value <= minimum if strict else value < minimum):
+        kind = "an integer" if integer else "a number"
+        bound = "positive" if strict and minimum == 0 else "non-negative" if minimum == 0 else f">= {minimum:g}"
+        raise SceneError(f"{where} must be {kind} {bound}, got {value!r}" if bound.startswith(">") else
+                         f"{where} must be a {bound} {'integer' if integer else 'number'}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def positive(value, where: str, path: Path) -> float:
+    """A finite number > 0."""
+    return _number(value, where, False, 0.0, True)
+
+
+def non_negative(value, where: str, path: Path) -> float:
+    """A finite number >= 0."""
+    return _number(value, where, False, 0.0, False)
+
+
+def count(value, where: str, path: Path) -> int:
+    """An integer >= 1."""
+    return _number(value, where, True, 1, False)
+
+
+def xyz(value, where: str, path: Path | None = None) -> tuple:
+    """[x, y, z], three finite numbers (metres)."""
+    if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) and np.isfinite(v) for v in value)):
+        raise SceneError(f"{where} must be [x, y, z] (three finite numbers, metres), got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def xyz_list(value, where: str, path: Path) -> tuple:
+    """A non-empty list of [x, y, z]."""
+    if not isinstance(value, list) or not value:
+        raise SceneError(f"{where} must be a non-empty list of [x, y, z] points")
+    return tuple(xyz(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+
+def xyz_sets(value, where: str, path: Path) -> tuple:
+    """A non-empty list of non-empty lists of [x, y, z]."""
+    if not isinstance(value, list) or not value:
+        raise SceneError(f"{where} must be a non-empty list of via-point lists")
+    return tuple(xyz_list(s, f"{where}[{i}]", path) for i, s in enumerate(value))
+
+
+def _pair(value, where: str, what: str) -> tuple:
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) and np.isfinite(v) for v in value)):
+        raise SceneError(f"{where} must be {what}, got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+def angles(value, where: str, path: Path) -> tuple:
+    """[θ1, θ2] in radians."""
+    return _pair(value, where, "[θ1, θ2] in radians")
+
+
+def plane_point(value, where: str, path: Path) -> tuple:
+    """[x, y] in metres."""
+    return _pair(value, where, "[x, y] (two finite numbers, metres)")
+
+
+def indices(value, where: str, path: Path) -> tuple:
+    """A non-empty list of 1-based indices."""
+    if not (isinstance(value, list) and value and all(isinstance(i, int) and not isinstance(i, bool) for i in value)):
+        raise SceneError(f"{where} must be a non-empty list of 1-based via-point indices, got {value!r}")
+    return tuple(value)
+
+
+def one_of(choices) -> Reader:
+    """A string among ``choices``."""
+    def read(value, where: str, path: Path) -> str:
+        if value not in choices:
+            raise SceneError(f"{where} must be one of {sorted(choices)}, got {value!r}")
+        return value
+    return read
+
+
+def relative_path(value, where: str, path: Path) -> Path:
+    """A path string, resolved from the scene file's folder."""
+    if not isinstance(value, str):
+        raise SceneError(f"{where} must be a path string, got {value!r}")
+    return (path.parent / value).resolve()
+
+
+def reward_components(value, where: str, path: Path) -> int | str:
+    """K^r: a number, or "auto" (by BIC) or "dirichlet"."""
+    if isinstance(value, str):
+        return one_of(REWARD_COMPONENT_CHOICES)(value, where, path)
+    return count(value, where, path)
+
+
+class StudySection:
+    """Base of a study's own scene section: a frozen dataclass whose fields are made with :func:`scene_field`."""
+
+    def check(self, scene: "Scene") -> None:
+        """Rules across sections (e.g. via-point indices within [rewards]); raise :class:`SceneError`."""
+
+
+# --- the common sections --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Demonstration:
+    file: Path = scene_field(relative_path)  # WAM joint trajectory CSV (t,q1..q7)
+    link_radius: float = scene_field(positive)  # m: WAM links are grown by this for the demonstration's contact check
+
+
+@dataclass(frozen=True)
+class Rewards:
+    alpha: float = scene_field(positive)  # 1/m in demonstration coordinates (eq. 4)
+    components: int | str = scene_field(reward_components)  # K^r, "auto" (by BIC) or "dirichlet"
+    context: str = scene_field(one_of(CONTEXTS))  # "time", or "time+obstacle_distance" (a 2-D context)
+    viapoints: tuple = scene_field(xyz_list)  # ((x, y, z), ...) demonstration coordinates
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates
+    radius: float = scene_field(positive)  # m, demonstration coordinates
+
+
+@dataclass(frozen=True)
+class Robot:
+    modules: int = scene_field(count)
+    rest_length: float = scene_field(positive)  # m
+    body_radius: float = scene_field(positive)  # m
+
+
+@dataclass(frozen=True)
+class Policy:
+    time_steps: int = scene_field(count)  # N: the demonstration is resampled to N steps
+    components: int = scene_field(count)  # K^q
+
+
+COMMON_SECTIONS: dict[str, type] = {
+    "demonstration": Demonstration, "rewards": Rewards, "obstacle": Obstacle, "robot": Robot, "policy": Policy,
+}
+
+
+@dataclass(frozen=True)
+class Scene:
+    path: Path
+    name: str
+    demonstration: Demonstration
+    rewards: Rewards
+    obstacle: Obstacle
+    robot: Robot
+    policy: Policy
+    sections: Mapping[str, Any] = field(default_factory=dict)  # the study sections present, read
+    sha256: str = ""
+
+    def section(self, name: str) -> Any:
+        """A study section, e.g. ``scene.section("midpoint")``; a clear error if the file has none."""
+        if name not in self.sections:
+            raise SceneError(f"scene {self.path} has no [{name}] section, which this study needs")
+        return self.sections[name]
+
+
+def read_section(cls: type, table, section: str, path: Path) -> Any:
+    """One TOML table as the dataclass ``cls`` (every field read by its :func:`scene_field` reader)."""
+    if not isinstance(table, dict):
+        raise SceneError(f"scene {path}: [{section}] must be a table")
+    expected = [f.name for f in fields(cls)]
+    extra, missing = sorted(set(table) - set(expected)), [k for k in expected if k not in table]
+    if extra:
+        raise SceneError(f"scene {path}: unknown key(s) {extra} in [{section}]; expected {expected}")
+    if missing:
+        raise SceneError(f"scene {path}: missing key(s) {missing} in [{section}]")
+    try:
+        return cls(**{f.name: f.metadata["read"](table[f.name], f"[{section}] {f.name}", path) for f in fields(cls)})
+    except SceneError as error:
+        raise SceneError(f"scene {path}: {error}") from None
+
+
+def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | None = None,
+               other_sections: bool = False) -> Scene:
+    """Read and validate a scene TOML file; raises :class:`SceneError` saying what is wrong.
+
+    ``sections``: the study sections to read (name → dataclass), each checked if the file has it.
+    A section that is neither common nor in ``sections`` is an error, unless ``other_sections``
+    (a study reading only its own sections of a file that also serves other studies)."""
+    path = Path(path)
+    sections = dict(sections or {})
+    if not path.is_file():
+        raise SceneError(f"scene file not found: {path}")
+    raw = path.read_bytes()
+    try:
+        document = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
+        raise SceneError(f"scene {path} is not valid TOML: {error}") from None
+    known = set(COMMON_SECTIONS) | set(sections) | {"name"}
+    unknown = sorted(set(document) - known)
+    if unknown and not other_sections:
+        raise SceneError(f"scene {path}: unknown section(s) {unknown}; expected {sorted(known - {'name'})} and 'name'")
+    if not isinstance(document.get("name"), str):
+        raise SceneError(f"scene {path}: missing 'name' (a string)")
+    common = {}
+    for name, cls in COMMON_SECTIONS.items():
+        if name not in document:
+            raise SceneError(f"scene {path}: missing section [{name}]")
+        common[name] = read_section(cls, document[name], name, path)
+    study = {name: read_section(cls, document[name], name, path) for name, cls in sections.items() if name in document}
+    scene = Scene(path=path.resolve(), name=document["name"], sections=study, sha256=hashlib.sha256(raw).hexdigest(), **common)
+    _check_common(scene)
+    for value in study.values():
+        value.check(scene)
+    return scene
+
+
+def _check_common(scene: Scene) -> None:
+    reward_components = scene.rewards.components if isinstance(scene.rewards.components, int) else 1
+    if scene.policy.components > scene.policy.time_steps or reward_components > scene.policy.time_steps:
+        raise SceneError(f"scene {scene.path}: [policy] time_steps must be at least the number of GMM components")
+

@@ -1,0 +1,152 @@
+"""The results schema: what ``summary.json`` holds, as typed dataclasses with to/from JSON.
+
+Documented key by key in ``docs/results.md``. Keys are only ever added, never renamed; a reader
+can check ``schema_version`` (this module's :data:`SCHEMA_VERSION`). A study may add top-level keys
+of its own (``Summary.study_fields``, e.g. the midpoint study's locked task); they keep their names.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+SCHEMA_VERSION = 1
+
+
+@dataclass
+class Returns:
+    """Returns of eq. 3."""
+
+    demo: float  # the demonstration, against the study's candidates
+    initial: list[float]  # per run: the transferred policy
+    final: list[float]  # per run: its best policy
+    curve_mean: list[float]  # per iteration: mean over runs of the trial's return
+    curve_std: list[float]
+
+
+@dataclass
+class ViapointDistance:
+    """Closest approach (m) of the tracked point to each via-point."""
+
+    names: list[str]
+    demo: list[float]  # per via-point
+    initial: list[list[float]]  # per run, per via-point
+    final: list[list[float]]
+
+
+@dataclass
+class ContactFree:
+    demo: bool
+    initial: list[bool]  # per run
+    final: list[bool]
+
+
+@dataclass
+class Claims:
+    """The paper's claims, counted over the runs."""
+
+    relevant_viapoints: list[str]  # profile max ≥ the relevance threshold
+    irrelevant_profile_max: float  # largest profile of an irrelevant via-point
+    initial_contact_steps: int  # time steps the transferred policy touches an obstacle
+    runs_improved: int  # final return > initial
+    runs_closer_than_demo: int  # closer than the demonstration to every relevant via-point
+    runs_closer_than_initial: int  # closer than the initial policy to every relevant via-point
+    runs_contact_free: int
+
+
+_NESTED = {"return": Returns, "viapoint_distance": ViapointDistance, "contact_free": ContactFree, "claims": Claims}
+
+
+@dataclass
+class Summary:
+    """One study (or one via-point set of a generalisation)."""
+
+    study: str
+    seed: int
+    runs: int
+    iterations: int
+    scene: str  # scene file
+    demo: str  # demonstration file
+    hashes: dict[str, str]  # scene_sha256, demo_sha256
+    versions: dict[str, str]  # package versions
+    wall_time_s: float
+    partial: bool  # an interrupted study: resume it
+    candidates: list[str]  # reward candidates, in the columns' order
+    viapoints: list[list[float]]  # in the robot's frame (scaled), m
+    scale: float  # robot frame / demonstration frame
+    tracked_point: float  # arc parameter s of the tracked point
+    reward_profile_max: list[float]  # per candidate
+    reward_components: int  # K^r
+    reward_context: str
+    returns: Returns  # JSON key "return"
+    viapoint_distance: ViapointDistance
+    contact_free: ContactFree
+    claims: Claims
+    iterations_done: int
+    update_rule: dict[str, Any] = field(default_factory=dict)  # the refinement's rule and its settings
+    tip_drift: dict[str, float] | None = None  # locked-task drift over every step of every trial
+    tip_drift_per_run: dict[str, list] | None = None
+    study_fields: dict[str, Any] = field(default_factory=dict)  # a study's own top-level keys
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        record: dict[str, Any] = {}
+        for f in fields(self):
+            if f.name == "study_fields":
+                continue
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            record["return" if f.name == "returns" else f.name] = asdict(value) if f.name in _FIELD_OF else value
+        clash = set(self.study_fields) & set(record)
+        if clash:
+            raise ValueError(f"study fields {sorted(clash)} would overwrite summary keys")
+        record.update(self.study_fields)
+        return record
+
+    @classmethod
+    def from_json(cls, record: dict[str, Any]) -> "Summary":
+        record = dict(record)
+        names = {f.name for f in fields(cls)} - {"study_fields", "returns"}
+        values: dict[str, Any] = {}
+        for key, nested in _NESTED.items():
+            values["returns" if key == "return" else key] = nested(**record.pop(key))
+        for name in names - set(values):
+            if name in record:
+                values[name] = record.pop(name)
+        values["study_fields"] = record
+        return cls(**values)
+
+    def write_text(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+_FIELD_OF = {"returns", "viapoint_distance", "contact_free", "claims"}
+
+
+@dataclass
+class GeneralizeSummary:
+    """A generalisation: one :class:`Summary` per via-point set (each also in ``set_<k>/``)."""
+
+    sets: list[Summary]
+    study: str = "generalize"
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict[str, Any]:
+        return {"study": self.study, "schema_version": self.schema_version, "sets": [s.to_json() for s in self.sets]}
+
+    @classmethod
+    def from_json(cls, record: dict[str, Any]) -> "GeneralizeSummary":
+        return cls([Summary.from_json(s) for s in record["sets"]], record.get("study", "generalize"),
+                   record.get("schema_version", SCHEMA_VERSION))
+
+    def write_text(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+def read_summary(path: Path) -> Summary | GeneralizeSummary:
+    """A ``summary.json`` of either kind."""
+    record = json.loads(Path(path).read_text())
+    return GeneralizeSummary.from_json(record) if "sets" in record else Summary.from_json(record)

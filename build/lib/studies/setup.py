@@ -1,0 +1,103 @@
+"""A study described by a few picklable values (:class:`StudySpec`), and what it builds (:class:`StudySetup`).
+
+The same spec builds the same setup in any process, so the runs of a study can be split over
+worker processes (``--jobs``) or cluster workers and give the same numbers. The options that only
+one study has (a tracked point, displaced via-points, ...) are that study's ``Options`` dataclass,
+carried in ``StudySpec.options``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from kinematics import WamArm
+from policy import evaluate_rewards
+from studies.demo import JointDemonstration, load_demonstration
+from studies.problem import Problem
+from studies.refinement import RefinementSettings
+from studies.scene import DEFAULT_SCENE, Scene
+from studies.transfer import DemonstrationRewards, scaled_candidates
+
+
+@dataclass(frozen=True)
+class StudySpec:
+    study: str  # a registered study's name: "tip", "generalize", "midpoint", ...
+    scene_path: Path = DEFAULT_SCENE
+    demo_path: Path | None = None  # default: the scene's demonstration file
+    seed: int = 0
+    runs: int | None = None  # default: the scene's
+    iterations: int | None = None
+    reward_components: int | str | None = None  # K^r, "auto" or "dirichlet" (default: the scene's)
+    urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
+    tool_frame: str = "tool"  # its end-effector frame
+    options: Any = None  # the study's own Options (a frozen dataclass); None: its defaults
+
+    def with_(self, **changes) -> "StudySpec":
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """The files of a study, loaded and checked."""
+
+    scene: Scene
+    arm: WamArm
+    demo: JointDemonstration
+
+    @property
+    def demo_file(self) -> Path:
+        return self.demo.path
+
+
+def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
+    """The demonstrator (URDF) and the demonstration of ``spec`` (default: the scene's file)."""
+    arm = WamArm(spec.urdf, spec.tool_frame)
+    demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
+    return Inputs(scene, arm, load_demonstration(demo_file, arm))
+
+
+def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
+    """Runs, iterations (the spec's, else the section's), M and exploration of a study section."""
+    return RefinementSettings(spec.runs or section.runs, spec.iterations or section.iterations, section.best,
+                              section.initial_exploration, section.min_exploration)
+
+
+@dataclass
+class StudySetup:
+    """Everything a study needs besides the refinement itself."""
+
+    spec: StudySpec
+    scene: Scene
+    demo_rewards: DemonstrationRewards
+    problem: Problem
+    scale: float  # robot frame / demonstration frame
+    demo_tracked: np.ndarray  # (N, 3) the demonstration in the robot's frame (scaled)
+    settings: RefinementSettings
+    demo_sha256: str
+    demo_file: Path
+
+    @property
+    def demo_return(self) -> float:
+        """Return (eq. 3) of the demonstration against the problem's candidates (displaced via-points
+        included), evaluated in demonstration coordinates with the WAM's links for contact."""
+        demo = self.demo_rewards
+        unscaled = scaled_candidates(self.problem.candidates, 1.0 / self.scale, demo.obstacle.body_radius)
+        rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
+        return float(self.problem.weigh(self.demo_tracked, rewards))
+
+
+class StudyDefinition(Protocol):
+    """What the run lifecycle (``studies.run``) needs of a study; :class:`studies.study.Study` implements it."""
+
+    name: str
+    body_snapshots: int  # time steps of every trial whose body the recording keeps
+
+    def build_setup(self, spec: StudySpec) -> StudySetup: ...
+
+    def options_record(self, options: Any) -> dict[str, Any]: ...
+
+    def summary_fields(self, setup: StudySetup) -> dict[str, Any]: ...

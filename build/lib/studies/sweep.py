@@ -1,0 +1,117 @@
+"""Sweeps: a grid of studies (seeds × scenes × settings) through joblib, on local processes or on a
+Dask distributed cluster, summarised in one table (CSV and markdown) of headline numbers.
+
+Each study of the grid writes its own directory under the sweep's, named by a hash of what
+determines its numbers (the scene's and demonstration's contents, the study, seed, runs and
+iterations); a study already finished there (a summary that is not partial) is read back instead
+of run again, so an interrupted sweep is re-run with the same command and only does what is left,
+and an edited scene gets a new directory.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+from joblib import Parallel, delayed, parallel_config
+
+from studies import registry
+from studies.io import atomic_write
+from studies.schema import Summary
+from studies.setup import StudySpec
+
+COLUMNS = (
+    "study", "scene", "seed", "runs", "iterations", "wall_time_s", "return_initial", "return_final_mean",
+    "return_final_std", "runs_improved", "runs_closer_than_demo", "runs_closer_than_initial", "runs_contact_free",
+    "irrelevant_profile_max", "tip_drift_position_m", "tip_drift_axis_rad", "directory",
+)
+
+
+def grid(study: str, scenes: list[Path], seeds: list[int], runs: list[int | None], iterations: list[int | None]) -> list[StudySpec]:
+    """Every combination, in a fixed order."""
+    return [StudySpec(study, Path(scene), None, seed, r, i) for scene, seed, r, i in itertools.product(scenes, seeds, runs, iterations)]
+
+
+def cell_name(spec: StudySpec) -> str:
+    """``<study>_<scene>_seed<S>_runs<R>_it<I>_<hash>``: the hash covers the inputs' contents."""
+    runs = "default" if spec.runs is None else spec.runs
+    iterations = "default" if spec.iterations is None else spec.iterations
+    study = registry.get(spec.study)
+    scene = study.load_scene(spec.scene_path)
+    demo = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
+    key = hashlib.sha256()
+    for part in (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else "",
+                 json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components,
+                             study.options_record(spec.options)], default=str)):
+        key.update(part.encode())
+    return f"{spec.study}_{Path(spec.scene_path).stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
+
+
+def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
+    """One study of the grid (in whatever process joblib or Dask gives it): its headline row."""
+    directory = Path(out) / cell_name(spec)
+    finished = directory / "summary.json"
+    if finished.is_file():
+        summary = Summary.from_json(json.loads(finished.read_text()))
+        if not summary.partial:
+            return headline_row(summary, directory)
+    result = registry.get(spec.study).run(spec, directory, rrd=rrd, quiet=True)
+    assert isinstance(result, Summary)
+    return headline_row(result, directory)
+
+
+def headline_row(summary: Summary, directory: Path) -> dict:
+    claims, returns = summary.claims, summary.returns
+    drift = summary.tip_drift or {}
+    return {
+        "study": summary.study, "scene": Path(summary.scene).name, "seed": summary.seed, "runs": summary.runs,
+        "iterations": summary.iterations, "wall_time_s": summary.wall_time_s,
+        "return_initial": round(returns.initial[0], 4), "return_final_mean": round(float(np.mean(returns.final)), 4),
+        "return_final_std": round(float(np.std(returns.final)), 4),
+        "runs_improved": claims.runs_improved, "runs_closer_than_demo": claims.runs_closer_than_demo,
+        "runs_closer_than_initial": claims.runs_closer_than_initial, "runs_contact_free": claims.runs_contact_free,
+        "irrelevant_profile_max": claims.irrelevant_profile_max,
+        "tip_drift_position_m": drift.get("position_m", ""), "tip_drift_axis_rad": drift.get("axis_rad", ""),
+        "directory": directory.name,
+    }
+
+
+def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str | None = None, rrd: bool = False,
+              quiet: bool = False) -> list[dict]:
+    """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = (delayed(run_cell)(spec, out, rrd) for spec in specs)
+    verbose = 0 if quiet else 5
+    if scheduler is not None:
+        from dask.distributed import Client  # optional dependency (the "cluster" extra)
+
+        with Client(scheduler) as client, parallel_config(backend="dask", wait_for_workers_timeout=60):
+            if not quiet:
+                print(f"sweep of {len(specs)} studies on the Dask cluster at {client.scheduler.address}")
+            rows = Parallel(n_jobs=-1, verbose=verbose)(tasks)
+    else:
+        rows = Parallel(n_jobs=jobs, verbose=verbose)(tasks)
+    write_table(rows, out)
+    return rows
+
+
+def write_table(rows: list[dict], out: Path) -> None:
+    """``sweep.csv`` and ``sweep.md`` with one row per study."""
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=COLUMNS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write(Path(out) / "sweep.csv", text.getvalue().encode())
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(_cell(row[c]) for c in COLUMNS) + " |" for row in rows]
+    atomic_write(Path(out) / "sweep.md", ("\n".join(lines) + "\n").encode())
+
+
+def _cell(value) -> str:
+    return f"{value:.3g}" if isinstance(value, float) else str(value)

@@ -1,0 +1,50 @@
+"""The tip study (Sections IV-A, IV-B): the tip of the continuum robot passes the via-points that
+the reward profile says matter, and its body avoids the obstacle; q(t) is the GMR of Ω^q."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from studies.problem import TipProblem
+from studies.scene import StudySection, count, positive, scene_field
+from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
+from studies.study import Study
+from studies.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
+
+
+@dataclass(frozen=True)
+class RefinementSection(StudySection):
+    """``[refinement]``: the self-refinement of the tip (and generalisation) studies."""
+
+    best: int = scene_field(count)  # M
+    initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
+    min_exploration: float = scene_field(positive)  # std of Σ0, same units
+    runs: int = scene_field(count)
+    iterations: int = scene_field(count)
+
+
+def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = None) -> StudySetup:
+    """The tip study's setup, refined against ``viapoints`` (demonstration coordinates; default the scene's)."""
+    scene = study.load_scene(spec.scene_path)
+    inputs = load_inputs(spec, scene)
+    demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, seed=0, components=spec.reward_components)
+    robot = make_robot(scene)
+    scale, _, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components)
+    candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
+    problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius),
+                         demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, scale))
+    settings = refinement_settings(spec, scene.section("refinement"))
+    return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, inputs.demo.sha256,
+                      inputs.demo_file)
+
+
+class TipStudy(Study):
+    name = "tip"
+    help = "tip via-points (Sections IV-A, IV-B)"
+    sections = {"refinement": RefinementSection}
+
+    def build_setup(self, spec: StudySpec) -> StudySetup:
+        return build_tip_setup(self, spec)
+
+
+STUDY = TipStudy()
