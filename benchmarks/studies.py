@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from studies.spec import StudySpec, build_setup
+from studies import registry
+from studies.setup import StudySpec
 
 
 def study_in_subprocess(study: str, out: str) -> tuple[float, dict, float]:
@@ -76,7 +77,7 @@ def main() -> None:
         for study, naive in (("tip", naive_tip_rollout), ("midpoint", naive_nullspace_rollout)):
             seconds, summary, peak = study_in_subprocess(study, f"{out}/{study}")
             rollouts = summary["runs"] * summary["iterations"]
-            setup = build_setup(StudySpec(study))
+            setup = registry.get(study).build_setup(StudySpec(study))
             naive_seconds = per_rollout(naive, setup, 5) * rollouts
             rows.append((study, summary["runs"], summary["iterations"], seconds, summary["wall_time_s"], 1e3 * summary["wall_time_s"] / rollouts, peak, naive_seconds))
     print("| study | runs × iterations | command wall time (s) | study wall time (s) | ms per rollout | peak RSS (MiB) | per-step Python loop, same rollouts (s) | ratio |")

@@ -19,11 +19,13 @@ Trials are collected in a :class:`TrialLog` (decimated, float32) while a study r
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 from policy import GMM
 
@@ -177,8 +179,6 @@ class StudyRecording:
     def close(self) -> None:
         self.stream.flush()
         self.stream.disconnect()
-        import os
-
         os.replace(self._writing, self.path)
 
     def __enter__(self) -> "StudyRecording":
@@ -190,8 +190,6 @@ class StudyRecording:
 
 def count_trials(path: Path) -> dict[str, int]:
     """Rows logged on the ``iteration`` timeline per ``runs/<b>/return`` entity of an rrd file."""
-    from rerun.chunk import RrdReader
-
     counts: dict[str, int] = {}
     for chunk in RrdReader(path).stream():
         if chunk.entity_path.endswith("/return") and "iteration" in chunk.timeline_names:
