@@ -31,10 +31,26 @@ def gmr(
     ``with_covariance=False`` skips the covariance (returned as None): rollouts need the mean only.
     """
     I = n_inputs
-    mu_in, mu_out = means[..., :I], means[..., I:]
-    s_ii = covariances[..., :I, :I]
+    mu_out = means[..., I:]
     s_oi = covariances[..., I:, :I]
     s_oo = covariances[..., I:, I:]
+    h, diff, s_ii_inv = _responsibilities(priors, means, covariances, x, n_inputs)
+    gain = s_oi @ s_ii_inv  # (B, K, O, I)
+    conditional_means = mu_out[:, :, None, :] + diff @ gain.transpose(0, 1, 3, 2)  # (B, K, M, O)
+    mean = np.sum(h[..., None] * conditional_means, axis=1)
+    if not with_covariance:
+        return mean, None
+    conditional_cov = s_oo - gain @ s_oi.transpose(0, 1, 3, 2)  # (B, K, O, O)
+    covariance = np.sum((h**2)[..., None, None] * conditional_cov[:, :, None], axis=1)
+    return mean, covariance
+
+
+def _responsibilities(priors: np.ndarray, means: np.ndarray, covariances: np.ndarray, x: np.ndarray,
+                      n_inputs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """h_i(x) (B, K, M) by log-sum-exp, with x − μ_i^I (B, K, M, I) and (Σ_i^II)⁻¹ (B, K, I, I)."""
+    I = n_inputs
+    mu_in = means[..., :I]
+    s_ii = covariances[..., :I, :I]
     s_ii_inv = np.linalg.inv(s_ii)  # (B, K, I, I)
     diff = x[None, None, :, :] - mu_in[:, :, None, :]  # (B, K, M, I)
     solved = diff @ s_ii_inv  # (B, K, M, I); Σ_II symmetric
@@ -44,14 +60,13 @@ def gmr(
         np.log(priors)[..., None] - 0.5 * (mahalanobis + logdet[..., None] + I * np.log(2 * np.pi))
     )
     h = np.exp(log_weight - logsumexp(log_weight, axis=1, keepdims=True))  # (B, K, M)
-    gain = s_oi @ s_ii_inv  # (B, K, O, I)
-    conditional_means = mu_out[:, :, None, :] + diff @ gain.transpose(0, 1, 3, 2)  # (B, K, M, O)
-    mean = np.sum(h[..., None] * conditional_means, axis=1)
-    if not with_covariance:
-        return mean, None
-    conditional_cov = s_oo - gain @ s_oi.transpose(0, 1, 3, 2)  # (B, K, O, O)
-    covariance = np.sum((h**2)[..., None, None] * conditional_cov[:, :, None], axis=1)
-    return mean, covariance
+    return h, diff, s_ii_inv
+
+
+def responsibilities(priors: np.ndarray, means: np.ndarray, covariances: np.ndarray, x: np.ndarray,
+                     n_inputs: int) -> np.ndarray:
+    """The GMR weights h_i(x) of eq. 2 for B mixtures at x (M, I): (B, K, M), summing to 1 over K."""
+    return _responsibilities(priors, means, covariances, x, n_inputs)[0]
 
 
 @dataclass

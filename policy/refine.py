@@ -9,10 +9,11 @@ B independent runs in lockstep on arrays ``(B, dim)``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from policy.gmm import GMM, gmr
+from policy.gmm import GMM, gmr, responsibilities
 
 
 class GMMPolicy:
@@ -82,6 +83,12 @@ class GMMPolicy:
         mean, _ = gmr(*self.decode(thetas), context, self.n_inputs, with_covariance=False)
         return mean
 
+    def phase_weights(self, thetas: np.ndarray, context: np.ndarray) -> np.ndarray:
+        """h_i(x) of each component of each Θ along the context: thetas (B, dim), context (N, I) → (B, K, N)."""
+        context = np.asarray(context, dtype=float)
+        context = context[:, None] if context.ndim == 1 else context
+        return responsibilities(*self.decode(thetas), context, self.n_inputs)
+
 
 def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.random.Generator]:
     if isinstance(seeds, (int, np.integer)):
@@ -91,6 +98,65 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
         if len(sequences) != runs:
             raise ValueError(f"need one seed sequence per run ({runs}), got {len(sequences)}")
     return [np.random.default_rng(sequence) for sequence in sequences]
+
+
+WEIGHTINGS = ("proportional", "exponential")
+
+
+@dataclass(frozen=True)
+class UpdateRule:
+    """How the search weighs its elites (eq. 3) and which return ranks them.
+
+    weighting : "proportional", w_m = R_m / Σ R (the paper's eq. 3), or "exponential",
+        w_m ∝ exp(β (R_m − R_max) / (R_max − R_min)) over the elites (PI²/PoWER style: the weights
+        follow the spread of the elites' returns, not their size).
+    per_phase : False: one elite set ranked by the whole return R. True: context-dependent credit:
+        each component i of the policy keeps its own elite set of its own parameters, ranked by its
+        phase return R_i = Σ_t h_i(t) r̄(t) (h_i its time window: the GMR responsibility of the
+        initial policy; r̄ the profile-weighted reward), and its parameters follow eq. 3 on those elites.
+    beta : β of the exponential weighting.
+    """
+
+    name: str
+    weighting: str = "proportional"
+    per_phase: bool = False
+    beta: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
+        if not (np.isfinite(self.beta) and self.beta > 0):
+            raise ValueError(f"beta must be a positive number, got {self.beta!r}")
+
+    def weights(self, returns: np.ndarray) -> np.ndarray:
+        """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
+        known = np.isfinite(returns)
+        if self.weighting == "proportional":
+            raw = np.where(known, returns, 0.0)
+        else:
+            best = np.max(np.where(known, returns, -np.inf), axis=-1, keepdims=True)
+            worst = np.min(np.where(known, returns, np.inf), axis=-1, keepdims=True)
+            spread = np.where(best > worst, best - worst, 1.0)
+            raw = np.where(known, np.exp(self.beta * (np.where(known, returns, best) - best) / spread), 0.0)
+        total = raw.sum(axis=-1, keepdims=True)
+        # All-zero returns carry no preference: weigh the known policies equally.
+        return np.where(total > 0, raw / np.where(total > 0, total, 1.0), known / known.sum(axis=-1, keepdims=True))
+
+    def settings(self) -> dict:
+        """The rule as JSON values (summary.json's ``update_rule``)."""
+        record: dict = {"name": self.name, "weighting": self.weighting, "per_phase": self.per_phase}
+        if self.weighting == "exponential":
+            record["beta"] = self.beta
+        return record
+
+
+PAPER_RULE = UpdateRule("paper")
+RULES = {
+    "paper": PAPER_RULE,  # eq. 3 exactly
+    "exponentiated": UpdateRule("exponentiated", "exponential"),
+    "phase": UpdateRule("phase", "exponential", per_phase=True),
+    "phase_proportional": UpdateRule("phase_proportional", "proportional", per_phase=True),
+}
 
 
 class RewardWeightedEM:
@@ -103,10 +169,14 @@ class RewardWeightedEM:
     min_std : (dim,) standard deviations of the minimum exploration noise Σ_0 = diag(min_std²).
     n_best : M, the size of the ordered set of best policies used as importance sampling.
     runs : B. seeds : an int (spawns one stream per run) or B ``numpy.random.SeedSequence``.
+    rule : the :class:`UpdateRule` (default: the paper's eq. 3).
+    phases : with a per-phase rule, the number K of equal, contiguous blocks of Θ (one per
+        policy component, as :class:`GMMPolicy` lays them out) that keep their own elites.
 
-    Each run keeps its M best (Θ_m, R_m) found so far; after every ``tell`` its Θ̂ and Σ̂^Θ
-    follow eq. 3 (Σ̂ = Σ_m w_m (Θ_m − Θ̂)(Θ_m − Θ̂)ᵀ + Σ_0, w_m = R_m / Σ R). Until M policies
-    are known, the exploration covariance stays diag(initial_std²). Returns must be ≥ 0.
+    Each run keeps its M best (Θ_m, R_m) found so far (per phase with a per-phase rule); after every
+    ``tell`` its Θ̂ and Σ̂^Θ follow eq. 3 (Σ̂ = Σ_m w_m (Θ_m − Θ̂)(Θ_m − Θ̂)ᵀ + Σ_0, w_m from the
+    rule; block-diagonal per phase). Until M policies are known, the exploration covariance stays
+    diag(initial_std²). The paper's proportional weights need returns ≥ 0.
     """
 
     def __init__(
@@ -117,33 +187,47 @@ class RewardWeightedEM:
         n_best: int = 10,
         runs: int = 1,
         seeds: int | Sequence[np.random.SeedSequence] = 0,
+        rule: UpdateRule = PAPER_RULE,
+        phases: int = 1,
     ):
         mean = np.asarray(mean, dtype=float)
         dim = mean.shape[-1]
-        self.mean = np.array(np.broadcast_to(mean, (runs, dim)))
         initial_std = np.broadcast_to(np.asarray(initial_std, dtype=float), (dim,))
         min_std = np.broadcast_to(np.asarray(min_std, dtype=float), (dim,))
         if np.any(initial_std <= 0) or np.any(min_std < 0):
             raise ValueError("initial_std must be positive and min_std non-negative")
         if n_best < 1:
             raise ValueError(f"n_best (M) must be at least 1, got {n_best}")
-        self.runs, self.dim, self.n_best = runs, dim, int(n_best)
-        self.initial_covariance = np.diag(initial_std**2)
-        self.min_covariance = np.diag(min_std**2)
-        self.covariance = np.array(np.broadcast_to(self.initial_covariance, (runs, dim, dim)))
-        self.elite_thetas = np.zeros((runs, self.n_best, dim))
-        self.elite_returns = np.full((runs, self.n_best), -np.inf)
+        blocks = phases if rule.per_phase else 1
+        if blocks < 1 or dim % blocks:
+            raise ValueError(f"{dim} parameters cannot be split into {phases} equal phases")
+        self.runs, self.dim, self.n_best, self.rule, self.blocks = runs, dim, int(n_best), rule, blocks
+        self.block_dim = dim // blocks
+        self.mean = np.array(np.broadcast_to(mean, (runs, dim)))
+        self.initial_covariance = self._block_diagonal(initial_std)
+        self.min_covariance = self._block_diagonal(min_std)
+        self.covariance = np.array(np.broadcast_to(self.initial_covariance, (runs, blocks, self.block_dim, self.block_dim)))
+        self.elite_thetas = np.zeros((runs, blocks, self.n_best, self.block_dim))
+        self.elite_returns = np.full((runs, blocks, self.n_best), -np.inf)
+        self.best_theta = self.mean.copy()
+        self.best_return = np.full(runs, -np.inf)
         self.rngs = _spawn(seeds, runs)
         self.iterations = 0
 
+    def _block_diagonal(self, std: np.ndarray) -> np.ndarray:
+        """diag(std²) as (blocks, d, d)."""
+        return np.stack([np.diag(part**2) for part in std.reshape(self.blocks, self.block_dim)])
+
     def ask(self) -> np.ndarray:
         """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim)."""
-        noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs])
+        noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
         factor = np.linalg.cholesky(self.covariance)
-        return self.mean + (factor @ noise[:, :, None])[:, :, 0]
+        return self.mean + (factor @ noise[..., None])[..., 0].reshape(self.runs, self.dim)
 
-    def tell(self, thetas: np.ndarray, returns: np.ndarray) -> None:
-        """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3)."""
+    def tell(self, thetas: np.ndarray, returns: np.ndarray, phase_returns: np.ndarray | None = None) -> None:
+        """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3).
+
+        A per-phase rule also needs ``phase_returns`` (B, K): each phase's share of the return."""
         thetas = np.asarray(thetas, dtype=float)
         returns = np.asarray(returns, dtype=float)
         if thetas.shape != (self.runs, self.dim) or returns.shape != (self.runs,):
@@ -151,32 +235,39 @@ class RewardWeightedEM:
                 f"tell needs thetas ({self.runs}, {self.dim}) and returns ({self.runs},), "
                 f"got {thetas.shape} and {returns.shape}"
             )
-        if not np.all(np.isfinite(returns)) or np.any(returns < 0):
-            bad = int(np.flatnonzero(~(np.isfinite(returns) & (returns >= 0)))[0])
+        ranking = returns[:, None]
+        if self.rule.per_phase:
+            if phase_returns is None or np.shape(phase_returns) != (self.runs, self.blocks):
+                raise ValueError(f"the {self.rule.name!r} rule needs phase returns ({self.runs}, {self.blocks}), "
+                                 f"got {None if phase_returns is None else np.shape(phase_returns)}")
+            ranking = np.asarray(phase_returns, dtype=float)
+        bad = ~np.isfinite(ranking) | ((ranking < 0) if self.rule.weighting == "proportional" else False)
+        if np.any(bad) or not np.all(np.isfinite(returns)):
+            run = int(np.flatnonzero(bad.any(axis=1) | ~np.isfinite(returns))[0])
             raise ValueError(
-                f"returns must be finite and non-negative (eq. 3 weighs by them); run {bad} got {float(returns[bad])}"
+                f"returns must be finite{' and non-negative (eq. 3 weighs by them)' if self.rule.weighting == 'proportional' else ''}; "
+                f"run {run} got {returns[run]} ({ranking[run].tolist()} per phase)"
             )
-        all_thetas = np.concatenate([self.elite_thetas, thetas[:, None, :]], axis=1)
-        all_returns = np.concatenate([self.elite_returns, returns[:, None]], axis=1)
-        order = np.argsort(-all_returns, axis=1, kind="stable")[:, : self.n_best]
-        self.elite_returns = np.take_along_axis(all_returns, order, axis=1)
-        self.elite_thetas = np.take_along_axis(all_thetas, order[:, :, None], axis=1)
+        improved = returns > self.best_return
+        self.best_theta[improved], self.best_return[improved] = thetas[improved], returns[improved]
+        blocks = thetas.reshape(self.runs, self.blocks, 1, self.block_dim)
+        all_thetas = np.concatenate([self.elite_thetas, blocks], axis=2)
+        all_returns = np.concatenate([self.elite_returns, ranking[:, :, None]], axis=2)
+        order = np.argsort(-all_returns, axis=2, kind="stable")[:, :, : self.n_best]
+        self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
+        self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
         self.iterations += 1
         self._update()
 
     def _update(self) -> None:
         known = np.isfinite(self.elite_returns)
-        weights = np.where(known, self.elite_returns, 0.0)
-        total = weights.sum(axis=1, keepdims=True)
-        # All-zero returns carry no preference: weigh the known policies equally.
-        weights = np.where(total > 0, weights / np.where(total > 0, total, 1.0), known / known.sum(axis=1, keepdims=True))
-        self.mean = np.sum(weights[:, :, None] * self.elite_thetas, axis=1)
-        deviations = self.elite_thetas - self.mean[:, None, :]
-        spread = (deviations * weights[:, :, None]).transpose(0, 2, 1) @ deviations
-        full = known.all(axis=1)
-        self.covariance = np.where(
-            full[:, None, None], spread + self.min_covariance, self.initial_covariance[None]
-        )
+        weights = self.rule.weights(self.elite_returns)
+        mean = np.sum(weights[..., None] * self.elite_thetas, axis=2)  # (B, blocks, d)
+        deviations = self.elite_thetas - mean[:, :, None, :]
+        spread = (deviations * weights[..., None]).transpose(0, 1, 3, 2) @ deviations
+        full = known.all(axis=2)
+        self.mean = mean.reshape(self.runs, self.dim)
+        self.covariance = np.where(full[..., None, None], spread + self.min_covariance, self.initial_covariance[None])
 
     def state(self) -> dict:
         """Everything the search needs to continue bit for bit (arrays and generator states)."""
@@ -185,22 +276,25 @@ class RewardWeightedEM:
             "covariance": self.covariance.copy(),
             "elite_thetas": self.elite_thetas.copy(),
             "elite_returns": self.elite_returns.copy(),
+            "best_theta": self.best_theta.copy(),
+            "best_return": self.best_return.copy(),
             "iterations": self.iterations,
             "rngs": [rng.bit_generator.state for rng in self.rngs],
         }
 
     def restore(self, state: dict) -> None:
         """Continue from a :meth:`state` of a search with the same settings and runs."""
-        if state["mean"].shape != self.mean.shape or len(state["rngs"]) != self.runs:
-            raise ValueError(f"saved search state is for {len(state['rngs'])} runs × {state['mean'].shape[-1]} parameters, "
-                             f"this search has {self.runs} × {self.dim}")
+        if state["mean"].shape != self.mean.shape or len(state["rngs"]) != self.runs or state["covariance"].shape != self.covariance.shape:
+            raise ValueError(f"saved search state is for {len(state['rngs'])} runs × {state['mean'].shape[-1]} parameters "
+                             f"in {state['covariance'].shape[1]} phase(s), this search has {self.runs} × {self.dim} in {self.blocks}")
         self.mean, self.covariance = state["mean"].copy(), state["covariance"].copy()
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
+        self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
         self.iterations = state["iterations"]
         for rng, rng_state in zip(self.rngs, state["rngs"]):
             rng.bit_generator.state = rng_state
 
     @property
     def best(self) -> tuple[np.ndarray, np.ndarray]:
-        """Best Θ (B, dim) and its return (B,) found so far by each run."""
-        return self.elite_thetas[:, 0].copy(), self.elite_returns[:, 0].copy()
+        """Best Θ (B, dim) and its return (B,) evaluated so far by each run."""
+        return self.best_theta.copy(), self.best_return.copy()

@@ -74,6 +74,7 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
+        "rule": spec.rule if setup is None else setup.settings.rule.name,
         "options": options,
     }
     if setup is not None:
@@ -101,7 +102,7 @@ def read_spec(out: Path) -> dict:
     return record
 
 
-RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "options")
+RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options")
 
 
 def spec_from_record(record: dict, options: Any) -> StudySpec:
@@ -109,7 +110,7 @@ def spec_from_record(record: dict, options: Any) -> StudySpec:
     return StudySpec(
         record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
         record["runs"], record["iterations"], record["reward_components"],
-        None if record["urdf"] is None else Path(record["urdf"]), record["tool_frame"], options,
+        None if record["urdf"] is None else Path(record["urdf"]), record["tool_frame"], options, record["rule"],
     )
 
 

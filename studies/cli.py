@@ -19,14 +19,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from policy import RULES
 from studies import registry
 from studies.checkpoint import read_spec, spec_from_record
-from studies.compare import run_compare
+from studies.compare import methods, run_compare
 from studies.errors import InputError, ResumeError
 from studies.generalize import parse_viapoints
 from studies.results import headline
+from studies.refinement import DEFAULT_RULE
 from studies.run import StudyInterrupted
-from studies.scene import DEFAULT_SCENE
+from studies.scene import DEFAULT_SCENE, suite_scenes
 from studies.schema import GeneralizeSummary, Summary
 from studies.setup import StudySpec
 from studies.sweep import grid, run_sweep
@@ -82,6 +84,14 @@ def _reward_components(text: str) -> int | str:
     return value
 
 
+def _methods(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    unknown = [name for name in names if name not in methods()]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown method(s) {unknown}; expected some of {methods()}")
+    return names
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, status 2, no usage dump
         sys.stderr.write(f"ctxreward: error: {message}\n")
@@ -102,6 +112,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
+    sub.add_argument("--rule", choices=sorted(RULES), help=f"the refinement's update rule (default: the scene's, else {DEFAULT_RULE!r})")
     sub.add_argument("--resume", type=Path, metavar="OUT",
                      help="continue the interrupted study in OUT (its settings are read from OUT)")
 
@@ -116,9 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
         _add_common_study_arguments(sub, name)
         study.add_arguments(sub)
     sweepable = [name for name, study in registry.studies_by_name().items() if study.sweepable]
-    compare = commands.add_parser("compare", help="the paper's method against a context-free ablation and CMA-ES")
+    compare = commands.add_parser("compare", help="every update rule, a context-free ablation and CMA-ES, on a scene or the suite")
     compare.add_argument("--study", choices=sweepable, default="tip")
-    compare.add_argument("--scene", type=Path, default=DEFAULT_SCENE)
+    compare.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
+    compare.add_argument("--suite", action="store_true", help="every scene of the suite (studies/scenes/suite_*.toml)")
+    compare.add_argument("--methods", type=_methods, help=f"comma-separated, from {methods()} (default: all)")
     compare.add_argument("--runs", type=_positive_int)
     compare.add_argument("--iterations", type=_positive_int, help="rollouts per run (the same budget for every method)")
     compare.add_argument("--seed", type=_non_negative_int, default=0)
@@ -158,7 +171,7 @@ def run_command(args: argparse.Namespace) -> Summary | GeneralizeSummary:
         registry.load_scene(args.scene)  # every section checked, not only this study's
         spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations,
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame,
-                         options=study.options_from_arguments(args))
+                         options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
     return study.run(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None)
 
@@ -167,9 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "compare":
-            spec = StudySpec(args.study, args.scene, None, args.seed, args.runs, args.iterations,
-                             reward_components=args.reward_components)
-            run_compare(registry.get(args.study), spec, args.out, quiet=args.quiet)
+            scenes = (args.scene or []) + (suite_scenes() if args.suite else [])
+            for scene in scenes:
+                registry.load_scene(scene)
+            specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
+                     for scene in scenes or [DEFAULT_SCENE]]
+            run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
             print((args.out / "compare.md").read_text(), end="")
             return 0
         if args.command == "sweep":

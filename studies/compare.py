@@ -1,15 +1,19 @@
-"""Does the context-dependent reward help, and how does reward-weighted EM compare with CMA-ES?
+"""Which search refines best? Every update rule, a context-free ablation and CMA-ES, on one scene or a suite.
 
-On one scene, with the same policy parameters Θ, the same transferred initial policy and the same
-budget of rollouts per run:
+On each scene, with the same policy parameters Θ, the same transferred initial policy, the same
+seeds and the same budget of rollouts per run:
 
-- ``paper``: reward-weighted EM (eq. 3) on the learned, context-dependent return;
-- ``uniform``: the same search on a uniform, context-free weighting of the same candidates
+- one method per update rule of ``policy.refine.RULES`` (``paper``: eq. 3 exactly; ``exponentiated``;
+  ``phase``: per-phase, context-dependent credit; ...), on the learned, context-dependent return;
+- ``uniform``: the paper's rule on a uniform, context-free weighting of the same candidates
   (R = Σ_i Σ_j r_ij: every candidate counts everywhere, the irrelevant via-point too);
-- ``cma``: CMA-ES (the ``cma`` package, ask/tell on Θ) on the paper's return.
+- ``cma``: CMA-ES (the ``cma`` package, ask/tell on Θ) on the learned return.
 
-Every trial is scored with the paper's return for the curves and the table, whatever drove the
-search; a run's final policy is the best it found by its own objective.
+Every trial is scored with the learned return (eq. 3) for the curves and the table, whatever drove
+the search; a run's final policy is the best it found by its own objective. Per scene the table has
+the claim counts (runs closer than the demonstration and than the initial policy to every relevant
+via-point, contact-free runs), the final return (mean ± std over runs), and the rollouts until a
+method's mean best-so-far return reaches CMA-ES's final mean.
 """
 
 from __future__ import annotations
@@ -17,22 +21,28 @@ from __future__ import annotations
 import io
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
-
-import numpy as np
 
 import cma
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from policy import RULES  # noqa: E402
 from studies.io import atomic_write  # noqa: E402
-from studies.problem import Evaluation, Problem  # noqa: E402
-from studies.refinement import Refinement, exploration_units  # noqa: E402
-from studies.setup import StudyDefinition, StudySpec  # noqa: E402
+from studies.problem import Problem  # noqa: E402
+from studies.refinement import Refinement, RefinementResult, exploration_units  # noqa: E402
+from studies.results import summarize  # noqa: E402
+from studies.setup import StudyDefinition, StudySetup, StudySpec  # noqa: E402
 
-METHODS = ("paper", "uniform", "cma")
+BASELINES = ("uniform", "cma")
+
+
+def methods() -> list[str]:
+    return list(RULES) + list(BASELINES)
 
 
 class UniformProfile:
@@ -46,16 +56,16 @@ class UniformProfile:
         return np.sum(rewards, axis=(-2, -1))
 
 
-def paper_returns(problem: Problem, trials: Evaluation) -> np.ndarray:
-    return problem.weigh(trials.tracked, trials.rewards)
-
-
-def _reward_weighted_em(problem: Problem, scoring: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
-    refinement = Refinement(problem, settings, seeds)
+def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Scores (B, budget) by the learned return, and the best Θ (B, dim) of each run."""
+    problem = setup.problem
+    search_problem = problem.with_profile(UniformProfile(problem.profile)) if ablated else problem
+    settings = replace(setup.settings, rule=RULES[rule])
+    refinement = Refinement(search_problem, settings, seeds)
     scores = np.empty((settings.runs, settings.iterations))
     while not refinement.done:
         trials = refinement.step()
-        scores[:, refinement.iteration - 1] = paper_returns(scoring, trials)
+        scores[:, refinement.iteration - 1] = problem.weigh(trials.tracked, trials.rewards)
     return scores, refinement.search.best[0]
 
 
@@ -75,7 +85,7 @@ def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
         population = [np.array(es.ask()) for es in strategies]  # (λ, dim) per run
         size = len(population[0])
         trials = problem.evaluate(np.concatenate(population))
-        returns = paper_returns(problem, trials).reshape(settings.runs, size)
+        returns = problem.weigh(trials.tracked, trials.rewards).reshape(settings.runs, size)
         for es, candidates, values in zip(strategies, population, returns):
             es.tell(list(candidates), list(-values))
         take = min(size, settings.iterations - used)
@@ -94,102 +104,95 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
     return int(reached[0]) + 1 if reached.size else None
 
 
-def run_compare(study: StudyDefinition, spec: StudySpec, out: Path, quiet: bool = False) -> dict:
-    """Run the three methods and write compare.json, compare.md and compare.png into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def compare_scene(study: StudyDefinition, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
+    """Every method of ``names`` on the scene of ``spec``: one table entry (JSON values) per method."""
     setup = study.build_setup(spec)
     problem, settings = setup.problem, setup.settings
-    initial_return = float(problem.evaluate(problem.policy.encode()[None]).returns[0])
-    results = {}
-    for method in METHODS:
+    initial = problem.evaluate(problem.policy.encode()[None])
+    initial_return = float(initial.returns[0])
+    curves, rows = {}, {}
+    for method in names:
         start = time.perf_counter()
         seeds = np.random.SeedSequence(spec.seed).spawn(settings.runs)
         if method == "cma":
             scores, best = _cma_es(problem, settings, seeds)
         else:
-            search_problem = problem if method == "paper" else problem.with_profile(UniformProfile(problem.profile))
-            scores, best = _reward_weighted_em(search_problem, problem, settings, seeds)
+            scores, best = _reward_weighted_em(setup, "paper" if method == "uniform" else method, seeds, method == "uniform")
         final = problem.evaluate(best)
-        best_so_far = np.maximum.accumulate(np.maximum(scores, initial_return), axis=1)
-        results[method] = {
-            "seconds": time.perf_counter() - start,
-            "final": paper_returns(problem, final),
-            "curve": best_so_far.mean(axis=0),
-            "curve_std": best_so_far.std(axis=0),
-            "contact_free": problem.contact_free(final.body),
-            "distance": problem.viapoint_distances(final.tracked),
-        }
+        result_curve = np.maximum.accumulate(np.maximum(scores, initial_return), axis=1)
+        claims = _claims(setup, initial, final, scores)
+        final_returns = problem.weigh(final.tracked, final.rewards)
+        curves[method] = result_curve
+        rows[method] = {"final_return_mean": float(final_returns.mean()), "final_return_std": float(final_returns.std()),
+                        **claims, "seconds": round(time.perf_counter() - start, 2)}
         if not quiet:
-            print(f"{method}: final return {results[method]['final'].mean():.2f} ± {results[method]['final'].std():.2f}")
-    paper_final = results["paper"]["final"].mean()
-    cma_final = results["cma"]["final"].mean()
-    names = [v.name for v in problem.viapoints]
-    table = {
-        "study": spec.study, "scene": str(setup.scene.path), "seed": spec.seed, "runs": settings.runs,
-        "rollouts_per_run": settings.iterations, "initial_return": initial_return, "methods": {},
-        "goal": {
-            "target": "the CMA-ES final return (mean over runs)",
-            "cma_final_return": float(cma_final),
-            "rollouts_paper": rollouts_to_reach(results["paper"]["curve"], cma_final),
-            "rollouts_cma": rollouts_to_reach(results["cma"]["curve"], cma_final),
-        },
-    }
-    improvement_target = initial_return + 0.95 * (paper_final - initial_return)
-    for method, r in results.items():
-        table["methods"][method] = {
-            "final_return_mean": float(r["final"].mean()), "final_return_std": float(r["final"].std()),
-            "rollouts_to_95pct_of_paper_final": rollouts_to_reach(r["curve"], 0.95 * paper_final),
-            # The return carries ~N·1 of obstacle reward for any contact-free motion, so 95% of it is
-            # reached at once; 95% of the paper's *improvement* over the initial policy tells more.
-            "rollouts_to_95pct_of_paper_improvement": rollouts_to_reach(r["curve"], improvement_target),
-            "contact_free_runs": int(r["contact_free"].sum()),
-            "closest_approach_median_m": dict(zip(names, np.median(r["distance"], axis=0).round(5).tolist())),
-            "seconds": round(r["seconds"], 2),
-        }
-    goal = table["goal"]
-    goal["met"] = goal["rollouts_paper"] is not None and (goal["rollouts_cma"] is None or goal["rollouts_paper"] < goal["rollouts_cma"])
+            print(f"{Path(spec.scene_path).stem} {method}: final return {final_returns.mean():.2f} ± {final_returns.std():.2f}, "
+                  f"closer than demo {claims['runs_closer_than_demo']}/{settings.runs}")
+    cma_final = rows["cma"]["final_return_mean"] if "cma" in rows else None
+    for method, curve in curves.items():
+        rows[method]["rollouts_to_cma_final"] = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
+    return {"scene": str(setup.scene.path), "study": spec.study, "seed": spec.seed, "runs": settings.runs,
+            "rollouts_per_run": settings.iterations, "initial_return": initial_return, "cma_final_return": cma_final,
+            "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, c in curves.items()}}
+
+
+def _claims(setup: StudySetup, initial, final, scores) -> dict:
+    """The claim counts of a study's summary for one method's final policies."""
+    result = RefinementResult(setup.problem.policy.encode(), initial, np.zeros((len(final.returns), 0)), final, scores)
+    claims = summarize(setup, result, 0.0, setup.settings.iterations).claims
+    return {"runs_closer_than_demo": claims.runs_closer_than_demo, "runs_closer_than_initial": claims.runs_closer_than_initial,
+            "runs_contact_free": claims.runs_contact_free}
+
+
+def run_compare(study: StudyDefinition, specs: list[StudySpec], out: Path, names: list[str] | None = None,
+                quiet: bool = False) -> dict:
+    """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    names = names or methods()
+    table = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
     atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
     atomic_write(out / "compare.md", compare_markdown(table).encode())
-    _plot(results, out / "compare.png", settings.iterations)
+    _plot(table, out / "compare.png")
     return table
 
 
 def compare_markdown(table: dict) -> str:
-    names = list(next(iter(table["methods"].values()))["closest_approach_median_m"])
-    lines = [
-        f"# compare: {table['runs']} runs × {table['rollouts_per_run']} rollouts, seed {table['seed']}",
-        "",
-        f"Scene `{table['scene']}`; initial (transferred) policy return {table['initial_return']:.2f}; every return below is the paper's (eq. 3).",
-        "",
-        "| method | final return (mean ± std) | rollouts to 95% of the paper's final | rollouts to 95% of the paper's improvement | contact-free runs | "
-        + " | ".join(f"closest approach {n}, median (mm)" for n in names) + " |",
-        "|---|---|---|---|---|" + "---|" * len(names),
-    ]
-    for method, m in table["methods"].items():
-        reach = m["rollouts_to_95pct_of_paper_final"]
-        gain = m["rollouts_to_95pct_of_paper_improvement"]
-        lines.append(
-            f"| {method} | {m['final_return_mean']:.2f} ± {m['final_return_std']:.2f} | {reach if reach else 'never'} | "
-            f"{gain if gain else 'never'} | "
-            f"{m['contact_free_runs']}/{table['runs']} | " + " | ".join(f"{1e3 * m['closest_approach_median_m'][n]:.1f}" for n in names) + " |"
-        )
-    g = table["goal"]
-    lines += ["", f"Goal (the CMA-ES final return, {g['cma_final_return']:.2f}): reached by the paper's method after "
-              f"{g['rollouts_paper'] or 'never'} rollouts, by CMA-ES after {g['rollouts_cma'] or 'never'}: "
-              f"{'met' if g['met'] else 'not met'}."]
-    return "\n".join(lines) + "\n"
+    lines = [f"# compare: {table['study']} study, every method on the same Θ, initial policy, seeds and budget", "",
+             "Claims: runs closer than the demonstration / than the initial policy to every relevant via-point, "
+             "contact-free runs. Rollouts: until the method's mean best-so-far return reaches CMA-ES's final mean "
+             "(— never within the budget).", ""]
+    for scene in table["scenes"]:
+        runs = scene["runs"]
+        lines += [f"## `{Path(scene['scene']).name}` (seed {scene['seed']}, {runs} runs × {scene['rollouts_per_run']} rollouts; "
+                  f"initial return {scene['initial_return']:.2f})", "",
+                  "| method | closer than demo | closer than initial | contact-free | final return | rollouts to CMA-ES's final |",
+                  "|---|---|---|---|---|---|"]
+        for method, m in scene["methods"].items():
+            reach = m["rollouts_to_cma_final"]
+            lines.append(f"| {method} | {m['runs_closer_than_demo']}/{runs} | {m['runs_closer_than_initial']}/{runs} | "
+                         f"{m['runs_contact_free']}/{runs} | {m['final_return_mean']:.2f} ± {m['final_return_std']:.2f} | "
+                         f"{reach if reach is not None else '—'} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
-def _plot(results: dict, path: Path, budget: int) -> None:
-    figure, axis = plt.subplots(figsize=(6, 3.5))
-    rollouts = np.arange(1, budget + 1)
-    for method, r in results.items():
-        axis.plot(rollouts, r["curve"], label=method)
-        axis.fill_between(rollouts, r["curve"] - r["curve_std"], r["curve"] + r["curve_std"], alpha=0.2)
-    axis.set_xlabel("rollouts per run")
-    axis.set_ylabel("best return so far (eq. 3)")
-    axis.legend()
+def _plot(table: dict, path: Path) -> None:
+    scenes = table["scenes"]
+    columns = min(3, len(scenes))
+    rows = -(-len(scenes) // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows), squeeze=False)
+    for axis, scene in zip(axes.flat, scenes):
+        for method, curve in scene["curves"].items():
+            axis.plot(np.arange(1, len(curve) + 1), curve, label=method, lw=1.4 if method != "cma" else 1.8)
+        axis.set_title(Path(scene["scene"]).stem, fontsize=9)
+        axis.set_xlabel("rollouts per run")
+        axis.set_ylabel("mean best return so far (eq. 3)")
+        final = [c[-1] for c in scene["curves"].values()]
+        axis.set_ylim(min(final) - 4, max(final) + 1)
+    for axis in list(axes.flat)[len(scenes):]:
+        axis.axis("off")
+    axes.flat[0].legend(fontsize=7)
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)

@@ -41,9 +41,10 @@ def minimum_jerk(u: np.ndarray) -> np.ndarray:
     return u**3 * (10 - 15 * u + 6 * u**2)
 
 
-def tool_path(t: np.ndarray) -> np.ndarray:
-    """Tool positions (N, 3) at times t (N,) in [0, DURATION]."""
-    spline = CubicSpline(PHASES, WAYPOINTS, bc_type="clamped")
+def tool_path(t: np.ndarray, waypoints: np.ndarray = WAYPOINTS, phases: np.ndarray = PHASES) -> np.ndarray:
+    """Tool positions (N, 3) at times t (N,) in [0, DURATION] through ``waypoints`` (W, 3) m,
+    passed at the phases (W,) ∈ [0, 1] of a minimum-jerk timing."""
+    spline = CubicSpline(phases, waypoints, bc_type="clamped")
     return spline(minimum_jerk(t / DURATION))
 
 
@@ -68,12 +69,14 @@ def position_ik(arm: WamArm, targets: np.ndarray, q0: np.ndarray, iterations: in
     return solver.track(residual_to, targets, q0, posture_pull)
 
 
-def make_demonstration(arm: WamArm | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """t (N,) and joints (N, 7) of the shipped demonstration."""
+def make_demonstration(arm: WamArm | None = None, waypoints: np.ndarray = WAYPOINTS,
+                       phases: np.ndarray = PHASES) -> tuple[np.ndarray, np.ndarray]:
+    """t (N,) and joints (N, 7) of a demonstration through ``waypoints`` (default: the shipped one)."""
     arm = arm or WamArm()
     t = np.linspace(0.0, DURATION, int(DURATION * RATE) + 1)
-    joints = position_ik(arm, tool_path(t), POSTURE)
-    residual = np.linalg.norm(arm.tool_positions(joints) - tool_path(t), axis=1).max()
+    path = tool_path(t, np.asarray(waypoints, dtype=float), np.asarray(phases, dtype=float))
+    joints = position_ik(arm, path, POSTURE)
+    residual = np.linalg.norm(arm.tool_positions(joints) - path, axis=1).max()
     if residual > 1e-6:
         raise RuntimeError(f"demonstration IK did not converge (residual {residual:.2e} m)")
     return t, joints

@@ -17,9 +17,10 @@ from kinematics.least_squares import NoSolutionError
 from nullspace.ik import reach_task, track_in_nullspace
 from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
-from policy import GMMPolicy, RewardProfile
+from policy import RULES, GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.problem import ContextOf, Problem, Rollout
+from studies.refinement import DEFAULT_RULE
 from studies.scene import (Scene, StudySection, angles, count, indices, non_negative, one_of, positive,
                            scene_field, xyz)
 from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
@@ -46,6 +47,8 @@ class MidpointSection(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)
     min_exploration: float = scene_field(positive)
+    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
     def check(self, scene: Scene) -> None:
         n_via = len(scene.rewards.viapoints)
@@ -64,6 +67,8 @@ class MidpointOptions:
 class NullspaceProblem(Problem):
     """q(t) integrated from the GMR velocities of Ω^q, projected into the nullspace of ``locked``;
     the tracked point is the backbone point at arc parameter ``tracked_point``."""
+
+    time_coupled = True  # q(t) integrates the velocities of every earlier step
 
     def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list, profile: RewardProfile,
                  tracked_point: float, integrator: NullspaceIntegrator, start: np.ndarray, context_of: ContextOf | None = None):

@@ -44,6 +44,7 @@ class Evaluation:
     body: np.ndarray  # (B, N, P_body, 3) m
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
+    phase_returns: np.ndarray  # (B, K) each policy component's credit (Problem.phase_returns)
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
 
 
@@ -52,7 +53,16 @@ class Problem:
 
     ``tracked_point``: arc parameter s of the point that passes the via-points. ``context_of``:
     for a reward context other than time, the trial's own contexts (default: the demonstration's t).
+    ``time_coupled``: whether a configuration depends on the policy at earlier steps (an integrated
+    rollout); then a component is credited with the reward to go (PoWER), not the reward of its steps.
+
+    ``phase_weights`` (K, N): the time window h_i(t) of each policy component, the GMR
+    responsibilities of the transferred policy. They stay fixed while the policy is refined: with a
+    trial's own responsibilities, a component could raise its credit by widening its window over
+    steps that are rewarded anyway (the obstacle term is ≈ 1 at almost every step).
     """
+
+    time_coupled = False
 
     def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
                  profile: RewardProfile, tracked_point: float, context_of: ContextOf | None = None):
@@ -60,6 +70,7 @@ class Problem:
         self.candidates, self.profile = candidates, profile
         self.tracked_point = float(tracked_point)
         self.context_of = context_of
+        self.phase_weights = policy.phase_weights(policy.encode()[None], t)[0]
 
     @property
     def viapoints(self) -> list[ViaPointReward]:
@@ -85,7 +96,19 @@ class Problem:
         else:
             tracked = self.robot.point(flat, self.tracked_point).reshape(B, N, 3)
         rewards = evaluate_rewards(self.candidates, tracked, body)
-        return Evaluation(q, tracked, body, rewards, self.weigh(tracked, rewards), rollout.drift)
+        returns = self.weigh(tracked, rewards)
+        return Evaluation(q, tracked, body, rewards, returns, self.phase_returns(tracked, rewards), rollout.drift)
+
+    def phase_returns(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+        """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with
+        r̄(t) = Σ_j μ̂^r_tj r_tj the profile-weighted reward at step t; for a time-coupled rollout
+        r̄ is summed from t to the end (the reward to go)."""
+        context = None if self.context_of is None else self.context_of(tracked)
+        profile = self.profile.profile if context is None else self.profile.at(context)
+        per_step = np.sum(profile * rewards, axis=-1)  # (B, N)
+        if self.time_coupled:
+            per_step = np.cumsum(per_step[..., ::-1], axis=-1)[..., ::-1]
+        return per_step @ self.phase_weights.T
 
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,

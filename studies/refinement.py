@@ -1,14 +1,25 @@
-"""The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3) in lockstep."""
+"""The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3, or a variant of its
+update: ``policy.refine.UpdateRule``) in lockstep."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from policy import RewardWeightedEM
+from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule
 from studies.problem import Evaluation, Problem
+
+
+# The update rule of every study unless its scene or the command line names another.
+DEFAULT_RULE = "phase"
+
+
+def update_rule(name: str, beta: float | None = None) -> UpdateRule:
+    """A rule of ``policy.refine.RULES`` by name, with another β for an exponential weighting."""
+    rule = RULES[name]
+    return rule if beta is None or rule.weighting != "exponential" else replace(rule, beta=beta)
 
 
 @dataclass(frozen=True)
@@ -18,6 +29,7 @@ class RefinementSettings:
     best: int  # M
     initial_exploration: float  # std in units of (duration for t, rest length for q)
     min_exploration: float
+    rule: UpdateRule = PAPER_RULE  # how eq. 3 weighs and ranks the elites
 
 
 @dataclass
@@ -67,10 +79,13 @@ class Refinement:
             n_best=settings.best,
             runs=runs,
             seeds=seeds,
+            rule=settings.rule,
+            phases=problem.policy.n_components,
         )
         self.initial = problem.evaluate(self.theta0[None])
         if progress is None:
-            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(self.initial.returns, runs))
+            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(self.initial.returns, runs),
+                             np.repeat(self.initial.phase_returns, runs, axis=0))
             self.iteration = 0
             self.curve = np.zeros((runs, settings.iterations))
             self.drift = None if self.initial.drift is None else {k: np.repeat(v, runs) for k, v in self.initial.drift.items()}
@@ -90,7 +105,7 @@ class Refinement:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()
         trials = self.problem.evaluate(thetas)
-        self.search.tell(thetas, trials.returns)
+        self.search.tell(thetas, trials.returns, trials.phase_returns)
         self.curve[:, self.iteration] = trials.returns
         if self.drift is not None:
             self.drift = {k: _accumulate(k, v, trials.drift[k]) for k, v in self.drift.items()}

@@ -78,6 +78,7 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         contact_free=ContactFree(demo_contact_free, _list(np.repeat(initial_free, runs)), _list(final_free)),
         claims=claims,
         iterations_done=iterations_done,
+        update_rule=setup.settings.rule.settings(),
         tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in drift.items()},
         tip_drift_per_run=None if drift is None else {k: _list(v) for k, v in drift.items()},
         study_fields=dict(study_fields or {}),

@@ -83,7 +83,7 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
 def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None, int]:
     done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns")))
+    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns", "phase_returns")))
     drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
     merged = RefinementResult(
         first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import tomllib
 from collections.abc import Callable, Mapping
+import dataclasses
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -25,15 +26,21 @@ from studies.errors import SceneError
 PACKAGE_DIR = Path(__file__).resolve().parent
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
 
+
+def suite_scenes() -> list[Path]:
+    """The scene suite made by ``studies.make_scenes``: ``scenes/suite_*.toml``."""
+    return sorted((PACKAGE_DIR / "scenes").glob("suite_*.toml"))
+
 REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC
 CONTEXTS = ("time", "time+obstacle_distance")
 
 Reader = Callable[[Any, str, Path], Any]  # (TOML value, "[section] key", scene file) -> value
 
 
-def scene_field(read: Reader) -> Any:
-    """A dataclass field read from a scene key by ``read`` (which raises :class:`SceneError`)."""
-    return field(metadata={"read": read})
+def scene_field(read: Reader, default: Any = dataclasses.MISSING) -> Any:
+    """A dataclass field read from a scene key by ``read`` (which raises :class:`SceneError`); with
+    a ``default``, the key may be left out (fields with defaults come last in their dataclass)."""
+    return field(default=default, metadata={"read": read})
 
 
 # --- readers of one key ---------------------------------------------------------------------------
@@ -208,13 +215,15 @@ def read_section(cls: type, table, section: str, path: Path) -> Any:
     if not isinstance(table, dict):
         raise SceneError(f"scene {path}: [{section}] must be a table")
     expected = [f.name for f in fields(cls)]
-    extra, missing = sorted(set(table) - set(expected)), [k for k in expected if k not in table]
+    required = [f.name for f in fields(cls) if f.default is dataclasses.MISSING]
+    extra, missing = sorted(set(table) - set(expected)), [k for k in required if k not in table]
     if extra:
         raise SceneError(f"scene {path}: unknown key(s) {extra} in [{section}]; expected {expected}")
     if missing:
         raise SceneError(f"scene {path}: missing key(s) {missing} in [{section}]")
     try:
-        return cls(**{f.name: f.metadata["read"](table[f.name], f"[{section}] {f.name}", path) for f in fields(cls)})
+        return cls(**{f.name: f.metadata["read"](table[f.name], f"[{section}] {f.name}", path) for f in fields(cls)
+                      if f.name in table})
     except SceneError as error:
         raise SceneError(f"scene {path}: {error}") from None
 

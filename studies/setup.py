@@ -18,7 +18,7 @@ from kinematics import WamArm
 from policy import evaluate_rewards
 from studies.demo import JointDemonstration, load_demonstration
 from studies.problem import Problem
-from studies.refinement import RefinementSettings
+from studies.refinement import RefinementSettings, update_rule
 from studies.scene import DEFAULT_SCENE, Scene
 from studies.transfer import DemonstrationRewards, scaled_candidates
 
@@ -35,6 +35,7 @@ class StudySpec:
     urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
     tool_frame: str = "tool"  # its end-effector frame
     options: Any = None  # the study's own Options (a frozen dataclass); None: its defaults
+    rule: str | None = None  # the refinement's update rule, a name in policy.refine.RULES (default: the scene's)
 
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)
@@ -61,9 +62,10 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
 
 
 def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
-    """Runs, iterations (the spec's, else the section's), M and exploration of a study section."""
+    """Runs, iterations, the update rule (the spec's, else the section's), M and exploration of a study section."""
     return RefinementSettings(spec.runs or section.runs, spec.iterations or section.iterations, section.best,
-                              section.initial_exploration, section.min_exploration)
+                              section.initial_exploration, section.min_exploration,
+                              update_rule(spec.rule or section.rule, section.rule_beta))
 
 
 @dataclass

@@ -46,7 +46,7 @@ def cell_name(spec: StudySpec) -> str:
     demo = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
     key = hashlib.sha256()
     for part in (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else "",
-                 json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components,
+                 json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule,
                              study.options_record(spec.options)], default=str)):
         key.update(part.encode())
     return f"{spec.study}_{Path(spec.scene_path).stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from policy import RULES
 from studies.problem import TipProblem
-from studies.scene import StudySection, count, positive, scene_field
+from studies.refinement import DEFAULT_RULE
+from studies.scene import StudySection, count, one_of, positive, scene_field
 from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
 from studies.study import Study
 from studies.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
@@ -21,6 +23,8 @@ class RefinementSection(StudySection):
     min_exploration: float = scene_field(positive)  # std of Σ0, same units
     runs: int = scene_field(count)
     iterations: int = scene_field(count)
+    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
 
 def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = None) -> StudySetup:

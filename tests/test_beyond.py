@@ -1,32 +1,38 @@
 """Beyond the paper: baselines and ablation, the number of phases from the data, richer contexts."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from policy import GMM
 from studies import registry
-from studies.compare import run_compare
+from studies.compare import methods, run_compare
 from studies.scene import DEFAULT_SCENE
 from studies.setup import StudySpec
 
 TIP = registry.get("tip")
 
 
-def test_compare_runs_three_methods_on_the_same_budget(tmp_path):
+def test_compare_runs_every_method_on_the_same_budget(tmp_path):
     spec = StudySpec("tip", runs=3, iterations=24, seed=4)
-    table = run_compare(TIP, spec, tmp_path, quiet=True)
-    assert list(table["methods"]) == ["paper", "uniform", "cma"]
+    table = run_compare(TIP, [spec, spec.with_(scene_path=DEFAULT_SCENE.parent / "suite_a.toml")], tmp_path, quiet=True)
+    assert [Path(s["scene"]).name for s in table["scenes"]] == ["paper.toml", "suite_a.toml"]
+    assert list(table["scenes"][0]["methods"]) == methods() and "paper" in methods() and "cma" in methods()
     for name in ("compare.json", "compare.md", "compare.png"):
         assert (tmp_path / name).stat().st_size > 0
-    # the paper's method in `compare` is exactly the tip study with the same seed and budget
-    study = TIP.run(spec, tmp_path / "study", rrd=False, quiet=True)
-    np.testing.assert_allclose(table["methods"]["paper"]["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
-    for method in table["methods"].values():
-        assert method["final_return_mean"] > table["initial_return"]
-    goal = table["goal"]
-    assert goal["met"] == (goal["rollouts_paper"] is not None and (goal["rollouts_cma"] is None or goal["rollouts_paper"] < goal["rollouts_cma"]))
+    # each rule's entry is exactly the tip study with that rule, the same seed and budget
+    for rule in ("paper", "phase"):
+        study = TIP.run(spec.with_(rule=rule), tmp_path / rule, rrd=False, quiet=True)
+        entry = table["scenes"][0]["methods"][rule]
+        np.testing.assert_allclose(entry["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
+        assert entry["runs_closer_than_demo"] == study.claims.runs_closer_than_demo
+    for scene in table["scenes"]:
+        cma_curve = scene["curves"]["cma"]
+        assert scene["methods"]["cma"]["rollouts_to_cma_final"] == 1 + int(np.flatnonzero(np.array(cma_curve) >= scene["cma_final_return"])[0])
+        for method in scene["methods"].values():
+            assert method["final_return_mean"] > scene["initial_return"]
 
 
 def three_phases(seed=0):

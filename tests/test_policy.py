@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, ViaPointReward, evaluate_rewards
+from policy import RULES, GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, UpdateRule, ViaPointReward, evaluate_rewards
 
 
 def random_spd(rng, D):
@@ -177,3 +177,66 @@ def test_negative_or_nan_returns_are_rejected():
         search.tell(np.zeros((2, 2)), np.array([1.0, -1.0]))
     with pytest.raises(ValueError, match="non-negative"):
         search.tell(np.zeros((2, 2)), np.array([np.nan, 1.0]))
+
+
+def test_update_rule_weights_are_the_closed_forms():
+    returns = np.array([[4.0, 3.0, 1.0, -np.inf]])
+    np.testing.assert_allclose(RULES["paper"].weights(returns), [[0.5, 0.375, 0.125, 0.0]])
+    beta = 10.0
+    expected = np.exp(beta * (np.array([4.0, 3.0, 1.0]) - 4.0) / 3.0)
+    np.testing.assert_allclose(UpdateRule("e", "exponential", beta=beta).weights(returns)[0, :3], expected / expected.sum())
+    assert UpdateRule("e", "exponential").weights(returns)[0, 3] == 0.0
+    np.testing.assert_allclose(UpdateRule("e", "exponential").weights(np.full((1, 3), 7.0)), [[1 / 3] * 3])  # no spread
+    # the exponential weights depend on the spread of the returns, not on a constant added to all
+    shifted = UpdateRule("e", "exponential").weights(returns + 200.0)
+    np.testing.assert_allclose(shifted, UpdateRule("e", "exponential").weights(returns))
+
+
+def two_phase_returns(thetas, optimum):
+    """A big term on the first half of Θ and a small one on the second: (total (B,), per phase (B, 2))."""
+    big = 100 * np.exp(-np.sum((thetas[:, :4] - optimum[:4]) ** 2, axis=-1) / 0.5)
+    small = np.exp(-np.sum((thetas[:, 4:] - optimum[4:]) ** 2, axis=-1) / 0.5)
+    return big + small, np.stack([big, small], axis=1)
+
+
+def search_two_phases(rule, iterations=300, seeds=0, runs=5):
+    optimum = np.linspace(-1, 1, 8)
+    search = RewardWeightedEM(np.zeros(8), initial_std=0.5, min_std=0.1, n_best=10, runs=runs, seeds=seeds, rule=rule, phases=2)
+    search.tell(search.mean.copy(), *two_phase_returns(search.mean, optimum))
+    for _ in range(iterations):
+        thetas = search.ask()
+        search.tell(thetas, *two_phase_returns(thetas, optimum))
+    return search, optimum
+
+
+def test_per_phase_credit_finds_what_the_whole_return_hides():
+    """The small term's parameters: eq. 3 on the whole return leaves them far from their optimum
+    (its weights barely differ), per-phase credit brings them to it."""
+    paper, optimum = search_two_phases(RULES["paper"])
+    phase, _ = search_two_phases(RULES["phase"])
+    small_error = lambda s: np.abs(s.best[0][:, 4:] - optimum[4:]).max(axis=1)  # noqa: E731
+    assert np.all(small_error(phase) < 0.3) and np.median(small_error(paper)) > 3 * np.median(small_error(phase))
+    assert phase.covariance.shape == (5, 2, 4, 4)  # block-diagonal: one block per phase
+
+
+def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit():
+    sequences = np.random.SeedSequence(3).spawn(3)
+    together, optimum = search_two_phases(RULES["phase"], iterations=40, seeds=sequences, runs=3)
+    alone, _ = search_two_phases(RULES["phase"], iterations=40, seeds=[np.random.SeedSequence(3).spawn(3)[1]], runs=1)
+    np.testing.assert_array_equal(alone.mean[0], together.mean[1])
+    half, _ = search_two_phases(RULES["phase"], iterations=20, seeds=np.random.SeedSequence(3).spawn(3), runs=3)
+    resumed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=10, runs=3, seeds=0, rule=RULES["phase"], phases=2)
+    resumed.restore(half.state())
+    for _ in range(20):
+        thetas = resumed.ask()
+        resumed.tell(thetas, *two_phase_returns(thetas, optimum))
+    np.testing.assert_array_equal(resumed.mean, together.mean)
+    np.testing.assert_array_equal(resumed.best[0], together.best[0])
+
+
+def test_a_per_phase_rule_needs_phase_returns():
+    search = RewardWeightedEM(np.zeros(4), 1.0, 0.1, runs=2, rule=RULES["phase"], phases=2)
+    with pytest.raises(ValueError, match="phase returns"):
+        search.tell(np.zeros((2, 4)), np.ones(2))
+    with pytest.raises(ValueError, match="equal phases"):
+        RewardWeightedEM(np.zeros(5), 1.0, 0.1, rule=RULES["phase"], phases=2)

@@ -21,8 +21,10 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
+from policy import RULES
+from studies.refinement import DEFAULT_RULE
 from studies.midpoint import build_locked_setup
-from studies.scene import (StudySection, count, indices, non_negative, plane_point, positive, scene_field, xyz)
+from studies.scene import (StudySection, count, indices, non_negative, one_of, plane_point, positive, scene_field, xyz)
 from studies.setup import StudySetup, StudySpec
 from studies.study import Study
 
@@ -54,6 +56,8 @@ class VerticalLineSection(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)
     min_exploration: float = scene_field(positive)
+    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
 
 class VerticalLineStudy(Study):

@@ -1,0 +1,265 @@
+"""Make the scene suite ``studies/scenes/suite_*.toml`` with their demonstrations (deterministic).
+
+Every scene is built the way ``scenes/paper.toml`` was, from a :class:`Recipe`:
+
+1. Via-points (demonstration coordinates, WAM frame 0): one irrelevant, far from the motion, and
+   two relevant ones that the demonstration passes at about 3 cm (its tool path goes through
+   waypoints 3 cm from them, on a minimum-jerk timing: ``studies.make_demo``).
+2. The demonstration: joint trajectory by the project's position IK on the shipped WAM URDF.
+3. The tip study's obstacle: the transferred policy (the scaled demonstration by least-squares IK
+   of the continuum robot, ``studies.tip``) is rolled out, and the obstacle is put against its
+   body, below its tip, at the time the tip passes the via-point named by ``contact_at``: the
+   transferred body touches it for a few steps while the tip passes that via-point, so that
+   escaping contact and passing the via-point compete.
+4. The midpoint study's obstacle: the same against the tip-locked transfer (``studies.midpoint``),
+   on the body above the tracked point.
+
+Each obstacle is placed by trying a few arc positions, directions around the body and depths in a
+fixed order, and taking the first that passes every check (:func:`check_scene`): demonstration
+2–4 cm from each relevant via-point and more than 0.3 m from the irrelevant one; no WAM link
+(grown by the link radius) touches either obstacle; the transferred body touches each obstacle
+for 4–20 steps around the passage of the named via-point. Run
+
+    python -m studies.make_scenes
+
+to regenerate the suite (a test checks every shipped suite scene against the same checks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kinematics import WamArm
+from policy import ObstacleReward
+from studies.make_demo import make_demonstration, write_csv
+from studies.midpoint import STUDY as MIDPOINT
+from studies.scene import PACKAGE_DIR
+from studies.setup import StudySpec
+from studies.tip import STUDY as TIP
+
+SCENES = PACKAGE_DIR / "scenes"
+DATA = PACKAGE_DIR / "data"
+LINK_RADIUS = 0.04  # m: the WAM links grown for the demonstration's contact check
+OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-point
+MIDPOINT_RADIUS = 0.035  # m: the midpoint study's obstacle (demonstration coordinates)
+CONTACT_STEPS = (4, 20)  # transferred body in contact for this many of the 200 steps (paper.toml: 9)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    name: str
+    irrelevant: tuple  # (x, y, z) m: via-point 1, far from the motion
+    relevant: tuple  # ((x, y, z), (x, y, z)) m: via-points 2 and 3, in the order they are passed
+    offsets: tuple  # two unit-ish directions: where the demonstration's waypoint is, from each
+    start: tuple  # (x, y, z) m: the tool's first and last positions
+    end: tuple
+    phases: tuple  # (p2, p3) ∈ (0, 1): when via-points 2 and 3 are passed (minimum-jerk phase)
+    contact_at: int  # 2 or 3: the via-point whose passage the tip study's obstacle overlaps
+    radius: float  # m: the tip study's obstacle radius (demonstration coordinates)
+    modules: int = 3
+    rest_length: float = 0.1
+    midpoint_contact_at: int = 2
+
+
+RECIPES = (
+    Recipe("suite_a", (-0.10, 0.32, 0.95), ((0.42, -0.14, 0.76), (0.30, 0.10, 0.62)), ((0, 0.6, -1), (0.3, 0.5, 1)),
+           (0.20, -0.30, 0.62), (0.10, 0.32, 0.60), (0.32, 0.70), contact_at=2, radius=0.04),
+    Recipe("suite_b", (-0.10, 0.32, 0.95), ((0.42, -0.14, 0.76), (0.30, 0.10, 0.62)), ((0, 0.6, -1), (0.3, 0.5, 1)),
+           (0.20, -0.30, 0.62), (0.10, 0.32, 0.60), (0.32, 0.70), contact_at=3, radius=0.04, midpoint_contact_at=3),
+    Recipe("suite_c", (-0.15, -0.30, 0.90), ((0.36, 0.06, 0.74), (0.27, -0.18, 0.64)), ((0.5, 0, 1), (0, -0.4, -1)),
+           (0.28, 0.28, 0.56), (0.12, -0.32, 0.58), (0.45, 0.76), contact_at=2, radius=0.05),
+    Recipe("suite_d", (-0.15, -0.30, 0.90), ((0.36, 0.06, 0.74), (0.27, -0.18, 0.64)), ((0.5, 0, 1), (0.2, 0, -1)),
+           (0.28, 0.28, 0.56), (0.12, -0.32, 0.58), (0.25, 0.60), contact_at=3, radius=0.03, midpoint_contact_at=3),
+    Recipe("suite_e", (0.05, 0.40, 0.95), ((0.45, -0.02, 0.58), (0.36, 0.20, 0.52)), ((0.3, 0, 1), (-0.3, 0.3, 1)),
+           (0.35, -0.22, 0.48), (0.20, 0.32, 0.46), (0.38, 0.72), contact_at=2, radius=0.035),
+    Recipe("suite_f_four_modules", (-0.10, -0.30, 0.95), ((0.40, -0.06, 0.70), (0.31, 0.20, 0.64)), ((0, -0.6, 1), (0.4, 0.3, 1)),
+           (0.25, -0.25, 0.60), (0.15, 0.30, 0.55), (0.40, 0.66), contact_at=3, radius=0.045, modules=4, rest_length=0.075,
+           midpoint_contact_at=3),
+)
+
+
+def waypoints(recipe: Recipe) -> np.ndarray:
+    """The tool path's waypoints (4, 3): start, 3 cm off each relevant via-point, end."""
+    near = [np.array(v) + OFFSET * np.array(d, float) / np.linalg.norm(d) for v, d in zip(recipe.relevant, recipe.offsets)]
+    return np.array([recipe.start, *near, recipe.end], dtype=float)
+
+
+def _list(values) -> str:
+    return "[" + ", ".join(f"{v:.4f}" for v in values) + "]"
+
+
+def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple) -> str:
+    """The scene TOML of a recipe with its two obstacles ((center, radius), demonstration coordinates)."""
+    n = recipe.modules
+    point = 1.5 if n == 3 else 2.0
+    viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
+                          for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
+    return f'''# Suite scene {recipe.name}, made by `python -m studies.make_scenes` (see that module): built like
+# paper.toml, with the tip study's obstacle against the transferred body while the tip passes
+# via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}.
+name = "{recipe.name}"
+
+[demonstration]
+file = "../data/{recipe.name}.csv"
+link_radius = {LINK_RADIUS}
+
+[rewards]
+alpha = 20.0
+components = 5
+context = "time"
+viapoints = [
+{viapoints}
+]
+
+[obstacle]
+center = {_list(obstacle[0])}
+radius = {obstacle[1]:.4f}
+
+[robot]
+modules = {n}
+rest_length = {recipe.rest_length}
+body_radius = 0.012
+
+[policy]
+time_steps = 200
+components = 3
+
+[refinement]
+best = 10
+initial_exploration = 0.01
+min_exploration = 0.005
+runs = 30
+iterations = 300
+
+[midpoint]
+point = {point}
+lock = "tip_pose"
+viapoints = [2, 3]
+tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]
+tip_angles = [0.0, 0.0]
+tracking_gain = 5.0
+obstacle_center = {_list(midpoint_obstacle[0])}
+obstacle_radius = {midpoint_obstacle[1]:.4f}
+best = 3
+runs = 20
+iterations = 100
+initial_exploration = 0.02
+min_exploration = 0.01
+'''
+
+
+def _transferred(study, path: Path):
+    """Setup and the transferred policy's evaluation (B = 1) of a study on a scene file."""
+    setup = study.build_setup(StudySpec(study.name, scene_path=path))
+    problem = setup.problem
+    return setup, problem.evaluate(problem.policy.encode()[None])
+
+
+def _passage_step(setup, index: int) -> int:
+    """The step at which the demonstration (robot frame) is closest to via-point ``index`` (1-based)."""
+    viapoint = next(v for v in setup.problem.viapoints if v.name == f"viapoint_{index}")
+    return int(np.argmin(np.linalg.norm(setup.demo_tracked - viapoint.point, axis=1)))
+
+
+def _placements(setup, evaluation, step: int, arcs: np.ndarray, radius: float):
+    """Candidate obstacle centres (robot frame) beside the body at ``step``, in a fixed order: the
+    arcs that move fastest first (the body sweeps past the obstacle, so the contact is brief), on
+    the side of the body (perpendicular to its tangent and its motion), then around it."""
+    robot = setup.problem.robot
+    q = evaluation.q[0]
+    speed = [np.linalg.norm(robot.point(q[min(step + 1, len(q) - 1)], s) - robot.point(q[max(step - 1, 0)], s)) for s in arcs]
+    for s in np.asarray(arcs)[np.argsort(speed, kind="stable")[::-1]]:
+        point = robot.point(q[step], s)
+        tangent = robot.point(q[step], min(s + 0.05, robot.n_modules)) - robot.point(q[step], s - 0.05)
+        tangent /= np.linalg.norm(tangent)
+        motion = robot.point(q[min(step + 1, len(q) - 1)], s) - robot.point(q[max(step - 1, 0)], s)
+        motion -= (motion @ tangent) * tangent
+        motion /= np.linalg.norm(motion)
+        side = np.cross(tangent, motion)
+        for angle in np.radians([0, 180, 30, -30, 150, -150, 60, -60]):
+            direction = np.cos(angle) * side + np.sin(angle) * motion
+            for depth in (0.05, 0.02, 0.1, 0.15, 0.25):
+                yield point + direction * (radius + robot.body_radius) * (1 - depth)
+
+
+def place_obstacle(path: Path, study, arcs: np.ndarray, radius: float, contact_at: int) -> tuple:
+    """The first placement that passes the checks: (center, radius) in demonstration coordinates.
+
+    The transferred policy does not depend on the obstacle, so every candidate is checked against
+    one rollout of it."""
+    setup, evaluation = _transferred(study, path)
+    step = _passage_step(setup, contact_at)
+    scaled = radius * setup.scale
+    links = setup.demo_rewards.link_points
+    body_radius = setup.problem.robot.body_radius
+    for center in _placements(setup, evaluation, step, arcs, scaled):
+        obstacle = (tuple(np.round(center / setup.scale, 4)), radius)
+        in_robot = ObstacleReward(np.array(obstacle[0]) * setup.scale, scaled, body_radius)
+        in_demo = ObstacleReward(np.array(obstacle[0]), radius, LINK_RADIUS)
+        contact = np.flatnonzero(in_robot.clearance(evaluation.body[0]) <= 0)
+        if (in_demo.clearance(links).min() > 0 and CONTACT_STEPS[0] <= len(contact) <= CONTACT_STEPS[1]
+                and contact.min() - 5 <= step <= contact.max() + 5):
+            return obstacle
+    raise RuntimeError(f"{path.stem}: no obstacle placement for the {study.name} study passes the checks")
+
+
+def check_study(study, path: Path, contact_at: int) -> list[str]:
+    """What is wrong with one study of a scene (empty when it is fine)."""
+    setup, evaluation = _transferred(study, path)
+    demo, problem = setup.demo_rewards, setup.problem
+    problems = []
+    obstacle = demo.obstacle
+    if obstacle.clearance(demo.link_points).min() <= 0:
+        problems.append(f"{study.name}: a WAM link touches the obstacle")
+    clearance = problem.obstacles[0].clearance(evaluation.body[0])
+    contact = np.flatnonzero(clearance <= 0)
+    step = _passage_step(setup, contact_at)
+    if not CONTACT_STEPS[0] <= len(contact) <= CONTACT_STEPS[1]:
+        problems.append(f"{study.name}: the transferred body is in contact for {len(contact)} steps, expected {CONTACT_STEPS}")
+    elif not contact.min() - 5 <= step <= contact.max() + 5:
+        problems.append(f"{study.name}: contact (steps {contact.min()}–{contact.max()}) does not overlap the passage of "
+                        f"via-point {contact_at} (step {step})")
+    return problems
+
+
+def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -> list[str]:
+    """Every check of a suite scene; an empty list when it passes."""
+    scene = TIP.load_scene(path)
+    setup, _ = _transferred(TIP, path)
+    tool = setup.demo_rewards.tool
+    distance = [np.linalg.norm(tool - np.array(v), axis=1).min() for v in scene.rewards.viapoints]
+    problems = []
+    if distance[0] <= 0.3:
+        problems.append(f"the demonstration passes {distance[0]:.3f} m from the irrelevant via-point (expected > 0.3)")
+    for i, d in enumerate(distance[1:], start=2):
+        if not 0.02 < d < 0.04:
+            problems.append(f"the demonstration passes {d:.3f} m from via-point {i} (expected 0.02–0.04)")
+    return problems + check_study(TIP, path, contact_at) + check_study(MIDPOINT, path, midpoint_contact_at)
+
+
+def make_scene(recipe: Recipe) -> Path:
+    """Write ``data/<name>.csv`` and ``scenes/<name>.toml``; raises if the checks fail."""
+    t, joints = make_demonstration(WamArm(), waypoints(recipe), np.array([0.0, *recipe.phases, 1.0]))
+    write_csv(DATA / f"{recipe.name}.csv", t, joints)
+    path = SCENES / f"{recipe.name}.toml"
+    far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the other obstacle is placed
+    path.write_text(scene_text(recipe, far, far))
+    n = recipe.modules
+    tip_obstacle = place_obstacle(path, TIP, n * np.array([0.75, 0.7, 0.8, 0.65, 0.85, 0.6, 0.9]), recipe.radius,
+                                  recipe.contact_at)
+    point = 1.5 if n == 3 else 2.0
+    arcs = point + (n - point) * np.array([0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8])
+    midpoint_obstacle = place_obstacle(path, MIDPOINT, arcs, MIDPOINT_RADIUS, recipe.midpoint_contact_at)
+    path.write_text(scene_text(recipe, tip_obstacle, midpoint_obstacle))
+    problems = check_scene(path, recipe.contact_at, recipe.midpoint_contact_at)
+    if problems:
+        raise RuntimeError(f"{recipe.name}: " + "; ".join(problems))
+    return path
+
+
+if __name__ == "__main__":
+    for recipe in RECIPES:
+        print(f"wrote {make_scene(recipe)}")

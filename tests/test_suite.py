@@ -1,0 +1,46 @@
+"""The scene suite: every scene passes the checks it was made with, and the default update rule
+holds the paper's claims on suite scenes other than the shipped one."""
+
+import numpy as np
+import pytest
+
+from kinematics import WamArm
+from studies import registry
+from studies.demo import load_demonstration
+from studies.make_demo import make_demonstration
+from studies.make_scenes import RECIPES, check_scene, waypoints
+from studies.refinement import DEFAULT_RULE
+from studies.scene import suite_scenes
+from studies.setup import StudySpec
+
+RECIPE = {recipe.name: recipe for recipe in RECIPES}
+
+
+def test_the_suite_is_every_recipe():
+    assert [path.stem for path in suite_scenes()] == sorted(RECIPE)
+    assert {RECIPE[name].contact_at for name in RECIPE} == {2, 3}  # contact overlaps each relevant via-point in turn
+    assert any(recipe.modules == 4 for recipe in RECIPES)
+
+
+@pytest.mark.parametrize("path", suite_scenes(), ids=lambda p: p.stem)
+def test_suite_scene_passes_its_checks(path):
+    recipe = RECIPE[path.stem]
+    assert check_scene(path, recipe.contact_at, recipe.midpoint_contact_at) == []
+
+
+def test_suite_demonstration_is_the_generator_output():
+    recipe = RECIPES[2]
+    arm = WamArm()
+    shipped = load_demonstration(registry.load_scene(suite_scenes()[2]).demonstration.file, arm)
+    t, joints = make_demonstration(arm, waypoints(recipe), np.array([0.0, *recipe.phases, 1.0]))
+    np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
+
+
+@pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_d", 5)])
+def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
+    path = next(p for p in suite_scenes() if p.stem == name)
+    s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True)
+    assert s.update_rule["name"] == DEFAULT_RULE
+    c = s.claims
+    assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
+    assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
