@@ -26,7 +26,7 @@ from studies.compare import methods, run_compare
 from studies.errors import InputError, ResumeError
 from studies.generalize import parse_viapoints
 from studies.results import headline
-from studies.refinement import DEFAULT_RULE
+from studies.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
 from studies.run import StudyInterrupted
 from studies.scene import DEFAULT_SCENE, suite_scenes
 from studies.schema import GeneralizeSummary, Summary
@@ -112,7 +112,8 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
-    sub.add_argument("--rule", choices=sorted(RULES), help=f"the refinement's update rule (default: the scene's, else {DEFAULT_RULE!r})")
+    sub.add_argument("--rule", choices=sorted(RULES), help=f"the refinement's update rule (default: the scene's, else {DEFAULT_RULE!r}, "
+                                                                   f"{DEFAULT_LOCKED_RULE!r} for tip-locked studies)")
     sub.add_argument("--resume", type=Path, metavar="OUT",
                      help="continue the interrupted study in OUT (its settings are read from OUT)")
 

@@ -20,7 +20,7 @@ from nullspace.tasks import LOCKS, Task
 from policy import RULES, GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.problem import ContextOf, Problem, Rollout
-from studies.refinement import DEFAULT_RULE
+from studies.refinement import DEFAULT_LOCKED_RULE
 from studies.scene import (Scene, StudySection, angles, count, indices, non_negative, one_of, positive,
                            scene_field, xyz)
 from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
@@ -47,7 +47,7 @@ class MidpointSection(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)
     min_exploration: float = scene_field(positive)
-    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)  # update rule (policy.refine.RULES); optional
     rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
     def check(self, scene: Scene) -> None:

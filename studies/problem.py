@@ -108,7 +108,8 @@ class Problem:
         per_step = np.sum(profile * rewards, axis=-1)  # (B, N)
         if self.time_coupled:
             per_step = np.cumsum(per_step[..., ::-1], axis=-1)[..., ::-1]
-        return per_step @ self.phase_weights.T
+        # an elementwise sum, not a matrix product: BLAS may sum in an order that depends on B
+        return np.sum(per_step[:, None, :] * self.phase_weights, axis=-1)
 
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,

@@ -12,8 +12,11 @@ from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule
 from studies.problem import Evaluation, Problem
 
 
-# The update rule of every study unless its scene or the command line names another.
+# The update rules of the studies unless the scene or the command line names another (README,
+# "Update rules"): per-phase credit for the tip studies; for the tip-locked studies, whose rollout
+# couples the phases through the integration, exponentiated weights on the whole return.
 DEFAULT_RULE = "phase"
+DEFAULT_LOCKED_RULE = "exponentiated"
 
 
 def update_rule(name: str, beta: float | None = None) -> UpdateRule:

@@ -56,13 +56,15 @@ def test_recorded_returns_are_the_study_returns(small_tip):
             np.testing.assert_allclose(np.ravel(table[column]), curve[1])
 
 
-def test_same_seed_same_numbers_any_jobs(tmp_path):
-    spec = StudySpec("tip", runs=4, iterations=10, seed=3)
+@pytest.mark.parametrize("rule", ["paper", "exponentiated", "phase"])
+def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
+    spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
     two = run_study(spec, tmp_path / "b", rrd=False, jobs=2, quiet=True)
     again = run_study(spec, tmp_path / "c", rrd=False, quiet=True)
     for key in ("returns", "viapoint_distance", "contact_free"):
         assert getattr(one, key) == getattr(two, key) == getattr(again, key)
+    assert one.update_rule["name"] == rule
 
 
 def test_tip_study_shows_the_papers_claims(tmp_path):

@@ -22,7 +22,7 @@ import numpy as np
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
 from policy import RULES
-from studies.refinement import DEFAULT_RULE
+from studies.refinement import DEFAULT_LOCKED_RULE
 from studies.midpoint import build_locked_setup
 from studies.scene import (StudySection, count, indices, non_negative, one_of, plane_point, positive, scene_field, xyz)
 from studies.setup import StudySetup, StudySpec
@@ -56,7 +56,7 @@ class VerticalLineSection(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)
     min_exploration: float = scene_field(positive)
-    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)  # update rule (policy.refine.RULES); optional
     rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
 
