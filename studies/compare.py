@@ -185,6 +185,8 @@ def _plot(table: dict, path: Path) -> None:
     for axis, scene in zip(axes.flat, scenes):
         for method, curve in scene["curves"].items():
             axis.plot(np.arange(1, len(curve) + 1), curve, label=method, lw=1.4 if method != "cma" else 1.8)
+        if scene["cma_final_return"] is not None:
+            axis.axhline(scene["cma_final_return"], color="0.4", ls="--", lw=0.8)  # the goal: CMA-ES's final mean
         axis.set_title(Path(scene["scene"]).stem, fontsize=9)
         axis.set_xlabel("rollouts per run")
         axis.set_ylabel("mean best return so far (eq. 3)")
