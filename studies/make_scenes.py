@@ -206,9 +206,10 @@ def place_obstacle(path: Path, study, arcs: np.ndarray, radius: float, contact_a
     raise RuntimeError(f"{path.stem}: no obstacle placement for the {study.name} study passes the checks")
 
 
-def check_study(study, path: Path, contact_at: int) -> list[str]:
-    """What is wrong with one study of a scene (empty when it is fine)."""
-    setup, evaluation = _transferred(study, path)
+def check_study(study, path: Path, contact_at: int, transferred: tuple | None = None) -> list[str]:
+    """What is wrong with one study of a scene (empty when it is fine); ``transferred``: its
+    (setup, evaluation) if already built."""
+    setup, evaluation = transferred or _transferred(study, path)
     demo, problem = setup.demo_rewards, setup.problem
     problems = []
     obstacle = demo.obstacle
@@ -228,7 +229,8 @@ def check_study(study, path: Path, contact_at: int) -> list[str]:
 def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -> list[str]:
     """Every check of a suite scene; an empty list when it passes."""
     scene = TIP.load_scene(path)
-    setup, _ = _transferred(TIP, path)
+    transferred = _transferred(TIP, path)
+    setup = transferred[0]
     tool = setup.demo_rewards.tool
     distance = [np.linalg.norm(tool - np.array(v), axis=1).min() for v in scene.rewards.viapoints]
     problems = []
@@ -237,7 +239,7 @@ def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -
     for i, d in enumerate(distance[1:], start=2):
         if not 0.02 < d < 0.04:
             problems.append(f"the demonstration passes {d:.3f} m from via-point {i} (expected 0.02–0.04)")
-    return problems + check_study(TIP, path, contact_at) + check_study(MIDPOINT, path, midpoint_contact_at)
+    return problems + check_study(TIP, path, contact_at, transferred) + check_study(MIDPOINT, path, midpoint_contact_at)
 
 
 def make_scene(recipe: Recipe) -> Path:

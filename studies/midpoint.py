@@ -78,6 +78,10 @@ class NullspaceProblem(Problem):
         self.start = start  # (3n,) configuration on the locked task where every trial starts
         self.dt = float(t[1] - t[0])
 
+    def locked_tip(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tip pose at the start configuration, which the locked task holds."""
+        return self.robot.tip_position(self.start), self.robot.tip_rotation(self.start)[:, 2]
+
     def rollout(self, thetas: np.ndarray) -> Rollout:
         q_policy = self.policy.rollout(thetas, self.t)  # (B, N, n)
         velocities = np.diff(q_policy, axis=1) / self.dt

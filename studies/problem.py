@@ -117,6 +117,10 @@ class Problem:
         context = None if self.context_of is None else self.context_of(tracked)
         return self.profile.weigh(rewards, context)
 
+    def locked_tip(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The tip pose a rollout holds, position (3,) m and unit axis (3,), or None (a free tip)."""
+        return None
+
     def evaluate(self, thetas: np.ndarray) -> Evaluation:
         """Roll out and score: thetas (B, dim) or (dim,)."""
         return self.score(self.rollout(np.atleast_2d(thetas)))

@@ -22,9 +22,9 @@ from tqdm import tqdm
 from studies import checkpoint
 from studies.errors import ResumeError
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
-from studies.recording import StudyRecording, TrialLog
+from studies.recording import BEST_COLOR, INITIAL_COLOR, StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
-from studies.results import summarize, write_results
+from studies.results import RELEVANCE_THRESHOLD, summarize, write_results
 from studies.schema import Summary
 from studies.setup import StudyDefinition, StudySetup, StudySpec
 
@@ -161,7 +161,7 @@ def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = Tr
     if rrd:
         with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
             _log_static(recording, setup, result)
-            recording.log_trials(log)
+            recording.log_trials(log, setup.problem.profile.profile, [c.name for c in setup.problem.candidates])
     summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
     write_results(setup, result, out, summary)
     if summary.partial:
@@ -172,17 +172,17 @@ def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = Tr
 
 def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:
     problem = setup.problem
-    recording.log_static(
-        np.array([v.point for v in problem.viapoints]),
-        [v.name for v in problem.viapoints],
-        [(o.center, o.radius) for o in problem.obstacles],
-        setup.demo_tracked,
-        setup.demo_rewards.profile.profile,
-        [c.name for c in problem.candidates],
-        problem.policy.gmm,
-        result.initial.q[0],
-    )
+    names = [c.name for c in problem.candidates]
+    profile = problem.profile.profile
+    relevant = [bool(profile[:, names.index(v.name)].max() >= RELEVANCE_THRESHOLD) for v in problem.viapoints]
+    recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints], relevant,
+                        [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
     best = int(np.argmax(result.final.returns))
-    recording.log_policy("final", problem.policy.decode_gmm(result.final_thetas[best]), result.final.q[best], [60, 60, 60])
-    recording.log_motion("initial", result.initial.body[0], result.initial.tracked[0])
-    recording.log_motion("best", result.final.body[best], result.final.tracked[best])
+    for j, name in enumerate(names):
+        recording.log_series(f"profile/{name}", profile[:, j])
+    for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
+        recording.log_motion(label, evaluation.body[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
+        for j, name in enumerate(names):
+            recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], color)
+        for k in range(evaluation.q.shape[-1]):
+            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], color)

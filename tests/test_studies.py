@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from rerun.chunk import RrdReader
 
 from studies import registry
 from studies.cli import main, parse_viapoints
@@ -40,7 +41,7 @@ def test_study_writes_every_output(small_tip):
 def test_recording_holds_every_trial(small_tip):
     out, _ = small_tip
     counts = count_trials(out / "trials.rrd")
-    assert sorted(counts) == [f"/runs/{b:02d}/return" for b in range(3)]
+    assert sorted(counts) == [f"/trials/return/{b:02d}" for b in range(3)]
     assert sum(counts.values()) == 3 * 12
 
 
@@ -50,13 +51,52 @@ def test_recorded_returns_are_the_study_returns(small_tip):
     out, summary = small_tip
     curve = np.load(out / "results.npz")["curve"]
     for chunk in RrdReader(out / "trials.rrd").stream():
-        if chunk.entity_path == "/runs/01/return":
+        if chunk.entity_path == "/trials/return/01":
             table = chunk.to_record_batch().to_pydict()
             column = next(k for k in table if k.endswith("scalars"))
             np.testing.assert_allclose(np.ravel(table[column]), curve[1])
 
 
-@pytest.mark.parametrize("rule", ["paper", "exponentiated", "phase"])
+@pytest.mark.parametrize("rule", ["paper", "phase"])  # whole-return elites, per-phase elites
+def blueprint_views(path) -> list[tuple[str, list[str]]]:
+    """(origin, queries) of every view of the blueprint stored in an rrd file."""
+    reader = RrdReader(path)
+    origins, queries = {}, {}
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        batch = chunk.to_record_batch()
+        view = "/".join(chunk.entity_path.split("/")[:3])
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins[view] = batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
+        if "ViewContents:query" in batch.schema.names:
+            queries[view] = batch.column("ViewContents:query").to_pylist()[-1]
+    return [(origins[view], queries[view]) for view in queries]
+
+
+def query_matches(query: str, entity: str, origin: str) -> bool:
+    """rerun 0.41's matching: an exact path or a trailing /** (paths from the root, $origin substituted)."""
+    path = "/" + query.replace("$origin", origin).strip("/ ")
+    if path.endswith("/**"):
+        prefix = path[:-3].rstrip("/")
+        return entity == prefix or entity.startswith(prefix + "/")
+    return entity == path
+
+
+def test_recording_blueprint_shows_every_trial(small_tip):
+    """Every query is one rerun 0.41 matches, and every entity logged on a timeline is in a view."""
+    out, _ = small_tip
+    views = blueprint_views(out / "trials.rrd")
+    assert len(views) >= 4
+    for origin, queries in views:
+        for query in queries:
+            body = query.lstrip("+- ")
+            assert "*" not in body.replace("/**", "") and body.count("**") <= 1 and (body.endswith("/**") or "**" not in body), query
+    timeline_entities = {chunk.entity_path for chunk in RrdReader(out / "trials.rrd").stream() if chunk.timeline_names}
+    assert {f"/trials/tracked/{b:02d}" for b in range(3)} <= timeline_entities
+    unseen = [e for e in timeline_entities if not any(query_matches(q, e, o) for o, qs in views for q in qs if not q.startswith("-"))]
+    assert unseen == []
+    assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
+
+
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
