@@ -21,16 +21,72 @@ def _save(figure, path: Path) -> None:
     atomic_write(path, buffer.getvalue())
 
 
-def plot_returns(curve: np.ndarray, path: Path, title: str = "return", label: str | None = None) -> None:
-    """Mean ± std over runs of the return per iteration, curve (B, I)."""
-    figure, axis = plt.subplots(figsize=(6, 3.5))
-    iterations = np.arange(1, curve.shape[1] + 1)
-    mean, std = curve.mean(axis=0), curve.std(axis=0)
-    axis.plot(iterations, mean, color="k", label=label)
-    axis.fill_between(iterations, mean - std, mean + std, color="0.7", alpha=0.6)
-    axis.set_xlabel("iteration")
+def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo: float) -> None:
+    """Like Fig. 4: the best return found so far by each run, mean ± std over runs, and the sampled
+    trials' mean, per iteration; curve (B, I) the trials' returns; references: the initial policy's
+    and the demonstration's returns."""
+    figure, axis = plt.subplots(figsize=(6.4, 3.8))
+    runs, count = curve.shape
+    iterations = np.arange(1, count + 1)
+    best = np.maximum.accumulate(np.maximum(curve, initial), axis=1)
+    mean, std = best.mean(axis=0), best.std(axis=0)
+    axis.plot(iterations, curve.mean(axis=0), color="0.6", lw=0.7, label="sampled trial, mean over runs")
+    axis.plot(iterations, mean, color="k", label=f"best so far, mean ± std over {runs} runs")
+    axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
+    axis.axhline(initial, color="tab:orange", ls="--", lw=1, label=f"initial (transferred) policy {initial:.2f}")
+    axis.axhline(demo, color="tab:blue", ls=":", lw=1, label=f"demonstration {demo:.2f}")
+    low = min(initial, demo, float(np.percentile(curve, 5)))
+    axis.set_ylim(low - 0.5, float(best.max()) + 0.5)
+    axis.set_xlabel("iteration (one trial per run)")
     axis.set_ylabel("return R (eq. 3)")
-    axis.set_title(title)
+    axis.set_title(title, fontsize=10)
+    axis.legend(fontsize=7, loc="lower right")
+    figure.tight_layout()
+    _save(figure, path)
+
+
+def _sphere(axis, center: np.ndarray, radius: float) -> None:
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
+    axis.plot_surface(center[0] + radius * np.cos(u) * np.sin(v), center[1] + radius * np.sin(u) * np.sin(v),
+                      center[2] + radius * np.cos(v), color="0.5", alpha=0.35, linewidth=0)
+
+
+def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int, snapshots: int = 5) -> None:
+    """Like Figs. 5 and 6: the robot's body (module ends as discs) at a few steps of the transferred
+    and the best refined motion, their tracked paths, the scaled demonstration, the via-points
+    (relevant red, irrelevant grey), the obstacle, and a locked tip's axis."""
+    problem = setup.problem
+    best = int(np.argmax(result.final.returns))
+    figure = plt.figure(figsize=(6.4, 5.6))
+    axis = figure.add_subplot(projection="3d")
+    steps = np.linspace(0, len(problem.t) - 1, snapshots).round().astype(int)
+    for label, evaluation, b, color in (("initial", result.initial, 0, "tab:orange"), ("refined (best run)", result.final, best, "tab:green")):
+        axis.plot(*evaluation.tracked[b].T, color=color, lw=1.6, label=f"{label}: tracked point")
+        for k, step in enumerate(steps):
+            body = evaluation.body[b, step]
+            axis.plot(*body.T, color=color, lw=1.0, alpha=0.8, label=f"{label}: body" if k == 0 else None)
+            axis.scatter(*body[::per_module].T, color=color, s=18, depthshade=False)
+    axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)")
+    points = np.array([v.point for v in problem.viapoints])
+    for keep, color, name in ((True, "red", "relevant via-points"), (False, "0.5", "irrelevant via-point")):
+        chosen = [i for i, r in enumerate(relevant) if r == keep]
+        if chosen:
+            axis.scatter(*points[chosen].T, color=color, s=40, marker="X", depthshade=False, label=name)
+    for obstacle in problem.obstacles:
+        _sphere(axis, obstacle.center, obstacle.radius)
+    locked = problem.locked_tip()
+    if locked is not None:
+        position, tip_axis = locked
+        axis.quiver(*position, *(0.04 * tip_axis), color="k", lw=2, label="locked tip axis")
+    everything = np.concatenate([result.initial.body[0].reshape(-1, 3), setup.demo_tracked, points])
+    center, half = everything.mean(axis=0), np.ptp(everything, axis=0).max() / 2
+    for setter, c in zip((axis.set_xlim, axis.set_ylim, axis.set_zlim), center):
+        setter(c - half, c + half)
+    axis.set_xlabel("x (m)")
+    axis.set_ylabel("y (m)")
+    axis.set_zlabel("z (m)")
+    axis.set_title(f"{setup.spec.study}: body at {snapshots} steps, module ends as discs", fontsize=10)
+    axis.legend(fontsize=6, loc="upper left")
     figure.tight_layout()
     _save(figure, path)
 

@@ -12,7 +12,8 @@ never one entity per trial):
     trials/body/<b>        iteration           its backbone at a few time steps (3-D)
     trials/return/<b>      iteration           the trial's return R (eq. 3)
     trials/return_mean     iteration           the mean over runs of the trials' returns
-    trials/terms/<c>       iteration           mean over runs of candidate c's share of R, Σ_t μ̂_tc r_tc
+    trials/terms/viapoints/<c>, .../obstacle/<c>   iteration   mean over runs of candidate c's share
+                                               of R, Σ_t μ̂_tc r_tc
     motion/initial/..., motion/best/...  step  the body (with its module ends as discs) and tracked
                                                point at every time step of the transferred policy
                                                and of the best refined one
@@ -121,8 +122,9 @@ class StudyRecording:
                 ),
                 rrb.Vertical(
                     rrb.TimeSeriesView(name="return of every run's trials (iteration)", origin="/trials/return", plot_legend=hidden),
-                    rrb.TimeSeriesView(name="mean return and its terms (iteration)", origin="/",
-                                       contents=["trials/return_mean", "trials/terms/**"]),
+                    rrb.TimeSeriesView(name="mean return and the obstacle term (iteration)", origin="/",
+                                       contents=["trials/return_mean", "trials/terms/obstacle/**"]),
+                    rrb.TimeSeriesView(name="via-point terms of the return (iteration)", origin="/trials/terms/viapoints"),
                     rrb.TimeSeriesView(name="profile and rewards r(t) (step = time)", origin="/series",
                                        contents=["series/profile/**", "series/initial/rewards/**", "series/best/rewards/**"]),
                     rrb.TimeSeriesView(name="q(t), initial and best (step = time)", origin="/series",
@@ -177,9 +179,9 @@ class StudyRecording:
         self.stream.log(f"motion/{label}/module_ends", rr.Points3D.from_fields(colors=color, radii=0.008), static=True)
         self.stream.log(f"motion/{label}/point", rr.Points3D.from_fields(colors=color, radii=0.004), static=True)
 
-    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str]) -> None:
+    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
         """Send every trial of ``log`` (one ``send_columns`` call per entity and run); ``profile``
-        (N, P_c) gives each candidate's share of the returns."""
+        (N, P_c) gives each candidate's share of the returns; ``kinds``: "viapoints" or "obstacle" per candidate."""
         s = self.stream
         count = log.filled
         if count == 0:
@@ -197,8 +199,8 @@ class StudyRecording:
         # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
         weights = profile[log.reward_steps].T * (len(self.t) / len(log.reward_steps))  # (P_c, samples)
         terms = np.einsum("ricn,cn->ric", log.rewards[:, :count], weights).mean(axis=0)  # (count, P_c)
-        for c, name in enumerate(names):
-            s.send_columns(f"trials/terms/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
+        for c, (name, kind) in enumerate(zip(names, kinds)):
+            s.send_columns(f"trials/terms/{kind}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
 
     def close(self) -> None:
         self.stream.flush()

@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from studies.figures import plot_returns, plot_rewards
+from studies.figures import plot_motion, plot_returns, plot_rewards
 from studies.io import atomic_write
+from studies.problem import BODY_POINTS_PER_MODULE
 from studies.refinement import RefinementResult
 from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
 from studies.setup import StudySetup
@@ -108,8 +109,11 @@ def write_results(setup: StudySetup, result: RefinementResult, out: Path, summar
         )
         buffer.seek(0)
         atomic_write(out / "results.npz", buffer.read())
-    plot_returns(result.curve, out / "returns.png", title=f"{summary.study}: return per iteration")
+    relevant = [name in summary.claims.relevant_viapoints for name in summary.viapoint_distance.names]
+    plot_returns(result.curve, out / "returns.png", f"{summary.study}: return per iteration (seed {summary.seed})",
+                 summary.returns.initial[0], summary.returns.demo)
     plot_rewards(setup, result, out / "rewards.png")
+    plot_motion(setup, result, out / "motion.png", relevant, BODY_POINTS_PER_MODULE)
     atomic_write(out / "report.md", report_markdown(summary).encode())
     atomic_write(out / "summary.json", summary.write_text().encode())
 
@@ -136,7 +140,10 @@ def report_markdown(summary: Summary) -> str:
         "",
         f"- relevant via-points (profile max ≥ {RELEVANCE_THRESHOLD}): {', '.join(c.relevant_viapoints) or 'none'}; "
         f"largest profile of an irrelevant one: {c.irrelevant_profile_max:.3g}",
-        f"- initial policy: return {summary.returns.initial[0]:.2f}, {c.initial_contact_steps} time steps in contact",
+        f"- update rule: {summary.update_rule.get('name', 'paper')} ({summary.update_rule})",
+        f"- returns (eq. 3): demonstration {summary.returns.demo:.2f}; initial policy {summary.returns.initial[0]:.2f}, "
+        f"{c.initial_contact_steps} time steps in contact; final {np.mean(summary.returns.final):.2f} ± "
+        f"{np.std(summary.returns.final):.2f} (mean ± std over {summary.runs} runs)",
         f"- runs whose final return beats the initial policy: {c.runs_improved} / {summary.runs}",
         f"- runs passing closer than the demonstration to every relevant via-point: {c.runs_closer_than_demo} / {summary.runs}",
         f"- runs passing closer than the initial policy to every relevant via-point: {c.runs_closer_than_initial} / {summary.runs}",
@@ -151,6 +158,8 @@ def report_markdown(summary: Summary) -> str:
     ]
     if summary.tip_drift is not None:
         lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
+    lines += ["", "Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), "
+              "[motion](motion.png) (like Figs. 5, 6); every trial: `trials.rrd` (rerun)."]
     return "\n".join(lines) + "\n"
 
 

@@ -161,7 +161,9 @@ def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = Tr
     if rrd:
         with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
             _log_static(recording, setup, result)
-            recording.log_trials(log, setup.problem.profile.profile, [c.name for c in setup.problem.candidates])
+            candidates = setup.problem.candidates
+            recording.log_trials(log, setup.problem.profile.profile, [c.name for c in candidates],
+                                 ["obstacle" if c in setup.problem.obstacles else "viapoints" for c in candidates])
     summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
     write_results(setup, result, out, summary)
     if summary.partial:
