@@ -45,6 +45,26 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     _save(figure, path)
 
 
+def plot_returns_of_sets(curves: list[np.ndarray], initials: list[float], demos: list[float], titles: list[str],
+                         path: Path) -> None:
+    """The best-so-far return of several studies (curves: (B, I) each) side by side on one y-scale."""
+    figure, axes = plt.subplots(1, len(curves), figsize=(4 * len(curves), 3.4), sharey=True, squeeze=False)
+    for axis, curve, initial, demo, title in zip(axes[0], curves, initials, demos, titles):
+        best = np.maximum.accumulate(np.maximum(curve, initial), axis=1)
+        iterations = np.arange(1, curve.shape[1] + 1)
+        mean, std = best.mean(axis=0), best.std(axis=0)
+        axis.plot(iterations, mean, color="k", label=f"best so far, mean ± std over {curve.shape[0]} runs")
+        axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
+        axis.axhline(initial, color="tab:orange", ls="--", lw=1, label="initial policy")
+        axis.axhline(demo, color="tab:blue", ls=":", lw=1, label="demonstration")
+        axis.set_title(title, fontsize=9)
+        axis.set_xlabel("iteration")
+    axes[0, 0].set_ylabel("return R (eq. 3)")
+    axes[0, 0].legend(fontsize=7, loc="lower right")
+    figure.tight_layout()
+    _save(figure, path)
+
+
 def _sphere(axis, center: np.ndarray, radius: float) -> None:
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     axis.plot_surface(center[0] + radius * np.cos(u) * np.sin(v), center[1] + radius * np.sin(u) * np.sin(v),
@@ -91,6 +111,51 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     _save(figure, path)
 
 
+def _ellipse(mean: np.ndarray, covariance: np.ndarray, points: int = 60) -> np.ndarray:
+    """The 1-σ ellipse (points, 2) of a 2-D Gaussian."""
+    angle = np.linspace(0.0, 2 * np.pi, points)
+    values, vectors = np.linalg.eigh(covariance)
+    circle = np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return mean + circle @ (vectors * np.sqrt(np.maximum(values, 0))).T
+
+
+def _gaussians(axis, gmm, output: int, color: str, label: str | None = None) -> None:
+    """Every component of ``gmm`` as its 1-σ ellipse in the plane (input 0, output ``output``)."""
+    index = [0, gmm.n_inputs + output]
+    for k, (mean, covariance) in enumerate(zip(gmm.means, gmm.covariances)):
+        ellipse = _ellipse(mean[index], covariance[np.ix_(index, index)])
+        axis.fill(*ellipse.T, color=color, alpha=0.15, lw=0)
+        axis.plot(*ellipse.T, color=color, lw=0.8, label=label if k == 0 else None)
+
+
+def plot_policy(setup, result, path: Path) -> None:
+    """Like Fig. 3-right: each q_k(t) of the initial and the best refined policy with the Gaussians
+    of Ω^q before and after refinement (1-σ ellipses in the (t, q_k) planes)."""
+    problem = setup.problem
+    policy, t = problem.policy, problem.t
+    best = int(np.argmax(result.final.returns))
+    after = policy.decode_gmm(result.final_thetas[best])
+    outputs = policy.n_outputs
+    columns = 3
+    rows = -(-outputs // columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(9, 2.1 * rows), sharex=True, squeeze=False)
+    for k, axis in enumerate(axes.flat):
+        if k >= outputs:
+            axis.axis("off")
+            continue
+        _gaussians(axis, policy.gmm, k, "tab:orange", "Ω^q before")
+        _gaussians(axis, after, k, "tab:green", "Ω^q after")
+        axis.plot(t, result.initial.q[0, :, k], color="tab:orange", lw=1.2, label="q(t) initial")
+        axis.plot(t, result.final.q[best, :, k], color="tab:green", lw=1.2, label="q(t) best run")
+        axis.set_ylabel(f"q{k + 1} (m)", fontsize=8)
+    axes[0, 0].legend(fontsize=6)
+    for axis in axes[-1]:
+        axis.set_xlabel("t (s)")
+    figure.suptitle(f"{setup.spec.study}: policy Ω^q before and after refinement", fontsize=10)
+    figure.tight_layout()
+    _save(figure, path)
+
+
 def plot_rewards(setup, result, path: Path) -> None:
     """Left: demonstrated candidates and learned profile; right: rewards before and after refinement."""
     problem = setup.problem
@@ -105,6 +170,8 @@ def plot_rewards(setup, result, path: Path) -> None:
         if demo_index is not None:
             left.plot(demo.t, demo.rewards[:, demo_index], color="tab:blue", label="demonstration")
         left.plot(t, problem.profile.profile[:, j], "-.", color="tab:green", label="profile μ̂ʳ")
+        if problem.profile.gmm.n_inputs == 1:
+            _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
         for trial in result.final.rewards[:, :, j]:

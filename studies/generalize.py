@@ -13,6 +13,7 @@ import numpy as np
 
 from studies import checkpoint
 from studies.errors import OptionError, SceneError
+from studies.figures import plot_returns_of_sets
 from studies.io import atomic_write
 from studies.run import StudyInterrupted, run_study
 from studies.scene import Scene, StudySection, xyz_sets, scene_field
@@ -113,9 +114,33 @@ class GeneralizeStudy(Study):
             except StudyInterrupted as interrupted:  # resume the whole generalisation, not one set
                 raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         top = GeneralizeSummary(summaries)
+        curves = []
+        for k in range(1, len(sets) + 1):
+            with np.load(out / f"set_{k}" / "results.npz") as results:
+                curves.append(results["curve"])
+        plot_returns_of_sets(curves, [s.returns.initial[0] for s in summaries], [s.returns.demo for s in summaries],
+                             [f"set {k}" for k in range(1, len(sets) + 1)], out / "returns.png")
+        atomic_write(out / "report.md", generalize_report(top).encode())
         atomic_write(out / "summary.json", top.write_text().encode())
         checkpoint.clear(out)
         return top
+
+
+def generalize_report(top: GeneralizeSummary) -> str:
+    """The top-level report of a generalisation: one row per via-point set."""
+    first = top.sets[0]
+    lines = [f"# generalize study (seed {first.seed}, {len(top.sets)} via-point sets, {first.runs} runs × {first.iterations} iterations each)",
+             "", f"Scene `{first.scene}`; update rule {first.update_rule.get('name', 'paper')}. Every set's own report: `set_<k>/report.md`.",
+             "", "| set | displaced via-points (demonstration frame, m) | demonstration return | initial | final (mean ± std) | "
+             "improved | closer than demo | closer than initial | contact-free |", "|---|---|---|---|---|---|---|---|---|"]
+    for k, s in enumerate(top.sets, start=1):
+        c, runs = s.claims, s.runs
+        points = "; ".join(",".join(f"{v:.2f}" for v in p) for p in s.study_fields.get("displaced_viapoints", []))
+        lines.append(f"| [{k}](set_{k}/report.md) | {points} | {s.returns.demo:.2f} | {s.returns.initial[0]:.2f} | "
+                     f"{np.mean(s.returns.final):.2f} ± {np.std(s.returns.final):.2f} | {c.runs_improved}/{runs} | "
+                     f"{c.runs_closer_than_demo}/{runs} | {c.runs_closer_than_initial}/{runs} | {c.runs_contact_free}/{runs} |")
+    lines += ["", "Figure: [returns of every set on one scale](returns.png)."]
+    return "\n".join(lines) + "\n"
 
 
 STUDY = GeneralizeStudy()

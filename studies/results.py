@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from studies.figures import plot_motion, plot_returns, plot_rewards
+from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.io import atomic_write
 from studies.problem import BODY_POINTS_PER_MODULE
 from studies.refinement import RefinementResult
@@ -114,6 +114,7 @@ def write_results(setup: StudySetup, result: RefinementResult, out: Path, summar
                  summary.returns.initial[0], summary.returns.demo)
     plot_rewards(setup, result, out / "rewards.png")
     plot_motion(setup, result, out / "motion.png", relevant, BODY_POINTS_PER_MODULE)
+    plot_policy(setup, result, out / "policy.png")
     atomic_write(out / "report.md", report_markdown(summary).encode())
     atomic_write(out / "summary.json", summary.write_text().encode())
 
@@ -159,7 +160,7 @@ def report_markdown(summary: Summary) -> str:
     if summary.tip_drift is not None:
         lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
     lines += ["", "Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), "
-              "[motion](motion.png) (like Figs. 5, 6); every trial: `trials.rrd` (rerun)."]
+              "[motion](motion.png) (like Figs. 5, 6), [policy](policy.png) (Ω^q before and after); every trial: `trials.rrd` (rerun)."]
     return "\n".join(lines) + "\n"
 
 

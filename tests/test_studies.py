@@ -28,7 +28,7 @@ def small_tip(tmp_path_factory):
 
 def test_study_writes_every_output(small_tip):
     out, summary = small_tip
-    for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "trials.rrd"):
+    for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "motion.png", "policy.png", "trials.rrd"):
         assert (out / name).stat().st_size > 0
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["return"]["final"] == summary.returns.final
@@ -57,7 +57,6 @@ def test_recorded_returns_are_the_study_returns(small_tip):
             np.testing.assert_allclose(np.ravel(table[column]), curve[1])
 
 
-@pytest.mark.parametrize("rule", ["paper", "phase"])  # whole-return elites, per-phase elites
 def blueprint_views(path) -> list[tuple[str, list[str]]]:
     """(origin, queries) of every view of the blueprint stored in an rrd file."""
     reader = RrdReader(path)
@@ -97,6 +96,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
+@pytest.mark.parametrize("rule", ["paper", "phase"])  # whole-return elites, per-phase elites
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -129,6 +129,9 @@ def test_generalize_shows_the_papers_claims(tmp_path):
         c = s["claims"]
         assert c["runs_improved"] == 30 and c["runs_closer_than_demo"] >= 27 and c["runs_contact_free"] == 30
         assert (tmp_path / "set_1" / "summary.json").exists()
+    report = (tmp_path / "report.md").read_text()
+    assert (tmp_path / "returns.png").stat().st_size > 0 and report.count("](set_") == 3
+    assert f"{np.mean(top['sets'][1]['return']['final']):.2f} ±" in report
 
 
 def test_viapoint_string():
