@@ -156,8 +156,10 @@ def plot_policy(setup, result, path: Path) -> None:
     _save(figure, path)
 
 
-def plot_rewards(setup, result, path: Path) -> None:
-    """Left: demonstrated candidates and learned profile; right: rewards before and after refinement."""
+def plot_rewards(setup, result, path: Path, log=None) -> None:
+    """Like Fig. 3: left, the demonstrated candidates, the learned profile and the Ω^r Gaussians;
+    right, the rewards before and after refinement and, with the study's ``TrialLog``, the best
+    run's trials at a few iterations (the progression)."""
     problem = setup.problem
     t = problem.t
     names = [c.name for c in problem.candidates]
@@ -176,6 +178,12 @@ def plot_rewards(setup, result, path: Path) -> None:
         left.set_ylim(-0.05, 1.05)
         for trial in result.final.rewards[:, :, j]:
             right.plot(t, trial, color="0.75", linewidth=0.6)
+        if log is not None and log.filled > 1 and best in log.runs:
+            row = int(np.flatnonzero(log.runs == best)[0])
+            for iteration in np.linspace(0, log.filled - 1, 4).round().astype(int)[1:]:
+                share = iteration / (log.filled - 1)
+                right.plot(log.reward_times, log.rewards[row, iteration, j], color=plt.cm.viridis(0.2 + 0.6 * share),
+                           lw=0.9, label=f"best run, trial {iteration + 1}")
         right.plot(t, result.initial.rewards[0, :, j], color="tab:blue", label="before")
         right.plot(t, result.final.rewards[best, :, j], color="k", label="after (best run)")
         right.set_ylim(-0.05, 1.05)

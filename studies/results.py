@@ -13,6 +13,7 @@ import numpy as np
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.io import atomic_write
 from studies.problem import BODY_POINTS_PER_MODULE
+from studies.recording import TrialLog
 from studies.refinement import RefinementResult
 from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
 from studies.setup import StudySetup
@@ -86,8 +87,10 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     )
 
 
-def write_results(setup: StudySetup, result: RefinementResult, out: Path, summary: Summary) -> None:
-    """Write every output file of a study into ``out`` (each atomically), summary.json last."""
+def write_results(setup: StudySetup, result: RefinementResult, out: Path, summary: Summary,
+                  log: TrialLog | None = None) -> None:
+    """Write every output file of a study into ``out`` (each atomically), summary.json last;
+    ``log``, the recorded trials, adds the progression to rewards.png."""
     out = Path(out)
     problem = setup.problem
     with tempfile.TemporaryFile() as buffer:
@@ -112,7 +115,7 @@ def write_results(setup: StudySetup, result: RefinementResult, out: Path, summar
     relevant = [name in summary.claims.relevant_viapoints for name in summary.viapoint_distance.names]
     plot_returns(result.curve, out / "returns.png", f"{summary.study}: return per iteration (seed {summary.seed})",
                  summary.returns.initial[0], summary.returns.demo)
-    plot_rewards(setup, result, out / "rewards.png")
+    plot_rewards(setup, result, out / "rewards.png", log)
     plot_motion(setup, result, out / "motion.png", relevant, BODY_POINTS_PER_MODULE)
     plot_policy(setup, result, out / "policy.png")
     atomic_write(out / "report.md", report_markdown(summary).encode())

@@ -165,7 +165,7 @@ def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = Tr
             recording.log_trials(log, setup.problem.profile.profile, [c.name for c in candidates],
                                  ["obstacle" if c in setup.problem.obstacles else "viapoints" for c in candidates])
     summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
-    write_results(setup, result, out, summary)
+    write_results(setup, result, out, summary, log)
     if summary.partial:
         raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
     checkpoint.clear(out)
