@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/ctxreward study midpoint --out results/midpoint
+	$(BIN)/ctxreward study midpoint --out results/midpoint --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m mypy

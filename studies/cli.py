@@ -23,7 +23,7 @@ from policy import RULES
 from studies import registry
 from studies.checkpoint import read_spec, spec_from_record
 from studies.compare import methods, run_compare
-from studies.errors import InputError, ResumeError
+from studies.errors import InputError, OptionError, ResumeError
 from studies.generalize import parse_viapoints
 from studies.results import headline
 from studies.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
@@ -101,13 +101,13 @@ class _Parser(argparse.ArgumentParser):
 def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None:
     sub.add_argument("--runs", type=_positive_int, help="independent runs (default: the scene's)")
     sub.add_argument("--iterations", type=_positive_int, help="iterations per run (default: the scene's)")
-    sub.add_argument("--seed", type=_non_negative_int, default=0)
-    sub.add_argument("--scene", type=Path, default=DEFAULT_SCENE, help="scene TOML file")
+    sub.add_argument("--seed", type=_non_negative_int, help="seed of the runs' random streams (default: 0)")
+    sub.add_argument("--scene", type=Path, help="scene TOML file (default: studies/scenes/paper.toml)")
     sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
     sub.add_argument("--reward-components", type=_reward_components,
                      help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
     sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
-    sub.add_argument("--tool-frame", default="tool", help="its end-effector frame (default: tool)")
+    sub.add_argument("--tool-frame", help="its end-effector frame (default: tool)")
     sub.add_argument("--out", type=Path, help=f"output directory (default: results/{name})")
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
@@ -116,6 +116,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
                                                                    f"{DEFAULT_LOCKED_RULE!r} for tip-locked studies)")
     sub.add_argument("--resume", type=Path, metavar="OUT",
                      help="continue the interrupted study in OUT (its settings are read from OUT)")
+    sub.add_argument("--overwrite", action="store_true", help="replace what the output directory holds (default: refuse)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -164,17 +165,29 @@ def run_sweep_command(args: argparse.Namespace) -> list[dict]:
 def run_command(args: argparse.Namespace) -> Summary | GeneralizeSummary:
     study = registry.get(args.study)
     if args.resume is not None:
+        given = [f"--{name.replace('_', '-')}" for name in RESUME_CONFLICTS if getattr(args, name) not in (None, False)]
+        if study.options_from_arguments(args) != study.Options():
+            given.append("the study's own options")
+        if given:
+            raise OptionError(f"--resume {args.resume} reads the study's settings from that directory; do not also give {', '.join(given)}")
         record = read_spec(args.resume)
         if record["study"] != args.study:
             raise ResumeError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
         spec, out = spec_from_record(record, study.options_from_record(record["options"])), args.resume
     else:
-        registry.load_scene(args.scene)  # every section checked, not only this study's
-        spec = StudySpec(args.study, args.scene, args.demo, args.seed, args.runs, args.iterations,
-                         reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame,
+        scene = args.scene or DEFAULT_SCENE
+        registry.load_scene(scene)  # every section checked, not only this study's
+        spec = StudySpec(args.study, scene, args.demo, args.seed or 0, args.runs, args.iterations,
+                         reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
-    return study.run(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None)
+    return study.run(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
+                     overwrite=args.overwrite)
+
+
+# Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
+RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_components", "urdf", "tool_frame", "rule",
+                    "out", "overwrite")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,7 @@ from studies import checkpoint
 from studies.errors import OptionError, SceneError
 from studies.figures import plot_returns_of_sets
 from studies.io import atomic_write
+from studies.outdir import OutputDirectory
 from studies.run import StudyInterrupted, run_study
 from studies.scene import Scene, StudySection, xyz_sets, scene_field
 from studies.schema import GeneralizeSummary, Summary
@@ -88,16 +89,21 @@ class GeneralizeStudy(Study):
         return {"displaced_viapoints": [list(p) for p in self.options(setup.spec).viapoints]}
 
     def run(self, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-            resume: bool = False, resume_record: dict | None = None) -> GeneralizeSummary:
+            resume: bool = False, overwrite: bool = False) -> GeneralizeSummary:
         """One refinement study per via-point set, each in ``out/set_<k>``; with ``resume``,
         finished sets are read back and the interrupted one continues."""
+        with OutputDirectory(out) as directory:
+            if resume:
+                checkpoint.read_spec(out)
+            directory.prepare(resume, overwrite)
+            return self._run_sets(spec, Path(out), rrd, jobs, quiet, resume)
+
+    def _run_sets(self, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool) -> GeneralizeSummary:
         scene = self.load_scene(spec.scene_path)
         sets = self.options(spec).sets or scene.section("generalize").viapoint_sets
         for k, viapoints in enumerate(sets):
             if len(viapoints) != len(scene.rewards.viapoints):
                 raise OptionError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
         options = GeneralizeOptions(sets=tuple(sets))
         checkpoint.write_spec(out, checkpoint.spec_record(spec, self.options_record(options)))
         summaries: list[Summary] = []
@@ -110,7 +116,7 @@ class GeneralizeStudy(Study):
             set_resume = resume and (directory / checkpoint.DIRECTORY / "run.json").is_file()
             set_spec = spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints)))
             try:
-                summaries.append(run_study(self, set_spec, directory, rrd, jobs, quiet, set_resume))
+                summaries.append(run_study(self, set_spec, directory, rrd, jobs, quiet, set_resume, overwrite=not set_resume))
             except StudyInterrupted as interrupted:  # resume the whole generalisation, not one set
                 raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         top = GeneralizeSummary(summaries)

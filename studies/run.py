@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from studies import checkpoint
 from studies.errors import ResumeError
+from studies.outdir import OutputDirectory
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.recording import BEST_COLOR, INITIAL_COLOR, StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
@@ -100,13 +101,17 @@ class _Signals:
     """SIGINT/SIGTERM set the stop flag (one process) or interrupt the wait for the workers."""
 
     def __init__(self, jobs: int):
-        self.jobs, self.received = jobs, None
+        self.jobs, self.received, self.deferred = jobs, None, False
 
     def _handle(self, number, frame):
         self.received = number
         _STOP.set()
-        if self.jobs > 1:
+        if self.jobs > 1 and not self.deferred:
             raise KeyboardInterrupt
+
+    def defer(self) -> None:
+        """Keep the signal for later: it no longer interrupts (the final outputs are being written)."""
+        self.deferred = True
 
     def __enter__(self):
         _STOP.clear()
@@ -122,53 +127,64 @@ class _Signals:
 
 
 def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-              resume: bool = False) -> Summary:
-    """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``)."""
+              resume: bool = False, overwrite: bool = False) -> Summary:
+    """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``).
+
+    ``out`` is locked while the study writes; a new study needs it empty (or ``overwrite``)."""
+    with OutputDirectory(out) as directory:
+        directory.prepare(resume, overwrite)
+        return _run_locked(study, spec, Path(out), rrd, jobs, quiet, resume)
+
+
+def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool) -> Summary:
     start = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     setup = study.build_setup(spec)
     record = checkpoint.spec_record(spec, study.options_record(spec.options), setup)
+    settings = setup.settings
+    chunks = max(1, min(jobs, settings.runs))
     if resume:
         saved = checkpoint.read_spec(out)
         for key in ("scene_sha256", "demo_sha256"):
             if saved.get(key) != record[key]:
                 raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
         rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
-    else:
-        checkpoint.clear(out)
-    record["rrd"] = rrd
+        chunks = saved.get("chunks", chunks)  # the checkpoints are per chunk of runs: keep the partition, any --jobs
+    record.update(rrd=rrd, chunks=chunks)
     checkpoint.write_spec(out, record)
-    settings = setup.settings
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
-    parts = np.array_split(np.arange(settings.runs), max(1, min(jobs, settings.runs)))
-    with _Signals(len(parts)) as signals:
-        if len(parts) == 1:
+    parts = np.array_split(np.arange(settings.runs), chunks)
+    workers = max(1, min(jobs, chunks))
+    with _Signals(workers) as signals:
+        if workers == 1:
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
-            chunks = [run_chunk(study, spec, sequences, parts[0], 0, out, rrd, resume, progress_bar=bar, setup=setup)]
+            # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
+            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume,
+                                 progress_bar=bar if len(parts) == 1 else None, setup=setup)
+                       for k, part in enumerate(parts)]
             if bar is not None:
                 bar.close()
         else:
             try:
-                chunks = Parallel(n_jobs=len(parts), verbose=0 if quiet else 5)(
+                results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
                     delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume)
                     for k, part in enumerate(parts)
                 )
             except KeyboardInterrupt:
-                chunks = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
-                          for k, part in enumerate(parts)]
-    result, log, done = _merge(chunks)
-    if rrd:
-        with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
-            _log_static(recording, setup, result)
-            candidates = setup.problem.candidates
-            recording.log_trials(log, setup.problem.profile.profile, [c.name for c in candidates],
-                                 ["obstacle" if c in setup.problem.obstacles else "viapoints" for c in candidates])
-    summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
-    write_results(setup, result, out, summary, log)
-    if summary.partial:
-        raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
-    checkpoint.clear(out)
+                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
+                           for k, part in enumerate(parts)]
+        signals.defer()  # from here a signal waits until the outputs are complete
+        result, log, done = _merge(results)
+        if rrd:
+            with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
+                _log_static(recording, setup, result)
+                candidates = setup.problem.candidates
+                recording.log_trials(log, setup.problem.profile.profile, [c.name for c in candidates],
+                                     ["obstacle" if c in setup.problem.obstacles else "viapoints" for c in candidates])
+        summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
+        write_results(setup, result, out, summary, log)
+        if summary.partial:
+            raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
+        checkpoint.clear(out)
     return summary
 
 

@@ -80,6 +80,7 @@ class Study:
         return {}
 
     def run(self, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-            resume: bool = False, resume_record: dict | None = None) -> Summary | GeneralizeSummary:
-        """Run the study into ``out`` (``resume_record``: the run.json being resumed)."""
-        return run_study(self, spec, out, rrd=rrd, jobs=jobs, quiet=quiet, resume=resume)
+            resume: bool = False, overwrite: bool = False) -> Summary | GeneralizeSummary:
+        """Run the study into ``out``: continue the interrupted study there (``resume``), or start
+        a new one in an empty directory (``overwrite``: clear what it holds first)."""
+        return run_study(self, spec, out, rrd=rrd, jobs=jobs, quiet=quiet, resume=resume, overwrite=overwrite)

@@ -20,7 +20,9 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
 
-from studies import registry
+from studies import checkpoint, registry
+from studies.outdir import OutputDirectory
+from studies.errors import OptionError
 from studies.io import atomic_write
 from studies.schema import Summary
 from studies.setup import StudySpec
@@ -60,7 +62,8 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
         summary = Summary.from_json(json.loads(finished.read_text()))
         if not summary.partial:
             return headline_row(summary, directory)
-    result = registry.get(spec.study).run(spec, directory, rrd=rrd, quiet=True)
+    resume = (directory / checkpoint.DIRECTORY / "run.json").is_file()  # an interrupted cell continues
+    result = registry.get(spec.study).run(spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
     assert isinstance(result, Summary)
     return headline_row(result, directory)
 
@@ -85,13 +88,21 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
               quiet: bool = False) -> list[dict]:
     """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    with OutputDirectory(out):
+        return _run_cells(specs, out, jobs, scheduler, rrd, quiet)
+
+
+def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, quiet: bool) -> list[dict]:
     tasks = (delayed(run_cell)(spec, out, rrd) for spec in specs)
     verbose = 0 if quiet else 5
     if scheduler is not None:
         from dask.distributed import Client  # optional dependency (the "cluster" extra)
 
-        with Client(scheduler) as client, parallel_config(backend="dask", wait_for_workers_timeout=60):
+        try:
+            client = Client(scheduler, timeout=10)
+        except (OSError, TimeoutError) as error:
+            raise OptionError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({error})") from None
+        with client, parallel_config(backend="dask", wait_for_workers_timeout=60):
             if not quiet:
                 print(f"sweep of {len(specs)} studies on the Dask cluster at {client.scheduler.address}")
             rows = Parallel(n_jobs=-1, verbose=verbose)(tasks)

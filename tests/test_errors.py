@@ -32,7 +32,10 @@ CASES = [
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "--point must be an arc parameter in (0, 3]"),
-    (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
+    (["study", "tip", "--resume", "{tmp}"], "do not also give --out"),
+    (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
+    (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
+    (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
     (["sweep", "--seeds", "a,b"], "--seeds must be integers"),
     (["study", "nothing"], "invalid choice"),
 ]
@@ -41,7 +44,8 @@ CASES = [
 @pytest.mark.parametrize("argv, message", CASES, ids=[" ".join(c[0][:3]) for c in CASES])
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
     files = bad_files(tmp_path)
-    argv = [a.format(tmp=tmp_path, **files) for a in argv] + ["--out", str(tmp_path / "out"), "--quiet"]
+    argv = [a.format(tmp=tmp_path, **files) for a in argv]
+    argv += ([] if "--out" in argv else ["--out", str(tmp_path / "out")]) + ["--quiet"]
     if argv[0] == "sweep":
         argv = argv[:-1]
     try:

@@ -1,6 +1,7 @@
 """Research workflow: interrupted studies keep what they finished and resume to identical numbers."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -46,7 +47,8 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
 
-    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet", "--jobs", jobs],
+    other_jobs = "1" if jobs == "2" else "2"  # the numbers do not depend on --jobs, a resume's neither
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet", "--jobs", other_jobs],
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     reference = tmp_path / "reference"
@@ -117,3 +119,41 @@ def test_interrupted_generalization_resumes_every_set(tmp_path):
     assert len(a["sets"]) == 3
     for x, y in zip(a["sets"], b["sets"]):
         assert x["return"] == y["return"] and x["partial"] is False
+
+
+def small(out, *options):
+    from studies.cli import main
+
+    return main(["study", "tip", "--runs", "2", "--iterations", "3", "--no-rrd", "--quiet", "--out", str(out), *options])
+
+
+def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
+    from studies.outdir import OutputDirectory
+
+    with OutputDirectory(tmp_path / "busy"):
+        assert small(tmp_path / "busy") == 2
+    assert f"process {os.getpid()}" in capsys.readouterr().err
+    assert small(tmp_path / "busy") == 0  # the lock went with its holder
+
+
+def test_a_directory_holding_a_study_is_refused_unless_overwritten(tmp_path, capsys):
+    out = tmp_path / "study"
+    assert small(out) == 0
+    first = json.loads((out / "summary.json").read_text())
+    assert small(out, "--seed", "1") == 2
+    assert "holds a finished study" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text()) == first  # untouched
+    (out / "stray.txt").write_text("left over")
+    assert small(out, "--seed", "1", "--overwrite") == 0
+    assert not (out / "stray.txt").exists() and json.loads((out / "summary.json").read_text())["seed"] == 1
+
+
+def test_an_interrupted_study_is_never_deleted_by_a_new_one(tmp_path, capsys):
+    out = tmp_path / "interrupted"
+    process = start_study(out)
+    wait_for_checkpoint(out, process, 1)
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=60)
+    assert small(out) == 2
+    assert f"--resume {out}" in capsys.readouterr().err
+    assert (out / ".checkpoint" / "run.json").is_file()

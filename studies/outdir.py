@@ -1,0 +1,94 @@
+"""The life of an output directory: one writer at a time, and nothing lost or mixed.
+
+- An exclusive lock (``OUT/.lock``, ``fcntl.flock``, released by the kernel when the process ends,
+  even on ``kill -9``) while a study or a sweep writes: a second writer gets an :class:`OutputError`
+  naming the holder.
+- A new study refuses a directory that holds another one (a finished study's ``summary.json``, an
+  interrupted study's ``.checkpoint``, or other files) unless asked to overwrite it; then the
+  directory is cleared completely first. A checkpoint is only ever removed by the resume that
+  finishes it or by an explicit overwrite.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import shutil
+import sys
+from pathlib import Path
+
+from studies.errors import InputError
+
+LOCK = ".lock"
+CHECKPOINT = ".checkpoint"
+
+
+class OutputError(InputError):
+    """An output directory that cannot be written now, or not without losing what it holds."""
+
+
+class OutputDirectory:
+    """``with OutputDirectory(path) as out:`` holds the directory's lock for the block."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._handle = None
+
+    def __enter__(self) -> "OutputDirectory":
+        if self.path.exists() and not self.path.is_dir():
+            raise OutputError(f"--out {self.path} is a file, not a directory")
+        try:
+            self.path.mkdir(parents=True, exist_ok=True)
+            handle = open(self.path / LOCK, "a+")
+        except OSError as error:
+            raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "another process"
+            handle.close()
+            raise OutputError(f"{self.path} is being written by {holder}; wait for it to finish or choose another --out") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"process {os.getpid()} ({' '.join(Path(sys.argv[0]).name.split() + sys.argv[1:])})\n")
+        handle.flush()
+        self._handle = handle
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._handle is not None:
+            self._handle.close()  # closing releases the lock
+            self._handle = None
+
+    def contents(self) -> str | None:
+        """What the directory holds besides its lock, in words, or None when it is empty."""
+        if (self.path / CHECKPOINT).exists():
+            return "an interrupted study (.checkpoint)"
+        if (self.path / "summary.json").exists():
+            return "a finished study (summary.json)"
+        others = sorted(p.name for p in self.path.iterdir() if p.name != LOCK)
+        return f"other files ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''})" if others else None
+
+    def prepare(self, resume: bool, overwrite: bool) -> None:
+        """Before a study writes: a resume keeps everything; a new study needs an empty directory,
+        or ``overwrite`` to clear it."""
+        if resume:
+            return
+        held = self.contents()
+        if held is None:
+            return
+        if not overwrite:
+            hint = f"continue it with --resume {self.path}, " if held.startswith("an interrupted") else ""
+            raise OutputError(f"{self.path} holds {held}; {hint}give --overwrite to replace it, or choose another --out")
+        self.clear()
+
+    def clear(self) -> None:
+        """Remove everything but the lock."""
+        for entry in self.path.iterdir():
+            if entry.name == LOCK:
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
