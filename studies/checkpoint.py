@@ -50,13 +50,19 @@ class ChunkCheckpoint:
 
     def load(self, log: TrialLog | None) -> Progress:
         """The saved progress; fills ``log`` with every saved block of trials it covers."""
-        progress = pickle.loads(self.state_path.read_bytes())
-        if log is not None:
-            for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
-                start = int(path.stem.rsplit("_", 1)[1])
-                if start < progress.iteration:
-                    with np.load(path) as block:
-                        log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+        try:
+            progress = pickle.loads(self.state_path.read_bytes())
+            if not isinstance(progress, Progress):
+                raise TypeError(f"holds a {type(progress).__name__}")
+            if log is not None:
+                for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
+                    start = int(path.stem.rsplit("_", 1)[1])
+                    if start < progress.iteration:
+                        with np.load(path) as block:
+                            log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+        except (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError) as error:
+            raise ResumeError(f"cannot resume: the checkpoint {self.state_path} (or its recorded trials) is damaged "
+                              f"({type(error).__name__}: {error}); start again with --overwrite") from None
         return progress
 
 

@@ -157,3 +157,31 @@ def test_an_interrupted_study_is_never_deleted_by_a_new_one(tmp_path, capsys):
     assert small(out) == 2
     assert f"--resume {out}" in capsys.readouterr().err
     assert (out / ".checkpoint" / "run.json").is_file()
+
+
+def test_a_damaged_checkpoint_is_a_clear_error(tmp_path):
+    out = tmp_path / "damaged"
+    process = start_study(out, "--no-rrd")
+    wait_for_checkpoint(out, process, 1)
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=60)
+    state = out / ".checkpoint" / "chunk_0.pkl"
+    state.write_bytes(state.read_bytes()[:100])
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet"],
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 2 and "is damaged" in resumed.stderr and "Traceback" not in resumed.stderr
+
+
+def test_sweep_cells_are_keyed_by_what_determines_their_numbers(tmp_path):
+    from studies.sweep import grid, run_sweep
+
+    folders = [tmp_path / "a", tmp_path / "b"]
+    text = DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"))
+    for folder, y in zip(folders, ("-0.05", "-0.07")):  # via-point 2 moved in b
+        folder.mkdir()
+        (folder / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", f"[0.38, {y}, 0.72],", 1))
+    rows = run_sweep(grid("tip", [f / "my.toml" for f in folders], [0], [2], [3]), tmp_path / "sweep", quiet=True)
+    assert rows[0]["directory"] != rows[1]["directory"] and rows[0]["return_initial"] != rows[1]["return_initial"]
+    (folders[0] / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", "[0.38, -0.07, 0.72],", 1))  # edited: as b
+    again = run_sweep(grid("tip", [folders[0] / "my.toml"], [0], [2], [3]), tmp_path / "sweep", quiet=True)
+    assert again[0]["directory"] != rows[0]["directory"] and again[0]["return_final_mean"] == rows[1]["return_final_mean"]
