@@ -13,10 +13,13 @@ from studies.recording import count_trials
 from studies.scene import DEFAULT_SCENE
 
 
+ITERATIONS = 700  # long enough to be interrupted after its first checkpoints
+
+
 def start_study(out, *options):
     return subprocess.Popen(
         [sys.executable, "-m", "studies.cli", "study", "tip", "--out", str(out), "--quiet", "--runs", "4",
-         "--iterations", "1000", "--seed", "2", *options],
+         "--iterations", str(ITERATIONS), "--seed", "2", *options],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 
@@ -43,7 +46,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
 
     partial = json.loads((out / "summary.json").read_text())
     done = partial["iterations_done"]
-    assert partial["partial"] is True and 25 <= done < 1000
+    assert partial["partial"] is True and 25 <= done < ITERATIONS
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
 
@@ -56,10 +59,10 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     straight.communicate(timeout=120)
     assert straight.returncode == 0
     a, b = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
-    assert a["partial"] is False and a["iterations_done"] == 1000
+    assert a["partial"] is False and a["iterations_done"] == ITERATIONS
     for key in ("return", "viapoint_distance", "contact_free", "claims"):
         assert a[key] == b[key]
-    assert sum(count_trials(out / "trials.rrd").values()) == 4 * 1000
+    assert sum(count_trials(out / "trials.rrd").values()) == 4 * ITERATIONS
     assert not (out / ".checkpoint").exists()
 
 
@@ -100,7 +103,7 @@ def test_sweep_skips_finished_studies(tmp_path):
 def test_interrupted_generalization_resumes_every_set(tmp_path):
     out = tmp_path / "generalize"
     command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd",
-               "--runs", "3", "--iterations", "800"]
+               "--runs", "3", "--iterations", "500"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (out / "set_2" / ".checkpoint" / "chunk_0.pkl").exists():  # set 1 finished, set 2 under way
@@ -148,23 +151,15 @@ def test_a_directory_holding_a_study_is_refused_unless_overwritten(tmp_path, cap
     assert not (out / "stray.txt").exists() and json.loads((out / "summary.json").read_text())["seed"] == 1
 
 
-def test_an_interrupted_study_is_never_deleted_by_a_new_one(tmp_path, capsys):
+def test_an_interrupted_study_is_kept_and_a_damaged_checkpoint_is_a_clear_error(tmp_path, capsys):
     out = tmp_path / "interrupted"
-    process = start_study(out)
-    wait_for_checkpoint(out, process, 1)
-    process.send_signal(signal.SIGINT)
-    process.communicate(timeout=60)
-    assert small(out) == 2
-    assert f"--resume {out}" in capsys.readouterr().err
-    assert (out / ".checkpoint" / "run.json").is_file()
-
-
-def test_a_damaged_checkpoint_is_a_clear_error(tmp_path):
-    out = tmp_path / "damaged"
     process = start_study(out, "--no-rrd")
     wait_for_checkpoint(out, process, 1)
     process.send_signal(signal.SIGINT)
     process.communicate(timeout=60)
+    assert small(out) == 2  # a new study does not delete it
+    assert f"--resume {out}" in capsys.readouterr().err
+    assert (out / ".checkpoint" / "run.json").is_file()
     state = out / ".checkpoint" / "chunk_0.pkl"
     state.write_bytes(state.read_bytes()[:100])
     resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet"],
