@@ -99,7 +99,7 @@ def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | No
         from dask.distributed import Client  # optional dependency (the "cluster" extra)
 
         try:
-            client = Client(scheduler, timeout=10)
+            client = Client(scheduler, timeout=5)
         except (OSError, TimeoutError) as error:
             raise OptionError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({error})") from None
         with client, parallel_config(backend="dask", wait_for_workers_timeout=60):

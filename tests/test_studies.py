@@ -109,7 +109,7 @@ def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
 
 def test_tip_study_shows_the_papers_claims(tmp_path):
     """Default scene, 30 runs × 300 iterations (Sections IV-A, IV-B)."""
-    s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True)
+    s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True, jobs=2)  # the same numbers for any --jobs
     c = s.claims
     names = s.candidates
     assert s.reward_profile_max[names.index("viapoint_1")] < 0.05
@@ -122,7 +122,7 @@ def test_tip_study_shows_the_papers_claims(tmp_path):
 
 def test_generalize_shows_the_papers_claims(tmp_path):
     """The three displaced via-point sets of the scene (Section IV-C)."""
-    assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+    assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet", "--jobs", "2"]) == 0
     top = json.loads((tmp_path / "summary.json").read_text())
     assert len(top["sets"]) == 3
     for s in top["sets"]:

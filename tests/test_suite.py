@@ -39,7 +39,7 @@ def test_suite_demonstration_is_the_generator_output():
 @pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_e", 5)])
 def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
-    s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True)
+    s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
     assert s.update_rule["name"] == DEFAULT_RULE
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0

@@ -103,7 +103,7 @@ def test_sweep_skips_finished_studies(tmp_path):
 def test_interrupted_generalization_resumes_every_set(tmp_path):
     out = tmp_path / "generalize"
     command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd",
-               "--runs", "3", "--iterations", "500"]
+               "--runs", "2", "--iterations", "400"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (out / "set_2" / ".checkpoint" / "chunk_0.pkl").exists():  # set 1 finished, set 2 under way
