@@ -219,6 +219,13 @@ class ContinuumRobot:
         return self._function(("body", int(per_module)))(self.check_configuration(q))[0]
 
     # ------------------------------------------------------------------ configurations
+    def module_lengths(self, q: np.ndarray) -> np.ndarray:
+        """Arc length of every module (..., n) m for configurations (..., 3n): L = |Q| α / sin α,
+        α = atan2(√(Q1² + Q2²), Q3) (a straight module: L = |Q|)."""
+        modules = np.asarray(q, dtype=float).reshape(*np.shape(q)[:-1], self.n_modules, 3)
+        alpha = np.arctan2(np.hypot(modules[..., 0], modules[..., 1]), modules[..., 2])
+        return np.linalg.norm(modules, axis=-1) / np.sinc(alpha / np.pi)
+
     def straight(self) -> np.ndarray:
         """The rest pose: every module straight at its rest length, (3n,)."""
         return np.tile([0.0, 0.0, self.rest_length], self.n_modules)

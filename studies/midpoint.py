@@ -23,7 +23,7 @@ from studies.problem import ContextOf, Problem, Rollout
 from studies.refinement import DEFAULT_LOCKED_RULE
 from studies.scene import (Scene, StudySection, angles, count, indices, non_negative, one_of, positive,
                            scene_field, xyz)
-from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
+from studies.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
 
@@ -54,8 +54,9 @@ class MidpointSection(StudySection):
         n_via = len(scene.rewards.viapoints)
         if not all(1 <= i <= n_via for i in self.viapoints):
             raise SceneError(f"scene {scene.path}: [midpoint] viapoints must be indices in 1..{n_via}, got {list(self.viapoints)}")
-        if not 0 < self.point <= scene.robot.modules:
-            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter in (0, {scene.robot.modules}]")
+        if not 0 < self.point < scene.robot.modules:
+            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter strictly inside the body, "
+                             f"in (0, {scene.robot.modules})")
 
 
 @dataclass(frozen=True)
@@ -110,17 +111,21 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     inputs = load_inputs(spec, scene)
     s = m.point if point_s is None else point_s
     robot = make_robot(scene)
-    if not 0 < s <= robot.n_modules:
-        raise OptionError(f"--point must be an arc parameter in (0, {robot.n_modules}], got {s}")
+    if not 0 < s < robot.n_modules:
+        raise OptionError(f"--point must be an arc parameter strictly inside the body, in (0, {robot.n_modules}) "
+                          f"(the tip is locked), got {s}")
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
                                    obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
     scale = s * robot.rest_length / inputs.arm.reach()  # rest arc length to the tracked point / WAM reach
+    check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
     locked = make_lock(robot)
     try:
         start = reach_task(robot, locked)
     except NoSolutionError as error:
         raise SceneError(f"scene {scene.path}: [{section_name}]: {error}") from None
+    check_module_lengths(scene, robot, start[None], f"[{section_name}] the locked task (tip_position, tip_angles)")
     q_init = track_in_nullspace(robot, locked, s, scale * demo_rewards.tool, start)
+    check_module_lengths(scene, robot, q_init, f"[{section_name}] the tracked point's transfer (point, viapoints)")
     policy = fit_policy(demo_rewards.t, q_init, scene.policy.components)
     candidates = scaled_candidates(demo_rewards.candidates, scale, robot.body_radius)
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)

@@ -178,6 +178,8 @@ class Robot:
     modules: int = scene_field(count)
     rest_length: float = scene_field(positive)  # m
     body_radius: float = scene_field(positive)  # m
+    min_stretch: float = scene_field(positive, 0.25)  # shortest module arc length a motion may need, in rest lengths
+    max_stretch: float = scene_field(positive, 2.5)  # longest, in rest lengths
 
 
 @dataclass(frozen=True)
@@ -263,8 +265,16 @@ def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | 
     return scene
 
 
+STEPS_PER_COMPONENT = 10  # time steps the policy needs per GMM component to be fitted
+
+
 def _check_common(scene: Scene) -> None:
     reward_components = scene.rewards.components if isinstance(scene.rewards.components, int) else 1
-    if scene.policy.components > scene.policy.time_steps or reward_components > scene.policy.time_steps:
-        raise SceneError(f"scene {scene.path}: [policy] time_steps must be at least the number of GMM components")
+    needed = STEPS_PER_COMPONENT * max(scene.policy.components, reward_components)
+    if scene.policy.time_steps < needed:
+        raise SceneError(f"scene {scene.path}: [policy] time_steps must be at least {needed} "
+                         f"({STEPS_PER_COMPONENT} per GMM component), got {scene.policy.time_steps}")
+    if not scene.robot.min_stretch < 1.0 < scene.robot.max_stretch:
+        raise SceneError(f"scene {scene.path}: [robot] min_stretch < 1 < max_stretch is needed, "
+                         f"got {scene.robot.min_stretch} and {scene.robot.max_stretch}")
 

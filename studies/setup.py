@@ -17,6 +17,7 @@ import numpy as np
 from kinematics import WamArm
 from policy import evaluate_rewards
 from studies.demo import JointDemonstration, load_demonstration
+from studies.errors import SceneError, UrdfError
 from studies.problem import Problem
 from studies.refinement import RefinementSettings, update_rule
 from studies.scene import DEFAULT_SCENE, Scene
@@ -57,8 +58,29 @@ class Inputs:
 def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     """The demonstrator (URDF) and the demonstration of ``spec`` (default: the scene's file)."""
     arm = WamArm(spec.urdf, spec.tool_frame)
+    if arm.reach() < 1e-6:
+        raise UrdfError(f"the frame {spec.tool_frame!r} of {arm.urdf_path} is at the root (reach {arm.reach():.2g} m): "
+                        f"the demonstration cannot be scaled by it; name the end effector's frame")
     demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
     return Inputs(scene, arm, load_demonstration(demo_file, arm))
+
+
+def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:
+    """Refuse configurations (N, 3n) whose modules leave [min_stretch, max_stretch] rest lengths:
+    ``where`` names the scene key that asked for them."""
+    stretch = robot.module_lengths(q) / robot.rest_length
+    low, high = float(stretch.min()), float(stretch.max())
+    if low < scene.robot.min_stretch or high > scene.robot.max_stretch:
+        raise SceneError(f"scene {scene.path}: {where} needs module lengths of {low:.2g}–{high:.2g}× the rest length; "
+                         f"[robot] allows {scene.robot.min_stretch:g}–{scene.robot.max_stretch:g}×")
+
+
+def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewards, where: str) -> None:
+    """Refuse an obstacle that holds the demonstration's tool point at some step."""
+    inside = np.linalg.norm(demo.tool - demo.obstacle.center, axis=1) < demo.obstacle.radius
+    if inside.any():
+        raise SceneError(f"scene {scene.path}: {where}: the obstacle encloses the demonstration's tool point at "
+                         f"{int(inside.sum())} of {len(inside)} steps; the demonstration must pass outside it")
 
 
 def refinement_settings(spec: StudySpec, section) -> RefinementSettings:

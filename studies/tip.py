@@ -9,7 +9,8 @@ from policy import RULES
 from studies.problem import TipProblem
 from studies.refinement import DEFAULT_RULE
 from studies.scene import StudySection, count, one_of, positive, scene_field
-from studies.setup import StudySetup, StudySpec, load_inputs, refinement_settings
+from studies.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
+                           refinement_settings)
 from studies.study import Study
 from studies.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
 
@@ -33,7 +34,9 @@ def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = Non
     inputs = load_inputs(spec, scene)
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, seed=0, components=spec.reward_components)
     robot = make_robot(scene)
-    scale, _, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components)
+    check_obstacle_clear_of_demonstration(scene, demo_rewards, "[obstacle] center/radius")
+    scale, q_ik, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components)
+    check_module_lengths(scene, robot, q_ik, "the scaled demonstration (the transfer's IK)")
     candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius),
                          demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, scale))

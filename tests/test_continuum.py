@@ -206,3 +206,12 @@ def test_module_bent_past_half_a_circle_matches_the_arc(robot):
     q[:3] = [0.0, 0.0, -0.05]
     with pytest.raises(ValueError, match="module 1 is degenerate"):
         robot.point(q, 1.0)
+
+
+@pytest.mark.parametrize("radius, angle", [(0.2, 0.3), (0.05, 1.5), (0.08, 3.0)])
+def test_module_length_is_the_arc_length(radius, angle):
+    """A planar arc of radius r through angle θ ends at (r(1 − cos θ), 0, r sin θ): L = rθ."""
+    robot = ContinuumRobot(2, 0.1, 0.01)
+    arc = [radius * (1 - np.cos(angle)), 0.0, radius * np.sin(angle)]
+    lengths = robot.module_lengths(np.array(arc + [0.0, 0.0, 0.07]))
+    np.testing.assert_allclose(lengths, [radius * angle, 0.07], rtol=1e-12)

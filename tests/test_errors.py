@@ -31,7 +31,8 @@ CASES = [
     (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got '0'"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
-    (["study", "midpoint", "--point", "9"], "--point must be an arc parameter in (0, 3]"),
+    (["study", "midpoint", "--point", "9"], "--point must be an arc parameter strictly inside the body, in (0, 3)"),
+    (["study", "midpoint", "--point", "3"], "strictly inside the body"),
     (["study", "tip", "--resume", "{tmp}"], "do not also give --out"),
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
@@ -69,3 +70,31 @@ def test_a_bug_is_not_reported_as_bad_input(tmp_path, monkeypatch, bug):
     monkeypatch.setattr(registry.get("tip"), "build_setup", broken)
     with pytest.raises(type(bug)):
         main(["study", "tip", "--out", str(tmp_path), "--quiet"])
+
+
+PHYSICAL = [
+    ("midpoint", "tip_position = [0.0, 0.0, 0.3]", "tip_position = [0.0, 0.0, 5.0]", "needs module lengths of"),
+    ("tip", "center = [0.38, -0.04, 0.45]\nradius = 0.04", "center = [0.30, 0.0, 0.70]\nradius = 0.5", "encloses the demonstration"),
+    ("tip", "time_steps = 200", "time_steps = 3", "time_steps must be at least 50"),
+    ("tip", "body_radius = 0.012", "body_radius = 0.012\nmax_stretch = 0.9", "min_stretch < 1 < max_stretch"),
+]
+
+
+@pytest.mark.parametrize("study, old, new, message", PHYSICAL, ids=[c[3] for c in PHYSICAL])
+def test_physically_meaningless_scenes_are_refused(tmp_path, capsys, study, old, new, message):
+    text = DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEMO))
+    assert old in text
+    scene = tmp_path / "scene.toml"
+    scene.write_text(text.replace(old, new))
+    assert main(["study", study, "--scene", str(scene), "--out", str(tmp_path / "out"), "--quiet", "--runs", "1", "--iterations", "1"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and str(scene) in err and err.count("\n") == 1
+
+
+def test_a_tool_frame_at_the_root_is_refused(tmp_path, capsys):
+    """A demonstrator frame with zero reach cannot scale the demonstration (it used to divide by zero)."""
+    from kinematics.wam_urdf import URDF_PATH
+
+    root_link = URDF_PATH.read_text().split('<link name="')[1].split('"')[0]
+    assert main(["study", "tip", "--tool-frame", root_link, "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "at the root" in capsys.readouterr().err
