@@ -58,6 +58,11 @@ class Inputs:
 def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     """The demonstrator (URDF) and the demonstration of ``spec`` (default: the scene's file)."""
     arm = WamArm(spec.urdf, spec.tool_frame)
+    parent = arm.model.frames[arm.tool_frame_id].parentJoint
+    if parent != arm.model.njoints - 1:
+        later = list(arm.model.names[parent + 1:])
+        raise UrdfError(f"the frame {spec.tool_frame!r} of {arm.urdf_path} is not moved by the joints {later}: it is not "
+                        f"the end effector, so it cannot follow the demonstration; name the frame after the last joint")
     if arm.reach() < 1e-6:
         raise UrdfError(f"the frame {spec.tool_frame!r} of {arm.urdf_path} is at the root (reach {arm.reach():.2g} m): "
                         f"the demonstration cannot be scaled by it; name the end effector's frame")

@@ -16,7 +16,10 @@ def bad_files(tmp_path):
     demo.write_text("\n".join(lines[:5] + ["0.1,0,0,0,nan,0,0,0"] + lines[6:]) + "\n")
     urdf = tmp_path / "robot.urdf"
     urdf.write_text("<robot name='x'><link name='a'></robot>")
-    return {"scene": scene, "demo": demo, "urdf": urdf}
+    empty_record = tmp_path / "resumable"
+    (empty_record / ".checkpoint").mkdir(parents=True)
+    (empty_record / ".checkpoint" / "run.json").write_text("{}")
+    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record}
 
 
 CASES = [
@@ -28,12 +31,16 @@ CASES = [
     (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),
     (["study", "tip", "--urdf", "{tmp}/missing.urdf"], "URDF file not found"),
     (["study", "tip", "--tool-frame", "flange"], "has no frame 'flange'"),
+    (["study", "tip", "--tool-frame", "link4"], "it is not the end effector"),
+    (["study", "tip", "--resume", "{empty_record}"], "lacks ["),
+    (["sweep", "--seeds", "0", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got '0'"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "--point must be an arc parameter strictly inside the body, in (0, 3)"),
     (["study", "midpoint", "--point", "3"], "strictly inside the body"),
-    (["study", "tip", "--resume", "{tmp}"], "do not also give --out"),
+    (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
+    (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
@@ -46,7 +53,7 @@ CASES = [
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
     files = bad_files(tmp_path)
     argv = [a.format(tmp=tmp_path, **files) for a in argv]
-    argv += ([] if "--out" in argv else ["--out", str(tmp_path / "out")]) + ["--quiet"]
+    argv += ([] if "--out" in argv or "--resume" in argv else ["--out", str(tmp_path / "out")]) + ["--quiet"]
     if argv[0] == "sweep":
         argv = argv[:-1]
     try:
@@ -92,9 +99,12 @@ def test_physically_meaningless_scenes_are_refused(tmp_path, capsys, study, old,
 
 
 def test_a_tool_frame_at_the_root_is_refused(tmp_path, capsys):
-    """A demonstrator frame with zero reach cannot scale the demonstration (it used to divide by zero)."""
+    """A demonstrator whose tool sits at its root (zero reach) cannot scale the demonstration (it used to divide by zero)."""
+    import re
+
     from kinematics.wam_urdf import URDF_PATH
 
-    root_link = URDF_PATH.read_text().split('<link name="')[1].split('"')[0]
-    assert main(["study", "tip", "--tool-frame", root_link, "--out", str(tmp_path / "out"), "--quiet"]) == 2
-    assert "at the root" in capsys.readouterr().err
+    urdf = tmp_path / "folded.urdf"
+    urdf.write_text(re.sub(r'xyz="[^"]*"', 'xyz="0 0 0"', URDF_PATH.read_text()))
+    assert main(["study", "tip", "--urdf", str(urdf), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "at the root (reach 0" in capsys.readouterr().err
