@@ -4,10 +4,13 @@ regression (eq. 2), vectorised over query points, components and a batch of mixt
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.special import logsumexp
-from sklearn.mixture import BayesianGaussianMixture, GaussianMixture
+
+if TYPE_CHECKING:
+    from sklearn.mixture import GaussianMixture
 
 # Added to the covariance diagonals by EM (scikit-learn's reg_covar): keeps components fitted to
 # a constant reward (the obstacle reward of a contact-free demonstration is 1 throughout) invertible.
@@ -119,6 +122,8 @@ class GMM:
             raise ValueError("data contains NaN or inf")
         if not 1 <= n_components <= len(data):
             raise ValueError(f"n_components must be in [1, N = {len(data)}], got {n_components}")
+        from sklearn.mixture import GaussianMixture  # on first use: importing scikit-learn costs ~0.7 s
+
         mixture = GaussianMixture(
             n_components=n_components,
             covariance_type="full",
@@ -146,6 +151,8 @@ class GMM:
         """Dirichlet-process mixture (variational, scikit-learn's BayesianGaussianMixture): the
         components that keep a weight above ``min_weight`` (renormalised) are the mixture."""
         data = np.asarray(data, dtype=float)
+        from sklearn.mixture import BayesianGaussianMixture  # on first use (start-up time)
+
         mixture = BayesianGaussianMixture(
             n_components=min(max_components, len(data)), covariance_type="full", init_params="kmeans",
             weight_concentration_prior_type="dirichlet_process", reg_covar=regularization, max_iter=1000,
@@ -156,8 +163,10 @@ class GMM:
         priors = mixture.weights_[order] / mixture.weights_[order].sum()
         return cls(priors, mixture.means_[order], mixture.covariances_[order], n_inputs)
 
-    def _as_sklearn(self, regularization: float) -> GaussianMixture:
+    def _as_sklearn(self, regularization: float) -> "GaussianMixture":
         """This mixture as a fitted scikit-learn object (for its score and BIC)."""
+        from sklearn.mixture import GaussianMixture  # on first use (start-up time)
+
         mixture = GaussianMixture(self.n_components, covariance_type="full", reg_covar=regularization)
         mixture.weights_, mixture.means_, mixture.covariances_ = self.priors, self.means, self.covariances
         mixture.precisions_cholesky_ = np.linalg.cholesky(np.linalg.inv(self.covariances))

@@ -24,19 +24,15 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cma
-import matplotlib
 import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
-from policy import RULES  # noqa: E402
-from studies.io import atomic_write  # noqa: E402
-from studies.problem import Problem  # noqa: E402
-from studies.refinement import Refinement, RefinementResult, exploration_units  # noqa: E402
-from studies.results import summarize  # noqa: E402
-from studies.setup import StudyDefinition, StudySetup, StudySpec  # noqa: E402
+from policy import RULES
+from studies.figures import pyplot
+from studies.io import atomic_write
+from studies.problem import Problem
+from studies.refinement import Refinement, RefinementResult, exploration_units
+from studies.results import summarize
+from studies.setup import StudyDefinition, StudySetup, StudySpec
 
 BASELINES = ("uniform", "cma")
 
@@ -70,6 +66,8 @@ def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> t
 
 
 def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
+    import cma  # on first use (start-up time)
+
     theta0 = problem.policy.encode()
     stds = settings.initial_exploration * exploration_units(problem)
     strategies = [
@@ -178,6 +176,7 @@ def compare_markdown(table: dict) -> str:
 
 
 def _plot(table: dict, path: Path) -> None:
+    plt = pyplot()
     scenes = table["scenes"]
     columns = min(3, len(scenes))
     rows = -(-len(scenes) // columns)

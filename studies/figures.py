@@ -5,16 +5,26 @@ from __future__ import annotations
 import io
 from pathlib import Path
 
-import matplotlib
+from functools import lru_cache
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
 
-from studies.io import atomic_write  # noqa: E402
+from studies.io import atomic_write
+
+
+@lru_cache(maxsize=1)
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display), imported on first use: it costs ~0.3 s at start-up."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot
+
+    return matplotlib.pyplot
 
 
 def _save(figure, path: Path) -> None:
+    plt = pyplot()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)
     plt.close(figure)
@@ -25,6 +35,7 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     """Like Fig. 4: the best return found so far by each run, mean ± std over runs, and the sampled
     trials' mean, per iteration; curve (B, I) the trials' returns; references: the initial policy's
     and the demonstration's returns."""
+    plt = pyplot()
     figure, axis = plt.subplots(figsize=(6.4, 3.8))
     runs, count = curve.shape
     iterations = np.arange(1, count + 1)
@@ -48,6 +59,7 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
 def plot_returns_of_sets(curves: list[np.ndarray], initials: list[float], demos: list[float], titles: list[str],
                          path: Path) -> None:
     """The best-so-far return of several studies (curves: (B, I) each) side by side on one y-scale."""
+    plt = pyplot()
     figure, axes = plt.subplots(1, len(curves), figsize=(4 * len(curves), 3.4), sharey=True, squeeze=False)
     for axis, curve, initial, demo, title in zip(axes[0], curves, initials, demos, titles):
         best = np.maximum.accumulate(np.maximum(curve, initial), axis=1)
@@ -75,6 +87,7 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     """Like Figs. 5 and 6: the robot's body (module ends as discs) at a few steps of the transferred
     and the best refined motion, their tracked paths, the scaled demonstration, the via-points
     (relevant red, irrelevant grey), the obstacle, and a locked tip's axis."""
+    plt = pyplot()
     problem = setup.problem
     best = int(np.argmax(result.final.returns))
     figure = plt.figure(figsize=(6.4, 5.6))
@@ -131,6 +144,7 @@ def _gaussians(axis, gmm, output: int, color: str, label: str | None = None) -> 
 def plot_policy(setup, result, path: Path) -> None:
     """Like Fig. 3-right: each q_k(t) of the initial and the best refined policy with the Gaussians
     of Ω^q before and after refinement (1-σ ellipses in the (t, q_k) planes)."""
+    plt = pyplot()
     problem = setup.problem
     policy, t = problem.policy, problem.t
     best = int(np.argmax(result.final.returns))
@@ -160,6 +174,7 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
     """Like Fig. 3: left, the demonstrated candidates, the learned profile and the Ω^r Gaussians;
     right, the rewards before and after refinement and, with the study's ``TrialLog``, the best
     run's trials at a few iterations (the progression)."""
+    plt = pyplot()
     problem = setup.problem
     t = problem.t
     names = [c.name for c in problem.candidates]
