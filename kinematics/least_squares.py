@@ -75,14 +75,16 @@ class DampedLeastSquares:
         return q, False
 
     def track(self, residual_to: Callable[[np.ndarray], Residual], targets: np.ndarray, q0: np.ndarray,
-              nullspace: NullspaceMotion | None = None) -> np.ndarray:
+              nullspace_to: Callable[[np.ndarray], NullspaceMotion | None] | None = None) -> np.ndarray:
         """Solve for each target in turn, warm-started: targets (N, ...) → q (N, n).
 
-        ``residual_to(target)`` gives the residual of one target."""
+        ``residual_to(target)`` gives the residual of one target, ``nullspace_to(target)`` its
+        nullspace motion (or None)."""
         first = 10 * self.iterations if self.first_iterations is None else self.first_iterations
         q = np.array(q0, dtype=float)
         out = np.empty((len(targets), len(q)))
         for step, target in enumerate(targets):
+            nullspace = None if nullspace_to is None else nullspace_to(target)
             q, _ = self.solve(residual_to(target), q, first if step == 0 else self.iterations, nullspace)
             out[step] = q
         return out

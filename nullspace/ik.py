@@ -40,9 +40,4 @@ def track_in_nullspace(robot: ContinuumRobot, locked: Task, s: float, targets: n
             return A.T @ np.linalg.solve(A @ A.T + damping * np.eye(3), e2 - J2 @ first)
         return motion
 
-    q = np.array(q0, dtype=float)
-    out = np.empty((len(targets), robot.n_q))
-    for step, target in enumerate(targets):
-        q, _ = solver.solve(locked_residual, q, iterations if step else 10 * iterations, point_in_nullspace(target))
-        out[step] = q
-    return out
+    return solver.track(lambda target: locked_residual, targets, q0, point_in_nullspace)

@@ -66,7 +66,7 @@ def position_ik(arm: WamArm, targets: np.ndarray, q0: np.ndarray, iterations: in
     def posture_pull(q, J, J_pinv, first):
         return (np.eye(model.nq) - J_pinv @ J) @ (0.1 * (POSTURE - q))
 
-    return solver.track(residual_to, targets, q0, posture_pull)
+    return solver.track(residual_to, targets, q0, lambda target: posture_pull)
 
 
 def make_demonstration(arm: WamArm | None = None, waypoints: np.ndarray = WAYPOINTS,
