@@ -22,6 +22,8 @@ from kinematics import ContinuumRobot
 from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
 
 BODY_POINTS_PER_MODULE = 4  # the obstacle check uses the segments between them
+# A via-point whose learned profile never reaches this is irrelevant for the task.
+RELEVANCE_THRESHOLD = 0.05
 
 # Maps tracked paths (B, N, 3) in the robot's frame to the profile's contexts (B, N, I).
 ContextOf = Callable[[np.ndarray], np.ndarray]
@@ -79,6 +81,15 @@ class Problem:
     @property
     def obstacles(self) -> list[ObstacleReward]:
         return [c for c in self.candidates if isinstance(c, ObstacleReward)]
+
+    def viapoint_profile_max(self) -> np.ndarray:
+        """The largest value of the learned profile of each via-point (V,)."""
+        names = [c.name for c in self.candidates]
+        return self.profile.profile.max(axis=0)[[names.index(v.name) for v in self.viapoints]]
+
+    def relevant_viapoints(self) -> np.ndarray:
+        """Which via-points matter (V,) bool: their profile reaches :data:`RELEVANCE_THRESHOLD`."""
+        return self.viapoint_profile_max() >= RELEVANCE_THRESHOLD
 
     def rollout(self, thetas: np.ndarray) -> Rollout:
         """q(t) of each policy: thetas (B, dim) → Rollout with q (B, N, 3n)."""

@@ -12,14 +12,12 @@ import numpy as np
 
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.io import atomic_write
-from studies.problem import BODY_POINTS_PER_MODULE
+from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.recording import TrialLog
 from studies.refinement import RefinementResult
 from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
 from studies.setup import StudySetup
 
-# A candidate whose learned profile never reaches this is irrelevant for the task.
-RELEVANCE_THRESHOLD = 0.05
 
 
 def package_versions() -> dict[str, str]:
@@ -52,12 +50,13 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     initial_free = problem.contact_free(result.initial.body)
     final_free = problem.contact_free(result.final.body)
     viapoint_names = [v.name for v in problem.viapoints]
-    viapoint_profile_max = profile_max[[names.index(name) for name in viapoint_names]]
-    relevant = list(np.flatnonzero(viapoint_profile_max >= RELEVANCE_THRESHOLD))
+    viapoint_profile_max = problem.viapoint_profile_max()
+    relevant_mask = problem.relevant_viapoints()
+    relevant = list(np.flatnonzero(relevant_mask))
     closer = np.all(final_distance[:, relevant] < demo_distance[relevant], axis=1) if relevant else np.zeros(len(final_distance), bool)
     claims = Claims(
         relevant_viapoints=[viapoint_names[i] for i in relevant],
-        irrelevant_profile_max=float(max(viapoint_profile_max[viapoint_profile_max < RELEVANCE_THRESHOLD], default=0.0)),
+        irrelevant_profile_max=float(max(viapoint_profile_max[~relevant_mask], default=0.0)),
         initial_contact_steps=int(np.sum(result.initial.rewards[0][:, obstacle_columns] == 0)) if obstacle_columns else 0,
         runs_improved=int(np.sum(result.final.returns > result.initial.returns[0])),
         runs_closer_than_demo=int(np.sum(closer)),
@@ -112,7 +111,7 @@ def write_results(setup: StudySetup, result: RefinementResult, out: Path, summar
         )
         buffer.seek(0)
         atomic_write(out / "results.npz", buffer.read())
-    relevant = [name in summary.claims.relevant_viapoints for name in summary.viapoint_distance.names]
+    relevant = list(problem.relevant_viapoints())
     plot_returns(result.curve, out / "returns.png", f"{summary.study}: return per iteration (seed {summary.seed})",
                  summary.returns.initial[0], summary.returns.demo)
     plot_rewards(setup, result, out / "rewards.png", log)

@@ -25,7 +25,7 @@ from studies.outdir import OutputDirectory
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.recording import BEST_COLOR, INITIAL_COLOR, StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
-from studies.results import RELEVANCE_THRESHOLD, summarize, write_results
+from studies.results import summarize, write_results
 from studies.schema import Summary
 from studies.setup import StudyDefinition, StudySetup, StudySpec
 
@@ -192,8 +192,8 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     problem = setup.problem
     names = [c.name for c in problem.candidates]
     profile = problem.profile.profile
-    relevant = [bool(profile[:, names.index(v.name)].max() >= RELEVANCE_THRESHOLD) for v in problem.viapoints]
-    recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints], relevant,
+    recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints],
+                        list(problem.relevant_viapoints()),
                         [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
     best = int(np.argmax(result.final.returns))
     for j, name in enumerate(names):
