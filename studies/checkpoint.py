@@ -21,11 +21,11 @@ import numpy as np
 
 from studies.errors import ResumeError
 from studies.io import atomic_write
+from studies.outdir import CHECKPOINT as DIRECTORY
 from studies.recording import TrialLog
 from studies.refinement import Progress
 from studies.setup import StudySetup, StudySpec
 
-DIRECTORY = ".checkpoint"
 
 
 class ChunkCheckpoint:
@@ -94,8 +94,17 @@ def write_spec(out: Path, record: dict) -> None:
     atomic_write(directory / "run.json", json.dumps(record, indent=2).encode())
 
 
+def spec_path(out: Path) -> Path:
+    return Path(out) / DIRECTORY / "run.json"
+
+
+def resumable(out: Path) -> bool:
+    """Whether ``out`` holds an interrupted study that ``--resume`` can continue."""
+    return spec_path(out).is_file()
+
+
 def read_spec(out: Path) -> dict:
-    path = Path(out) / DIRECTORY / "run.json"
+    path = spec_path(out)
     if not path.is_file():
         raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
     try:

@@ -113,7 +113,7 @@ class GeneralizeStudy(Study):
             if resume and finished.is_file() and not (directory / checkpoint.DIRECTORY).exists():
                 summaries.append(Summary.from_json(json.loads(finished.read_text())))
                 continue
-            set_resume = resume and (directory / checkpoint.DIRECTORY / "run.json").is_file()
+            set_resume = resume and checkpoint.resumable(directory)
             set_spec = spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints)))
             try:
                 summaries.append(run_study(self, set_spec, directory, rrd, jobs, quiet, set_resume, overwrite=not set_resume))

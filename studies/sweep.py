@@ -62,7 +62,7 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
         summary = Summary.from_json(json.loads(finished.read_text()))
         if not summary.partial:
             return headline_row(summary, directory)
-    resume = (directory / checkpoint.DIRECTORY / "run.json").is_file()  # an interrupted cell continues
+    resume = checkpoint.resumable(directory)  # an interrupted cell continues
     result = registry.get(spec.study).run(spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
     assert isinstance(result, Summary)
     return headline_row(result, directory)
