@@ -1,72 +1,111 @@
-"""CasADi functions built once, compiled with the machine's C compiler, evaluated on batches.
+"""CasADi functions compiled to C once, cached on disk, evaluated on batches.
 
-A :class:`BatchedFunction` wraps a CasADi ``Function`` whose inputs are column vectors. It is
-called with numpy arrays whose leading axis is the batch, ``(B, n)``, and returns outputs shaped
-``(B, *shape)``; one configuration ``(n,)`` gives outputs without the batch axis. The batch is
-evaluated in one ``Function.map(B)`` call, never a Python loop over its elements.
+:func:`build_function` makes a symbolic CasADi ``Function`` (dense outputs). A
+:class:`BatchedFunction` compiles a function (:func:`compile_function`: CasADi's C code generator,
+then the machine's C compiler) and calls it with numpy arrays whose leading axis is the batch,
+``(B, n)``, returning outputs shaped ``(B, *shape)``; one input ``(n,)`` gives outputs without the
+batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; large
+batches are split over threads (:func:`thread_count`).
+
+The compiled library is kept in a cache folder (``$CTXREWARD_CACHE``, else
+``$XDG_CACHE_HOME/ctxreward``, else ``~/.cache/ctxreward``) under a name made from a hash of its C
+source, the compiler flags and the CasADi version: a second run loads it instead of compiling, and
+a changed expression gets a new library. Without a C compiler, functions run in CasADi's virtual
+machine (slower; a warning says so).
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shutil
+import subprocess
 import tempfile
 import warnings
 from functools import lru_cache
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
-_JIT_DIRECTORY: str | None = None
+COMPILER_FLAGS = ("-O2", "-shared", "-fPIC")
+# Batches at least this large are split over threads; smaller ones are not worth the hand-off.
+THREADED_BATCH = 256
 
 
-def _jit_directory() -> str:
-    """Scratch folder for CasADi's generated C files (CasADi removes each file itself)."""
-    global _JIT_DIRECTORY
-    if _JIT_DIRECTORY is None:
-        _JIT_DIRECTORY = os.path.join(tempfile.gettempdir(), f"ctxreward-jit-{os.getuid()}")
-        os.makedirs(_JIT_DIRECTORY, exist_ok=True)
-    return _JIT_DIRECTORY
+def cache_directory() -> Path:
+    """Where compiled functions are kept between runs."""
+    if os.environ.get("CTXREWARD_CACHE"):
+        return Path(os.environ["CTXREWARD_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "ctxreward"
 
 
 @lru_cache(maxsize=1)
-def jit_available() -> bool:
-    """True when CasADi can compile a function with the system C compiler (gcc)."""
-    x = ca.SX.sym("x")
-    try:
-        f = ca.Function("probe", [x], [2 * x], _jit_options())
-        return float(f(1.0)) == 2.0
-    except RuntimeError:
-        return False
+def compiler() -> str | None:
+    """The C compiler used for CasADi's generated code ($CC, else cc or gcc), or None."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return name
+    return None
 
 
-def _jit_options() -> dict:
-    return {
-        "jit": True,
-        "compiler": "shell",
-        "jit_options": {"flags": ["-O2"], "directory": _jit_directory(), "verbose": False},
-    }
+def thread_count() -> int:
+    """Threads a large batch is split over: ``$CTXREWARD_THREADS``, else the CPUs this process may use."""
+    if os.environ.get("CTXREWARD_THREADS"):
+        return max(1, int(os.environ["CTXREWARD_THREADS"]))
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def build_function(
     name: str, inputs: list[ca.SX], outputs: list[ca.SX], input_names: list[str], output_names: list[str]
 ) -> ca.Function:
-    """A CasADi ``Function`` with dense outputs, just-in-time compiled to C when a compiler is present."""
-    outputs = [ca.densify(output) for output in outputs]
-    options = _jit_options() if jit_available() else {}
-    if not options:
-        warnings.warn("no C compiler found by CasADi: kinematics run in CasADi's virtual machine (slower)")
-    return ca.Function(name, inputs, outputs, input_names, output_names, options)
+    """A symbolic CasADi ``Function`` with dense outputs (compiled when wrapped in :class:`BatchedFunction`)."""
+    return ca.Function(name, inputs, [ca.densify(output) for output in outputs], input_names, output_names)
+
+
+def _library_path(function: ca.Function) -> tuple[Path, str]:
+    generator = ca.CodeGenerator(f"{function.name()}.c")
+    generator.add(function)
+    source = generator.dump()
+    key = hashlib.sha256("\n".join([source, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()[:24]
+    return cache_directory() / f"{function.name()}-{key}.so", source
+
+
+def _compile(source: str, library: Path) -> None:
+    """Compile C ``source`` into the shared ``library``; the file appears complete or not at all."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as build:
+        c_file, output = Path(build) / "function.c", Path(build) / library.name
+        c_file.write_text(source)
+        result = subprocess.run([compiler(), *COMPILER_FLAGS, str(c_file), "-o", str(output), "-lm"],
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            raise RuntimeError(f"compiling {library.stem} failed: {result.stderr.strip()[:500]}")
+        os.replace(output, library)  # atomic: concurrent processes never load half a file
+
+
+def compile_function(function: ca.Function) -> ca.Function:
+    """``function`` compiled to C and loaded back (from the disk cache when it was compiled before)."""
+    if compiler() is None:
+        warnings.warn("no C compiler found (set CC): kinematics run in CasADi's virtual machine (slower)")
+        return function
+    library, source = _library_path(function)
+    if not library.exists():
+        _compile(source, library)
+    return ca.external(function.name(), str(library))
 
 
 class BatchedFunction:
-    """Evaluate a CasADi function on one input ``(n,)`` or a batch ``(B, n)`` of inputs.
+    """Evaluate a CasADi function, compiled, on one input ``(n,)`` or a batch ``(B, n)`` of inputs.
 
     Inputs after the first may be given once (broadcast to the batch) or per element. Arguments
     and results are passed to CasADi as raw numpy buffers (``Function.buffer``): no DM is built.
     """
 
-    def __init__(self, function: ca.Function):
-        self.function = function
+    def __init__(self, function: ca.Function, compile: bool = True, threaded_batch: int = THREADED_BATCH):
+        self.function = compile_function(function) if compile else function
+        self.threaded_batch = max(2, int(threaded_batch))  # smallest batch split over threads
         self._evaluators: dict[int, tuple] = {}
         self.input_sizes = [function.nnz_in(i) for i in range(function.n_in())]
         self.output_shapes = [
@@ -75,7 +114,13 @@ class BatchedFunction:
 
     def _evaluator(self, batch: int) -> tuple:
         if batch not in self._evaluators:
-            mapped = self.function if batch == 1 else self.function.map(batch)
+            threads = min(thread_count(), batch // (self.threaded_batch // 2))
+            if batch == 1:
+                mapped = self.function
+            elif threads > 1:
+                mapped = self.function.map(batch, "thread", threads)
+            else:
+                mapped = self.function.map(batch)
             self._evaluators[batch] = (mapped, *mapped.buffer())
         return self._evaluators[batch]
 

@@ -22,8 +22,8 @@ configurations; K = 1 (default) removes the whole drift of the previous step. Th
 Gauss–Newton corrections (default 3) are what hold the task to ~1e-10: a single first-order term leaves
 errors of order |q̇ Δt|² (measured in tests/test_nullspace.py). Every step uses the exact CasADi Jacobian of the task.
 
-The whole rollout, all time steps of all B runs, is one call of a compiled CasADi function
-(``mapaccum`` over time, ``map`` over runs).
+The whole rollout, all time steps of all B runs, is one call of one compiled CasADi function
+(``mapaccum`` over time, ``map`` over runs, the runs split over threads).
 """
 
 from __future__ import annotations
@@ -64,7 +64,8 @@ class NullspaceIntegrator:
         J = ca.jacobian(e, q)
         command = qdot + tracking_gain * (q_ref - q)
         projected = command - damped_pinv_apply(J, J @ command, damping)  # (I − J⁺J) q̇_cmd
-        # Small compiled pieces, composed by calls (inlining the corrections would make one huge expression).
+        # Small symbolic pieces, composed by calls (inlining the corrections would make one huge
+        # expression); the composed rollout is compiled as one C function.
         self._predict = build_function(
             "nullspace_predict", [q, qdot, q_ref, dt], [q + projected * dt - gain * damped_pinv_apply(J, e, damping)],
             ["q", "qdot", "q_ref", "dt"], ["q_next"],
@@ -76,7 +77,7 @@ class NullspaceIntegrator:
         settled = x
         for _ in range(settle):
             settled = self._correct(settled)
-        self._settle = BatchedFunction(ca.Function("nullspace_settle", [x], [settled, self._error(settled)]))
+        self._settle = BatchedFunction(ca.Function("nullspace_settle", [x], [settled, self._error(settled)]), threaded_batch=2)
 
     def _step_function(self) -> ca.Function:
         n = self.robot.n_q
@@ -98,7 +99,8 @@ class NullspaceIntegrator:
             q0, qdot, q_ref, dt = ca.MX.sym("q0", n), ca.MX.sym("qdot", n * steps), ca.MX.sym("q_ref", n * steps), ca.MX.sym("dt")
             q, errors = step(q0, ca.reshape(qdot, n, steps), ca.reshape(q_ref, n, steps), ca.repmat(dt, 1, steps))
             self._rollouts[steps] = BatchedFunction(
-                ca.Function(f"nullspace_rollout_{steps}", [q0, qdot, q_ref, dt], [ca.vec(q), ca.vec(errors)])
+                ca.Function(f"nullspace_rollout_{steps}", [q0, qdot, q_ref, dt], [ca.vec(q), ca.vec(errors)]),
+                threaded_batch=2,  # each element is a whole rollout
             )
         return self._rollouts[steps]
 
