@@ -5,7 +5,7 @@
 then the machine's C compiler) and calls it with numpy arrays whose leading axis is the batch,
 ``(B, n)``, returning outputs shaped ``(B, *shape)``; one input ``(n,)`` gives outputs without the
 batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; large
-batches are split over threads (:func:`thread_count`).
+batches can be split over threads (:func:`thread_count`).
 
 The compiled library is kept in a cache folder (``$CTXREWARD_CACHE``, else
 ``$XDG_CACHE_HOME/ctxreward``, else ``~/.cache/ctxreward``) under a name made from a hash of its C
@@ -51,10 +51,9 @@ def compiler() -> str | None:
 
 
 def thread_count() -> int:
-    """Threads a large batch is split over: ``$CTXREWARD_THREADS``, else the CPUs this process may use."""
-    if os.environ.get("CTXREWARD_THREADS"):
-        return max(1, int(os.environ["CTXREWARD_THREADS"]))
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+    """Threads a large batch is split over: ``$CTXREWARD_THREADS``, default 1 (on the 2-core machine
+    the benchmarks run on, CasADi's thread map made the studies no faster: README, Performance)."""
+    return max(1, int(os.environ.get("CTXREWARD_THREADS") or 1))
 
 
 def build_function(

@@ -65,6 +65,50 @@ def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
     return k * ca.vertcat(k * Q[0], k * Q[1], norm * cos_f)
 
 
+def module_points_uniform(Q: ca.SX, count: int) -> list[ca.SX]:
+    """The points at fractions j/count, j = 1..count, of the module's arc (base frame), without trig
+    where ``count`` is a power of two.
+
+    With x = α/count, c = cos x: sin(jx)/sin α = U_(j−1)(c)/U_(count−1)(c) and cos(jx) = T_j(c)
+    (Chebyshev polynomials, by their recurrences), so p_j = k (|Q| T_j e3 + k (Q1, Q2, 0)) with
+    k = U_(j−1)/U_(count−1). cos α = Q3/|Q|, and c follows by half angles, c ← √((1 + c)/2), when
+    ``count`` is a power of two (else c = cos(α/count)). Finite and smooth at the straight pose
+    (c = 1: U_(j−1) = j, T_j = 1, p_j = (j/count) Q) with no branch.
+    """
+    norm = ca.sqrt(ca.dot(Q, Q))
+    if count & (count - 1) == 0:
+        c = Q[2] / norm
+        for _ in range(count.bit_length() - 1):
+            c = ca.sqrt((1 + c) / 2)
+    else:
+        c = ca.cos(ca.atan2(ca.sqrt(Q[0] ** 2 + Q[1] ** 2), Q[2]) / count)
+    U, T = [ca.SX(1.0), 2 * c], [ca.SX(1.0), c]  # U_0, U_1; T_0, T_1
+    while len(U) < count:
+        U.append(2 * c * U[-1] - U[-2])
+    while len(T) <= count:
+        T.append(2 * c * T[-1] - T[-2])
+    points = []
+    for j in range(1, count + 1):
+        k = U[j - 1] / U[count - 1]
+        points.append(k * ca.vertcat(k * Q[0], k * Q[1], norm * T[j]))
+    return points
+
+
+def polyline_distance(points: list[ca.SX], center: ca.SX) -> ca.SX:
+    """Distance from ``center (3,)`` to the polyline through ``points`` (each (3,)), symbolically."""
+    squared = []
+    for start, end in zip(points[:-1], points[1:]):
+        segment = end - start
+        length2 = ca.dot(segment, segment)
+        along = ca.dot(center - start, segment) / ca.if_else(length2 > 0, length2, 1.0)
+        offset = start + ca.fmin(ca.fmax(along, 0.0), 1.0) * segment - center
+        squared.append(ca.dot(offset, offset))
+    closest = squared[0]
+    for value in squared[1:]:
+        closest = ca.fmin(closest, value)
+    return ca.sqrt(closest)
+
+
 def tip_axis_angles(axis: ca.SX) -> ca.SX:
     """θ = [atan2(z_x, z_z), atan2(z_y, z_z)] of a unit axis ``z (3,)``."""
     return ca.vertcat(ca.atan2(axis[0], axis[2]), ca.atan2(axis[1], axis[2]))
@@ -141,14 +185,27 @@ class ContinuumRobot:
             )
         if kind == "body":
             per_module = key[1]
-            fractions = np.linspace(0.0, 1.0, per_module + 1)[1:]
-            positions, rotations = self.frames(q)
-            points = [positions[0]]
-            for i in range(self.n_modules):
-                Q = self.module_tip(q, i)
-                points += [positions[i] + rotations[i] @ module_point(Q, f) for f in fractions]
+            points = self.symbolic_body(q, per_module)
             return build_function(f"body_{per_module}", [q], [ca.horzcat(*points).T], ["q"], ["points"])
+        if kind == "probe":
+            _, module, per_module, n_centers, index = key
+            points = self.symbolic_body(q, per_module)
+            fraction = ca.SX.sym("fraction")
+            # the point at s: one of the body points when s·per_module is a whole number, else its own arc
+            tracked = points[index] if index >= 0 else self.symbolic_point(q, module, fraction)
+            centers = ca.SX.sym("centers", 3, n_centers)
+            distances = [polyline_distance(points, centers[:, k]) for k in range(n_centers)]
+            return build_function(f"probe_{module}_{per_module}_{n_centers}", [q, fraction, centers],
+                                  [tracked, ca.vertcat(*distances)], ["q", "f", "centers"], ["p", "d"])
         raise KeyError(key)
+
+    def symbolic_body(self, q: ca.SX, per_module: int) -> list[ca.SX]:
+        """Backbone points (3,) base first, ``per_module`` equally spaced (in arc fraction) per module."""
+        positions, rotations = self.frames(q)
+        points = [positions[0]]
+        for i in range(self.n_modules):
+            points += [positions[i] + rotations[i] @ p for p in module_points_uniform(self.module_tip(q, i), per_module)]
+        return points
 
     # ------------------------------------------------------------------ validation
     def check_configuration(self, q: np.ndarray, name: str = "q") -> np.ndarray:
@@ -217,6 +274,20 @@ class ContinuumRobot:
         if not (isinstance(per_module, (int, np.integer)) and per_module >= 1):
             raise ValueError(f"per_module must be a positive integer, got {per_module!r}")
         return self._function(("body", int(per_module)))(self.check_configuration(q))[0]
+
+    def probe(self, q: np.ndarray, s: float, centers: np.ndarray, per_module: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """What scoring a configuration needs, in one compiled call: the backbone point at arc
+        parameter s, (3,) or (B, 3), and the distance from each of ``centers`` (k, 3) to the backbone
+        polyline through :meth:`body_points` (``per_module``), (k,) or (B, k) metres."""
+        module, fraction = self._check_arc(s)
+        centers = np.asarray(centers, dtype=float).reshape(-1, 3)
+        if not np.all(np.isfinite(centers)):
+            raise ValueError(f"centers must be finite points (k, 3) in metres, got {centers.tolist()}")
+        on_grid = float(s * per_module).is_integer()
+        index = int(round(s * per_module)) if on_grid else -1
+        tracked, distances = self._function(("probe", module, int(per_module), len(centers), index))(
+            self.check_configuration(q), fraction, centers.reshape(-1))
+        return tracked, distances
 
     # ------------------------------------------------------------------ configurations
     def module_lengths(self, q: np.ndarray) -> np.ndarray:

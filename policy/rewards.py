@@ -75,7 +75,11 @@ class ObstacleReward:
     def __call__(self, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
         """body (..., N, P, 3) → (..., N) of 0/1; without body points the tracked point alone is checked."""
         points = tracked[..., None, :] if body is None else body
-        return (self.clearance(points) > 0).astype(float)
+        return self.of_distance(segment_distance(points, self.center))
+
+    def of_distance(self, distance: np.ndarray) -> np.ndarray:
+        """The reward (0/1) of bodies whose polylines pass ``distance`` (...) metres from the center."""
+        return (distance - self.radius - self.body_radius > 0).astype(float)
 
     def scaled(self, factor: float, body_radius: float | None = None) -> "ObstacleReward":
         """The same obstacle in a frame scaled by ``factor``, for a body of ``body_radius``."""

@@ -2,8 +2,8 @@
 
 - :meth:`Problem.rollout`: Θ (B, dim) → :class:`Rollout`, the configurations q(t) and, where the
   rollout holds a locked task, that task's drift;
-- :meth:`Problem.score`: a rollout → :class:`Evaluation`, tracked point and body by FK, the
-  candidates' rewards and the return of eq. 3.
+- :meth:`Problem.score`: a rollout → :class:`Evaluation`, the tracked point and the body's
+  obstacle distances by FK (one compiled call), the candidates' rewards and the return of eq. 3.
 
 A problem owns the robot, the context t, the policy Ω^q, the (scaled) reward candidates and the
 reward profile. :class:`TipProblem` rolls q(t) out by GMR (Section IV-B); the tip-locked problem of
@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from kinematics import ContinuumRobot
-from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
+from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward
 
 BODY_POINTS_PER_MODULE = 4  # the obstacle check uses the segments between them
 # A via-point whose learned profile never reaches this is irrelevant for the task.
@@ -39,15 +40,34 @@ class Rollout:
 
 @dataclass
 class Evaluation:
-    """Rollouts of B policies over N steps, scored."""
+    """Rollouts of B policies over N steps, scored.
+
+    The body points are computed from q when first asked for (:attr:`body`, or :meth:`body_at`
+    a few steps): scoring needs only the tracked point and the obstacle distances."""
 
     q: np.ndarray  # (B, N, 3n)
     tracked: np.ndarray  # (B, N, 3) m
-    body: np.ndarray  # (B, N, P_body, 3) m
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
     phase_returns: np.ndarray  # (B, K) each policy component's credit (Problem.phase_returns)
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
+    body_of: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)  # q (M, 3n) → (M, P_body, 3)
+
+    def __getstate__(self) -> dict:
+        # The robot's compiled functions do not pickle (a worker's result): the receiver re-attaches them.
+        return {**self.__dict__, "body_of": None}
+
+    def body_at(self, steps: np.ndarray) -> np.ndarray:
+        """Body points at the given time steps: (B, len(steps), P_body, 3) m."""
+        if self.body_of is None:
+            raise ValueError("this evaluation has no robot to compute body points with")
+        q = self.q[:, steps]
+        return self.body_of(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
+
+    @cached_property
+    def body(self) -> np.ndarray:
+        """Body points at every step, (B, N, P_body, 3) m."""
+        return self.body_at(np.arange(self.q.shape[1]))
 
 
 class Problem:
@@ -99,16 +119,19 @@ class Problem:
         """FK of the configurations, the candidates' rewards and the returns (eq. 3)."""
         q = rollout.q
         B, N, n_q = q.shape
-        flat = q.reshape(B * N, n_q)
-        body = self.robot.body_points(flat, BODY_POINTS_PER_MODULE).reshape(B, N, -1, 3)
-        index = self.tracked_point * BODY_POINTS_PER_MODULE
-        if float(index).is_integer():  # the tracked point is one of the body points
-            tracked = body[:, :, int(index)]
-        else:
-            tracked = self.robot.point(flat, self.tracked_point).reshape(B, N, 3)
-        rewards = evaluate_rewards(self.candidates, tracked, body)
+        obstacles = self.obstacles
+        centers = np.array([o.center for o in obstacles]).reshape(-1, 3)
+        tracked, distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, centers, BODY_POINTS_PER_MODULE)
+        tracked, distances = tracked.reshape(B, N, 3), distances.reshape(B, N, len(centers))
+        columns = [c.of_distance(distances[..., obstacles.index(c)]) if isinstance(c, ObstacleReward) else c(tracked)
+                   for c in self.candidates]
+        rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
-        return Evaluation(q, tracked, body, rewards, returns, self.phase_returns(tracked, rewards), rollout.drift)
+        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), rollout.drift, self.body_points)
+
+    def body_points(self, q: np.ndarray) -> np.ndarray:
+        """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
+        return self.robot.body_points(q, BODY_POINTS_PER_MODULE)
 
     def phase_returns(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with

@@ -35,6 +35,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from studies.problem import Evaluation
+
 
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
@@ -61,12 +63,13 @@ class TrialLog:
         self.returns = np.zeros((R, iterations))
         self.filled = 0
 
-    def add(self, iteration: int, tracked: np.ndarray, body: np.ndarray, rewards: np.ndarray, returns: np.ndarray) -> None:
-        """One trial of every run: tracked (R, N, 3), body (R, N, P, 3), rewards (R, N, P_c), returns (R,)."""
-        self.tracked[:, iteration] = tracked
-        self.body[:, iteration] = body[:, self.snapshot_steps]
-        self.rewards[:, iteration] = rewards[:, self.reward_steps].transpose(0, 2, 1)
-        self.returns[:, iteration] = returns
+    def add(self, iteration: int, trials: Evaluation) -> None:
+        """One trial of every run (an evaluation of R policies): its tracked path, its body at the
+        snapshot steps, its sampled rewards and its return."""
+        self.tracked[:, iteration] = trials.tracked
+        self.body[:, iteration] = trials.body_at(self.snapshot_steps)
+        self.rewards[:, iteration] = trials.rewards[:, self.reward_steps].transpose(0, 2, 1)
+        self.returns[:, iteration] = trials.returns
         self.filled = iteration + 1
 
     ARRAYS = ("tracked", "body", "rewards", "returns")

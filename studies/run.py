@@ -22,7 +22,7 @@ from tqdm import tqdm
 from studies import checkpoint
 from studies.errors import ResumeError
 from studies.outdir import OutputDirectory
-from studies.problem import BODY_POINTS_PER_MODULE, Evaluation
+from studies.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
 from studies.recording import BEST_COLOR, INITIAL_COLOR, StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
 from studies.results import summarize, write_results
@@ -70,7 +70,7 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
     while advance and not refinement.done and not _STOP.is_set():
         trials = refinement.step()
         if log is not None:
-            log.add(refinement.iteration - 1, trials.tracked, trials.body, trials.rewards, trials.returns)
+            log.add(refinement.iteration - 1, trials)
         if progress_bar is not None:
             progress_bar.update(1)
         if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
@@ -81,10 +81,12 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
-def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, TrialLog | None, int]:
+def _merge(chunks: list[ChunkResult], problem: Problem) -> tuple[RefinementResult, TrialLog | None, int]:
     done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "body", "rewards", "returns", "phase_returns")))
+    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in ("q", "tracked", "rewards", "returns", "phase_returns")),
+                       body_of=problem.body_points)
+    first.initial.body_of = problem.body_points  # lost with the pickling when the chunk ran in a worker
     drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
     merged = RefinementResult(
         first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,
@@ -173,7 +175,7 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
                 results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
-        result, log, done = _merge(results)
+        result, log, done = _merge(results, setup.problem)
         if rrd:
             with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
                 _log_static(recording, setup, result)

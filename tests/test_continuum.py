@@ -140,6 +140,38 @@ def test_body_points_follow_the_backbone(robot):
     np.testing.assert_allclose(points[:, 6], robot.point(q, 1.5), atol=1e-15)
 
 
+@pytest.mark.parametrize("per_module", [1, 2, 3, 4, 5, 8])
+def test_body_points_match_the_arc_geometry_for_any_spacing(robot, per_module):
+    """The body's trig-free arcs (Chebyshev recurrences, half angles) against the circle's geometry,
+    strongly bent modules and exactly straight ones included."""
+    q = random_configurations(np.random.default_rng(11), 20, bend=0.08)
+    q[0, :2] = 0.0  # a straight first module
+    q[1] = robot.straight()
+    points = robot.body_points(q, per_module)
+    for qi, body in zip(q, points):
+        expected = [chain(qi, min(j / per_module, 3.0)) for j in range(1, 3 * per_module + 1)]
+        np.testing.assert_allclose(body[1:], expected, atol=2e-15)
+
+
+def test_probe_is_the_tracked_point_and_the_polyline_distance(robot):
+    q = random_configurations(np.random.default_rng(12), 50, bend=0.06)
+    centers = np.array([[0.05, 0.02, 0.2], [0.0, 0.0, 0.1], [-0.1, 0.04, 0.25]])
+    body = robot.body_points(q, 4)
+    for s in (3.0, 1.5, 2.3, 0.0):
+        tracked, distances = robot.probe(q, s, centers, per_module=4)
+        np.testing.assert_allclose(tracked, robot.point(q, s), atol=1e-15)
+        # brute force: the distance to densely sampled points of every segment
+        along = np.linspace(0.0, 1.0, 2001)[:, None]
+        for k, center in enumerate(centers):
+            segments = body[:, :-1, None] + along * (body[:, 1:, None] - body[:, :-1, None])  # (B, 12, 2001, 3)
+            brute = np.linalg.norm(segments - center, axis=-1).min(axis=(1, 2))
+            assert np.all(distances[:, k] <= brute + 1e-15) and np.all(brute - distances[:, k] < 1e-4)
+    tracked, distances = robot.probe(q[0], 3.0, centers[0], per_module=4)
+    assert tracked.shape == (3,) and distances.shape == (1,)
+    with pytest.raises(ValueError, match="centers must be finite"):
+        robot.probe(q, 3.0, np.array([np.nan, 0.0, 0.0]))
+
+
 def test_batch_equals_loop(robot):
     q = random_configurations(np.random.default_rng(8), 7)
     W, J = robot.task_and_jacobian(q)

@@ -1,0 +1,55 @@
+"""The compiled-function cache: a second use loads the library instead of compiling; a changed
+expression gets its own library; the loaded function gives the symbolic function's numbers."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kinematics import compiled
+from kinematics.compiled import BatchedFunction, build_function, compile_function
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CTXREWARD_CACHE", str(tmp_path))
+    if compiled.compiler() is None:
+        pytest.skip("no C compiler on this machine")
+    return tmp_path
+
+
+def function(scale: float) -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return build_function("probe_test", [x], [scale * ca.sin(x) * ca.dot(x, x)], ["x"], ["y"])
+
+
+def test_second_use_loads_without_compiling(cache, monkeypatch):
+    x = np.random.default_rng(0).normal(size=(500, 3))
+    first = BatchedFunction(function(2.0))(x)[0]
+    libraries = list(cache.glob("probe_test-*.so"))
+    assert len(libraries) == 1
+    np.testing.assert_allclose(first, 2.0 * np.sin(x) * np.sum(x * x, axis=1, keepdims=True), rtol=1e-15)
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError("compiled again although the library is in the cache")
+
+    monkeypatch.setattr(compiled.subprocess, "run", no_compiler)
+    second = BatchedFunction(function(2.0))(x)[0]
+    np.testing.assert_array_equal(first, second)
+    with pytest.raises(AssertionError, match="compiled again"):
+        compile_function(function(3.0))  # another expression: not in the cache
+
+
+def test_changed_expression_gets_its_own_library(cache):
+    a, b = compile_function(function(2.0)), compile_function(function(3.0))
+    assert len(list(cache.glob("probe_test-*.so"))) == 2
+    assert float(a(np.ones(3))[0]) * 3 == pytest.approx(float(b(np.ones(3))[0]) * 2)
+    assert not list(cache.glob(".build-*")), "the build folder is removed"
+
+
+def test_threaded_batches_give_the_serial_numbers(cache, monkeypatch):
+    x = np.random.default_rng(1).normal(size=(1000, 3))
+    monkeypatch.setenv("CTXREWARD_THREADS", "1")
+    serial = BatchedFunction(function(2.0))(x)[0]
+    monkeypatch.setenv("CTXREWARD_THREADS", "2")
+    threaded = BatchedFunction(function(2.0))(x)[0]
+    np.testing.assert_array_equal(serial, threaded)
