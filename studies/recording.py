@@ -172,7 +172,7 @@ class StudyRecording:
         every ``per_module``-th body point (the module ends) is drawn as a disc."""
         steps = self._steps
         self.stream.send_columns(f"motion/{label}/body", indexes=steps,
-                                 columns=rr.LineStrips3D.columns(strips=list(body.astype(np.float32))))
+                                 columns=rr.LineStrips3D.columns(strips=body.astype(np.float32)))
         ends = body[:, ::per_module].astype(np.float32)
         self.stream.send_columns(f"motion/{label}/module_ends", indexes=steps,
                                  columns=rr.Points3D.columns(positions=ends.reshape(-1, 3)).partition(np.full(len(body), ends.shape[1])))
@@ -183,7 +183,8 @@ class StudyRecording:
         self.stream.log(f"motion/{label}/point", rr.Points3D.from_fields(colors=color, radii=0.004), static=True)
 
     def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
-        """Send every trial of ``log`` (one ``send_columns`` call per entity and run); ``profile``
+        """Send every trial of ``log`` (one ``send_columns`` call per entity and run; strips go as one
+        (S, P, 3) array, rerun's fast path); ``profile``
         (N, P_c) gives each candidate's share of the returns; ``kinds``: "viapoints" or "obstacle" per candidate."""
         s = self.stream
         count = log.filled
@@ -192,10 +193,10 @@ class StudyRecording:
         index = [rr.TimeColumn("iteration", sequence=np.arange(count))]
         for i, b in enumerate(log.runs):
             run = f"{int(b):02d}"
-            s.send_columns(f"trials/tracked/{run}", indexes=index, columns=rr.LineStrips3D.columns(strips=list(log.tracked[i, :count])))
+            s.send_columns(f"trials/tracked/{run}", indexes=index, columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(log.tracked[i, :count])))
             snapshots = log.body.shape[2]
             s.send_columns(f"trials/body/{run}", indexes=index, columns=rr.LineStrips3D.columns(
-                strips=list(log.body[i, :count].reshape(count * snapshots, -1, 3))).partition(np.full(count, snapshots)))
+                strips=np.ascontiguousarray(log.body[i, :count].reshape(count * snapshots, -1, 3))).partition(np.full(count, snapshots)))
             s.send_columns(f"trials/return/{run}", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
         s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
         s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.0), static=True)
