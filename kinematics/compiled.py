@@ -7,9 +7,8 @@ then the machine's C compiler) and calls it with numpy arrays whose leading axis
 batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; large
 batches can be split over threads (:func:`thread_count`).
 
-The compiled library is kept in a cache folder (``$CTXREWARD_CACHE``, else
-``$XDG_CACHE_HOME/ctxreward``, else ``~/.cache/ctxreward``) under a name made from a hash of its C
-source, the compiler flags and the CasADi version: a second run loads it instead of compiling, and
+The compiled library is kept in the cache folder (``kinematics.cache``) under a name made from a
+hash of its C source, the compiler flags and the CasADi version: a second run loads it instead of compiling, and
 a changed expression gets a new library. Without a C compiler, functions run in CasADi's virtual
 machine (slower; a warning says so).
 """
@@ -28,17 +27,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from kinematics.cache import cache_directory
+
 COMPILER_FLAGS = ("-O2", "-shared", "-fPIC")
 # Batches at least this large are split over threads; smaller ones are not worth the hand-off.
 THREADED_BATCH = 256
-
-
-def cache_directory() -> Path:
-    """Where compiled functions are kept between runs."""
-    if os.environ.get("CTXREWARD_CACHE"):
-        return Path(os.environ["CTXREWARD_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "ctxreward"
 
 
 @lru_cache(maxsize=1)
@@ -67,17 +60,18 @@ def _library_path(function: ca.Function) -> tuple[Path, str]:
     generator = ca.CodeGenerator(f"{function.name()}.c")
     generator.add(function)
     source = generator.dump()
-    key = hashlib.sha256("\n".join([source, *COMPILER_FLAGS, ca.__version__]).encode()).hexdigest()[:24]
+    version = str(getattr(ca, "__version__", ""))
+    key = hashlib.sha256("\n".join([source, *COMPILER_FLAGS, version]).encode()).hexdigest()[:24]
     return cache_directory() / f"{function.name()}-{key}.so", source
 
 
-def _compile(source: str, library: Path) -> None:
-    """Compile C ``source`` into the shared ``library``; the file appears complete or not at all."""
+def _compile(source: str, library: Path, cc: str) -> None:
+    """Compile C ``source`` with ``cc`` into the shared ``library``; the file appears complete or not at all."""
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as build:
         c_file, output = Path(build) / "function.c", Path(build) / library.name
         c_file.write_text(source)
-        result = subprocess.run([compiler(), *COMPILER_FLAGS, str(c_file), "-o", str(output), "-lm"],
+        result = subprocess.run([cc, *COMPILER_FLAGS, str(c_file), "-o", str(output), "-lm"],
                                 capture_output=True, text=True)
         if result.returncode != 0:
             raise RuntimeError(f"compiling {library.stem} failed: {result.stderr.strip()[:500]}")
@@ -86,12 +80,13 @@ def _compile(source: str, library: Path) -> None:
 
 def compile_function(function: ca.Function) -> ca.Function:
     """``function`` compiled to C and loaded back (from the disk cache when it was compiled before)."""
-    if compiler() is None:
+    cc = compiler()
+    if cc is None:
         warnings.warn("no C compiler found (set CC): kinematics run in CasADi's virtual machine (slower)")
         return function
     library, source = _library_path(function)
     if not library.exists():
-        _compile(source, library)
+        _compile(source, library, cc)
     return ca.external(function.name(), str(library))
 
 

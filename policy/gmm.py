@@ -3,11 +3,16 @@ regression (eq. 2), vectorised over query points, components and a batch of mixt
 
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
+import io
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.special import logsumexp
+
+from kinematics.cache import atomic_write_bytes, cache_directory
 
 if TYPE_CHECKING:
     from sklearn.mixture import GaussianMixture
@@ -15,6 +20,18 @@ if TYPE_CHECKING:
 # Added to the covariance diagonals by EM (scikit-learn's reg_covar): keeps components fitted to
 # a constant reward (the obstacle reward of a contact-free demonstration is 1 throughout) invertible.
 DEFAULT_REGULARIZATION = 1e-6
+
+
+def _fit_cache_path(data: np.ndarray, settings: dict) -> Path:
+    """The cache entry of an EM fit: named by the data, the settings and scikit-learn's version (EM
+    with a fixed seed is deterministic, so a second fit of the same data loads the first's result)."""
+    try:
+        version = importlib.metadata.version("scikit-learn")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    digest = hashlib.sha256(np.ascontiguousarray(data).tobytes())
+    digest.update(repr((data.shape, sorted(settings.items()), version)).encode())
+    return cache_directory() / "gmm" / f"{digest.hexdigest()[:32]}.npz"
 
 
 def gmr(
@@ -62,7 +79,10 @@ def _responsibilities(priors: np.ndarray, means: np.ndarray, covariances: np.nda
     log_weight = (
         np.log(priors)[..., None] - 0.5 * (mahalanobis + logdet[..., None] + I * np.log(2 * np.pi))
     )
-    h = np.exp(log_weight - logsumexp(log_weight, axis=1, keepdims=True))  # (B, K, M)
+    # log-sum-exp over the components, shifted by the largest term (numpy: scipy.special costs 0.2 s of start-up)
+    largest = log_weight.max(axis=1, keepdims=True)
+    h = np.exp(log_weight - largest)
+    h /= h.sum(axis=1, keepdims=True)  # (B, K, M)
     return h, diff, s_ii_inv
 
 
@@ -114,7 +134,9 @@ class GMM:
         seed: int = 0,
         regularization: float = DEFAULT_REGULARIZATION,
     ) -> "GMM":
-        """EM (eq. 1) with k-means initialisation on ``data (N, D)`` = [x, outputs], full covariances."""
+        """EM (eq. 1) with k-means initialisation on ``data (N, D)`` = [x, outputs], full covariances.
+
+        The fit is kept in the cache folder (``kinematics.cache``): the same data and settings load it."""
         data = np.asarray(data, dtype=float)
         if data.ndim != 2 or data.shape[1] <= n_inputs:
             raise ValueError(f"data must be (N, D) with D > n_inputs = {n_inputs}, got {data.shape}")
@@ -122,19 +144,24 @@ class GMM:
             raise ValueError("data contains NaN or inf")
         if not 1 <= n_components <= len(data):
             raise ValueError(f"n_components must be in [1, N = {len(data)}], got {n_components}")
+        settings = dict(n_components=n_components, covariance_type="full", init_params="kmeans", reg_covar=regularization,
+                        max_iter=500, tol=1e-8, random_state=seed)
+        cached = _fit_cache_path(data, settings)
+        if cached.exists():
+            try:
+                with np.load(cached) as saved:
+                    return cls(saved["priors"], saved["means"], saved["covariances"], n_inputs)
+            except (OSError, ValueError, KeyError):
+                pass  # a damaged entry: fit again and replace it
         from sklearn.mixture import GaussianMixture  # on first use: importing scikit-learn costs ~0.7 s
 
-        mixture = GaussianMixture(
-            n_components=n_components,
-            covariance_type="full",
-            init_params="kmeans",
-            reg_covar=regularization,
-            max_iter=500,
-            tol=1e-8,
-            random_state=seed,
-        ).fit(data)
+        mixture = GaussianMixture(**settings).fit(data)  # type: ignore[arg-type]
         order = np.argsort(mixture.means_[:, 0], kind="stable")  # components ordered along x
-        return cls(mixture.weights_[order], mixture.means_[order], mixture.covariances_[order], n_inputs)
+        gmm = cls(mixture.weights_[order], mixture.means_[order], mixture.covariances_[order], n_inputs)
+        buffer = io.BytesIO()
+        np.savez(buffer, priors=gmm.priors, means=gmm.means, covariances=gmm.covariances)
+        atomic_write_bytes(cached, buffer.getvalue())
+        return gmm
 
     @classmethod
     def fit_bic(cls, data: np.ndarray, n_inputs: int = 1, max_components: int = 10, seed: int = 0,

@@ -22,7 +22,7 @@ import numpy as np
 from studies.errors import ResumeError
 from studies.io import atomic_write
 from studies.outdir import CHECKPOINT as DIRECTORY
-from studies.recording import TrialLog
+from studies.trial_log import TrialLog
 from studies.refinement import Progress
 from studies.setup import StudySetup, StudySpec
 

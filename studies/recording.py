@@ -21,7 +21,7 @@ never one entity per trial):
                                                reward profile μ̂^r(t), rewards r(t) and configuration
                                                q(t) of the initial and best motions, plotted against t
 
-Trials are collected in a :class:`TrialLog` (decimated, float32) while a study runs, and sent with
+Trials are collected in a :class:`studies.trial_log.TrialLog` (decimated, float32) while a study runs, and sent with
 ``send_columns``: one call per entity and run.
 """
 
@@ -35,64 +35,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from studies.problem import Evaluation
+from studies.problem import BODY_POINTS_PER_MODULE
+from studies.refinement import RefinementResult
+from studies.setup import StudySetup
+from studies.trial_log import TrialLog
 
 
-BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
-REWARD_POINTS = 100  # samples of each reward curve per trial
-
-
-class TrialLog:
-    """What the recording keeps of every trial of some runs: arrays (runs, iterations, ...).
-
-    tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
-    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
-    """
-
-    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
-                 snapshots: int = BODY_SNAPSHOTS):
-        N = len(t)
-        self.runs = np.asarray(runs)
-        self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
-        self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
-        self.reward_times = t[self.reward_steps].astype(np.float32)
-        R = len(self.runs)
-        self.tracked = np.zeros((R, iterations, N, 3), np.float32)
-        self.body = np.zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
-        self.rewards = np.zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
-        self.returns = np.zeros((R, iterations))
-        self.filled = 0
-
-    def add(self, iteration: int, trials: Evaluation) -> None:
-        """One trial of every run (an evaluation of R policies): its tracked path, its body at the
-        snapshot steps, its sampled rewards and its return."""
-        self.tracked[:, iteration] = trials.tracked
-        self.body[:, iteration] = trials.body_at(self.snapshot_steps)
-        self.rewards[:, iteration] = trials.rewards[:, self.reward_steps].transpose(0, 2, 1)
-        self.returns[:, iteration] = trials.returns
-        self.filled = iteration + 1
-
-    ARRAYS = ("tracked", "body", "rewards", "returns")
-
-    def block(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """The trials of iterations [start, stop) of every run, for a checkpoint."""
-        return {name: getattr(self, name)[:, start:stop] for name in self.ARRAYS}
-
-    def fill(self, start: int, block: dict[str, np.ndarray]) -> None:
-        """Put back a :meth:`block` saved earlier."""
-        stop = start + block["returns"].shape[1]
-        for name in self.ARRAYS:
-            getattr(self, name)[:, start:stop] = block[name]
-        self.filled = max(self.filled, stop)
-
-    @staticmethod
-    def merge(logs: list["TrialLog"]) -> "TrialLog":
-        """One log of the runs of several (same shapes but the run axis)."""
-        merged = logs[0]
-        for name in ("runs", "tracked", "body", "rewards", "returns"):
-            setattr(merged, name, np.concatenate([getattr(log, name) for log in logs]))
-        merged.filled = min(log.filled for log in logs)
-        return merged
 
 
 RELEVANT_COLOR, IRRELEVANT_COLOR = [220, 40, 40], [150, 150, 150]
@@ -225,3 +173,33 @@ def count_trials(path: Path) -> dict[str, int]:
         if chunk.entity_path.startswith("/trials/return/") and "iteration" in chunk.timeline_names:
             counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
     return counts
+
+
+def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log: TrialLog | None) -> None:
+    """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with a
+    log, every trial of every run."""
+    spec, problem = setup.spec, setup.problem
+    with StudyRecording(path, spec.study, spec.seed, problem.t) as recording:
+        _log_static(recording, setup, result)
+        if log is not None:
+            candidates = problem.candidates
+            recording.log_trials(log, problem.profile.profile, [c.name for c in candidates],
+                                 ["obstacle" if c in problem.obstacles else "viapoints" for c in candidates])
+
+
+def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:
+    problem = setup.problem
+    names = [c.name for c in problem.candidates]
+    profile = problem.profile.profile
+    recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints],
+                        list(problem.relevant_viapoints()),
+                        [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
+    best = int(np.argmax(result.final.returns))
+    for j, name in enumerate(names):
+        recording.log_series(f"profile/{name}", profile[:, j])
+    for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
+        recording.log_motion(label, evaluation.body[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
+        for j, name in enumerate(names):
+            recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], color)
+        for k in range(evaluation.q.shape[-1]):
+            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], color)

@@ -13,7 +13,7 @@ import numpy as np
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.io import atomic_write
 from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.recording import TrialLog
+from studies.trial_log import TrialLog
 from studies.refinement import RefinementResult
 from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
 from studies.setup import StudySetup

@@ -23,9 +23,9 @@ from studies import checkpoint
 from studies.errors import ResumeError
 from studies.outdir import OutputDirectory
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
-from studies.recording import BEST_COLOR, INITIAL_COLOR, StudyRecording, TrialLog
 from studies.refinement import Refinement, RefinementResult
 from studies.results import summarize, write_results
+from studies.trial_log import TrialLog
 from studies.schema import Summary
 from studies.setup import StudyDefinition, StudySetup, StudySpec
 
@@ -177,32 +177,12 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
         signals.defer()  # from here a signal waits until the outputs are complete
         result, log, done = _merge(results, setup.problem)
         if rrd:
-            with StudyRecording(out / "trials.rrd", spec.study, spec.seed, setup.problem.t) as recording:
-                _log_static(recording, setup, result)
-                candidates = setup.problem.candidates
-                recording.log_trials(log, setup.problem.profile.profile, [c.name for c in candidates],
-                                     ["obstacle" if c in setup.problem.obstacles else "viapoints" for c in candidates])
+            from studies.recording import write_recording  # rerun costs ~0.4 s of start-up: only when recording
+
+            write_recording(out / "trials.rrd", setup, result, log)
         summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
         write_results(setup, result, out, summary, log)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
         checkpoint.clear(out)
     return summary
-
-
-def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:
-    problem = setup.problem
-    names = [c.name for c in problem.candidates]
-    profile = problem.profile.profile
-    recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints],
-                        list(problem.relevant_viapoints()),
-                        [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
-    best = int(np.argmax(result.final.returns))
-    for j, name in enumerate(names):
-        recording.log_series(f"profile/{name}", profile[:, j])
-    for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
-        recording.log_motion(label, evaluation.body[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
-        for j, name in enumerate(names):
-            recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], color)
-        for k in range(evaluation.q.shape[-1]):
-            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], color)

@@ -1,5 +1,7 @@
 """GMM/GMR (eqs. 1-2), reward candidates and profile (eq. 4), encoding of Θ and eq. 3."""
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -71,6 +73,27 @@ def test_em_recovers_a_known_mixture():
     np.testing.assert_allclose(gmm.priors, [2 / 3, 1 / 3], atol=0.02)
     np.testing.assert_allclose(gmm.means, [[0, 0], [3, -2]], atol=0.05)
     np.testing.assert_allclose(gmm.covariances[1], [[0.2, 0.0], [0.0, 0.05]], atol=0.03)
+
+
+def test_em_fit_is_cached_and_a_damaged_entry_is_refitted(tmp_path, monkeypatch):
+    monkeypatch.setenv("CTXREWARD_CACHE", str(tmp_path))
+    rng = np.random.default_rng(3)
+    data = np.vstack([rng.normal([0, 0], 0.3, (200, 2)), rng.normal([3, 2], 0.3, (200, 2))])
+    first = GMM.fit(data, 2, n_inputs=1, seed=0)
+    entries = list((tmp_path / "gmm").glob("*.npz"))
+    assert len(entries) == 1
+    monkeypatch.setitem(sys.modules, "sklearn.mixture", None)  # a cached fit must not need scikit-learn
+    second = GMM.fit(data, 2, n_inputs=1, seed=0)
+    for name in ("priors", "means", "covariances"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
+    with pytest.raises(ImportError):
+        GMM.fit(data, 2, n_inputs=1, seed=1)  # another seed is another fit: not in the cache
+    monkeypatch.delitem(sys.modules, "sklearn.mixture")
+    entries[0].write_bytes(b"damaged")
+    third = GMM.fit(data, 2, n_inputs=1, seed=0)
+    np.testing.assert_array_equal(first.means, third.means)
+    with np.load(entries[0]) as saved:  # replaced by the refit
+        np.testing.assert_array_equal(saved["means"], first.means)
 
 
 def test_bad_gmm_input():

@@ -1,0 +1,64 @@
+"""What the recording keeps of every trial while a study runs (numpy only; ``studies.recording``
+writes it to rerun): decimated, float32 arrays per run and iteration, saved in checkpoints."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studies.problem import Evaluation
+
+BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
+REWARD_POINTS = 100  # samples of each reward curve per trial
+
+
+class TrialLog:
+    """What the recording keeps of every trial of some runs: arrays (runs, iterations, ...).
+
+    tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
+    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
+    """
+
+    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
+                 snapshots: int = BODY_SNAPSHOTS):
+        N = len(t)
+        self.runs = np.asarray(runs)
+        self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
+        self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
+        self.reward_times = t[self.reward_steps].astype(np.float32)
+        R = len(self.runs)
+        self.tracked = np.zeros((R, iterations, N, 3), np.float32)
+        self.body = np.zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
+        self.rewards = np.zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
+        self.returns = np.zeros((R, iterations))
+        self.filled = 0
+
+    def add(self, iteration: int, trials: Evaluation) -> None:
+        """One trial of every run (an evaluation of R policies): its tracked path, its body at the
+        snapshot steps, its sampled rewards and its return."""
+        self.tracked[:, iteration] = trials.tracked
+        self.body[:, iteration] = trials.body_at(self.snapshot_steps)
+        self.rewards[:, iteration] = trials.rewards[:, self.reward_steps].transpose(0, 2, 1)
+        self.returns[:, iteration] = trials.returns
+        self.filled = iteration + 1
+
+    ARRAYS = ("tracked", "body", "rewards", "returns")
+
+    def block(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """The trials of iterations [start, stop) of every run, for a checkpoint."""
+        return {name: getattr(self, name)[:, start:stop] for name in self.ARRAYS}
+
+    def fill(self, start: int, block: dict[str, np.ndarray]) -> None:
+        """Put back a :meth:`block` saved earlier."""
+        stop = start + block["returns"].shape[1]
+        for name in self.ARRAYS:
+            getattr(self, name)[:, start:stop] = block[name]
+        self.filled = max(self.filled, stop)
+
+    @staticmethod
+    def merge(logs: list["TrialLog"]) -> "TrialLog":
+        """One log of the runs of several (same shapes but the run axis)."""
+        merged = logs[0]
+        for name in ("runs", "tracked", "body", "rewards", "returns"):
+            setattr(merged, name, np.concatenate([getattr(log, name) for log in logs]))
+        merged.filled = min(log.filled for log in logs)
+        return merged
