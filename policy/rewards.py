@@ -43,7 +43,11 @@ class ViaPointReward:
 
     def __call__(self, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:
         """tracked (..., N, 3) → (..., N)."""
-        return np.exp(-self.alpha * np.linalg.norm(tracked - self.point, axis=-1))
+        return self.of_distance(np.linalg.norm(tracked - self.point, axis=-1))
+
+    def of_distance(self, distance: np.ndarray) -> np.ndarray:
+        """The reward of tracked points ``distance`` (...) metres from the via-point."""
+        return np.exp(-self.alpha * distance)
 
     def scaled(self, factor: float) -> "ViaPointReward":
         """The same reward in a frame scaled by ``factor`` (point × factor, α / factor)."""

@@ -21,6 +21,7 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward
+from policy.rollout import CompiledTipRollout
 
 BODY_POINTS_PER_MODULE = 4  # the obstacle check uses the segments between them
 # A via-point whose learned profile never reaches this is irrelevant for the task.
@@ -119,15 +120,32 @@ class Problem:
         """FK of the configurations, the candidates' rewards and the returns (eq. 3)."""
         q = rollout.q
         B, N, n_q = q.shape
-        obstacles = self.obstacles
-        centers = np.array([o.center for o in obstacles]).reshape(-1, 3)
-        tracked, distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, centers, BODY_POINTS_PER_MODULE)
-        tracked, distances = tracked.reshape(B, N, 3), distances.reshape(B, N, len(centers))
-        columns = [c.of_distance(distances[..., obstacles.index(c)]) if isinstance(c, ObstacleReward) else c(tracked)
-                   for c in self.candidates]
+        tracked, body_distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, self._obstacle_centers(),
+                                                   BODY_POINTS_PER_MODULE)
+        tracked = tracked.reshape(B, N, 3)
+        point_distances = np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
+        return self._scored(q, tracked, body_distances.reshape(B, N, -1), point_distances, rollout.drift)
+
+    def _obstacle_centers(self) -> np.ndarray:
+        return np.array([o.center for o in self.obstacles]).reshape(-1, 3)
+
+    def _scored(self, q: np.ndarray, tracked: np.ndarray, body_distances: np.ndarray, point_distances: np.ndarray,
+                drift: dict[str, np.ndarray] | None) -> Evaluation:
+        """Rewards and returns from the distances: the body's to each obstacle centre (B, N, k) and the
+        tracked point's to each via-point (B, N, V), metres."""
+        columns, o, v = [], 0, 0  # obstacles and via-points in the order of the candidates
+        for c in self.candidates:
+            if isinstance(c, ObstacleReward):
+                columns.append(c.of_distance(body_distances[..., o]))
+                o += 1
+            elif isinstance(c, ViaPointReward):
+                columns.append(c.of_distance(point_distances[..., v]))
+                v += 1
+            else:
+                columns.append(c(tracked, self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)))
         rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
-        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), rollout.drift, self.body_points)
+        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), drift, self.body_points)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
         """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
@@ -183,6 +201,21 @@ class TipProblem(Problem):
     def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
                  profile: RewardProfile, context_of: ContextOf | None = None):
         super().__init__(robot, t, policy, candidates, profile, float(robot.n_modules), context_of)
+        self._compiled: CompiledTipRollout | None = None
 
     def rollout(self, thetas: np.ndarray) -> Rollout:
         return Rollout(self.policy.rollout(thetas, self.t))
+
+    def evaluate(self, thetas: np.ndarray) -> Evaluation:
+        """Roll out and score in one compiled call (GMR, FK, distances): the numbers of
+        ``score(rollout(thetas))`` up to rounding."""
+        thetas = np.atleast_2d(thetas)
+        if self.policy.n_inputs != 1 or any(not isinstance(c, (ViaPointReward, ObstacleReward)) for c in self.candidates):
+            return super().evaluate(thetas)
+        if self._compiled is None:
+            self._compiled = CompiledTipRollout(self.robot, self.policy.n_components, self.tracked_point,
+                                                BODY_POINTS_PER_MODULE, len(self.obstacles), len(self.viapoints))
+        viapoints = np.array([v.point for v in self.viapoints]).reshape(-1, 3)
+        q, tracked, body_distances, point_distances = self._compiled(
+            *self.policy.decode(thetas), self.t, self._obstacle_centers(), viapoints)
+        return self._scored(q, tracked, body_distances, point_distances, None)

@@ -6,6 +6,7 @@ import numpy as np
 
 from benchmarks import numpy_reference as reference
 from studies import registry
+from studies.problem import Problem
 from studies.setup import StudySpec
 from studies.scene import DEFAULT_SCENE
 
@@ -24,3 +25,18 @@ def test_numpy_reference_gives_the_projects_returns():
         np.testing.assert_allclose(evaluation.returns, expected, rtol=1e-12)
         np.testing.assert_allclose(evaluation.body, reference.body(evaluation.q, 4), atol=1e-14)
         assert len(np.unique(evaluation.rewards[..., -1])) == 2  # some trials touch the obstacle: both branches tested
+
+
+def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
+    """TipProblem.evaluate (GMR, FK and distances in one compiled call) against Problem.evaluate
+    (numpy GMR, then the robot's probe), on a 3- and a 4-module scene."""
+    for scene in ("paper.toml", "suite_f_four_modules.toml"):
+        problem = registry.get("tip").build_setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
+        thetas = problem.policy.encode() + np.random.default_rng(1).normal(scale=2e-3, size=(9, problem.policy.dim))
+        fused, generic = problem.evaluate(thetas), Problem.evaluate(problem, thetas)
+        np.testing.assert_allclose(fused.q, generic.q, atol=1e-15)
+        np.testing.assert_allclose(fused.tracked, generic.tracked, atol=1e-15)
+        np.testing.assert_allclose(fused.rewards, generic.rewards, atol=1e-13)
+        np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
+        np.testing.assert_allclose(fused.phase_returns, generic.phase_returns, rtol=1e-14)
+        np.testing.assert_allclose(fused.body, generic.body, atol=1e-15)
