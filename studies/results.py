@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
-from studies.io import atomic_write
+from studies.io import atomic_write, concurrently
 from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.trial_log import TrialLog
 from studies.refinement import RefinementResult
@@ -86,11 +86,40 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     )
 
 
-def write_results(setup: StudySetup, result: RefinementResult, out: Path, summary: Summary,
-                  log: TrialLog | None = None) -> None:
-    """Write every output file of a study into ``out`` (each atomically), summary.json last;
-    ``log``, the recorded trials, adds the progression to rewards.png."""
+def write_outputs(setup: StudySetup, result: RefinementResult, out: Path, log: TrialLog | None = None,
+                  rrd: bool = False) -> None:
+    """Write a study's data and figures into ``out`` (each file atomically), and with ``rrd`` its
+    ``trials.rrd``; ``log``, the recorded trials, fills the recording and adds the progression to
+    rewards.png. The recording and the policy figure are written by a second process (a fork)
+    while this one writes the rest, where the process can fork (``studies.io.can_fork``)."""
     out = Path(out)
+    problem = setup.problem
+    initial_return, demo_return = float(result.initial.returns[0]), setup.demo_return
+
+    def recording_and_policy() -> None:  # about half of the work (measured: README, Performance)
+        if rrd:
+            from studies.recording import write_recording  # rerun costs ~0.4 s of start-up: only when recording
+
+            write_recording(out / "trials.rrd", setup, result, log)
+        plot_policy(setup, result, out / "policy.png")
+
+    def the_rest() -> None:
+        _write_arrays(setup, result, out)
+        plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
+                     initial_return, demo_return)
+        plot_motion(setup, result, out / "motion.png", list(problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
+        plot_rewards(setup, result, out / "rewards.png", log)
+
+    concurrently(recording_and_policy, the_rest)
+
+
+def write_summary(out: Path, summary: Summary) -> None:
+    """report.md, then summary.json: the last file a finished study writes."""
+    atomic_write(Path(out) / "report.md", report_markdown(summary).encode())
+    atomic_write(Path(out) / "summary.json", summary.write_text().encode())
+
+
+def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> None:
     problem = setup.problem
     with tempfile.TemporaryFile() as buffer:
         np.savez_compressed(
@@ -111,14 +140,6 @@ def write_results(setup: StudySetup, result: RefinementResult, out: Path, summar
         )
         buffer.seek(0)
         atomic_write(out / "results.npz", buffer.read())
-    relevant = list(problem.relevant_viapoints())
-    plot_returns(result.curve, out / "returns.png", f"{summary.study}: return per iteration (seed {summary.seed})",
-                 summary.returns.initial[0], summary.returns.demo)
-    plot_rewards(setup, result, out / "rewards.png", log)
-    plot_motion(setup, result, out / "motion.png", relevant, BODY_POINTS_PER_MODULE)
-    plot_policy(setup, result, out / "policy.png")
-    atomic_write(out / "report.md", report_markdown(summary).encode())
-    atomic_write(out / "summary.json", summary.write_text().encode())
 
 
 def drift_text(drift: dict) -> str:

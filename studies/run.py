@@ -24,7 +24,7 @@ from studies.errors import ResumeError
 from studies.outdir import OutputDirectory
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
 from studies.refinement import Refinement, RefinementResult
-from studies.results import summarize, write_results
+from studies.results import summarize, write_outputs, write_summary
 from studies.trial_log import TrialLog
 from studies.schema import Summary
 from studies.setup import StudyDefinition, StudySetup, StudySpec
@@ -176,12 +176,9 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, log, done = _merge(results, setup.problem)
-        if rrd:
-            from studies.recording import write_recording  # rerun costs ~0.4 s of start-up: only when recording
-
-            write_recording(out / "trials.rrd", setup, result, log)
+        write_outputs(setup, result, out, log, rrd)
         summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
-        write_results(setup, result, out, summary, log)
+        write_summary(out, summary)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
         checkpoint.clear(out)
