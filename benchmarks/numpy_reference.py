@@ -80,3 +80,63 @@ def tip_returns(priors, means, covariances, t, profile, viapoints, alpha, obstac
     rewards = [np.exp(-alpha * np.linalg.norm(tip - v, axis=-1)) for v in viapoints]
     rewards.append((polyline_distance(points, obstacle_center) > obstacle_clearance).astype(float))
     return np.einsum("bnj,nj->b", np.stack(rewards, -1), profile)
+
+
+def tip_pose_error(q: np.ndarray, position: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The locked tip-pose task of the midpoint study: [tip − position, θ − angles] (..., 5) with
+    θ = (atan2(z_x, z_z), atan2(z_y, z_z)) of the tip axis z = R_0n e3."""
+    modules = q.reshape(*q.shape[:-1], -1, 3)
+    position_now = np.zeros((*q.shape[:-1], 3))
+    rotation = np.broadcast_to(np.eye(3), (*q.shape[:-1], 3, 3))
+    for i in range(modules.shape[-2]):
+        Q = modules[..., i, :]
+        position_now = position_now + np.einsum("...ij,...j->...i", rotation, Q)
+        rotation = rotation @ module_rotation(Q)
+    z = rotation[..., :, 2]
+    theta = np.stack([np.arctan2(z[..., 0], z[..., 2]), np.arctan2(z[..., 1], z[..., 2])], -1)
+    return np.concatenate([position_now - position, theta - angles], -1)
+
+
+def numerical_jacobian(function, q: np.ndarray, step: float = 1e-7) -> np.ndarray:
+    """Central differences of function (..., n) → (..., m): (..., m, n)."""
+    columns = []
+    for k in range(q.shape[-1]):
+        offset = np.zeros(q.shape[-1])
+        offset[k] = step
+        columns.append((function(q + offset) - function(q - offset)) / (2 * step))
+    return np.stack(columns, -1)
+
+
+def nullspace_rollout(q_start: np.ndarray, q_policy: np.ndarray, dt: float, position: np.ndarray, angles: np.ndarray,
+                      tracking_gain: float, damping: float = 1e-8, corrections: int = 3) -> np.ndarray:
+    """Section IV-D's tip-locked motion for B runs at once, the steps one after the other: the policy's
+    velocities (pulled towards its configurations) projected into the nullspace of the locked task,
+    then Gauss–Newton corrections onto it. q_start (B, n), q_policy (B, N, n) → q (B, N, n)."""
+    def error(q):
+        return tip_pose_error(q, position, angles)
+
+    def pinv(J):
+        return np.swapaxes(J, -1, -2) @ np.linalg.inv(J @ np.swapaxes(J, -1, -2) + damping * np.eye(J.shape[-2]))
+
+    q = q_start.copy()
+    path = [q]
+    for k in range(q_policy.shape[1] - 1):
+        J = numerical_jacobian(error, q)
+        J_pinv = pinv(J)
+        command = (q_policy[:, k + 1] - q_policy[:, k]) / dt + tracking_gain * (q_policy[:, k] - q)
+        projected = command - np.einsum("bij,bj->bi", J_pinv, np.einsum("bij,bj->bi", J, command))
+        q = q + projected * dt - np.einsum("bij,bj->bi", J_pinv, error(q))
+        for _ in range(corrections):
+            q = q - np.einsum("bij,bj->bi", pinv(numerical_jacobian(error, q)), error(q))
+        path.append(q)
+    return np.stack(path, 1)
+
+
+def midpoint_returns(q: np.ndarray, s_index: int, profile: np.ndarray, viapoints, alpha: float, obstacle_center,
+                     obstacle_clearance: float, per_module: int = 4) -> np.ndarray:
+    """Returns (B,) of tip-locked rollouts q (B, N, 3n) whose body point ``s_index`` passes the via-points."""
+    points = body(q, per_module)
+    tracked = points[..., s_index, :]
+    rewards = [np.exp(-alpha * np.linalg.norm(tracked - v, axis=-1)) for v in viapoints]
+    rewards.append((polyline_distance(points, obstacle_center) > obstacle_clearance).astype(float))
+    return np.einsum("bnj,nj->b", np.stack(rewards, -1), profile)

@@ -1,5 +1,14 @@
-"""Study wall times (rerun logging included), time per rollout, peak memory, and the same work done
-by a straightforward per-time-step Python loop, measured in the same run.
+"""Study and command wall times against a plain numpy reference measured in the same run.
+
+For the tip and midpoint studies at their shipped settings (rerun recording and figures on):
+
+- the ``ctxreward study`` command in a fresh process, first with an empty cache folder (it
+  compiles the kinematics and fits the mixtures) and then warm (it loads them): command wall time,
+  the study's own ``wall_time_s`` (start to every output written), peak RSS;
+- the same rollouts done by ``benchmarks.numpy_reference`` (plain vectorised numpy written from the
+  paper, batches of the study's runs) and by a per-time-step Python loop over the project's own
+  functions, each timed here and scaled to the study's number of rollouts;
+- ``ctxreward --help``.
 
 Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project root).
 """
@@ -7,6 +16,7 @@ Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project ro
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -14,25 +24,34 @@ import time
 
 import numpy as np
 
+from benchmarks import numpy_reference as reference
 from studies import registry
 from studies.setup import StudySpec
 
 
-def study_in_subprocess(study: str, out: str) -> tuple[float, dict, float]:
-    """Wall time of ``ctxreward study <study>`` in a fresh process, its summary and its peak RSS (MiB)."""
+def command(arguments: list[str], cache: str) -> tuple[float, float]:
+    """Wall time (s) and peak RSS (MiB) of ``ctxreward <arguments>`` in a fresh process."""
     code = (
         "import resource, sys, time; t = time.perf_counter();"
-        "from studies.cli import main; rc = main(['study', sys.argv[1], '--out', sys.argv[2], '--quiet']);"
-        "print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)"
+        "from studies.cli import main; rc = main(sys.argv[1:]);"
+        "print(time.perf_counter() - t, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)"
     )
-    result = subprocess.run([sys.executable, "-c", code, study, out], capture_output=True, text=True, check=True)
-    seconds, peak_kib = result.stdout.strip().splitlines()[-1].split()
-    with open(f"{out}/summary.json") as handle:
-        summary = json.load(handle)
-    return float(seconds), summary, float(peak_kib) / 1024
+    start = time.perf_counter()
+    result = subprocess.run([sys.executable, "-c", code, *arguments], capture_output=True, text=True, check=True,
+                            env={**os.environ, "CTXREWARD_CACHE": cache})
+    wall = time.perf_counter() - start  # interpreter start-up included
+    peak_kib = float(result.stderr.strip().splitlines()[-1].split()[1])
+    return wall, peak_kib / 1024
 
 
-def naive_tip_rollout(problem, theta: np.ndarray) -> float:
+def help_time() -> float:
+    """Wall time (s) of ``ctxreward --help`` in a fresh process, interpreter start-up included."""
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "from studies.cli import main; main(['--help'])"], capture_output=True, check=True)
+    return time.perf_counter() - start
+
+
+def naive_tip_rollout(problem, theta: np.ndarray) -> None:
     """The paper's steps one time step at a time: GMR at t_i, FK of tip and body, rewards, return."""
     priors, means, covariances = (a[0] for a in problem.policy.decode(theta[None]))
     total = 0.0
@@ -44,7 +63,6 @@ def naive_tip_rollout(problem, theta: np.ndarray) -> float:
         body = problem.robot.body_points(q, 4)
         rewards = [c(tip[None], body[None])[0] for c in problem.candidates]
         total += float(np.dot(problem.profile.profile[i], rewards))
-    return total
 
 
 def naive_nullspace_rollout(problem, theta: np.ndarray) -> None:
@@ -62,28 +80,73 @@ def naive_nullspace_rollout(problem, theta: np.ndarray) -> None:
         problem.robot.body_points(q, 4)
 
 
-def per_rollout(function, setup, count: int) -> float:
-    theta = setup.problem.policy.encode()
-    function(setup.problem, theta)  # compile
+def reference_tip_batch(problem, thetas: np.ndarray) -> None:
+    priors, means, covariances = problem.policy.decode(thetas)
+    viapoints, obstacle = problem.viapoints, problem.obstacles[0]
+    reference.tip_returns(priors, means, covariances, problem.t, problem.profile.profile, [v.point for v in viapoints],
+                          viapoints[0].alpha, obstacle.center, obstacle.radius + obstacle.body_radius)
+
+
+def reference_midpoint_batch(problem, thetas: np.ndarray) -> None:
+    position, axis = problem.locked_tip()
+    angles = np.array([np.arctan2(axis[0], axis[2]), np.arctan2(axis[1], axis[2])])
+    start = np.tile(problem.integrator.settle_onto_task(problem.start[None])[0], (len(thetas), 1))
+    q = reference.nullspace_rollout(start, problem.policy.rollout(thetas, problem.t), problem.dt, position, angles,
+                                    problem.integrator.tracking_gain)
+    viapoints, obstacle = problem.viapoints, problem.obstacles[0]
+    reference.midpoint_returns(q, int(round(problem.tracked_point * 4)), problem.profile.profile, [v.point for v in viapoints],
+                               viapoints[0].alpha, obstacle.center, obstacle.radius + obstacle.body_radius)
+
+
+def seconds_per_rollout(batch_function, problem, runs: int, repeats: int) -> float:
+    rng = np.random.default_rng(0)
+    thetas = problem.policy.encode() + rng.normal(scale=1e-3, size=(runs, problem.policy.dim))
+    batch_function(problem, thetas)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        batch_function(problem, thetas)
+    return (time.perf_counter() - start) / (repeats * runs)
+
+
+def per_step_loop_seconds(function, problem, count: int) -> float:
+    theta = problem.policy.encode()
+    function(problem, theta)
     start = time.perf_counter()
     for _ in range(count):
-        function(setup.problem, theta)
+        function(problem, theta)
     return (time.perf_counter() - start) / count
 
 
 def main() -> None:
     rows = []
-    with tempfile.TemporaryDirectory() as out:
-        for study, naive in (("tip", naive_tip_rollout), ("midpoint", naive_nullspace_rollout)):
-            seconds, summary, peak = study_in_subprocess(study, f"{out}/{study}")
+    references = {"tip": (reference_tip_batch, 10, naive_tip_rollout, 5), "midpoint": (reference_midpoint_batch, 1, naive_nullspace_rollout, 2)}
+    with tempfile.TemporaryDirectory() as scratch:
+        cold_cache, warm_cache = f"{scratch}/cold", f"{scratch}/warm"
+        help_seconds = min(help_time() for _ in range(5))
+        for study, (batch, repeats, naive, count) in references.items():
+            out = f"{scratch}/{study}"
+            arguments = ["study", study, "--out", out, "--quiet", "--overwrite"]
+            cold, _ = command(arguments, cold_cache)
+            command(arguments, warm_cache)  # fills the warm cache
+            runs = [command(arguments, warm_cache) for _ in range(3)]
+            with open(f"{out}/summary.json") as handle:
+                summary = json.load(handle)
+            warm, peak = min(runs)
+            study_time = summary["wall_time_s"]
             rollouts = summary["runs"] * summary["iterations"]
-            setup = registry.get(study).build_setup(StudySpec(study))
-            naive_seconds = per_rollout(naive, setup, 5) * rollouts
-            rows.append((study, summary["runs"], summary["iterations"], seconds, summary["wall_time_s"], 1e3 * summary["wall_time_s"] / rollouts, peak, naive_seconds))
-    print("| study | runs × iterations | command wall time (s) | study wall time (s) | ms per rollout | peak RSS (MiB) | per-step Python loop, same rollouts (s) | ratio |")
-    print("|---|---|---|---|---|---|---|---|")
-    for study, runs, iterations, seconds, wall, per, peak, naive in rows:
-        print(f"| {study} | {runs} × {iterations} | {seconds:.1f} | {wall:.1f} | {per:.2f} | {peak:.0f} | {naive:.0f} | {naive / wall:.0f}× |")
+            problem = registry.get(study).build_setup(StudySpec(study)).problem
+            numpy_seconds = seconds_per_rollout(batch, problem, summary["runs"], repeats) * rollouts
+            loop_seconds = per_step_loop_seconds(naive, problem, count) * rollouts
+            rows.append((study, summary["runs"], summary["iterations"], cold, warm, study_time, 1e3 * study_time / rollouts,
+                         peak, numpy_seconds, loop_seconds))
+    print(f"`ctxreward --help`: {help_seconds:.2f} s")
+    print()
+    print("| study | runs × iterations | command, cold cache (s) | command (s) | study wall time (s) | ms per rollout "
+          "| peak RSS (MiB) | numpy reference, same rollouts (s) | study vs numpy | per-step loop (s) | study vs loop |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for study, runs, iterations, cold, warm, wall, per, peak, numpy_seconds, loop in rows:
+        print(f"| {study} | {runs} × {iterations} | {cold:.1f} | {warm:.1f} | {wall:.2f} | {per:.2f} | {peak:.0f} "
+              f"| {numpy_seconds:.1f} | {numpy_seconds / wall:.1f}× | {loop:.0f} | {loop / wall:.0f}× |")
 
 
 if __name__ == "__main__":

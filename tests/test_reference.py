@@ -40,3 +40,20 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
         np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
         np.testing.assert_allclose(fused.phase_returns, generic.phase_returns, rtol=1e-14)
         np.testing.assert_allclose(fused.body, generic.body, atol=1e-15)
+
+
+def test_numpy_reference_gives_the_projects_tip_locked_rollouts():
+    """The midpoint study's nullspace integration and returns against the reference's (numerical
+    Jacobians, numpy pseudo-inverses, the paper's steps one after the other)."""
+    problem = registry.get("midpoint").build_setup(StudySpec("midpoint")).problem
+    thetas = problem.policy.encode() + np.random.default_rng(2).normal(scale=1e-3, size=(3, problem.policy.dim))
+    evaluation = problem.evaluate(thetas)
+    position, axis = problem.locked_tip()
+    angles = np.array([np.arctan2(axis[0], axis[2]), np.arctan2(axis[1], axis[2])])
+    q = reference.nullspace_rollout(evaluation.q[:, 0], problem.policy.rollout(thetas, problem.t), problem.dt,
+                                    position, angles, problem.integrator.tracking_gain)
+    np.testing.assert_allclose(q, evaluation.q, atol=1e-11)
+    obstacle, viapoints = problem.obstacles[0], problem.viapoints
+    returns = reference.midpoint_returns(q, int(problem.tracked_point * 4), problem.profile.profile, [v.point for v in viapoints],
+                                         viapoints[0].alpha, obstacle.center, obstacle.radius + obstacle.body_radius)
+    np.testing.assert_allclose(returns, evaluation.returns, rtol=1e-12)
