@@ -4,8 +4,8 @@
 :class:`BatchedFunction` compiles a function (:func:`compile_function`: CasADi's C code generator,
 then the machine's C compiler) and calls it with numpy arrays whose leading axis is the batch,
 ``(B, n)``, returning outputs shaped ``(B, *shape)``; one input ``(n,)`` gives outputs without the
-batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; large
-batches can be split over threads (:func:`thread_count`).
+batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; a function made
+with ``threaded=True`` splits its batches over threads (:func:`thread_count`).
 
 The compiled library is kept in the cache folder (``kinematics.cache``) under a name made from a
 hash of its C source, the compiler flags and the CasADi version: a second run loads it instead of compiling, and
@@ -30,8 +30,6 @@ import numpy as np
 from kinematics.cache import cache_directory
 
 COMPILER_FLAGS = ("-O2", "-shared", "-fPIC")
-# Batches at least this large are split over threads; smaller ones are not worth the hand-off.
-THREADED_BATCH = 256
 
 
 @lru_cache(maxsize=1)
@@ -44,9 +42,10 @@ def compiler() -> str | None:
 
 
 def thread_count() -> int:
-    """Threads a large batch is split over: ``$CTXREWARD_THREADS``, default 1 (on the 2-core machine
-    the benchmarks run on, CasADi's thread map made the studies no faster: README, Performance)."""
-    return max(1, int(os.environ.get("CTXREWARD_THREADS") or 1))
+    """Threads a threaded batch is split over: ``$CTXREWARD_THREADS``, else the CPUs this process may use."""
+    if os.environ.get("CTXREWARD_THREADS"):
+        return max(1, int(os.environ["CTXREWARD_THREADS"]))
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
 def build_function(
@@ -97,9 +96,11 @@ class BatchedFunction:
     and results are passed to CasADi as raw numpy buffers (``Function.buffer``): no DM is built.
     """
 
-    def __init__(self, function: ca.Function, compile: bool = True, threaded_batch: int = THREADED_BATCH):
+    def __init__(self, function: ca.Function, compile: bool = True, threaded: bool = False):
         self.function = compile_function(function) if compile else function
-        self.threaded_batch = max(2, int(threaded_batch))  # smallest batch split over threads
+        # Split a batch over threads: worth it for heavy elements (a whole rollout); measured no
+        # faster for one configuration's kinematics (README, Performance).
+        self.threaded = threaded
         self._evaluators: dict[int, tuple] = {}
         self.input_sizes = [function.nnz_in(i) for i in range(function.n_in())]
         self.output_shapes = [
@@ -108,7 +109,7 @@ class BatchedFunction:
 
     def _evaluator(self, batch: int) -> tuple:
         if batch not in self._evaluators:
-            threads = min(thread_count(), batch // (self.threaded_batch // 2))
+            threads = min(thread_count(), batch) if self.threaded else 1
             if batch == 1:
                 mapped = self.function
             elif threads > 1:

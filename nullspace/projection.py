@@ -77,7 +77,7 @@ class NullspaceIntegrator:
         settled = x
         for _ in range(settle):
             settled = self._correct(settled)
-        self._settle = BatchedFunction(ca.Function("nullspace_settle", [x], [settled, self._error(settled)]), threaded_batch=2)
+        self._settle = BatchedFunction(ca.Function("nullspace_settle", [x], [settled, self._error(settled)]), threaded=True)
 
     def _step_function(self) -> ca.Function:
         n = self.robot.n_q
@@ -100,7 +100,7 @@ class NullspaceIntegrator:
             q, errors = step(q0, ca.reshape(qdot, n, steps), ca.reshape(q_ref, n, steps), ca.repmat(dt, 1, steps))
             self._rollouts[steps] = BatchedFunction(
                 ca.Function(f"nullspace_rollout_{steps}", [q0, qdot, q_ref, dt], [ca.vec(q), ca.vec(errors)]),
-                threaded_batch=2,  # each element is a whole rollout
+                threaded=True,  # each element is a whole rollout
             )
         return self._rollouts[steps]
 

@@ -57,12 +57,22 @@ class CompiledTipRollout:
             tracked = robot.symbolic_point(q, module, self.tracked_point - module)
         body_distances = [polyline_distance(points, obstacles[:, k]) for k in range(self.n_obstacles)]
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
-        self._function = BatchedFunction(build_function(
-            f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_{index:g}",
-            [t, params, obstacles, viapoints],
+        self.name = f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_{index:g}"
+        self._step = build_function(  # one time step of one policy
+            self.name, [params, t, obstacles, viapoints],
             [q, tracked, ca.vertcat(*body_distances, ca.SX(0, 1)), ca.vertcat(*point_distances, ca.SX(0, 1))],
-            ["t", "gmm", "obstacles", "viapoints"], ["q", "tracked", "body_distances", "point_distances"],
-        ))
+            ["gmm", "t", "obstacles", "viapoints"], ["q", "tracked", "body_distances", "point_distances"],
+        )
+        self._runs: dict[int, BatchedFunction] = {}
+
+    def _run(self, steps: int) -> BatchedFunction:
+        """One policy's whole rollout over ``steps`` times as one compiled function; a batch of
+        policies is split over threads (each element is a whole rollout)."""
+        if steps not in self._runs:
+            shared = [0, 2, 3]  # inputs the same at every step: the GMM, the obstacles and the via-points
+            over_time = self._step.map(f"{self.name}_{steps}", "serial", steps, shared, [])
+            self._runs[steps] = BatchedFunction(over_time, threaded=True)
+        return self._runs[steps]
 
     def parameters(self, priors: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.ndarray:
         """The compiled function's per-run GMM parameters (B, K·(3 + 2O)) from priors (B, K), means
@@ -78,10 +88,9 @@ class CompiledTipRollout:
         """B mixtures at the N times t (N,): q (B, N, O), tracked (B, N, 3) m, the backbone's distances
         to the obstacle centres (k, 3) → (B, N, k) m, the tracked point's to the via-points (V, 3) → (B, N, V) m."""
         B, N = len(priors), len(t)
-        gmm = np.repeat(self.parameters(priors, means, covariances), N, axis=0)  # (B·N, ·)
-        times = np.tile(np.asarray(t, dtype=float), B)
-        q, tracked, body_distances, point_distances = self._function(
-            times[:, None], gmm, np.asarray(obstacles, dtype=float).reshape(-1), np.asarray(viapoints, dtype=float).reshape(-1))
+        outputs = self._run(N)(self.parameters(priors, means, covariances), np.asarray(t, dtype=float),
+                               np.asarray(obstacles, dtype=float).reshape(-1), np.asarray(viapoints, dtype=float).reshape(-1))
+        q, tracked, body_distances, point_distances = (np.swapaxes(o, 1, 2) for o in outputs)  # (B, ·, N) → (B, N, ·)
         if not (np.all(np.isfinite(tracked)) and np.all(np.isfinite(body_distances))):
             self.robot.check_configuration(q)  # names the degenerate module
             raise ValueError("a rollout gave non-finite positions: check the policy parameters")

@@ -48,8 +48,7 @@ def test_changed_expression_gets_its_own_library(cache):
 
 def test_threaded_batches_give_the_serial_numbers(cache, monkeypatch):
     x = np.random.default_rng(1).normal(size=(1000, 3))
-    monkeypatch.setenv("CTXREWARD_THREADS", "1")
     serial = BatchedFunction(function(2.0))(x)[0]
     monkeypatch.setenv("CTXREWARD_THREADS", "2")
-    threaded = BatchedFunction(function(2.0))(x)[0]
+    threaded = BatchedFunction(function(2.0), threaded=True)(x)[0]
     np.testing.assert_array_equal(serial, threaded)
