@@ -23,6 +23,14 @@ def pyplot():
     return matplotlib.pyplot
 
 
+def line_collection():
+    """matplotlib's LineCollection (imported with pyplot, on first use)."""
+    pyplot()
+    from matplotlib.collections import LineCollection
+
+    return LineCollection
+
+
 def _save(figure, path: Path) -> None:
     plt = pyplot()
     buffer = io.BytesIO()
@@ -191,8 +199,8 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
             _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
-        for trial in result.final.rewards[:, :, j]:
-            right.plot(t, trial, color="0.75", linewidth=0.6)
+        trials = result.final.rewards[:, :, j]  # every run's best trial, as one collection of lines
+        right.add_collection(line_collection()(np.stack(np.broadcast_arrays(t[None], trials), axis=-1), colors="0.75", linewidths=0.6))
         if log is not None and log.filled > 1 and best in log.runs:
             row = int(np.flatnonzero(log.runs == best)[0])
             for iteration in np.linspace(0, log.filled - 1, 4).round().astype(int)[1:]:
