@@ -4,7 +4,8 @@ For the tip and midpoint studies at their shipped settings (rerun recording and 
 
 - the ``ctxreward study`` command in a fresh process, first with an empty cache folder (it
   compiles the kinematics and fits the mixtures) and then warm (it loads them): command wall time,
-  the study's own ``wall_time_s`` (start to every output written), peak RSS;
+  the study's own ``wall_time_s`` (start to every output written) and its parts (``timings_s``:
+  setup and refinement, then the outputs: recording, arrays, figures), peak RSS;
 - the same rollouts done by ``benchmarks.numpy_reference`` (plain vectorised numpy written from the
   paper, batches of the study's runs) and by a per-time-step Python loop over the project's own
   functions, each timed here and scaled to the study's number of rollouts;
@@ -137,16 +138,20 @@ def main() -> None:
             problem = registry.get(study).build_setup(StudySpec(study)).problem
             numpy_seconds = seconds_per_rollout(batch, problem, summary["runs"], repeats) * rollouts
             loop_seconds = per_step_loop_seconds(naive, problem, count) * rollouts
-            rows.append((study, summary["runs"], summary["iterations"], cold, warm, study_time, 1e3 * study_time / rollouts,
+            parts = summary["timings_s"]
+            rows.append((study, summary["runs"], summary["iterations"], cold, warm, study_time, parts, 1e3 * study_time / rollouts,
                          peak, numpy_seconds, loop_seconds))
     print(f"`ctxreward --help`: {help_seconds:.2f} s")
     print()
-    print("| study | runs × iterations | command, cold cache (s) | command (s) | study wall time (s) | ms per rollout "
-          "| peak RSS (MiB) | numpy reference, same rollouts (s) | study vs numpy | per-step loop (s) | study vs loop |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for study, runs, iterations, cold, warm, wall, per, peak, numpy_seconds, loop in rows:
-        print(f"| {study} | {runs} × {iterations} | {cold:.1f} | {warm:.1f} | {wall:.2f} | {per:.2f} | {peak:.0f} "
-              f"| {numpy_seconds:.1f} | {numpy_seconds / wall:.1f}× | {loop:.0f} | {loop / wall:.0f}× |")
+    print("| study | runs × iterations | command, cold cache (s) | command (s) | study wall time (s) | setup + refinement (s) "
+          "| outputs (s) | ms per rollout | peak RSS (MiB) | numpy reference, same rollouts (s) | study vs numpy "
+          "| refinement vs numpy | per-step loop (s) | study vs loop |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for study, runs, iterations, cold, warm, wall, parts, per, peak, numpy_seconds, loop in rows:
+        compute = parts["setup"] + parts["refinement"]
+        print(f"| {study} | {runs} × {iterations} | {cold:.1f} | {warm:.1f} | {wall:.2f} | {compute:.2f} | {parts['outputs']:.2f} "
+              f"| {per:.2f} | {peak:.0f} | {numpy_seconds:.1f} | {numpy_seconds / wall:.1f}× | {numpy_seconds / compute:.1f}× "
+              f"| {loop:.0f} | {loop / wall:.0f}× |")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ def _list(array) -> list:
 
 
 def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, iterations_done: int,
-              study_fields: dict[str, Any] | None = None) -> Summary:
+              study_fields: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> Summary:
     """The machine-readable record of a study (``docs/results.md``)."""
     problem, spec = setup.problem, setup.spec
     demo = setup.demo_rewards
@@ -68,7 +68,8 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         study=spec.study, seed=spec.seed, runs=runs, iterations=setup.settings.iterations,
         scene=str(setup.scene.path), demo=str(setup.demo_file),
         hashes={"scene_sha256": setup.scene.sha256, "demo_sha256": setup.demo_sha256},
-        versions=package_versions(), wall_time_s=round(wall_time, 3), partial=iterations_done < setup.settings.iterations,
+        versions=package_versions(), wall_time_s=round(wall_time, 3),
+        timings_s={k: round(v, 3) for k, v in (timings or {}).items()}, partial=iterations_done < setup.settings.iterations,
         candidates=names, viapoints=_list([v.point for v in problem.viapoints]), scale=setup.scale,
         tracked_point=problem.tracked_point, reward_profile_max=_list(profile_max),
         reward_components=problem.profile.n_components, reward_context=setup.scene.rewards.context,

@@ -141,6 +141,7 @@ def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = Tr
 def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool) -> Summary:
     start = time.perf_counter()
     setup = study.build_setup(spec)
+    set_up = time.perf_counter()
     record = checkpoint.spec_record(spec, study.options_record(spec.options), setup)
     settings = setup.settings
     chunks = max(1, min(jobs, settings.runs))
@@ -176,8 +177,11 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, log, done = _merge(results, setup.problem)
+        refined = time.perf_counter()
         write_outputs(setup, result, out, log, rrd)
-        summary = summarize(setup, result, time.perf_counter() - start, done, study.summary_fields(setup))
+        written = time.perf_counter()
+        timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
+        summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)
         write_summary(out, summary)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)

@@ -86,6 +86,7 @@ class Summary:
     claims: Claims
     iterations_done: int
     update_rule: dict[str, Any] = field(default_factory=dict)  # the refinement's rule and its settings
+    timings_s: dict[str, float] = field(default_factory=dict)  # wall_time_s split: setup, refinement, outputs
     tip_drift: dict[str, float] | None = None  # locked-task drift over every step of every trial
     tip_drift_per_run: dict[str, list] | None = None
     study_fields: dict[str, Any] = field(default_factory=dict)  # a study's own top-level keys

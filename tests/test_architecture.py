@@ -121,7 +121,8 @@ def test_summary_round_trips_through_json(tmp_path):
         "contact_free": {"demo": True, "initial": [False, False], "final": [True, True]},
         "claims": {"relevant_viapoints": ["viapoint_2"], "irrelevant_profile_max": 0.0, "initial_contact_steps": 4,
                    "runs_improved": 2, "runs_closer_than_demo": 2, "runs_closer_than_initial": 2, "runs_contact_free": 2},
-        "iterations_done": 3, "update_rule": {"name": "paper"}, "tip_drift": {"position_m": 1e-9},
+        "iterations_done": 3, "update_rule": {"name": "paper"},
+        "timings_s": {"setup": 0.5, "refinement": 0.75, "outputs": 0.25}, "tip_drift": {"position_m": 1e-9},
         "tip_drift_per_run": {"position_m": [1e-9, 1e-10]}, "schema_version": 1, "locked_task": "tip_pose",
     }
     summary = Summary.from_json(record)

@@ -34,6 +34,9 @@ def test_study_writes_every_output(small_tip):
     assert on_disk["return"]["final"] == summary.returns.final
     assert on_disk["partial"] is False and len(on_disk["return"]["curve_mean"]) == 12
     assert on_disk["candidates"] == ["viapoint_1", "viapoint_2", "viapoint_3", "obstacle"]
+    timings = on_disk["timings_s"]
+    assert sorted(timings) == ["outputs", "refinement", "setup"] and min(timings.values()) > 0
+    assert sum(timings.values()) == pytest.approx(on_disk["wall_time_s"], abs=2e-3)
     with np.load(out / "results.npz") as results:
         assert results["final_q"].shape == (3, 200, 9) and results["curve"].shape == (3, 12)
 
