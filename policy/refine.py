@@ -100,39 +100,52 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
     return [np.random.default_rng(sequence) for sequence in sequences]
 
 
-WEIGHTINGS = ("proportional", "exponential")
+WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
 @dataclass(frozen=True)
 class UpdateRule:
     """How the search weighs its elites (eq. 3) and which return ranks them.
 
-    weighting : "proportional", w_m = R_m / Σ R (the paper's eq. 3), or "exponential",
+    weighting : "proportional", w_m = R_m / Σ R (the paper's eq. 3); "exponential",
         w_m ∝ exp(β (R_m − R_max) / (R_max − R_min)) over the elites (PI²/PoWER style: the weights
-        follow the spread of the elites' returns, not their size).
+        follow the spread of the elites' returns, not their size); or "rank", w_m ∝ ln(M + ½) − ln m
+        for the m-th best of the M elites (CMA-ES's recombination weights: they depend on the order
+        of the returns only, so a large term of the return, like the obstacle's, cannot flatten them).
     per_phase : False: one elite set ranked by the whole return R. True: context-dependent credit:
         each component i of the policy keeps its own elite set of its own parameters, ranked by its
         phase return R_i = Σ_t h_i(t) r̄(t) (h_i its time window: the GMR responsibility of the
         initial policy; r̄ the profile-weighted reward), and its parameters follow eq. 3 on those elites.
     beta : β of the exponential weighting.
+    mean_every : 0 (the paper: every trial is sampled), or k: every k-th trial is the current Θ̂
+        itself, without exploration noise. The weighted mean of the elites averages their noise
+        away (what evolution strategies call genetic repair), so it is often better than any
+        sample; tried every k-th time it can become the best policy found.
     """
 
     name: str
     weighting: str = "proportional"
     per_phase: bool = False
     beta: float = 10.0
+    mean_every: int = 0
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
         if not (np.isfinite(self.beta) and self.beta > 0):
             raise ValueError(f"beta must be a positive number, got {self.beta!r}")
+        if not (isinstance(self.mean_every, int) and self.mean_every >= 0):
+            raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
         """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
         known = np.isfinite(returns)
         if self.weighting == "proportional":
             raw = np.where(known, returns, 0.0)
+        elif self.weighting == "rank":
+            M = returns.shape[-1]
+            position = np.argsort(np.argsort(-np.where(known, returns, -np.inf), axis=-1, kind="stable"), axis=-1)
+            raw = np.where(known, np.log(M + 0.5) - np.log(position + 1.0), 0.0)
         else:
             best = np.max(np.where(known, returns, -np.inf), axis=-1, keepdims=True)
             worst = np.min(np.where(known, returns, np.inf), axis=-1, keepdims=True)
@@ -147,6 +160,8 @@ class UpdateRule:
         record: dict = {"name": self.name, "weighting": self.weighting, "per_phase": self.per_phase}
         if self.weighting == "exponential":
             record["beta"] = self.beta
+        if self.mean_every:
+            record["mean_every"] = self.mean_every
         return record
 
 
@@ -156,6 +171,9 @@ RULES = {
     "exponentiated": UpdateRule("exponentiated", "exponential"),
     "phase": UpdateRule("phase", "exponential", per_phase=True),
     "phase_proportional": UpdateRule("phase_proportional", "proportional", per_phase=True),
+    "ranked": UpdateRule("ranked", "rank"),
+    "phase_ranked": UpdateRule("phase_ranked", "rank", per_phase=True),
+    "phase_ranked_mean": UpdateRule("phase_ranked_mean", "rank", per_phase=True, mean_every=10),
 }
 
 
@@ -219,7 +237,11 @@ class RewardWeightedEM:
         return np.stack([np.diag(part**2) for part in std.reshape(self.blocks, self.block_dim)])
 
     def ask(self) -> np.ndarray:
-        """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim)."""
+        """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim); with the rule's ``mean_every``
+        = k, every k-th trial after the initial policy is Θ̂ itself (no random numbers drawn)."""
+        k = self.rule.mean_every
+        if k and self.iterations > 0 and self.iterations % k == 0:
+            return self.mean.copy()
         noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
         factor = np.linalg.cholesky(self.covariance)
         return self.mean + (factor @ noise[..., None])[..., 0].reshape(self.runs, self.dim)

@@ -13,9 +13,10 @@ from studies.problem import Evaluation, Problem
 
 
 # The update rules of the studies unless the scene or the command line names another (README,
-# "Update rules"): per-phase credit for the tip studies; for the tip-locked studies, whose rollout
-# couples the phases through the integration, exponentiated weights on the whole return.
-DEFAULT_RULE = "phase"
+# "Update rules"): for the tip studies, per-phase credit with rank weights and a noise-free trial
+# of the mean every 10th iteration; for the tip-locked studies, whose rollout couples the phases
+# through the integration, exponentiated weights on the whole return (measured best there).
+DEFAULT_RULE = "phase_ranked_mean"
 DEFAULT_LOCKED_RULE = "exponentiated"
 
 

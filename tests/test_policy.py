@@ -213,6 +213,13 @@ def test_update_rule_weights_are_the_closed_forms():
     # the exponential weights depend on the spread of the returns, not on a constant added to all
     shifted = UpdateRule("e", "exponential").weights(returns + 200.0)
     np.testing.assert_allclose(shifted, UpdateRule("e", "exponential").weights(returns))
+    # rank weights: ln(M + ½) − ln m by position in the order of the returns, whatever their values
+    rank = UpdateRule("r", "rank")
+    expected = np.log(4.5) - np.log([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(rank.weights(returns)[0], np.append(expected / expected.sum(), 0.0))
+    np.testing.assert_allclose(rank.weights(np.array([[1.0, 3.0, -np.inf, 4.0]]))[0],
+                               np.array([expected[2], expected[1], 0.0, expected[0]]) / expected.sum())
+    np.testing.assert_allclose(rank.weights(np.array([[1e6, 3.0, 2.0, 1.0]])), rank.weights(np.array([[4.0, 3.0, 2.0, 1.0]])))
 
 
 def two_phase_returns(thetas, optimum):
@@ -242,19 +249,39 @@ def test_per_phase_credit_finds_what_the_whole_return_hides():
     assert phase.covariance.shape == (5, 2, 4, 4)  # block-diagonal: one block per phase
 
 
-def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit():
+@pytest.mark.parametrize("rule", ["phase", "phase_ranked_mean"])
+def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     sequences = np.random.SeedSequence(3).spawn(3)
-    together, optimum = search_two_phases(RULES["phase"], iterations=40, seeds=sequences, runs=3)
-    alone, _ = search_two_phases(RULES["phase"], iterations=40, seeds=[np.random.SeedSequence(3).spawn(3)[1]], runs=1)
+    together, optimum = search_two_phases(RULES[rule], iterations=40, seeds=sequences, runs=3)
+    alone, _ = search_two_phases(RULES[rule], iterations=40, seeds=[np.random.SeedSequence(3).spawn(3)[1]], runs=1)
     np.testing.assert_array_equal(alone.mean[0], together.mean[1])
-    half, _ = search_two_phases(RULES["phase"], iterations=20, seeds=np.random.SeedSequence(3).spawn(3), runs=3)
-    resumed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=10, runs=3, seeds=0, rule=RULES["phase"], phases=2)
+    half, _ = search_two_phases(RULES[rule], iterations=20, seeds=np.random.SeedSequence(3).spawn(3), runs=3)
+    resumed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=10, runs=3, seeds=0, rule=RULES[rule], phases=2)
     resumed.restore(half.state())
     for _ in range(20):
         thetas = resumed.ask()
         resumed.tell(thetas, *two_phase_returns(thetas, optimum))
     np.testing.assert_array_equal(resumed.mean, together.mean)
     np.testing.assert_array_equal(resumed.best[0], together.best[0])
+
+
+def test_every_kth_trial_is_the_mean_and_draws_no_random_numbers():
+    rule = UpdateRule("m", "rank", mean_every=4)
+    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=2, seeds=5, rule=rule)
+    search.tell(search.mean.copy(), np.zeros(2))
+    for iteration in range(1, 10):
+        thetas = search.ask()
+        assert np.array_equal(thetas, search.mean) == (iteration % 4 == 0)
+        search.tell(thetas, -np.sum(thetas**2, axis=1))
+    # 7 sampled trials of 9: each run's stream advanced by exactly 7 draws of 3 normals
+    for rng, sequence in zip(search.rngs, np.random.SeedSequence(5).spawn(2)):
+        reference = np.random.default_rng(sequence)
+        for _ in range(7):
+            reference.standard_normal(3)
+        assert rng.bit_generator.state == reference.bit_generator.state
+    assert rule.settings()["mean_every"] == 4 and "mean_every" not in RULES["phase"].settings()
+    with pytest.raises(ValueError, match="mean_every"):
+        UpdateRule("m", mean_every=-1)
 
 
 def test_a_per_phase_rule_needs_phase_returns():

@@ -36,7 +36,7 @@ def test_suite_demonstration_is_the_generator_output():
     np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
 
 
-@pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_e", 5)])
+@pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5)])
 def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
     s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
