@@ -8,15 +8,17 @@ batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over it
 with ``threaded=True`` splits its batches over threads (:func:`thread_count`).
 
 The compiled library is kept in the cache folder (``kinematics.cache``) under a name made from a
-hash of its C source, the compiler flags and the CasADi version: a second run loads it instead of compiling, and
-a changed expression gets a new library. Without a C compiler, functions run in CasADi's virtual
-machine (slower; a warning says so).
+hash of its C source, the compiler flags, the CasADi version and the machine type: a second run
+loads it instead of compiling, and a changed expression gets a new library. A library that does
+not load is built again; an unwritable cache folder falls back to a private temporary one.
+Without a C compiler, functions run in CasADi's virtual machine (slower; a warning says so).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -55,13 +57,19 @@ def build_function(
     return ca.Function(name, inputs, [ca.densify(output) for output in outputs], input_names, output_names)
 
 
-def _library_path(function: ca.Function) -> tuple[Path, str]:
+def _library_name(function: ca.Function) -> tuple[str, str]:
+    """The cache file name of ``function`` and its C source."""
     generator = ca.CodeGenerator(f"{function.name()}.c")
     generator.add(function)
     source = generator.dump()
     version = str(getattr(ca, "__version__", ""))
-    key = hashlib.sha256("\n".join([source, *COMPILER_FLAGS, version]).encode()).hexdigest()[:24]
-    return cache_directory() / f"{function.name()}-{key}.so", source
+    key = hashlib.sha256("\n".join([source, *COMPILER_FLAGS, version, platform.machine()]).encode()).hexdigest()[:24]
+    return f"{function.name()}-{key}.so", source
+
+
+def _fallback_directory() -> Path:
+    """A private temporary folder, for when the cache folder cannot be written."""
+    return Path(tempfile.gettempdir()) / f"ctxreward-cache-{os.getuid() if hasattr(os, 'getuid') else 'user'}"
 
 
 def _compile(source: str, library: Path, cc: str) -> None:
@@ -83,8 +91,17 @@ def compile_function(function: ca.Function) -> ca.Function:
     if cc is None:
         warnings.warn("no C compiler found (set CC): kinematics run in CasADi's virtual machine (slower)")
         return function
-    library, source = _library_path(function)
-    if not library.exists():
+    name, source = _library_name(function)
+    library = cache_directory() / name
+    if library.exists():
+        try:
+            return ca.external(function.name(), str(library))
+        except RuntimeError:  # damaged, or built elsewhere: build it again below
+            pass
+    try:
+        _compile(source, library, cc)
+    except OSError:  # the cache folder cannot be written: compile into a private temporary one
+        library = _fallback_directory() / name
         _compile(source, library, cc)
     return ca.external(function.name(), str(library))
 

@@ -160,7 +160,10 @@ class GMM:
         gmm = cls(mixture.weights_[order], mixture.means_[order], mixture.covariances_[order], n_inputs)
         buffer = io.BytesIO()
         np.savez(buffer, priors=gmm.priors, means=gmm.means, covariances=gmm.covariances)
-        atomic_write_bytes(cached, buffer.getvalue())
+        try:
+            atomic_write_bytes(cached, buffer.getvalue())
+        except OSError:
+            pass  # an unwritable cache only costs the next run a fit
         return gmm
 
     @classmethod

@@ -52,3 +52,22 @@ def test_threaded_batches_give_the_serial_numbers(cache, monkeypatch):
     monkeypatch.setenv("CTXREWARD_THREADS", "2")
     threaded = BatchedFunction(function(2.0), threaded=True)(x)[0]
     np.testing.assert_array_equal(serial, threaded)
+
+
+def test_a_damaged_library_is_built_again(cache):
+    x = np.random.default_rng(2).normal(size=(50, 3))
+    first = BatchedFunction(function(2.0))(x)[0]
+    (library,) = cache.glob("probe_test-*.so")
+    library.write_bytes(b"not a shared library")
+    np.testing.assert_array_equal(BatchedFunction(function(2.0))(x)[0], first)
+    assert library.stat().st_size > 1000  # replaced by a fresh build
+
+
+def test_an_unwritable_cache_falls_back_to_a_temporary_folder(cache, monkeypatch, tmp_path):
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where the cache folder should be")
+    monkeypatch.setenv("CTXREWARD_CACHE", str(blocked / "cache"))
+    monkeypatch.setattr(compiled, "_fallback_directory", lambda: tmp_path / "fallback")
+    x = np.ones((4, 3))
+    np.testing.assert_allclose(BatchedFunction(function(2.0))(x)[0], 2.0 * np.sin(x) * 3.0)
+    assert list((tmp_path / "fallback").glob("probe_test-*.so"))

@@ -94,6 +94,10 @@ def test_em_fit_is_cached_and_a_damaged_entry_is_refitted(tmp_path, monkeypatch)
     np.testing.assert_array_equal(first.means, third.means)
     with np.load(entries[0]) as saved:  # replaced by the refit
         np.testing.assert_array_equal(saved["means"], first.means)
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where the cache folder should be")
+    monkeypatch.setenv("CTXREWARD_CACHE", str(blocked / "cache"))
+    np.testing.assert_array_equal(GMM.fit(data, 2, n_inputs=1, seed=0).means, first.means)  # fits, caches nothing
 
 
 def test_bad_gmm_input():
