@@ -58,6 +58,7 @@ def test_a_damaged_library_is_built_again(cache):
     x = np.random.default_rng(2).normal(size=(50, 3))
     first = BatchedFunction(function(2.0))(x)[0]
     (library,) = cache.glob("probe_test-*.so")
+    library.unlink()  # a new file, not the loaded one overwritten in place
     library.write_bytes(b"not a shared library")
     np.testing.assert_array_equal(BatchedFunction(function(2.0))(x)[0], first)
     assert library.stat().st_size > 1000  # replaced by a fresh build
