@@ -99,10 +99,14 @@ def compile_function(function: ca.Function) -> ca.Function:
         except RuntimeError:  # damaged, or built elsewhere: build it again below
             pass
     try:
-        _compile(source, library, cc)
-    except OSError:  # the cache folder cannot be written: compile into a private temporary one
-        library = _fallback_directory() / name
-        _compile(source, library, cc)
+        try:
+            _compile(source, library, cc)
+        except OSError:  # the cache folder cannot be written: compile into a private temporary one
+            library = _fallback_directory() / name
+            _compile(source, library, cc)
+    except (OSError, RuntimeError) as error:
+        warnings.warn(f"{error}; {function.name()} runs in CasADi's virtual machine (slower)")
+        return function
     return ca.external(function.name(), str(library))
 
 

@@ -72,3 +72,12 @@ def test_an_unwritable_cache_falls_back_to_a_temporary_folder(cache, monkeypatch
     x = np.ones((4, 3))
     np.testing.assert_allclose(BatchedFunction(function(2.0))(x)[0], 2.0 * np.sin(x) * 3.0)
     assert list((tmp_path / "fallback").glob("probe_test-*.so"))
+
+
+def test_a_compiler_that_fails_leaves_the_virtual_machine(cache, monkeypatch):
+    monkeypatch.setattr(compiled, "compiler", lambda: "false")  # a "compiler" that always fails
+    with pytest.warns(UserWarning, match="virtual machine"):
+        f = BatchedFunction(function(2.0))
+    x = np.ones((3, 3))
+    np.testing.assert_allclose(f(x)[0], 2.0 * np.sin(x) * 3.0)
+    assert not list(cache.glob("probe_test-*.so"))
