@@ -148,6 +148,7 @@ class BatchedFunction:
         # A (n, B) column-major CasADi matrix is a C-ordered numpy (B, n) array.
         arguments = [
             np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float).reshape(-1, size), (batch, size)))
+            if size else np.zeros((batch, 0))  # an empty input (no obstacles, say)
             for value, size in zip(inputs, self.input_sizes)
         ]
         results = [np.empty((batch, cols, rows)) for rows, cols in self.output_shapes]

@@ -123,7 +123,8 @@ class Problem:
         tracked, body_distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, self._obstacle_centers(),
                                                    BODY_POINTS_PER_MODULE)
         tracked = tracked.reshape(B, N, 3)
-        point_distances = np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
+        point_distances = (np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
+                           if self.viapoints else np.zeros((B, N, 0)))
         return self._scored(q, tracked, body_distances.reshape(B, N, -1), point_distances, rollout.drift)
 
     def _obstacle_centers(self) -> np.ndarray:

@@ -2,11 +2,13 @@
 project's compiled scoring give the same returns: the reference the speed ratios are taken against
 measures the same work, and the project's scoring is checked by a second implementation."""
 
+import copy
+
 import numpy as np
 
 from benchmarks import numpy_reference as reference
 from studies import registry
-from studies.problem import Problem
+from studies.problem import Problem, TipProblem
 from studies.setup import StudySpec
 from studies.scene import DEFAULT_SCENE
 
@@ -57,3 +59,16 @@ def test_numpy_reference_gives_the_projects_tip_locked_rollouts():
     returns = reference.midpoint_returns(q, int(problem.tracked_point * 4), problem.profile.profile, [v.point for v in viapoints],
                                          viapoints[0].alpha, obstacle.center, obstacle.radius + obstacle.body_radius)
     np.testing.assert_allclose(returns, evaluation.returns, rtol=1e-12)
+
+
+def test_fused_and_generic_scoring_without_obstacles_or_without_via_points():
+    problem = registry.get("tip").build_setup(StudySpec("tip")).problem
+    thetas = problem.policy.encode() + np.random.default_rng(3).normal(scale=1e-3, size=(3, problem.policy.dim))
+    for keep in ("viapoints", "obstacles"):
+        columns = [j for j, c in enumerate(problem.candidates) if (c in problem.obstacles) == (keep == "obstacles")]
+        profile = copy.copy(problem.profile)
+        profile.profile = problem.profile.profile[:, columns]
+        other = TipProblem(problem.robot, problem.t, problem.policy, [problem.candidates[j] for j in columns], profile)
+        fused, generic = other.evaluate(thetas), Problem.evaluate(other, thetas)
+        assert fused.rewards.shape == (3, len(problem.t), len(columns))
+        np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
