@@ -8,6 +8,7 @@ output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
 import time
@@ -19,6 +20,7 @@ import numpy as np
 from joblib import Parallel, delayed
 from tqdm import tqdm
 
+from kinematics.compiled import thread_count
 from studies import checkpoint
 from studies.errors import ResumeError
 from studies.outdir import OutputDirectory
@@ -52,8 +54,13 @@ class ChunkResult:
 
 def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
               chunk: int, out: Path, keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
-              setup: StudySetup | None = None) -> ChunkResult:
-    """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes."""
+              setup: StudySetup | None = None, threads: int | None = None) -> ChunkResult:
+    """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
+
+    ``threads``: in a worker process, the threads its compiled rollouts may use (the machine's CPUs
+    shared among the workers; more made ``--jobs 2`` slower here)."""
+    if threads is not None:
+        os.environ["CTXREWARD_THREADS"] = str(threads)
     setup = setup or study.build_setup(spec)
     problem = setup.problem
     log = None
@@ -168,8 +175,9 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
                 bar.close()
         else:
             try:
+                threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume)
+                    delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, threads=threads)
                     for k, part in enumerate(parts)
                 )
             except KeyboardInterrupt:
