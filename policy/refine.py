@@ -109,9 +109,10 @@ class UpdateRule:
 
     weighting : "proportional", w_m = R_m / Σ R (the paper's eq. 3); "exponential",
         w_m ∝ exp(β (R_m − R_max) / (R_max − R_min)) over the elites (PI²/PoWER style: the weights
-        follow the spread of the elites' returns, not their size); or "rank", w_m ∝ ln(M + ½) − ln m
-        for the m-th best of the M elites (CMA-ES's recombination weights: they depend on the order
-        of the returns only, so a large term of the return, like the obstacle's, cannot flatten them).
+        follow the spread of the elites' returns, not their size); or "rank", CMA-ES's recombination
+        weights on the elites: w_m ∝ ln(μ + ½) − ln m for the m-th best, m ≤ μ = ⌊M/2⌋ (at least 1),
+        0 for the rest. They depend on the order of the returns only, so a large term of the return,
+        like the obstacle's, cannot flatten them.
     per_phase : False: one elite set ranked by the whole return R. True: context-dependent credit:
         each component i of the policy keeps its own elite set of its own parameters, ranked by its
         phase return R_i = Σ_t h_i(t) r̄(t) (h_i its time window: the GMR responsibility of the
@@ -143,9 +144,9 @@ class UpdateRule:
         if self.weighting == "proportional":
             raw = np.where(known, returns, 0.0)
         elif self.weighting == "rank":
-            M = returns.shape[-1]
+            mu = max(1, returns.shape[-1] // 2)  # the better half of the elites, as CMA-ES recombines
             position = np.argsort(np.argsort(-np.where(known, returns, -np.inf), axis=-1, kind="stable"), axis=-1)
-            raw = np.where(known, np.log(M + 0.5) - np.log(position + 1.0), 0.0)
+            raw = np.where(known & (position < mu), np.log(mu + 0.5) - np.log(position + 1.0), 0.0)
         else:
             best = np.max(np.where(known, returns, -np.inf), axis=-1, keepdims=True)
             worst = np.min(np.where(known, returns, np.inf), axis=-1, keepdims=True)

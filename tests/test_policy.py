@@ -217,13 +217,15 @@ def test_update_rule_weights_are_the_closed_forms():
     # the exponential weights depend on the spread of the returns, not on a constant added to all
     shifted = UpdateRule("e", "exponential").weights(returns + 200.0)
     np.testing.assert_allclose(shifted, UpdateRule("e", "exponential").weights(returns))
-    # rank weights: ln(M + ½) − ln m by position in the order of the returns, whatever their values
+    # rank weights: ln(μ + ½) − ln m for the μ = M/2 best by position in the order of the returns, whatever their values
     rank = UpdateRule("r", "rank")
-    expected = np.log(4.5) - np.log([1.0, 2.0, 3.0])
-    np.testing.assert_allclose(rank.weights(returns)[0], np.append(expected / expected.sum(), 0.0))
-    np.testing.assert_allclose(rank.weights(np.array([[1.0, 3.0, -np.inf, 4.0]]))[0],
-                               np.array([expected[2], expected[1], 0.0, expected[0]]) / expected.sum())
+    six = np.array([[6.0, 5.0, 4.0, 3.0, 2.0, -np.inf]])
+    expected = np.log(3.5) - np.log([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(rank.weights(six)[0], np.concatenate([expected / expected.sum(), [0, 0, 0]]))
+    two = np.log(2.5) - np.log([1.0, 2.0])
+    np.testing.assert_allclose(rank.weights(np.array([[1.0, 3.0, 5.0, 4.0]]))[0], [0.0, 0.0, two[0], two[1]] / two.sum())
     np.testing.assert_allclose(rank.weights(np.array([[1e6, 3.0, 2.0, 1.0]])), rank.weights(np.array([[4.0, 3.0, 2.0, 1.0]])))
+    np.testing.assert_allclose(rank.weights(np.array([[2.0, 7.0, 3.0]])), [[0.0, 1.0, 0.0]])  # M = 3: μ = 1, the best
 
 
 def two_phase_returns(thetas, optimum):
