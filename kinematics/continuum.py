@@ -189,15 +189,27 @@ class ContinuumRobot:
             return build_function(f"body_{per_module}", [q], [ca.horzcat(*points).T], ["q"], ["points"])
         if kind == "probe":
             _, module, per_module, n_centers, index = key
-            points = self.symbolic_body(q, per_module)
             fraction = ca.SX.sym("fraction")
-            # the point at s: one of the body points when s·per_module is a whole number, else its own arc
-            tracked = points[index] if index >= 0 else self.symbolic_point(q, module, fraction)
             centers = ca.SX.sym("centers", 3, n_centers)
-            distances = [polyline_distance(points, centers[:, k]) for k in range(n_centers)]
+            tracked, distances = self.symbolic_probe(q, module, fraction, index, per_module, centers)
             return build_function(f"probe_{module}_{per_module}_{n_centers}", [q, fraction, centers],
                                   [tracked, ca.vertcat(*distances)], ["q", "f", "centers"], ["p", "d"])
         raise KeyError(key)
+
+    def locate(self, s: float, per_module: int) -> tuple[int, float, int]:
+        """Where arc parameter s is: its module (0-based), the fraction along it, and the index of the
+        body point (:meth:`symbolic_body` with ``per_module``) at s, or −1 when s falls between them."""
+        module, fraction = self._check_arc(s)
+        index = float(s) * per_module
+        return module, fraction, int(round(index)) if float(index).is_integer() else -1
+
+    def symbolic_probe(self, q: ca.SX, module: int, fraction: ca.SX | float, index: int, per_module: int,
+                       centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+        """The point at (module, fraction) of :meth:`locate` (body point ``index`` when ≥ 0, else its
+        own arc) and the distance from each column of ``centers`` (3, k) to the body polyline."""
+        points = self.symbolic_body(q, per_module)
+        tracked = points[index] if index >= 0 else self.symbolic_point(q, module, fraction)
+        return tracked, [polyline_distance(points, centers[:, k]) for k in range(centers.shape[1])]
 
     def symbolic_body(self, q: ca.SX, per_module: int) -> list[ca.SX]:
         """Backbone points (3,) base first, ``per_module`` equally spaced (in arc fraction) per module."""
@@ -279,12 +291,10 @@ class ContinuumRobot:
         """What scoring a configuration needs, in one compiled call: the backbone point at arc
         parameter s, (3,) or (B, 3), and the distance from each of ``centers`` (k, 3) to the backbone
         polyline through :meth:`body_points` (``per_module``), (k,) or (B, k) metres."""
-        module, fraction = self._check_arc(s)
+        module, fraction, index = self.locate(s, per_module)
         centers = np.asarray(centers, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(centers)):
             raise ValueError(f"centers must be finite points (k, 3) in metres, got {centers.tolist()}")
-        on_grid = float(s * per_module).is_integer()
-        index = int(round(s * per_module)) if on_grid else -1
         tracked, distances = self._function(("probe", module, int(per_module), len(centers), index))(
             self.check_configuration(q), fraction, centers.reshape(-1))
         return tracked, distances

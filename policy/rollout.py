@@ -14,7 +14,6 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from kinematics.compiled import BatchedFunction, build_function
-from kinematics.continuum import polyline_distance
 
 
 class CompiledTipRollout:
@@ -48,16 +47,11 @@ class CompiledTipRollout:
         q = ca.SX.zeros(O)
         for w, part, d in zip(weights, parts, offsets):
             q = q + (w / total) * (part[3:3 + O] + part[3 + O:] * d)
-        points = robot.symbolic_body(q, self.per_module)
-        index = self.tracked_point * self.per_module
-        if float(index).is_integer():
-            tracked = points[int(index)]
-        else:
-            module = min(int(np.floor(self.tracked_point)), robot.n_modules - 1)
-            tracked = robot.symbolic_point(q, module, self.tracked_point - module)
-        body_distances = [polyline_distance(points, obstacles[:, k]) for k in range(self.n_obstacles)]
+        module, fraction, index = robot.locate(self.tracked_point, self.per_module)
+        tracked, body_distances = robot.symbolic_probe(q, module, fraction, index, self.per_module, obstacles)
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
-        self.name = f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_{index:g}"
+        self.name = (f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
+                     f"{self.tracked_point * self.per_module:g}")
         self._step = build_function(  # one time step of one policy
             self.name, [params, t, obstacles, viapoints],
             [q, tracked, ca.vertcat(*body_distances, ca.SX(0, 1)), ca.vertcat(*point_distances, ca.SX(0, 1))],
