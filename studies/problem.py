@@ -135,6 +135,7 @@ class Problem:
         """Rewards and returns from the distances: the body's to each obstacle centre (B, N, k) and the
         tracked point's to each via-point (B, N, V), metres."""
         columns, o, v = [], 0, 0  # obstacles and via-points in the order of the candidates
+        body = None  # for other kinds of candidates: the body points, computed once
         for c in self.candidates:
             if isinstance(c, ObstacleReward):
                 columns.append(c.of_distance(body_distances[..., o]))
@@ -143,7 +144,9 @@ class Problem:
                 columns.append(c.of_distance(point_distances[..., v]))
                 v += 1
             else:
-                columns.append(c(tracked, self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)))
+                if body is None:
+                    body = self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
+                columns.append(c(tracked, body))
         rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
         return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), drift, self.body_points)
