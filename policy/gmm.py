@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from kinematics.cache import atomic_write_bytes, cache_directory
+from kinematics.cache import atomic_write, cache_directory
 
 if TYPE_CHECKING:
     from sklearn.mixture import GaussianMixture
@@ -161,7 +161,7 @@ class GMM:
         buffer = io.BytesIO()
         np.savez(buffer, priors=gmm.priors, means=gmm.means, covariances=gmm.covariances)
         try:
-            atomic_write_bytes(cached, buffer.getvalue())
+            atomic_write(cached, buffer.getvalue(), parents=True)
         except OSError:
             pass  # an unwritable cache only costs the next run a fit
         return gmm

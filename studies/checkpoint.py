@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from kinematics.cache import atomic_write
 from studies.errors import ResumeError
-from studies.io import atomic_write
 from studies.outdir import CHECKPOINT as DIRECTORY
 from studies.trial_log import TrialLog
 from studies.refinement import Progress

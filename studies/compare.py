@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from kinematics.cache import atomic_write
 from policy import RULES
 from studies.figures import pyplot
-from studies.io import atomic_write
 from studies.problem import Problem
 from studies.refinement import Refinement, RefinementResult, exploration_units
 from studies.results import summarize

@@ -9,7 +9,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from studies.io import atomic_write
+from kinematics.cache import atomic_write
 
 
 @lru_cache(maxsize=1)

@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from kinematics.cache import atomic_write
 from studies import checkpoint
 from studies.errors import OptionError, SceneError
 from studies.figures import plot_returns_of_sets
-from studies.io import atomic_write
 from studies.outdir import OutputDirectory
 from studies.run import StudyInterrupted, run_study
 from studies.scene import Scene, StudySection, xyz_sets, scene_field

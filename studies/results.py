@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from kinematics.cache import atomic_write
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
-from studies.io import atomic_write, concurrently
+from studies.io import concurrently
 from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.trial_log import TrialLog
 from studies.refinement import RefinementResult

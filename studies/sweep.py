@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
 
+from kinematics.cache import atomic_write
 from studies import checkpoint, registry
 from studies.outdir import OutputDirectory
 from studies.errors import OptionError
-from studies.io import atomic_write
 from studies.schema import Summary
 from studies.setup import StudySpec
 
