@@ -31,6 +31,20 @@ def line_collection():
     return LineCollection
 
 
+def margins(figure, left: float = 0.75, right: float = 0.2, bottom: float = 0.5, top: float = 0.35,
+            between_x: float = 0.0, between_y: float = 0.0) -> None:
+    """Place the axes with fixed margins in inches (around the grid and between its cells). A fixed
+    layout instead of ``tight_layout``, which draws the whole figure once more to measure it and
+    doubled the time of every figure here (measured: README, Performance)."""
+    width, height = figure.get_size_inches()
+    grid = figure.axes[0].get_subplotspec().get_gridspec() if figure.axes and figure.axes[0].get_subplotspec() else None
+    rows, columns = grid.get_geometry() if grid is not None else (1, 1)
+    cell_x = (width - left - right - between_x * (columns - 1)) / columns
+    cell_y = (height - bottom - top - between_y * (rows - 1)) / rows
+    figure.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height, top=1 - top / height,
+                           wspace=between_x / cell_x, hspace=between_y / cell_y)
+
+
 def _save(figure, path: Path) -> None:
     plt = pyplot()
     buffer = io.BytesIO()
@@ -60,7 +74,7 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     axis.set_ylabel("return R (eq. 3)")
     axis.set_title(title, fontsize=10)
     axis.legend(fontsize=7, loc="lower right")
-    figure.tight_layout()
+    margins(figure)
     _save(figure, path)
 
 
@@ -81,7 +95,7 @@ def plot_returns_of_sets(curves: list[np.ndarray], initials: list[float], demos:
         axis.set_xlabel("iteration")
     axes[0, 0].set_ylabel("return R (eq. 3)")
     axes[0, 0].legend(fontsize=7, loc="lower right")
-    figure.tight_layout()
+    margins(figure, between_x=0.15)
     _save(figure, path)
 
 
@@ -128,7 +142,7 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     axis.set_zlabel("z (m)")
     axis.set_title(f"{setup.spec.study}: body at {snapshots} steps, module ends as discs", fontsize=10)
     axis.legend(fontsize=6, loc="upper left")
-    figure.tight_layout()
+    margins(figure, left=0.1, right=0.1, bottom=0.1, top=0.35)
     _save(figure, path)
 
 
@@ -174,7 +188,7 @@ def plot_policy(setup, result, path: Path) -> None:
     for axis in axes[-1]:
         axis.set_xlabel("t (s)")
     figure.suptitle(f"{setup.spec.study}: policy Ω^q before and after refinement", fontsize=10)
-    figure.tight_layout()
+    margins(figure, left=0.8, top=0.45, between_x=0.95, between_y=0.12)
     _save(figure, path)
 
 
@@ -216,5 +230,5 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
     axes[0, 1].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t (s)")
     axes[-1, 1].set_xlabel("t (s)")
-    figure.tight_layout()
+    margins(figure, left=0.85, top=0.3, between_x=0.45, between_y=0.12)
     _save(figure, path)
