@@ -18,7 +18,13 @@ Each obstacle is placed by trying a few arc positions, directions around the bod
 fixed order, and taking the first that passes every check (:func:`check_scene`): demonstration
 2–4 cm from each relevant via-point and more than 0.3 m from the irrelevant one; no WAM link
 (grown by the link radius) touches either obstacle; the transferred body touches each obstacle
-for 4–20 steps around the passage of the named via-point. Run
+for 4–20 steps around the passage of the named via-point; the transferred path of each study passes
+each relevant via-point at no less than a third of the (scaled) demonstration's distance, so that
+"closer than the initial policy" is a claim with room to be tested. (A transferred path is the GMR
+of a 3-component fit, which cuts the demonstration's corners: in an earlier suite_c it passed
+via-point 2 at 0.5 mm, a tenth of the demonstration's 4.9 mm, in the midpoint study; that recipe's
+offset of via-point 2 was turned from (0.5, 0, 1) to (1, 0, 0.5), the first of four directions
+tried that passes the check.) Run
 
     python -m studies.make_scenes
 
@@ -46,6 +52,7 @@ LINK_RADIUS = 0.04  # m: the WAM links grown for the demonstration's contact che
 OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-point
 MIDPOINT_RADIUS = 0.035  # m: the midpoint study's obstacle (demonstration coordinates)
 CONTACT_STEPS = (4, 20)  # transferred body in contact for this many of the 200 steps (paper.toml: 9)
+ROOM = 1 / 3  # the transferred path passes each relevant via-point at least this share of the demonstration's distance
 
 
 @dataclass(frozen=True)
@@ -69,7 +76,7 @@ RECIPES = (
            (0.20, -0.30, 0.62), (0.10, 0.32, 0.60), (0.32, 0.70), contact_at=2, radius=0.04),
     Recipe("suite_b", (-0.10, 0.32, 0.95), ((0.42, -0.14, 0.76), (0.30, 0.10, 0.62)), ((0, 0.6, -1), (0.3, 0.5, 1)),
            (0.20, -0.30, 0.62), (0.10, 0.32, 0.60), (0.32, 0.70), contact_at=3, radius=0.04, midpoint_contact_at=3),
-    Recipe("suite_c", (-0.15, -0.30, 0.90), ((0.36, 0.06, 0.74), (0.27, -0.18, 0.64)), ((0.5, 0, 1), (0, -0.4, -1)),
+    Recipe("suite_c", (-0.15, -0.30, 0.90), ((0.36, 0.06, 0.74), (0.27, -0.18, 0.64)), ((1, 0, 0.5), (0, -0.4, -1)),
            (0.28, 0.28, 0.56), (0.12, -0.32, 0.58), (0.45, 0.76), contact_at=2, radius=0.05),
     Recipe("suite_d", (-0.15, -0.30, 0.90), ((0.36, 0.06, 0.74), (0.27, -0.18, 0.64)), ((0.5, 0, 1), (0.2, 0, -1)),
            (0.28, 0.28, 0.56), (0.12, -0.32, 0.58), (0.25, 0.60), contact_at=3, radius=0.03, midpoint_contact_at=3),
@@ -223,6 +230,13 @@ def check_study(study, path: Path, contact_at: int, transferred: tuple | None = 
     elif not contact.min() - 5 <= step <= contact.max() + 5:
         problems.append(f"{study.name}: contact (steps {contact.min()}–{contact.max()}) does not overlap the passage of "
                         f"via-point {contact_at} (step {step})")
+    relevant = problem.relevant_viapoints()
+    initial = problem.viapoint_distances(evaluation.tracked)[0]
+    demonstrated = problem.viapoint_distances(setup.demo_tracked[None])[0]
+    for v, keep, d0, dd in zip(problem.viapoints, relevant, initial, demonstrated):
+        if keep and d0 < ROOM * dd:
+            problems.append(f"{study.name}: the transferred path passes {v.name} at {d0 * 1e3:.1f} mm, less than "
+                            f"{ROOM:.2f} of the demonstration's {dd * 1e3:.1f} mm: no room to get closer than the initial policy")
     return problems
 
 

@@ -44,3 +44,25 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
+
+
+def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
+    """A scene whose via-point 2 lies on the transferred midpoint path leaves "closer than the
+    initial policy" no room: the generator's check must say so (an earlier suite_c was such a scene)."""
+    from studies.make_scenes import _transferred, check_study
+    from studies.midpoint import STUDY as MIDPOINT
+
+    source = suite_scenes()[0]
+    setup, evaluation = _transferred(MIDPOINT, source)
+    vp2 = next(v for v in setup.problem.viapoints if v.name == "viapoint_2")
+    step = int(np.argmin(np.linalg.norm(evaluation.tracked[0] - vp2.point, axis=1)))
+    on_path = evaluation.tracked[0, step] / setup.scale  # demonstration coordinates
+    text = source.read_text().replace('file = "../data/', f'file = "{source.parent.parent / "data"}/')
+    lines = text.splitlines()
+    row = next(i for i, line in enumerate(lines) if line.strip().endswith("# 2"))
+    lines[row] = "    [" + ", ".join(f"{x:.6f}" for x in on_path) + "],   # 2"
+    scene = tmp_path / "on_path.toml"
+    scene.write_text("\n".join(lines) + "\n")
+    problems = check_study(MIDPOINT, scene, contact_at=2)
+    assert any("viapoint_2" in p and "no room" in p for p in problems), problems
+    assert not any("no room" in p for p in check_study(MIDPOINT, source, contact_at=2))
