@@ -66,3 +66,14 @@ def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
     problems = check_study(MIDPOINT, scene, contact_at=2)
     assert any("viapoint_2" in p and "no room" in p for p in problems), problems
     assert not any("no room" in p for p in check_study(MIDPOINT, source, contact_at=2))
+
+
+@pytest.mark.parametrize("name, seed", [("suite_a", 4), ("suite_c", 9)])  # seeds chosen before running
+def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, seed):
+    path = next(p for p in suite_scenes() if p.stem == name)
+    s = registry.get("midpoint").run(StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True,
+                                     jobs=1)
+    c = s.claims
+    assert c.initial_contact_steps > 0
+    assert c.runs_closer_than_initial >= 18 and c.runs_contact_free == 20
+    assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
