@@ -17,12 +17,11 @@ from kinematics.least_squares import NoSolutionError
 from nullspace.ik import reach_task, track_in_nullspace
 from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
-from policy import RULES, GMMPolicy, RewardProfile
+from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.problem import ContextOf, Problem, Rollout
-from studies.refinement import DEFAULT_LOCKED_RULE
-from studies.scene import (Scene, StudySection, angles, count, indices, non_negative, one_of, positive,
-                           scene_field, xyz)
+from studies.refinement import LockedRefinementKeys
+from studies.scene import Scene, angles, indices, non_negative, one_of, positive, scene_field, xyz
 from studies.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
@@ -31,8 +30,9 @@ LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot
 
 
 @dataclass(frozen=True)
-class MidpointSection(StudySection):
-    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle and its refinement."""
+class MidpointSection(LockedRefinementKeys):
+    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle, and the refinement's
+    keys (``studies.refinement.RefinementKeys``)."""
 
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
     lock: str = scene_field(one_of(LOCKS))  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)
@@ -42,13 +42,6 @@ class MidpointSection(StudySection):
     tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
     obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
     obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
-    best: int = scene_field(count)  # M
-    runs: int = scene_field(count)
-    iterations: int = scene_field(count)
-    initial_exploration: float = scene_field(positive)
-    min_exploration: float = scene_field(positive)
-    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)  # update rule (policy.refine.RULES); optional
-    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
     def check(self, scene: Scene) -> None:
         n_via = len(scene.rewards.viapoints)

@@ -10,6 +10,7 @@ import numpy as np
 
 from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule
 from studies.problem import Evaluation, Problem
+from studies.scene import StudySection, count, one_of, positive, scene_field
 
 
 # The update rules of the studies unless the scene or the command line names another (README,
@@ -24,6 +25,27 @@ def update_rule(name: str, beta: float | None = None) -> UpdateRule:
     """A rule of ``policy.refine.RULES`` by name, with another β for an exponential weighting."""
     rule = RULES[name]
     return rule if beta is None or rule.weighting != "exponential" else replace(rule, beta=beta)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RefinementKeys(StudySection):
+    """The refinement's keys of a study's scene section (``[refinement]``, ``[midpoint]``, ...): a
+    study section that derives from this class has them without declaring them."""
+
+    best: int = scene_field(count)  # M
+    runs: int = scene_field(count)
+    iterations: int = scene_field(count)
+    initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
+    min_exploration: float = scene_field(positive)  # std of Σ0, same units
+    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
+    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
+
+
+@dataclass(frozen=True, kw_only=True)
+class LockedRefinementKeys(RefinementKeys):
+    """The same keys for a tip-locked study, whose default rule is :data:`DEFAULT_LOCKED_RULE`."""
+
+    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from policy import RULES
 from studies.problem import TipProblem
-from studies.refinement import DEFAULT_RULE
-from studies.scene import StudySection, count, one_of, positive, scene_field
+from studies.refinement import RefinementKeys
 from studies.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
                            refinement_settings)
 from studies.study import Study
@@ -16,16 +14,9 @@ from studies.transfer import context_function, demo_candidates, extract_rewards,
 
 
 @dataclass(frozen=True)
-class RefinementSection(StudySection):
-    """``[refinement]``: the self-refinement of the tip (and generalisation) studies."""
-
-    best: int = scene_field(count)  # M
-    initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
-    min_exploration: float = scene_field(positive)  # std of Σ0, same units
-    runs: int = scene_field(count)
-    iterations: int = scene_field(count)
-    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
-    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
+class RefinementSection(RefinementKeys):
+    """``[refinement]``: the self-refinement of the tip (and generalisation) studies (its keys:
+    ``studies.refinement.RefinementKeys``)."""
 
 
 def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = None) -> StudySetup:

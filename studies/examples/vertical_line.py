@@ -21,10 +21,9 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
-from policy import RULES
-from studies.refinement import DEFAULT_LOCKED_RULE
+from studies.refinement import LockedRefinementKeys
 from studies.midpoint import build_locked_setup
-from studies.scene import (StudySection, count, indices, non_negative, one_of, plane_point, positive, scene_field, xyz)
+from studies.scene import indices, non_negative, plane_point, positive, scene_field, xyz
 from studies.setup import StudySetup, StudySpec
 from studies.study import Study
 
@@ -44,20 +43,13 @@ class TipOnVerticalLine(Task):
 
 
 @dataclass(frozen=True)
-class VerticalLineSection(StudySection):
+class VerticalLineSection(LockedRefinementKeys):  # best, runs, iterations, exploration and rule come with the base
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
     line_xy: tuple = scene_field(plane_point)  # (x, y) m, robot frame: where the vertical line of the tip is
     viapoints: tuple = scene_field(indices)  # 1-based via-point indices
     tracking_gain: float = scene_field(non_negative)  # 1/s
     obstacle_center: tuple = scene_field(xyz)  # demonstration coordinates
     obstacle_radius: float = scene_field(positive)
-    best: int = scene_field(count)
-    runs: int = scene_field(count)
-    iterations: int = scene_field(count)
-    initial_exploration: float = scene_field(positive)
-    min_exploration: float = scene_field(positive)
-    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)  # update rule (policy.refine.RULES); optional
-    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
 
 
 class VerticalLineStudy(Study):
