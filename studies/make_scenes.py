@@ -46,8 +46,6 @@ from studies.scene import PACKAGE_DIR
 from studies.setup import StudySpec
 from studies.tip import STUDY as TIP
 
-SCENES = PACKAGE_DIR / "scenes"
-DATA = PACKAGE_DIR / "data"
 LINK_RADIUS = 0.04  # m: the WAM links grown for the demonstration's contact check
 OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-point
 MIDPOINT_RADIUS = 0.035  # m: the midpoint study's obstacle (demonstration coordinates)
@@ -85,6 +83,19 @@ RECIPES = (
     Recipe("suite_f_four_modules", (-0.10, -0.30, 0.95), ((0.40, -0.06, 0.70), (0.31, 0.20, 0.64)), ((0, -0.6, 1), (0.4, 0.3, 1)),
            (0.25, -0.25, 0.60), (0.15, 0.30, 0.55), (0.40, 0.66), contact_at=3, radius=0.045, modules=4, rest_length=0.075,
            midpoint_contact_at=3),
+)
+
+
+# Scenes made the same way but not shipped, to check what was tuned on the suite against scenes it
+# never saw: ``python -m studies.make_scenes --held-out DIR`` writes them into DIR/scenes, DIR/data.
+HELD_OUT = (
+    Recipe("held_out_g", (0.00, -0.40, 0.95), ((0.44, 0.10, 0.70), (0.33, -0.12, 0.60)), ((0, -0.6, 1), (0.3, -0.5, 1)),
+           (0.22, 0.30, 0.60), (0.12, -0.30, 0.58), (0.30, 0.68), contact_at=2, radius=0.045),
+    Recipe("held_out_h", (-0.12, 0.35, 0.92), ((0.38, -0.20, 0.72), (0.40, 0.12, 0.66)), ((0.5, 0, 1), (0, 0.5, 1)),
+           (0.25, -0.35, 0.58), (0.20, 0.35, 0.55), (0.35, 0.62), contact_at=3, radius=0.035, midpoint_contact_at=3),
+    Recipe("held_out_j_four_modules", (-0.10, -0.32, 0.95), ((0.36, -0.10, 0.74), (0.30, 0.16, 0.66)),
+           ((0, -0.6, 1), (0.4, 0.3, 1)), (0.24, -0.28, 0.62), (0.14, 0.30, 0.58), (0.36, 0.64), contact_at=3, radius=0.04,
+           modules=4, rest_length=0.075, midpoint_contact_at=3),
 )
 
 
@@ -256,11 +267,14 @@ def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -
     return problems + check_study(TIP, path, contact_at, transferred) + check_study(MIDPOINT, path, midpoint_contact_at)
 
 
-def make_scene(recipe: Recipe) -> Path:
-    """Write ``data/<name>.csv`` and ``scenes/<name>.toml``; raises if the checks fail."""
+def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
+    """Write ``root/data/<name>.csv`` and ``root/scenes/<name>.toml`` (default: the shipped suite's
+    folders); raises if the checks fail."""
+    (root / "scenes").mkdir(parents=True, exist_ok=True)
+    (root / "data").mkdir(parents=True, exist_ok=True)
     t, joints = make_demonstration(WamArm(), waypoints(recipe), np.array([0.0, *recipe.phases, 1.0]))
-    write_csv(DATA / f"{recipe.name}.csv", t, joints)
-    path = SCENES / f"{recipe.name}.toml"
+    write_csv(root / "data" / f"{recipe.name}.csv", t, joints)
+    path = root / "scenes" / f"{recipe.name}.toml"
     far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the other obstacle is placed
     path.write_text(scene_text(recipe, far, far))
     n = recipe.modules
@@ -277,5 +291,11 @@ def make_scene(recipe: Recipe) -> Path:
 
 
 if __name__ == "__main__":
-    for recipe in RECIPES:
-        print(f"wrote {make_scene(recipe)}")
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m studies.make_scenes", description="make the scene suite")
+    parser.add_argument("--held-out", type=Path, metavar="DIR",
+                        help="write the held-out scenes (made the same way, not shipped) into DIR/scenes and DIR/data instead")
+    args = parser.parse_args()
+    for recipe in HELD_OUT if args.held_out else RECIPES:
+        print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")

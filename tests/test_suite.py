@@ -77,3 +77,13 @@ def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, 
     assert c.initial_contact_steps > 0
     assert c.runs_closer_than_initial >= 18 and c.runs_contact_free == 20
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
+
+
+def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):
+    from studies.make_scenes import HELD_OUT, make_scene
+
+    recipe = HELD_OUT[0]
+    path = make_scene(recipe, tmp_path)
+    assert path == tmp_path / "scenes" / f"{recipe.name}.toml" and (tmp_path / "data" / f"{recipe.name}.csv").exists()
+    assert check_scene(path, recipe.contact_at, recipe.midpoint_contact_at) == []
+    assert recipe.name not in [p.stem for p in suite_scenes()]  # not shipped
