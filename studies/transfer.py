@@ -15,7 +15,10 @@ import numpy as np
 from kinematics import ContinuumRobot, WamArm
 from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
 from studies.demo import JointDemonstration
+from studies.errors import DemonstrationError
 from studies.scene import Scene
+
+MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has nothing to learn from
 
 
 def make_robot(scene: Scene) -> ContinuumRobot:
@@ -80,6 +83,10 @@ def extract_rewards(
     """Steps 1–2: FK, candidates along the demonstration, Ω^r with K^r components, μ̂^r(x)."""
     t, joints = demo.resampled(scene.policy.time_steps)
     tool = arm.tool_positions(joints)
+    travel = float(np.sum(np.linalg.norm(np.diff(tool, axis=0), axis=1)))
+    if travel < MIN_TOOL_TRAVEL:
+        raise DemonstrationError(f"{demo.path}: the tool moves {travel * 1e3:.1f} mm in all; a demonstration must move it "
+                                 f"(at least {MIN_TOOL_TRAVEL * 1e3:.0f} mm) for its rewards and its profile to mean anything")
     links = arm.link_points(joints)
     candidates = demo_candidates(scene, keep=keep, obstacle=obstacle)
     rewards = evaluate_rewards(candidates, tool, links)

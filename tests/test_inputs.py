@@ -98,3 +98,13 @@ def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
                                        scene.demonstration.link_radius)
     links = arm.link_points(shipped.joints)
     assert obstacle.clearance(links).min() > 0 and midpoint_obstacle.clearance(links).min() > 0
+
+
+def test_a_demonstration_that_does_not_move_the_tool_is_an_error(tmp_path):
+    from studies.setup import StudySpec
+    from studies.tip import STUDY
+
+    path = tmp_path / "still.csv"
+    path.write_text("t,q1,q2,q3,q4,q5,q6,q7\n0,0,0,0,1.5,0,0,0\n1,0,0,0,1.5,0,0,0\n2,0.0001,0,0,1.5,0,0,0\n")
+    with pytest.raises(DemonstrationError, match=r"the tool moves 0\.\d mm in all"):
+        STUDY.build_setup(StudySpec("tip", demo_path=path))
