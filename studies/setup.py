@@ -9,6 +9,7 @@ carried in ``StudySpec.options``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -109,10 +110,11 @@ class StudySetup:
     demo_sha256: str
     demo_file: Path
 
-    @property
+    @cached_property
     def demo_return(self) -> float:
         """Return (eq. 3) of the demonstration against the problem's candidates (displaced via-points
-        included), evaluated in demonstration coordinates with the WAM's links for contact."""
+        included), evaluated in demonstration coordinates with the WAM's links for contact (computed
+        once: the figures and the summary both need it)."""
         demo = self.demo_rewards
         unscaled = scaled_candidates(self.problem.candidates, 1.0 / self.scale, demo.obstacle.body_radius)
         rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
