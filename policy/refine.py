@@ -103,6 +103,23 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
+def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3) -> np.ndarray:
+    """Σ_j R⁰_j ln(R_j / R⁰_j): each candidate's term R_j counts by its change relative to the
+    reference R⁰_j, weighted by R⁰_j. terms (..., P), reference (..., P) broadcastable → (...).
+
+    Near the reference it ranks like Σ_j R_j (the two agree to first order), but one term's large
+    absolute gain cannot pay for another's large relative loss: what it maximises is the weighted
+    geometric mean Π_j R_j^(R⁰_j), so every term has to grow with the others. Terms (and reference
+    terms) below ``floor`` × Σ_j R⁰_j are held at that floor: a candidate that hardly counts (an
+    irrelevant via-point, a profile near 0) cannot swing the ranking by tiny changes."""
+    terms, reference = np.asarray(terms, dtype=float), np.asarray(reference, dtype=float)
+    if np.any(terms < 0) or np.any(reference < 0):
+        raise ValueError("relative credit needs non-negative reward terms (the candidates' values are in [0, 1])")
+    least = np.maximum(floor * np.sum(reference, axis=-1, keepdims=True), np.finfo(float).tiny)
+    held = np.maximum(reference, least)
+    return np.sum(held * np.log(np.maximum(terms, least) / held), axis=-1)
+
+
 @dataclass(frozen=True)
 class UpdateRule:
     """How the search weighs its elites (eq. 3) and which return ranks them.
@@ -122,6 +139,10 @@ class UpdateRule:
         itself, without exploration noise. The weighted mean of the elites averages their noise
         away (what evolution strategies call genetic repair), so it is often better than any
         sample; tried every k-th time it can become the best policy found.
+    relative : False: trials are ranked by their return (eq. 3). True: by :func:`relative_credit`
+        of their reward terms R_j = Σ_t μ̂^r_tj r_tj (per phase: Σ_t h_i(t) μ̂^r_tj r_tj) against
+        the initial policy's, so that no reward the profile marks as relevant is traded for
+        another. Needs a weighting that accepts negative values (not "proportional").
     """
 
     name: str
@@ -129,6 +150,7 @@ class UpdateRule:
     per_phase: bool = False
     beta: float = 10.0
     mean_every: int = 0
+    relative: bool = False
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
@@ -137,6 +159,8 @@ class UpdateRule:
             raise ValueError(f"beta must be a positive number, got {self.beta!r}")
         if not (isinstance(self.mean_every, int) and self.mean_every >= 0):
             raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
+        if self.relative and self.weighting == "proportional":
+            raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
         """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
@@ -163,6 +187,8 @@ class UpdateRule:
             record["beta"] = self.beta
         if self.mean_every:
             record["mean_every"] = self.mean_every
+        if self.relative:
+            record["relative"] = True
         return record
 
 
@@ -175,6 +201,9 @@ RULES = {
     "ranked": UpdateRule("ranked", "rank"),
     "phase_ranked": UpdateRule("phase_ranked", "rank", per_phase=True),
     "phase_ranked_mean": UpdateRule("phase_ranked_mean", "rank", per_phase=True, mean_every=10),
+    "relative": UpdateRule("relative", "exponential", relative=True),
+    "relative_ranked": UpdateRule("relative_ranked", "rank", relative=True),
+    "relative_phase_ranked_mean": UpdateRule("relative_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True),
 }
 
 

@@ -51,6 +51,8 @@ class Evaluation:
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
     phase_returns: np.ndarray  # (B, K) each policy component's credit (Problem.phase_returns)
+    terms: np.ndarray  # (B, P) each candidate's share of the return, Σ_t μ̂^r_tj r_tj (Problem.reward_terms)
+    phase_terms: np.ndarray  # (B, K, P) the same per policy component (its credit split by candidate)
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
     body_of: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)  # q (M, 3n) → (M, P_body, 3)
 
@@ -149,23 +151,40 @@ class Problem:
                 columns.append(c(tracked, body))
         rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
-        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), drift, self.body_points)
+        terms, phase_terms = self.reward_terms(tracked, rewards)
+        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), terms, phase_terms, drift,
+                          self.body_points)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
         """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
         return self.robot.body_points(q, BODY_POINTS_PER_MODULE)
 
+    def _weighted_rewards(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
+        """μ̂^r_tj r_tj (B, N, P): the rewards weighted by the profile at the trials' own contexts."""
+        context = None if self.context_of is None else self.context_of(tracked)
+        profile = self.profile.profile if context is None else self.profile.at(context)
+        return profile * rewards
+
     def phase_returns(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with
         r̄(t) = Σ_j μ̂^r_tj r_tj the profile-weighted reward at step t; for a time-coupled rollout
         r̄ is summed from t to the end (the reward to go)."""
-        context = None if self.context_of is None else self.context_of(tracked)
-        profile = self.profile.profile if context is None else self.profile.at(context)
-        per_step = np.sum(profile * rewards, axis=-1)  # (B, N)
+        per_step = np.sum(self._weighted_rewards(tracked, rewards), axis=-1)  # (B, N)
         if self.time_coupled:
             per_step = np.cumsum(per_step[..., ::-1], axis=-1)[..., ::-1]
         # an elementwise sum, not a matrix product: BLAS may sum in an order that depends on B
         return np.sum(per_step[:, None, :] * self.phase_weights, axis=-1)
+
+    def reward_terms(self, tracked: np.ndarray, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each candidate's share of the return, R_j = Σ_t μ̂^r_tj r_tj (B, P), and of each policy
+        component's credit, R_ij = Σ_t h_i(t) μ̂^r_tj r_tj (B, K, P; the reward to go for a
+        time-coupled rollout, as in :meth:`phase_returns`). Summed over j they give the return and
+        the phase returns up to rounding."""
+        weighted = self._weighted_rewards(tracked, rewards)  # (B, N, P)
+        terms = np.sum(weighted, axis=1)
+        if self.time_coupled:
+            weighted = np.cumsum(weighted[:, ::-1], axis=1)[:, ::-1]
+        return terms, np.sum(weighted[:, None, :, :] * self.phase_weights[None, :, :, None], axis=2)
 
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule
+from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule, relative_credit
 from studies.problem import Evaluation, Problem
 from studies.scene import StudySection, count, one_of, positive, scene_field
 
@@ -110,8 +110,8 @@ class Refinement:
         )
         self.initial = problem.evaluate(self.theta0[None])
         if progress is None:
-            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(self.initial.returns, runs),
-                             np.repeat(self.initial.phase_returns, runs, axis=0))
+            returns, phase_returns = self.ranking(self.initial)
+            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0))
             self.iteration = 0
             self.curve = np.zeros((runs, settings.iterations))
             self.drift = None if self.initial.drift is None else {k: np.repeat(v, runs) for k, v in self.initial.drift.items()}
@@ -123,6 +123,14 @@ class Refinement:
             self.iteration, self.curve = progress.iteration, progress.curve.copy()
             self.drift = None if progress.drift is None else {k: v.copy() for k, v in progress.drift.items()}
 
+    def ranking(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray]:
+        """What the search ranks trials by, (B,) and per phase (B, K): their returns (eq. 3), or with
+        a relative rule the relative credit of their reward terms against the initial policy's."""
+        if not self.settings.rule.relative:
+            return trials.returns, trials.phase_returns
+        return (relative_credit(trials.terms, self.initial.terms[0]),
+                relative_credit(trials.phase_terms, self.initial.phase_terms[0]))
+
     @property
     def done(self) -> bool:
         return self.iteration >= self.settings.iterations
@@ -131,7 +139,7 @@ class Refinement:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()
         trials = self.problem.evaluate(thetas)
-        self.search.tell(thetas, trials.returns, trials.phase_returns)
+        self.search.tell(thetas, *self.ranking(trials))
         self.curve[:, self.iteration] = trials.returns
         if self.drift is not None:
             self.drift = {k: _accumulate(k, v, trials.drift[k]) for k, v in self.drift.items()}

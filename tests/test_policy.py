@@ -5,7 +5,8 @@ import sys
 import numpy as np
 import pytest
 
-from policy import RULES, GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, UpdateRule, ViaPointReward, evaluate_rewards
+from policy import (RULES, GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, UpdateRule, ViaPointReward,
+                    evaluate_rewards, relative_credit)
 
 
 def random_spd(rng, D):
@@ -226,6 +227,36 @@ def test_update_rule_weights_are_the_closed_forms():
     np.testing.assert_allclose(rank.weights(np.array([[1.0, 3.0, 5.0, 4.0]]))[0], [0.0, 0.0, two[0], two[1]] / two.sum())
     np.testing.assert_allclose(rank.weights(np.array([[1e6, 3.0, 2.0, 1.0]])), rank.weights(np.array([[4.0, 3.0, 2.0, 1.0]])))
     np.testing.assert_allclose(rank.weights(np.array([[2.0, 7.0, 3.0]])), [[0.0, 1.0, 0.0]])  # M = 3: μ = 1, the best
+
+
+def test_relative_credit_is_the_weighted_log_of_each_terms_change():
+    reference = np.array([8.0, 2.0, 190.0])
+    terms = np.array([[9.0, 1.5, 200.0], [8.0, 2.0, 190.0]])
+    expected = np.sum(reference * np.log(terms / reference), axis=-1)
+    np.testing.assert_allclose(relative_credit(terms, reference), expected, rtol=1e-14)
+    assert relative_credit(reference, reference) == 0.0
+    # to first order it is the change of the plain sum Σ_j R_j ...
+    step = np.array([1e-4, -2e-4, 3e-4])
+    assert relative_credit(reference + step, reference) == pytest.approx(step.sum(), rel=1e-3)
+    # ... but a trade that keeps the sum is worse than the reference, and worse the more lopsided it is
+    trades = reference + np.array([[1.0, -1.0, 0.0], [1.9, -1.9, 0.0]])
+    credit = relative_credit(trades, reference)
+    assert credit[1] < credit[0] < 0.0
+    # per phase: (B, K, P) against (K, P)
+    phases = np.stack([terms, terms[::-1]], axis=1)
+    np.testing.assert_allclose(relative_credit(phases, np.stack([reference, reference]))[:, 0], expected)
+
+
+def test_relative_credit_ignores_terms_too_small_to_count():
+    """A candidate whose term is below 1/1000 of the total (an irrelevant via-point) cannot move the ranking."""
+    reference = np.array([8.0, 2.0, 1e-9])
+    np.testing.assert_array_equal(relative_credit(np.array([8.0, 2.0, 1e-6]), reference), 0.0)
+    assert np.isfinite(relative_credit(np.array([0.0, 0.0, 0.0]), reference))
+    with pytest.raises(ValueError, match="non-negative"):
+        relative_credit(np.array([-1.0, 2.0, 0.0]), reference)
+    with pytest.raises(ValueError, match="proportional"):
+        UpdateRule("r", "proportional", relative=True)
+    assert RULES["relative"].settings()["relative"] is True and "relative" not in RULES["paper"].settings()
 
 
 def two_phase_returns(thetas, optimum):

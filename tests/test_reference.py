@@ -72,3 +72,21 @@ def test_fused_and_generic_scoring_without_obstacles_or_without_via_points():
         fused, generic = other.evaluate(thetas), Problem.evaluate(other, thetas)
         assert fused.rewards.shape == (3, len(problem.t), len(columns))
         np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
+
+
+def test_reward_terms_split_the_return_and_the_phase_credit_by_candidate():
+    """Evaluation.terms / phase_terms (what the relative rules rank by) against their definitions:
+    R_j = Σ_t μ̂_tj r_tj; per phase Σ_t h_i(t) μ̂_tj r_tj for the tip study, and for the tip-locked
+    study the reward to go, summed here the other way round: Σ_t' μ̂_t'j r_t'j Σ_(t ≤ t') h_i(t)."""
+    for study in ("tip", "midpoint"):
+        problem = registry.get(study).build_setup(StudySpec(study)).problem
+        thetas = problem.policy.encode() + np.random.default_rng(3).normal(scale=2e-3, size=(4, problem.policy.dim))
+        evaluation = problem.evaluate(thetas)
+        weighted = problem.profile.profile * evaluation.rewards  # (B, N, P)
+        np.testing.assert_allclose(evaluation.terms, weighted.sum(axis=1), rtol=1e-13)
+        np.testing.assert_allclose(evaluation.terms.sum(axis=1), evaluation.returns, rtol=1e-12)
+        np.testing.assert_allclose(evaluation.phase_terms.sum(axis=2), evaluation.phase_returns, rtol=1e-12)
+        windows = problem.phase_weights  # (K, N)
+        if problem.time_coupled:
+            windows = np.cumsum(windows, axis=1)  # Σ_(t ≤ t') h_i(t)
+        np.testing.assert_allclose(evaluation.phase_terms, np.einsum("kn,bnp->bkp", windows, weighted), rtol=1e-11)
