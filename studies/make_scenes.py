@@ -28,7 +28,13 @@ tried that passes the check.) Run
 
     python -m studies.make_scenes
 
-to regenerate the suite (a test checks every shipped suite scene against the same checks).
+to regenerate the suite (a test checks every shipped suite scene against the same checks),
+
+    python -m studies.make_scenes --held-out DIR                    # the three held-out recipes
+    python -m studies.make_scenes --held-out DIR --random 12 --seed 1  # 12 random recipes that pass
+
+to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
+holds elsewhere.
 """
 
 from __future__ import annotations
@@ -97,6 +103,47 @@ HELD_OUT = (
            ((0, -0.6, 1), (0.4, 0.3, 1)), (0.24, -0.28, 0.62), (0.14, 0.30, 0.58), (0.36, 0.64), contact_at=3, radius=0.04,
            modules=4, rest_length=0.075, midpoint_contact_at=3),
 )
+
+
+def random_recipe(name: str, rng: np.random.Generator) -> Recipe:
+    """A recipe drawn like the suite's: relevant via-points in front of the WAM at least 15 cm
+    apart, the irrelevant one high up on the far side, random offset directions, timings, contact
+    via-point and obstacle radius (3–5 cm); a 4-module robot three times in ten. The checks of
+    :func:`make_scene` still decide whether it becomes a scene."""
+    while True:
+        v2 = np.array([rng.uniform(0.34, 0.45), rng.uniform(-0.2, 0.12), rng.uniform(0.62, 0.76)])
+        v3 = np.array([rng.uniform(0.27, 0.38), rng.uniform(-0.2, 0.22), rng.uniform(0.52, 0.68)])
+        if np.linalg.norm(v2 - v3) >= 0.15:
+            break
+    side = np.sign(v3[1] - v2[1])  # the motion runs from -side to +side in y
+    irrelevant = (rng.uniform(-0.15, 0.05), -side * rng.uniform(0.3, 0.4), rng.uniform(0.9, 0.95))
+    start = (rng.uniform(0.2, 0.35), -side * rng.uniform(0.22, 0.35), rng.uniform(0.48, 0.62))
+    end = (rng.uniform(0.1, 0.2), side * rng.uniform(0.28, 0.35), rng.uniform(0.46, 0.6))
+    offsets = tuple(tuple(np.round(rng.normal(size=3), 2)) for _ in range(2))
+    p2 = rng.uniform(0.25, 0.45)
+    phases = (p2, rng.uniform(p2 + 0.2, 0.78))
+    four = bool(rng.random() < 0.3)
+    return Recipe(name + ("_four_modules" if four else ""), irrelevant, (tuple(v2), tuple(v3)), offsets, start, end, phases,
+                  contact_at=int(rng.integers(2, 4)), radius=float(np.round(rng.uniform(0.03, 0.05), 3)),
+                  modules=4 if four else 3, rest_length=0.075 if four else 0.1, midpoint_contact_at=int(rng.integers(2, 4)))
+
+
+def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100) -> list[Path]:
+    """Up to ``count`` scenes from :func:`random_recipe` that pass the checks, written into
+    ``root/scenes`` and ``root/data`` (rejected recipes leave nothing behind), from ``attempts`` draws."""
+    rng = np.random.default_rng(seed)
+    made: list[Path] = []
+    for attempt in range(1, attempts + 1):
+        if len(made) == count:
+            break
+        recipe = random_recipe(f"random_{seed}_{attempt}", rng)
+        try:
+            made.append(make_scene(recipe, root))
+        except RuntimeError as error:
+            print(f"rejected: {error}")
+            for leftover in (root / "scenes" / f"{recipe.name}.toml", root / "data" / f"{recipe.name}.csv"):
+                leftover.unlink(missing_ok=True)
+    return made
 
 
 def waypoints(recipe: Recipe) -> np.ndarray:
@@ -296,6 +343,15 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(prog="python -m studies.make_scenes", description="make the scene suite")
     parser.add_argument("--held-out", type=Path, metavar="DIR",
                         help="write the held-out scenes (made the same way, not shipped) into DIR/scenes and DIR/data instead")
+    parser.add_argument("--random", type=int, metavar="N",
+                        help="with --held-out DIR: write N random scenes (random_recipe, checked the same way) instead")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random recipes (default 0)")
     args = parser.parse_args()
-    for recipe in HELD_OUT if args.held_out else RECIPES:
-        print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")
+    if args.random is not None:
+        if args.held_out is None:
+            parser.error("--random N needs --held-out DIR: random scenes are not written into the shipped suite")
+        for path in make_random_scenes(args.held_out, args.random, args.seed):
+            print(f"wrote {path}")
+    else:
+        for recipe in HELD_OUT if args.held_out else RECIPES:
+            print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")

@@ -36,7 +36,7 @@ def test_suite_demonstration_is_the_generator_output():
     np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
 
 
-@pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5)])
+@pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5), ("suite_f_four_modules", 19)])
 def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
     s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
@@ -87,3 +87,16 @@ def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):
     assert path == tmp_path / "scenes" / f"{recipe.name}.toml" and (tmp_path / "data" / f"{recipe.name}.csv").exists()
     assert check_scene(path, recipe.contact_at, recipe.midpoint_contact_at) == []
     assert recipe.name not in [p.stem for p in suite_scenes()]  # not shipped
+
+
+def test_random_scenes_keep_only_recipes_that_pass_the_checks(tmp_path):
+    """Seed 1's first recipe fails a check (its demonstration passes a via-point at 1.5 cm) and
+    leaves no file behind; the second passes and is written."""
+    from studies.make_scenes import make_random_scenes
+
+    made = make_random_scenes(tmp_path, count=1, seed=1)
+    assert [p.name for p in made] == ["random_1_2.toml"]
+    assert sorted(p.name for p in (tmp_path / "scenes").iterdir()) == ["random_1_2.toml"]
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["random_1_2.csv"]
+    recipe_text = made[0].read_text()
+    assert "viapoints" in recipe_text and "[midpoint]" in recipe_text
