@@ -14,11 +14,12 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 
 
 # The update rules of the studies unless the scene or the command line names another (README,
-# "Update rules"): for the tip studies, per-phase credit with rank weights and a noise-free trial
-# of the mean every 10th iteration; for the tip-locked studies, whose rollout couples the phases
-# through the integration, exponentiated weights on the whole return (measured best there).
-DEFAULT_RULE = "phase_ranked_mean"
-DEFAULT_LOCKED_RULE = "exponentiated"
+# "Update rules"). Both rank trials by the relative credit of their reward terms (no relevant
+# reward is traded for another). The tip studies: per-phase credit with rank weights and a
+# noise-free trial of the mean every 10th iteration; the tip-locked studies, whose rollout couples
+# the phases through the integration: exponentiated weights on the whole trial (measured best there).
+DEFAULT_RULE = "relative_phase_ranked_mean"
+DEFAULT_LOCKED_RULE = "relative"
 
 
 def update_rule(name: str, beta: float | None = None) -> UpdateRule:

@@ -99,7 +99,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean"])  # whole-return elites; per-phase elites with mean trials
+@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative"])  # whole-return elites; per-phase elites with mean trials; relative credit
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
