@@ -129,7 +129,7 @@ def compare_scene(study: StudyDefinition, spec: StudySpec, names: list[str], qui
     cma_final = rows["cma"]["final_return_mean"] if "cma" in rows else None
     for method, curve in curves.items():
         rows[method]["rollouts_to_cma_final"] = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
-    return {"scene": str(setup.scene.path), "study": spec.study, "seed": spec.seed, "runs": settings.runs,
+    return {"scene": str(setup.scene.path), "study": spec.study, "study_rule": settings.rule.name, "seed": spec.seed, "runs": settings.runs,
             "rollouts_per_run": settings.iterations, "initial_return": initial_return, "cma_final_return": cma_final,
             "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, c in curves.items()}}
 
@@ -181,19 +181,29 @@ def _plot(table: dict, path: Path) -> None:
     columns = min(3, len(scenes))
     rows = -(-len(scenes) // columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows), squeeze=False)
+    palette = plt.get_cmap("tab20").colors  # 20 distinct colours: no two methods share one
+    style = {name: {"color": palette[(2 * i) % 20 + (2 * i) // 20], "lw": 1.2} for i, name in enumerate(table["methods"])}
+    style.get("cma", {}).update(color="black", lw=1.8, ls="--")
     for axis, scene in zip(axes.flat, scenes):
         for method, curve in scene["curves"].items():
-            axis.plot(np.arange(1, len(curve) + 1), curve, label=method, lw=1.4 if method != "cma" else 1.8)
+            # the rule the study would use on this scene (its default, or the scene's) stands out
+            width = {"lw": 2.4} if method == scene.get("study_rule") else {}
+            axis.plot(np.arange(1, len(curve) + 1), curve, label=method, **{**style.get(method, {}), **width})
         if scene["cma_final_return"] is not None:
-            axis.axhline(scene["cma_final_return"], color="0.4", ls="--", lw=0.8)  # the goal: CMA-ES's final mean
+            axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8)  # the goal: CMA-ES's final mean
         axis.set_title(Path(scene["scene"]).stem, fontsize=9)
         axis.set_xlabel("rollouts per run")
         axis.set_ylabel("mean best return so far (eq. 3)")
         final = [c[-1] for c in scene["curves"].values()]
         axis.set_ylim(min(final) - 4, max(final) + 1)
-    for axis in list(axes.flat)[len(scenes):]:
+    spare = list(axes.flat)[len(scenes):]
+    for axis in spare:
         axis.axis("off")
-    axes.flat[0].legend(fontsize=7)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if spare:  # the legend in the empty panels, clear of the curves
+        spare[0].legend(handles, labels, loc="upper left", fontsize=8, ncol=2 if len(spare) > 1 else 1, frameon=False)
+    else:
+        axes.flat[0].legend(fontsize=7)
     figure.tight_layout()
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=110)

@@ -29,6 +29,7 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
         np.testing.assert_allclose(entry["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
         assert entry["runs_closer_than_demo"] == study.claims.runs_closer_than_demo
     for scene in table["scenes"]:
+        assert scene["study_rule"] == TIP.build_setup(spec).settings.rule.name  # the one the figure draws thick
         cma_curve = scene["curves"]["cma"]
         assert scene["methods"]["cma"]["rollouts_to_cma_final"] == 1 + int(np.flatnonzero(np.array(cma_curve) >= scene["cma_final_return"])[0])
         for method in scene["methods"].values():
