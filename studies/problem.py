@@ -177,14 +177,21 @@ class Problem:
 
     def reward_terms(self, tracked: np.ndarray, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each candidate's share of the return, R_j = Σ_t μ̂^r_tj r_tj (B, P), and of each policy
-        component's credit, R_ij = Σ_t h_i(t) μ̂^r_tj r_tj (B, K, P; the reward to go for a
-        time-coupled rollout, as in :meth:`phase_returns`). Summed over j they give the return and
-        the phase returns up to rounding."""
+        component's credit, R_ij = Σ_t h_i(t) μ̂^r_tj r_tj (B, K, P); for a time-coupled rollout
+        the reward to go, Σ_t h_i(t) Σ_(t' ≥ t) μ̂^r_t'j r_t'j = Σ_t' (Σ_(t ≤ t') h_i(t)) μ̂^r_t'j r_t'j.
+        Summed over j they give the return and the phase returns up to rounding."""
         weighted = self._weighted_rewards(tracked, rewards)  # (B, N, P)
-        terms = np.sum(weighted, axis=1)
-        if self.time_coupled:
-            weighted = np.cumsum(weighted[:, ::-1], axis=1)[:, ::-1]
-        return terms, np.sum(weighted[:, None, :, :] * self.phase_weights[None, :, :, None], axis=2)
+        # matrix products one trial at a time (a stacked matmul): the same numbers for any B
+        return (self._ones @ weighted)[:, 0], self._term_windows @ weighted
+
+    @cached_property
+    def _ones(self) -> np.ndarray:
+        return np.ones((1, len(self.t)))
+
+    @cached_property
+    def _term_windows(self) -> np.ndarray:
+        """(K, N): h_i(t), or Σ_(t ≤ t') h_i(t) at t' for a time-coupled rollout."""
+        return np.cumsum(self.phase_weights, axis=1) if self.time_coupled else self.phase_weights
 
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,
