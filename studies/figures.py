@@ -155,12 +155,16 @@ def _ellipse(mean: np.ndarray, covariance: np.ndarray, points: int = 60) -> np.n
 
 
 def _gaussians(axis, gmm, output: int, color: str, label: str | None = None) -> None:
-    """Every component of ``gmm`` as its 1-σ ellipse in the plane (input 0, output ``output``)."""
+    """Every component of ``gmm`` as its 1-σ ellipse in the plane (input 0, output ``output``):
+    the fills as one collection and the outlines as one line broken by NaNs (two artists, not two
+    per component: matplotlib's cost is per artist)."""
+    from matplotlib.collections import PolyCollection  # imported with pyplot
+
     index = [0, gmm.n_inputs + output]
-    for k, (mean, covariance) in enumerate(zip(gmm.means, gmm.covariances)):
-        ellipse = _ellipse(mean[index], covariance[np.ix_(index, index)])
-        axis.fill(*ellipse.T, color=color, alpha=0.15, lw=0)
-        axis.plot(*ellipse.T, color=color, lw=0.8, label=label if k == 0 else None)
+    ellipses = [_ellipse(mean[index], covariance[np.ix_(index, index)]) for mean, covariance in zip(gmm.means, gmm.covariances)]
+    axis.add_collection(PolyCollection(ellipses, facecolors=color, alpha=0.15, linewidths=0))
+    outline = np.concatenate([np.vstack([e, [np.nan, np.nan]]) for e in ellipses])
+    axis.plot(*outline.T, color=color, lw=0.8, label=label)
 
 
 def plot_policy(setup, result, path: Path) -> None:
@@ -184,6 +188,7 @@ def plot_policy(setup, result, path: Path) -> None:
         axis.plot(t, result.initial.q[0, :, k], color="tab:orange", lw=1.2, label="q(t) initial")
         axis.plot(t, result.final.q[best, :, k], color="tab:green", lw=1.2, label="q(t) best run")
         axis.set_ylabel(f"q{k + 1} (m)", fontsize=8)
+        axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
     axes[0, 0].legend(fontsize=6)
     for axis in axes[-1]:
         axis.set_xlabel("t (s)")
@@ -224,6 +229,8 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
         right.plot(t, result.initial.rewards[0, :, j], color="tab:blue", label="before")
         right.plot(t, result.final.rewards[best, :, j], color="k", label="after (best run)")
         right.set_ylim(-0.05, 1.05)
+        for axis in (left, right):
+            axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
     axes[0, 0].set_title("demonstration (WAM) and learned profile")
     axes[0, 1].set_title("STIFF-FLOP: before, after (grey: all runs)")
     axes[0, 0].legend(fontsize=7, loc="upper right")
