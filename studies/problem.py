@@ -151,8 +151,9 @@ class Problem:
                 columns.append(c(tracked, body))
         rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
-        terms, phase_terms = self.reward_terms(tracked, rewards)
-        return Evaluation(q, tracked, rewards, returns, self.phase_returns(tracked, rewards), terms, phase_terms, drift,
+        weighted = self._weighted_rewards(tracked, rewards)  # once: with a 2-D context it is a GMR per trial
+        terms, phase_terms = self._terms(weighted)
+        return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms, drift,
                           self.body_points)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
@@ -169,7 +170,10 @@ class Problem:
         """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with
         r̄(t) = Σ_j μ̂^r_tj r_tj the profile-weighted reward at step t; for a time-coupled rollout
         r̄ is summed from t to the end (the reward to go)."""
-        per_step = np.sum(self._weighted_rewards(tracked, rewards), axis=-1)  # (B, N)
+        return self._phase_returns(self._weighted_rewards(tracked, rewards))
+
+    def _phase_returns(self, weighted: np.ndarray) -> np.ndarray:
+        per_step = np.sum(weighted, axis=-1)  # (B, N)
         if self.time_coupled:
             per_step = np.cumsum(per_step[..., ::-1], axis=-1)[..., ::-1]
         # an elementwise sum, not a matrix product: BLAS may sum in an order that depends on B
@@ -180,7 +184,9 @@ class Problem:
         component's credit, R_ij = Σ_t h_i(t) μ̂^r_tj r_tj (B, K, P); for a time-coupled rollout
         the reward to go, Σ_t h_i(t) Σ_(t' ≥ t) μ̂^r_t'j r_t'j = Σ_t' (Σ_(t ≤ t') h_i(t)) μ̂^r_t'j r_t'j.
         Summed over j they give the return and the phase returns up to rounding."""
-        weighted = self._weighted_rewards(tracked, rewards)  # (B, N, P)
+        return self._terms(self._weighted_rewards(tracked, rewards))
+
+    def _terms(self, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # matrix products one trial at a time (a stacked matmul): the same numbers for any B
         return (self._ones @ weighted)[:, 0], self._term_windows @ weighted
 
