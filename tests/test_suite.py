@@ -100,3 +100,11 @@ def test_random_scenes_keep_only_recipes_that_pass_the_checks(tmp_path):
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["random_1_2.csv"]
     recipe_text = made[0].read_text()
     assert "viapoints" in recipe_text and "[midpoint]" in recipe_text
+
+
+def test_random_scenes_are_never_written_into_the_shipped_suite():
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "studies.make_scenes", "--random", "1"], capture_output=True, text=True)
+    assert result.returncode == 2 and "--random N needs --held-out DIR" in result.stderr
