@@ -131,6 +131,8 @@ def random_recipe(name: str, rng: np.random.Generator) -> Recipe:
 def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100) -> list[Path]:
     """Up to ``count`` scenes from :func:`random_recipe` that pass the checks, written into
     ``root/scenes`` and ``root/data`` (rejected recipes leave nothing behind), from ``attempts`` draws."""
+    if count < 1 or attempts < count:
+        raise ValueError(f"need 1 <= count <= attempts, got count {count} and attempts {attempts}")
     rng = np.random.default_rng(seed)
     made: list[Path] = []
     for attempt in range(1, attempts + 1):
@@ -348,6 +350,8 @@ if __name__ == "__main__":
     parser.add_argument("--seed", type=int, default=0, help="seed of the random recipes (default 0)")
     args = parser.parse_args()
     if args.random is not None:
+        if args.random < 1:
+            parser.error(f"--random N needs a positive number of scenes, got {args.random}")
         if args.held_out is None:
             parser.error("--random N needs --held-out DIR: random scenes are not written into the shipped suite")
         for path in make_random_scenes(args.held_out, args.random, args.seed):

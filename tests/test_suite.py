@@ -108,3 +108,6 @@ def test_random_scenes_are_never_written_into_the_shipped_suite():
 
     result = subprocess.run([sys.executable, "-m", "studies.make_scenes", "--random", "1"], capture_output=True, text=True)
     assert result.returncode == 2 and "--random N needs --held-out DIR" in result.stderr
+    result = subprocess.run([sys.executable, "-m", "studies.make_scenes", "--random", "-1", "--held-out", "unused"],
+                            capture_output=True, text=True)
+    assert result.returncode == 2 and "positive number of scenes" in result.stderr
