@@ -165,3 +165,33 @@ def test_demonstration_return_uses_the_study_candidates():
     expected = moved.problem.profile.weigh(evaluate_rewards(candidates, demo.tool, demo.link_points))
     np.testing.assert_allclose(moved.demo_return, expected, rtol=1e-12)
     assert abs(moved.demo_return - tip.demo_return) > 0.5
+
+
+@pytest.mark.parametrize("rule", ["relative", "relative_phase_ranked_mean"])
+def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
+    """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
+    refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
+    from dataclasses import replace
+
+    from policy import RULES
+    from studies.refinement import Refinement
+
+    setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
+    settings = replace(setup.settings, rule=RULES[rule])
+    seeds = np.random.SeedSequence(5).spawn(3)
+    straight = Refinement(setup.problem, settings, seeds)
+    while not straight.done:
+        straight.step()
+    first = Refinement(setup.problem, settings, seeds)
+    for _ in range(6):
+        first.step()
+    resumed = Refinement(setup.problem, settings, seeds, progress=first.progress())
+    while not resumed.done:
+        resumed.step()
+    np.testing.assert_array_equal(resumed.curve, straight.curve)
+    np.testing.assert_array_equal(resumed.search.best[0], straight.search.best[0])
+    # and the ranking is not the return: the best trial by relative credit is what a run keeps
+    best = straight.problem.evaluate(straight.search.best[0])
+    ranked, _ = straight.ranking(best)
+    np.testing.assert_array_equal(ranked, straight.search.best[1])
+    assert np.all(np.abs(ranked - best.returns) > 100)  # credit relative to the initial policy, not the ~200 of eq. 3
