@@ -39,7 +39,7 @@ class RefinementKeys(StudySection):
     initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
     min_exploration: float = scene_field(positive)  # std of Σ0, same units
     rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
-    rule_beta: float = scene_field(positive, 10.0)  # β of an exponential weighting; optional
+    rule_beta: float | None = scene_field(positive, None)  # β of an exponential weighting; optional (default: the rule's own)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -195,3 +195,19 @@ def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     ranked, _ = straight.ranking(best)
     np.testing.assert_array_equal(ranked, straight.search.best[1])
     assert np.all(np.abs(ranked - best.returns) > 100)  # credit relative to the initial policy, not the ~200 of eq. 3
+
+
+def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatch):
+    from policy import RULES, UpdateRule
+    from studies.scene import DEFAULT_SCENE
+
+    monkeypatch.setitem(RULES, "gentle", UpdateRule("gentle", "exponential", beta=2.0, relative=True))
+    text = DEFAULT_SCENE.read_text().replace('file = "../data/', f'file = "{DEFAULT_SCENE.parent.parent / "data"}/')
+    plain = tmp_path / "plain.toml"
+    plain.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "gentle"\n'))
+    tuned = tmp_path / "tuned.toml"
+    tuned.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "gentle"\nrule_beta = 7.5\n'))
+    tip = registry.get("tip")
+    assert tip.build_setup(StudySpec("tip", scene_path=plain)).settings.rule.beta == 2.0  # the rule's own
+    assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.beta == 7.5  # the scene's
+    assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.settings()["beta"] == 7.5
