@@ -23,12 +23,13 @@ def pyplot():
     return matplotlib.pyplot
 
 
-def line_collection():
-    """matplotlib's LineCollection (imported with pyplot, on first use)."""
+def collections():
+    """``matplotlib.collections`` (imported with pyplot, on first use): many lines or polygons as
+    one artist, where matplotlib's cost is per artist."""
     pyplot()
-    from matplotlib.collections import LineCollection
+    import matplotlib.collections
 
-    return LineCollection
+    return matplotlib.collections
 
 
 def margins(figure, left: float = 0.75, right: float = 0.2, bottom: float = 0.5, top: float = 0.35,
@@ -158,11 +159,9 @@ def _gaussians(axis, gmm, output: int, color: str, label: str | None = None) -> 
     """Every component of ``gmm`` as its 1-σ ellipse in the plane (input 0, output ``output``):
     the fills as one collection and the outlines as one line broken by NaNs (two artists, not two
     per component: matplotlib's cost is per artist)."""
-    from matplotlib.collections import PolyCollection  # imported with pyplot
-
     index = [0, gmm.n_inputs + output]
     ellipses = [_ellipse(mean[index], covariance[np.ix_(index, index)]) for mean, covariance in zip(gmm.means, gmm.covariances)]
-    axis.add_collection(PolyCollection(ellipses, facecolors=color, alpha=0.15, linewidths=0))
+    axis.add_collection(collections().PolyCollection(ellipses, facecolors=color, alpha=0.15, linewidths=0))
     outline = np.concatenate([np.vstack([e, [np.nan, np.nan]]) for e in ellipses])
     axis.plot(*outline.T, color=color, lw=0.8, label=label)
 
@@ -219,7 +218,7 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
         trials = result.final.rewards[:, :, j]  # every run's best trial, as one collection of lines
-        right.add_collection(line_collection()(np.stack(np.broadcast_arrays(t[None], trials), axis=-1), colors="0.75", linewidths=0.6))
+        right.add_collection(collections().LineCollection(np.stack(np.broadcast_arrays(t[None], trials), axis=-1), colors="0.75", linewidths=0.6))
         if log is not None and log.filled > 1 and best in log.runs:
             row = int(np.flatnonzero(log.runs == best)[0])
             for iteration in np.linspace(0, log.filled - 1, 4).round().astype(int)[1:]:

@@ -12,7 +12,7 @@ import os
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -91,8 +91,8 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
 def _merge(chunks: list[ChunkResult], problem: Problem) -> tuple[RefinementResult, TrialLog | None, int]:
     done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    scored = ("q", "tracked", "rewards", "returns", "phase_returns", "terms", "phase_terms")
-    final = Evaluation(*(np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in scored), body_of=problem.body_points)
+    scored = [f.name for f in fields(Evaluation) if f.name not in ("drift", "body_of")]  # the per-trial arrays
+    final = Evaluation(**{f: np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in scored}, body_of=problem.body_points)
     first.initial.body_of = problem.body_points  # lost with the pickling when the chunk ran in a worker
     drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
     merged = RefinementResult(
