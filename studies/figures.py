@@ -32,6 +32,19 @@ def collections():
     return matplotlib.collections
 
 
+def warm_up() -> None:
+    """Import pyplot and draw one small figure (a 3D axis, text, a PNG), so that fonts, renderer
+    and encoder are loaded before a study's figures are due (``studies.results.StudyOutputs``)."""
+    plt = pyplot()
+    figure = plt.figure(figsize=(1, 1))
+    figure.add_subplot(1, 2, 1).plot([0, 1], [0, 1], label="x")
+    figure.add_subplot(1, 2, 2, projection="3d").plot([0, 1], [0, 1], [0, 1])
+    figure.axes[0].legend(fontsize=7)
+    figure.suptitle("warm up")
+    figure.savefig(io.BytesIO(), format="png", dpi=20)
+    plt.close(figure)
+
+
 def margins(figure, left: float = 0.75, right: float = 0.2, bottom: float = 0.5, top: float = 0.35,
             between_x: float = 0.0, between_y: float = 0.0) -> None:
     """Place the axes with fixed margins in inches (around the grid and between its cells). A fixed

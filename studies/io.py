@@ -1,35 +1,105 @@
 """Writing output files so that a reader never sees half of one (the atomic write of
-``kinematics.cache``), and two writers at once."""
+``kinematics.cache``), and several writers at once: :class:`Helpers`, a process forked early that
+gets ready (its slow imports) while this one still works, then writes with its own forks."""
 
 from __future__ import annotations
 
 import multiprocessing
 import os
+import pickle
+import signal
+import sys
 import threading
 from collections.abc import Callable
+from typing import Any
+
+Task = Callable[[Any], None]
 
 
 def can_fork() -> bool:
-    """Whether :func:`concurrently` forks: on a system with ``fork``, from the main thread (not, say,
+    """Whether :class:`Helpers` fork: on a system with ``fork``, from the main thread (not, say,
     a Dask worker's thread), unless ``CTXREWARD_SERIAL_OUTPUTS`` is set."""
     return (hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
             and not os.environ.get("CTXREWARD_SERIAL_OUTPUTS"))
 
 
-def concurrently(in_child: Callable[[], None], here: Callable[[], None]) -> None:
-    """Run ``in_child`` in a forked process while this process runs ``here``, and wait for both
-    (where :func:`can_fork` says no, run them one after the other here). A failure of the child
-    (its traceback goes to stderr) raises here once ``here`` is done."""
-    if not can_fork():
-        in_child()
-        here()
-        return
-    process = multiprocessing.get_context("fork").Process(target=in_child, name="ctxreward-outputs")
-    process.start()
+def _helper(tasks: list[Task], ready: Callable[[], None] | None, reader, writer) -> None:
+    writer.close()  # the parent's end: with it closed here, the parent's exit ends the wait below
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides, and sends partial results
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler
+    if ready is not None:
+        os.nice(19)  # get ready on CPU time the parent leaves idle
+        ready()
     try:
-        here()
-    finally:
+        message = reader.recv_bytes()
+    except EOFError:  # the parent ended (or cancelled) without sending results
+        os._exit(0)
+    payload = pickle.loads(message)
+    context = multiprocessing.get_context("fork")  # forks of this process are ready too: no second start-up
+    others = [context.Process(target=task, args=(payload,), name="ctxreward-outputs") for task in tasks[1:]]
+    for process in others:
+        process.start()
+    tasks[0](payload)
+    for process in others:
         process.join()
-    if process.exitcode != 0:
-        raise RuntimeError(f"writing the outputs in a second process failed (exit code {process.exitcode}); "
-                           f"its error is printed above")
+    if any(process.exitcode != 0 for process in others):
+        sys.exit(1)
+
+
+class Helpers:
+    """Tasks ``task(payload)`` run in parallel by a process forked now, which waits for the payload.
+
+    ``ready`` runs in that process at once, at the lowest priority (imports, say), so that the
+    tasks start at full speed when :meth:`run` sends the payload; it then runs the first task and
+    forks itself for each other one. The helper ignores SIGINT (this process handles it) and exits
+    when this process cancels or ends; if it is gone before the payload is sent, the tasks run
+    here. Where :func:`can_fork` says no, :meth:`run` runs the tasks here, one after the other.
+    Use as a context manager: leaving it without :meth:`run` (an error) cancels the helper.
+    """
+
+    def __init__(self, tasks: list[Task], ready: Callable[[], None] | None = None):
+        self.tasks = list(tasks)
+        self.process: Any = None
+        if can_fork() and self.tasks:
+            context = multiprocessing.get_context("fork")
+            reader, self.writer = context.Pipe(duplex=False)
+            self.process = context.Process(target=_helper, args=(self.tasks, ready, reader, self.writer),
+                                           name="ctxreward-outputs")
+            self.process.start()
+            reader.close()
+
+    def run(self, payload: Any, here: Callable[[], None] = lambda: None) -> None:
+        """Send ``payload`` to the tasks, run ``here()`` in this process, and wait for the tasks.
+        A failed task (its traceback goes to stderr) raises here once ``here`` is done."""
+        process, self.process = self.process, None
+        if process is not None:
+            try:
+                self.writer.send_bytes(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
+            except OSError:  # the helper was killed (a SIGTERM to the process group, say)
+                process.join()
+                process = None
+            self.writer.close()
+        try:
+            if process is None:
+                for task in self.tasks:
+                    task(payload)
+            here()
+        finally:
+            if process is not None:
+                process.join()
+        if process is not None and process.exitcode != 0:
+            raise RuntimeError(f"writing the outputs in a second process failed (exit code {process.exitcode}); "
+                               f"its error is printed above")
+
+    def cancel(self) -> None:
+        """End the helper if it has not been sent a payload."""
+        if self.process is not None:
+            self.writer.close()
+            self.process.join()
+            self.process = None
+
+    def __enter__(self) -> "Helpers":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.cancel()

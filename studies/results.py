@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from kinematics.cache import atomic_write
+from studies import figures
 from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
-from studies.io import concurrently
+from studies.io import Helpers
 from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.trial_log import TrialLog
 from studies.refinement import RefinementResult
@@ -88,31 +89,71 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     )
 
 
-def write_outputs(setup: StudySetup, result: RefinementResult, out: Path, log: TrialLog | None = None,
-                  rrd: bool = False) -> None:
-    """Write a study's data and figures into ``out`` (each file atomically), and with ``rrd`` its
-    ``trials.rrd``; ``log``, the recorded trials, fills the recording and adds the progression to
-    rewards.png. The recording and the policy figure are written by a second process (a fork)
-    while this one writes the rest, where the process can fork (``studies.io.can_fork``)."""
-    out = Path(out)
-    problem = setup.problem
-    initial_return, demo_return = float(result.initial.returns[0]), setup.demo_return
+class StudyOutputs:
+    """The writers of a study's outputs, started before the refinement so that their imports
+    (pyplot, rerun: ~0.3 s each) and matplotlib's first drawing overlap it.
 
-    def recording_and_policy() -> None:  # about half of the work (measured: README, Performance)
-        if rrd:
-            from studies.recording import write_recording  # rerun costs ~0.4 s of start-up: only when recording
+    A helper process (``studies.io.Helpers``) waits for the results; then it writes the recording,
+    the policy and returns figures and a fork of it the motion and rewards figures, while this
+    process writes the arrays. ``log``: the study's :class:`TrialLog` if it was made in shared memory
+    before this (the helpers then read it in place); any other log is sent to them with the results.
+    """
+
+    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None):
+        self.setup, self.out, self.rrd, self.shared_log = setup, Path(out), rrd, log
+        self.helpers = Helpers([self._recording_policy_returns, self._motion_rewards], ready=self._ready)
+
+    def __enter__(self) -> "StudyOutputs":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.helpers.cancel()
+
+    def write(self, result: RefinementResult, log: TrialLog | None = None) -> None:
+        """Write every output of ``result`` (each file atomically); ``log``, the recorded trials,
+        fills the recording and adds the progression to rewards.png."""
+        shared = log is not None and log is self.shared_log
+        self.helpers.run((result, ("shared", log.filled) if shared else log),
+                         lambda: _write_arrays(self.setup, result, self.out))
+
+    def _ready(self) -> None:
+        figures.warm_up()
+        if self.rrd:
+            import rerun  # noqa: F401  # its start-up, here rather than when the results are due
+
+    def _unpacked(self, payload) -> tuple[RefinementResult, TrialLog | None]:
+        result, log = payload
+        for evaluation in (result.initial, result.final):
+            evaluation.body_of = self.setup.problem.body_points  # not pickled (compiled functions)
+        if isinstance(log, tuple):  # ("shared", filled): the log this process shares with the study's
+            assert self.shared_log is not None
+            self.shared_log.filled = log[1]
+            log = self.shared_log
+        return result, log
+
+    def _recording_policy_returns(self, payload) -> None:
+        result, log = self._unpacked(payload)
+        setup, out = self.setup, self.out
+        if self.rrd:
+            from studies.recording import write_recording  # rerun costs ~0.3 s of start-up: only when recording
 
             write_recording(out / "trials.rrd", setup, result, log)
         plot_policy(setup, result, out / "policy.png")
-
-    def the_rest() -> None:
-        _write_arrays(setup, result, out)
         plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
-                     initial_return, demo_return)
-        plot_motion(setup, result, out / "motion.png", list(problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
+                     float(result.initial.returns[0]), setup.demo_return)
+
+    def _motion_rewards(self, payload) -> None:
+        result, log = self._unpacked(payload)
+        setup, out = self.setup, self.out
+        plot_motion(setup, result, out / "motion.png", list(setup.problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
         plot_rewards(setup, result, out / "rewards.png", log)
 
-    concurrently(recording_and_policy, the_rest)
+
+def write_outputs(setup: StudySetup, result: RefinementResult, out: Path, log: TrialLog | None = None,
+                  rrd: bool = False) -> None:
+    """Write a study's data and figures into ``out`` (:class:`StudyOutputs`, started now)."""
+    with StudyOutputs(setup, out, rrd) as outputs:
+        outputs.write(result, log)
 
 
 def write_summary(out: Path, summary: Summary) -> None:

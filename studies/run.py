@@ -26,7 +26,7 @@ from studies.errors import ResumeError
 from studies.outdir import OutputDirectory
 from studies.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
 from studies.refinement import Refinement, RefinementResult
-from studies.results import summarize, write_outputs, write_summary
+from studies.results import StudyOutputs, summarize, write_summary
 from studies.trial_log import TrialLog
 from studies.schema import Summary
 from studies.setup import StudyDefinition, StudySetup, StudySpec
@@ -54,8 +54,10 @@ class ChunkResult:
 
 def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
               chunk: int, out: Path, keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
-              setup: StudySetup | None = None, threads: int | None = None) -> ChunkResult:
+              setup: StudySetup | None = None, threads: int | None = None, log: TrialLog | None = None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
+
+    ``log``: where to record the trials (with ``keep_trials``; default: a new :func:`trial_log`).
 
     ``threads``: in a worker process, the threads its compiled rollouts may use (the machine's CPUs
     shared among the workers; more made ``--jobs 2`` slower here)."""
@@ -63,11 +65,10 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
         os.environ["CTXREWARD_THREADS"] = str(threads)
     setup = setup or study.build_setup(spec)
     problem = setup.problem
-    log = None
-    if keep_trials:
-        body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
-        log = TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
-                       snapshots=study.body_snapshots)
+    if keep_trials and log is None:
+        log = trial_log(study, setup, runs)
+    elif not keep_trials:
+        log = None
     saved = checkpoint.ChunkCheckpoint(out, chunk)
     progress = saved.load(log) if (resume or not advance) and saved.exists() else None
     refinement = Refinement(problem, setup.settings, sequences, progress)
@@ -86,6 +87,14 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
     if advance and refinement.iteration > last_saved:
         saved.save(refinement.progress(), log, last_saved)
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
+
+
+def trial_log(study: StudyDefinition, setup: StudySetup, runs: np.ndarray, shared: bool = False) -> TrialLog:
+    """An empty record of the trials of ``runs`` (``shared``: in shared memory, ``TrialLog``)."""
+    problem = setup.problem
+    body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
+    return TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
+                    snapshots=study.body_snapshots, shared=shared)
 
 
 def _merge(chunks: list[ChunkResult], problem: Problem) -> tuple[RefinementResult, TrialLog | None, int]:
@@ -164,12 +173,14 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
     workers = max(1, min(jobs, chunks))
-    with _Signals(workers) as signals:
+    # one chunk here: its trials are recorded where the output writers, forked now, read them
+    shared_log = trial_log(study, setup, parts[0], shared=True) if rrd and workers == 1 and len(parts) == 1 else None
+    with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, shared_log) as outputs:
         if workers == 1:
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
             # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume,
-                                 progress_bar=bar if len(parts) == 1 else None, setup=setup)
+                                 progress_bar=bar if len(parts) == 1 else None, setup=setup, log=shared_log)
                        for k, part in enumerate(parts)]
             if bar is not None:
                 bar.close()
@@ -186,7 +197,7 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
         signals.defer()  # from here a signal waits until the outputs are complete
         result, log, done = _merge(results, setup.problem)
         refined = time.perf_counter()
-        write_outputs(setup, result, out, log, rrd)
+        outputs.write(result, log)
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
         summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)

@@ -3,6 +3,8 @@ writes it to rerun): decimated, float32 arrays per run and iteration, saved in c
 
 from __future__ import annotations
 
+import mmap
+
 import numpy as np
 
 from studies.problem import Evaluation
@@ -16,20 +18,24 @@ class TrialLog:
 
     tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
     (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
+
+    ``shared``: the arrays live in shared memory, so a process forked after this log was made
+    (``studies.io.Helpers``) reads what this one fills without a copy being sent.
     """
 
     def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
-                 snapshots: int = BODY_SNAPSHOTS):
+                 snapshots: int = BODY_SNAPSHOTS, shared: bool = False):
         N = len(t)
         self.runs = np.asarray(runs)
         self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
         R = len(self.runs)
-        self.tracked = np.zeros((R, iterations, N, 3), np.float32)
-        self.body = np.zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
-        self.rewards = np.zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
-        self.returns = np.zeros((R, iterations))
+        zeros = _shared_zeros if shared else np.zeros
+        self.tracked = zeros((R, iterations, N, 3), np.float32)
+        self.body = zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
+        self.rewards = zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
+        self.returns = zeros((R, iterations), np.float64)
         self.filled = 0
 
     def add(self, iteration: int, trials: Evaluation) -> None:
@@ -62,3 +68,9 @@ class TrialLog:
             setattr(merged, name, np.concatenate([getattr(log, name) for log in logs]))
         merged.filled = min(log.filled for log in logs)
         return merged
+
+
+def _shared_zeros(shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """A zero array in anonymous shared memory (seen by processes forked after it was made)."""
+    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=dtype, count=int(np.prod(shape))).reshape(shape)

@@ -1,26 +1,57 @@
-"""Output helpers: the forked writer and its fallback."""
+"""Output helpers: the early-forked writers and their fallback."""
 
+import os
+import signal
 import threading
 
 import pytest
 
-from studies.io import can_fork, concurrently
+from studies.io import Helpers, can_fork
+
+
+def write(name):
+    def task(payload):
+        (payload / name).write_text(str(os.getpid()))
+    return task
 
 
 @pytest.mark.parametrize("serial", [False, True])
-def test_both_parts_run_and_a_failing_child_raises(tmp_path, monkeypatch, serial):
+def test_every_task_runs_on_the_payload_and_a_failing_task_raises(tmp_path, monkeypatch, serial):
     if serial:
         monkeypatch.setenv("CTXREWARD_SERIAL_OUTPUTS", "1")
     assert can_fork() is (not serial)
-    concurrently(lambda: (tmp_path / "child").write_text("c"), lambda: (tmp_path / "here").write_text("h"))
-    assert (tmp_path / "child").read_text() == "c" and (tmp_path / "here").read_text() == "h"
+    ready = []
+    with Helpers([write("a"), write("b")], ready=lambda: ready.append(1)) as helpers:
+        helpers.run(tmp_path, here=lambda: (tmp_path / "here").write_text("h"))
+    pids = {(tmp_path / name).read_text() for name in "ab"}
+    assert (tmp_path / "here").read_text() == "h"
+    if serial:
+        assert pids == {str(os.getpid())}
+    else:  # two other processes: the helper and its fork
+        assert len(pids) == 2 and str(os.getpid()) not in pids
+    assert ready == []  # `ready` ran in the helper, not here
 
-    def fails():
+    def fails(payload):
         raise OSError("disk full")
 
-    with pytest.raises(OSError if serial else RuntimeError):
-        concurrently(fails, lambda: (tmp_path / "after").write_text("a"))
-    assert serial or (tmp_path / "after").exists()  # this process finished its part before reporting the child's failure
+    with pytest.raises(OSError if serial else RuntimeError), Helpers([write("c"), fails]) as helpers:
+        helpers.run(tmp_path, here=lambda: (tmp_path / "after").write_text("a"))
+    assert (tmp_path / "c").exists() and (serial or (tmp_path / "after").exists())  # this process finished its part first
+
+
+def test_a_cancelled_helper_ends_without_running_its_tasks(tmp_path):
+    helpers = Helpers([write("never")])
+    process = helpers.process
+    helpers.cancel()
+    assert process is not None and process.exitcode == 0 and not (tmp_path / "never").exists()
+
+
+def test_the_tasks_run_here_when_the_helper_was_killed(tmp_path):
+    with Helpers([write("a"), write("b")], ready=None) as helpers:
+        os.kill(helpers.process.pid, signal.SIGKILL)
+        helpers.process.join()
+        helpers.run(tmp_path)
+    assert {(tmp_path / n).read_text() for n in "ab"} == {str(os.getpid())}
 
 
 def test_no_fork_from_another_thread():

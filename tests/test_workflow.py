@@ -13,7 +13,7 @@ from studies.recording import count_trials
 from studies.scene import DEFAULT_SCENE
 
 
-ITERATIONS = 700  # long enough to be interrupted after its first checkpoints
+ITERATIONS = 2500  # long enough to be interrupted after its first checkpoints (700 could finish first)
 
 
 def start_study(out, *options):
