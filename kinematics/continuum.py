@@ -281,6 +281,12 @@ class ContinuumRobot:
         module, fraction = self._check_arc(s)
         return self._function(("point", module))(self.check_configuration(q), fraction)[1]
 
+    def point_and_jacobian(self, q: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`point` and :meth:`point_jacobian` from one evaluation."""
+        module, fraction = self._check_arc(s)
+        point, jacobian = self._function(("point", module))(self.check_configuration(q), fraction)
+        return point, jacobian
+
     def body_points(self, q: np.ndarray, per_module: int = 8) -> np.ndarray:
         """Points along the whole backbone, base first: (1 + n·per_module, 3) or (B, ·, 3)."""
         if not (isinstance(per_module, (int, np.integer)) and per_module >= 1):

@@ -20,7 +20,11 @@ LOCK_DAMPING = 1e-12  # λ of the locked task's pseudo-inverse: only there to ke
 def reach_task(robot: ContinuumRobot, locked: Task, iterations: int = 100, tolerance: float = 1e-12) -> np.ndarray:
     """A configuration (3n,) on ``locked``, from the straight pose; raises :class:`NoSolutionError`."""
     solver = DampedLeastSquares(damping=LOCK_DAMPING, iterations=iterations, tolerance=tolerance)
-    q, converged = solver.solve(lambda q: (-locked.error(q), locked.jacobian(q)), robot.straight())
+    def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        e, J = locked.error_and_jacobian(q)
+        return -e, J
+
+    q, converged = solver.solve(residual, robot.straight())
     if not converged:
         raise NoSolutionError(f"the locked {locked.name} target {locked.target.tolist()} is not reachable from the straight pose")
     return q
@@ -31,11 +35,14 @@ def track_in_nullspace(robot: ContinuumRobot, locked: Task, s: float, targets: n
     """q (N, 3n) holding ``locked`` while the point at arc parameter s follows targets (N, 3) m,
     warm-started from q0 (3n,); ``damping`` is λ (m²) of the point task in the nullspace."""
     solver = DampedLeastSquares(damping=LOCK_DAMPING, iterations=iterations, tolerance=0.0, step_tolerance=1e-9)
-    locked_residual = lambda q: (-locked.error(q), locked.jacobian(q))  # noqa: E731
+    def locked_residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        e1, J1 = locked.error_and_jacobian(q)
+        return -e1, J1
 
     def point_in_nullspace(target: np.ndarray):
         def motion(q, J1, J1_pinv, first):
-            e2, J2 = target - robot.point(q, s), robot.point_jacobian(q, s)
+            point, J2 = robot.point_and_jacobian(q, s)
+            e2 = target - point
             A = J2 @ (np.eye(robot.n_q) - J1_pinv @ J1)
             return A.T @ np.linalg.solve(A @ A.T + damping * np.eye(3), e2 - J2 @ first)
         return motion

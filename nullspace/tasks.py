@@ -51,6 +51,11 @@ class Task:
         """∂f/∂q: (dim, 3n) or (B, dim, 3n), exact."""
         return self._function()(self.robot.check_configuration(q))[1]
 
+    def error_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Both from one evaluation (the fast path of loops that need both)."""
+        e, J = self._function()(self.robot.check_configuration(q))
+        return e, J
+
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
         """Named magnitudes of errors (..., dim) → (...): how far the task has drifted."""
         return {"error": np.linalg.norm(error, axis=-1)}

@@ -40,8 +40,14 @@ def test_task_errors_and_exact_jacobians(robot, make):
     for qi, e, J in zip(q, errors, jacobians):
         np.testing.assert_array_equal(e, task.error(qi))
         np.testing.assert_allclose(J, central_difference(task.error, qi), atol=1e-7)
+    both = task.error_and_jacobian(q)  # the one-evaluation path the IK loops use
+    np.testing.assert_array_equal(both[0], errors)
+    np.testing.assert_array_equal(both[1], jacobians)
     if isinstance(task, BodyPointTask):
         np.testing.assert_allclose(errors, robot.point(q, 1.5) - task.target, atol=1e-15)
+        point, jacobian = robot.point_and_jacobian(q, 1.5)
+        np.testing.assert_array_equal(point, robot.point(q, 1.5))
+        np.testing.assert_array_equal(jacobian, robot.point_jacobian(q, 1.5))
 
 
 def test_axis_angle_is_the_angle_between_unit_axes():
