@@ -23,7 +23,10 @@ Gauss–Newton corrections (default 3) are what hold the task to ~1e-10: a singl
 errors of order |q̇ Δt|² (measured in tests/test_nullspace.py). Every step uses the exact CasADi Jacobian of the task.
 
 The whole rollout, all time steps of all B runs, is one call of one compiled CasADi function
-(``mapaccum`` over time, ``map`` over runs, the runs split over threads).
+(``mapaccum`` over time, ``map`` over runs, the runs split over threads). A ``probe`` (a CasADi
+function of q and fixed parameters: what scoring needs of each configuration, say the tracked point
+and the body's obstacle distances) is evaluated inside that call at every step, so that the
+configurations need not go through a second compiled call.
 """
 
 from __future__ import annotations
@@ -72,7 +75,8 @@ class NullspaceIntegrator:
         )
         self._correct = build_function("nullspace_correct", [q], [q - damped_pinv_apply(J, e, damping)], ["q"], ["q_next"])
         self._error = build_function("nullspace_error", [q], [e], ["q"], ["e"])
-        self._rollouts: dict[int, BatchedFunction] = {}
+        self._rollouts: dict[tuple, BatchedFunction] = {}
+        self._probes: dict[str, BatchedFunction] = {}
         x = ca.MX.sym("q", n)
         settled = x
         for _ in range(settle):
@@ -91,41 +95,71 @@ class NullspaceIntegrator:
         return ca.Function("nullspace_step", [q, qdot, q_ref, dt],
                            [held, ca.vertcat(ca.if_else(accept, error_next, self._error(q)), 1 - accept)])
 
-    def _rollout(self, steps: int) -> BatchedFunction:
-        """A function (q0 (n,), q̇ (steps·n,), q_ref (steps·n,), dt) → (q (steps·n), errors (steps·dim)) for one run."""
-        if steps not in self._rollouts:
+    def _rollout(self, steps: int, probe: ca.Function | None = None) -> BatchedFunction:
+        """A function (q0 (n,), q̇ (steps·n,), q_ref (steps·n,), dt[, probe parameters]) → (q (steps·n),
+        errors (steps·dim)[, probe values (steps·m)]) for one run."""
+        key = (steps, None if probe is None else probe.name())
+        if key not in self._rollouts:
             n = self.robot.n_q
-            step = self._step_function().mapaccum("nullspace_rollout", steps)
-            q0, qdot, q_ref, dt = ca.MX.sym("q0", n), ca.MX.sym("qdot", n * steps), ca.MX.sym("q_ref", n * steps), ca.MX.sym("dt")
-            q, errors = step(q0, ca.reshape(qdot, n, steps), ca.reshape(q_ref, n, steps), ca.repmat(dt, 1, steps))
-            self._rollouts[steps] = BatchedFunction(
-                ca.Function(f"nullspace_rollout_{steps}", [q0, qdot, q_ref, dt], [ca.vec(q), ca.vec(errors)]),
-                threaded=True,  # each element is a whole rollout
-            )
-        return self._rollouts[steps]
+            q, qdot, q_ref, dt = ca.MX.sym("q", n), ca.MX.sym("qdot", n), ca.MX.sym("q_ref", n), ca.MX.sym("dt")
+            step = self._step_function()
+            held, errors = step(q, qdot, q_ref, dt)
+            inputs, outputs = [q, qdot, q_ref, dt], [held, errors]
+            if probe is not None:
+                parameters = ca.MX.sym("p", probe.nnz_in(1))
+                inputs.append(parameters)
+                outputs.append(probe(held, parameters))
+            accumulated = ca.Function("nullspace_step_probed", inputs, outputs).mapaccum("nullspace_rollout", steps)
+            q0, qdots, q_refs = ca.MX.sym("q0", n), ca.MX.sym("qdot", n * steps), ca.MX.sym("q_ref", n * steps)
+            arguments = [q0, ca.reshape(qdots, n, steps), ca.reshape(q_refs, n, steps), ca.repmat(dt, 1, steps)]
+            symbols = [q0, qdots, q_refs, dt]
+            if probe is not None:
+                shared = ca.MX.sym("p", probe.nnz_in(1))  # the same at every step
+                symbols.append(shared)
+                arguments.append(ca.repmat(shared, 1, steps))
+            results = accumulated(*arguments)
+            name = f"nullspace_rollout_{steps}" + ("" if probe is None else f"_{probe.name()}")
+            self._rollouts[key] = BatchedFunction(ca.Function(name, symbols, [ca.vec(r) for r in results]),
+                                                  threaded=True)  # each element is a whole rollout
+        return self._rollouts[key]
+
+    def _probe(self, probe: ca.Function) -> BatchedFunction:
+        if probe.name() not in self._probes:
+            self._probes[probe.name()] = BatchedFunction(probe)
+        return self._probes[probe.name()]
 
     def settle_onto_task(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Gauss–Newton from q (B, n) onto the locked task: q (B, n) and the remaining errors (B, dim)."""
         q_settled, errors = self._settle(q)
         return q_settled, errors
 
-    def integrate(self, q_start: np.ndarray, qdot: np.ndarray, dt: float,
-                  reference: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def integrate(self, q_start: np.ndarray, qdot: np.ndarray, dt: float, reference: np.ndarray | None = None,
+                  probe: ca.Function | None = None, probe_parameters: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """Roll out from q_start (B, n) with velocities q̇ (B, N−1, n), time step dt (s).
 
         ``reference`` (B, N−1, n): the configurations q_ref,k the motion is pulled towards when
         ``tracking_gain`` > 0 (default: q_start integrated without projection, q_start + Σ q̇ Δt).
         Returns q (B, N, n) with q[:, 0] the start settled onto the task, the locked task's
-        errors (B, N, dim) at every step, and the number of refused steps of each run (B,).
+        errors (B, N, dim) at every step, and the number of refused steps of each run (B,); with a
+        ``probe`` (a CasADi function (q (n,), parameters (p,)) → (m,), dense, with a unique name)
+        also its values (B, N, m) at every configuration, for the given ``probe_parameters`` (p,).
         """
         qdot = np.asarray(qdot, dtype=float)
         B, steps, n = qdot.shape
         if reference is None:
             reference = q_start[:, None] + np.cumsum(qdot, axis=1) * dt - qdot * dt
         q0, e0 = self.settle_onto_task(q_start)
-        q, errors = self._rollout(steps)(q0, qdot.reshape(B, steps * n), np.asarray(reference).reshape(B, steps * n), dt)
+        arguments: list[np.ndarray | float] = [q0, qdot.reshape(B, steps * n), np.asarray(reference).reshape(B, steps * n), dt]
+        parameters = np.asarray(probe_parameters, dtype=float).reshape(-1)
+        if probe is not None:
+            arguments.append(parameters)
+        q, errors, *probed = self._rollout(steps, probe)(*arguments)
         q = np.concatenate([q0[:, None], q.reshape(B, steps, n)], axis=1)
         errors = errors.reshape(B, steps, -1)
         refused = errors[:, :, -1].sum(axis=1).round().astype(int)
         errors = np.concatenate([e0[:, None], errors[:, :, :-1]], axis=1)
-        return q, errors, refused
+        if probe is None:
+            return q, errors, refused
+        first = self._probe(probe)(q0, parameters)[0]
+        values = np.concatenate([first.reshape(B, 1, -1), probed[0].reshape(B, steps, -1)], axis=1)
+        return q, errors, refused, values

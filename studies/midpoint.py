@@ -8,18 +8,21 @@ import argparse
 import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from kinematics import ContinuumRobot
+from kinematics.compiled import build_function
 from kinematics.least_squares import NoSolutionError
 from nullspace.ik import reach_task, track_in_nullspace
 from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
 from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
-from studies.problem import ContextOf, Problem, Rollout
+from studies.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.refinement import LockedRefinementKeys
 from studies.scene import Scene, angles, indices, non_negative, one_of, positive, scene_field, xyz
 from studies.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
@@ -77,13 +80,40 @@ class NullspaceProblem(Problem):
         return self.robot.tip_position(self.start), self.robot.tip_rotation(self.start)[:, 2]
 
     def rollout(self, thetas: np.ndarray) -> Rollout:
+        q, drift, _ = self._integrate(thetas, probed=False)
+        return Rollout(q, drift)
+
+    def evaluate(self, thetas: np.ndarray) -> Evaluation:
+        """Roll out and score; the tracked point and the body's obstacle distances are computed in
+        the integration's own compiled call (``score(rollout(thetas))`` up to rounding)."""
+        q, drift, probed = self._integrate(np.atleast_2d(thetas), probed=True)
+        tracked, body_distances = probed[..., :3], probed[..., 3:]
+        point_distances = (np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
+                           if self.viapoints else np.zeros((*tracked.shape[:2], 0)))
+        return self._scored(q, tracked, body_distances, point_distances, drift)
+
+    def _integrate(self, thetas: np.ndarray, probed: bool) -> tuple[np.ndarray, dict, np.ndarray | None]:
+        """q (B, N, n), the locked task's drift per run, and with ``probed`` the tracked point and
+        the obstacle distances at every step (B, N, 3 + k)."""
         q_policy = self.policy.rollout(thetas, self.t)  # (B, N, n)
         velocities = np.diff(q_policy, axis=1) / self.dt
         start = np.broadcast_to(self.start, q_policy[:, 0].shape)
-        q, errors, refused = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1])
+        probe = self._probe_function if probed else None
+        q, errors, refused, *values = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1], probe=probe,
+                                                                probe_parameters=self._obstacle_centers() if probed else None)
         drift = {k: v.max(axis=1) for k, v in self.locked.drift(errors).items()}
         drift["refused_steps"] = refused
-        return Rollout(q, drift)
+        return q, drift, values[0] if probed else None
+
+    @cached_property
+    def _probe_function(self) -> ca.Function:
+        """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k)]."""
+        robot, k = self.robot, len(self.obstacles)
+        module, fraction, index = robot.locate(self.tracked_point, BODY_POINTS_PER_MODULE)
+        q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
+        tracked, distances = robot.symbolic_probe(q, module, fraction, index, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
+        name = f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}"
+        return build_function(name, [q, centers], [ca.vertcat(tracked, *distances)], ["q", "centers"], ["values"])
 
 
 def lock_factory(lock: str | LockFactory) -> LockFactory:

@@ -143,3 +143,16 @@ def test_custom_lock_example(tmp_path):
     tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)
     np.testing.assert_allclose(tip[:, :2], 0.0, atol=1e-6)
     assert np.ptp(tip[:, 2]) > 1e-4  # the height is free
+
+
+def test_fused_midpoint_scoring_matches_scoring_the_rollout_afterwards():
+    """The probe inside the integration's compiled call gives what robot.probe of the integrated
+    configurations gives (the tracked point, obstacle distances, rewards, returns)."""
+    problem = MIDPOINT.build_setup(StudySpec("midpoint")).problem
+    thetas = problem.policy.encode() + np.random.default_rng(4).normal(scale=0.01, size=(3, problem.policy.dim))
+    fused, separate = problem.evaluate(thetas), problem.score(problem.rollout(thetas))
+    np.testing.assert_array_equal(fused.q, separate.q)
+    np.testing.assert_allclose(fused.tracked, separate.tracked, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(fused.rewards, separate.rewards, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fused.returns, separate.returns, rtol=1e-13)
+    assert fused.drift.keys() == separate.drift.keys()
