@@ -143,6 +143,11 @@ class UpdateRule:
         of their reward terms R_j = Σ_t μ̂^r_tj r_tj (per phase: Σ_t h_i(t) μ̂^r_tj r_tj) against
         the initial policy's, so that no reward the profile marks as relevant is traded for
         another. Needs a weighting that accepts negative values (not "proportional").
+    mirror : False: every trial is a new sample. True: mirrored sampling with sequential selection
+        (as in evolution strategies): after a trial Θ̂ + d that did not enter the elite set (of its
+        phase), the next trial is its mirror image Θ̂ − d. Θ̂ is unchanged by such a trial, and
+        where the return is locally linear the mirror of a worse step is a better one. Random
+        numbers are drawn at every trial all the same, so a run's stream does not depend on it.
     """
 
     name: str
@@ -151,6 +156,7 @@ class UpdateRule:
     beta: float = 10.0
     mean_every: int = 0
     relative: bool = False
+    mirror: bool = False
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
@@ -189,6 +195,8 @@ class UpdateRule:
             record["mean_every"] = self.mean_every
         if self.relative:
             record["relative"] = True
+        if self.mirror:
+            record["mirror"] = True
         return record
 
 
@@ -203,6 +211,7 @@ RULES = {
     "phase_ranked_mean": UpdateRule("phase_ranked_mean", "rank", per_phase=True, mean_every=10),
     "relative": UpdateRule("relative", "exponential", relative=True),
     "relative_ranked": UpdateRule("relative_ranked", "rank", relative=True),
+    "relative_mirrored": UpdateRule("relative_mirrored", "exponential", relative=True, mirror=True),
     "relative_phase_ranked_mean": UpdateRule("relative_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True),
 }
 
@@ -261,6 +270,10 @@ class RewardWeightedEM:
         self.best_return = np.full(runs, -np.inf)
         self.rngs = _spawn(seeds, runs)
         self.iterations = 0
+        # mirrored sampling: each run's last exploration step per phase, and whether the next trial mirrors it
+        self.last_step = np.zeros((runs, blocks, self.block_dim))
+        self.mirror_next = np.zeros((runs, blocks), dtype=bool)
+        self.asked_mirror: np.ndarray | None = None  # what the last ask did (None: no ask since the last tell)
 
     def _block_diagonal(self, std: np.ndarray) -> np.ndarray:
         """diag(std²) as (blocks, d, d)."""
@@ -268,13 +281,20 @@ class RewardWeightedEM:
 
     def ask(self) -> np.ndarray:
         """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim); with the rule's ``mean_every``
-        = k, every k-th trial after the initial policy is Θ̂ itself (no random numbers drawn)."""
+        = k, every k-th trial after the initial policy is Θ̂ itself (no random numbers drawn); with
+        its ``mirror``, a phase whose last trial failed to enter its elites gets that trial's mirror."""
         k = self.rule.mean_every
         if k and self.iterations > 0 and self.iterations % k == 0:
+            self.last_step[:] = 0.0
+            self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
             return self.mean.copy()
         noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
         factor = np.linalg.cholesky(self.covariance)
-        return self.mean + (factor @ noise[..., None])[..., 0].reshape(self.runs, self.dim)
+        step = (factor @ noise[..., None])[..., 0]
+        if self.rule.mirror:
+            step = np.where(self.mirror_next[..., None], -self.last_step, step)
+            self.last_step, self.asked_mirror = step, self.mirror_next.copy()
+        return self.mean + step.reshape(self.runs, self.dim)
 
     def tell(self, thetas: np.ndarray, returns: np.ndarray, phase_returns: np.ndarray | None = None) -> None:
         """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3).
@@ -308,6 +328,11 @@ class RewardWeightedEM:
         order = np.argsort(-all_returns, axis=2, kind="stable")[:, :, : self.n_best]
         self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
         self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
+        if self.rule.mirror:
+            entered = np.any(order == self.n_best, axis=2)  # the new trial (last in all_*) is among the elites
+            sampled = np.zeros_like(entered) if self.asked_mirror is None else ~self.asked_mirror  # new samples, not mirrors
+            self.mirror_next = ~entered & sampled
+            self.asked_mirror = None
         self.iterations += 1
         self._update()
 
@@ -332,6 +357,8 @@ class RewardWeightedEM:
             "best_return": self.best_return.copy(),
             "iterations": self.iterations,
             "rngs": [rng.bit_generator.state for rng in self.rngs],
+            "last_step": self.last_step.copy(),
+            "mirror_next": self.mirror_next.copy(),
         }
 
     def restore(self, state: dict) -> None:
@@ -343,6 +370,8 @@ class RewardWeightedEM:
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
         self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
         self.iterations = state["iterations"]
+        if "last_step" in state:  # absent from the checkpoints of versions without mirrored sampling
+            self.last_step, self.mirror_next = state["last_step"].copy(), state["mirror_next"].copy()
         for rng, rng_state in zip(self.rngs, state["rngs"]):
             rng.bit_generator.state = rng_state
 

@@ -2,6 +2,8 @@
 
 import sys
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -319,6 +321,54 @@ def test_every_kth_trial_is_the_mean_and_draws_no_random_numbers():
     assert rule.settings()["mean_every"] == 4 and "mean_every" not in RULES["phase"].settings()
     with pytest.raises(ValueError, match="mean_every"):
         UpdateRule("m", mean_every=-1)
+
+
+def test_a_trial_that_fails_to_enter_the_elites_is_mirrored_once_through_the_mean():
+    rule = UpdateRule("mirrored", "exponential", mirror=True)
+    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, rule=rule)
+    plain = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, rule=replace(rule, mirror=False))
+    optimum = np.array([1.0, -2.0, 0.5])
+    returns = lambda thetas: -np.sum((thetas - optimum) ** 2, axis=1)  # noqa: E731
+    search.tell(search.mean.copy(), returns(search.mean))
+    previous, mirrored_before, mirrored_count = None, np.zeros(4, bool), 0
+    for _ in range(40):
+        mean = search.mean.copy()
+        expect_mirror = search.mirror_next[:, 0].copy()
+        thetas = search.ask()
+        plain.ask()  # the same draws: mirroring does not change a run's stream
+        if previous is not None:
+            np.testing.assert_allclose(thetas[expect_mirror], 2 * mean[expect_mirror] - previous[expect_mirror], atol=1e-12)
+        assert not np.any(expect_mirror & mirrored_before)  # never the mirror of a mirror
+        worst = search.elite_returns[:, 0, -1].copy()
+        search.tell(thetas, returns(thetas))
+        entered = returns(thetas) > worst
+        np.testing.assert_array_equal(search.mirror_next[:, 0], ~entered & ~expect_mirror)
+        previous, mirrored_before = thetas, expect_mirror
+        mirrored_count += int(expect_mirror.sum())
+    assert mirrored_count > 10
+    for rng, reference in zip(search.rngs, plain.rngs):
+        assert rng.bit_generator.state == reference.bit_generator.state
+    assert rule.settings()["mirror"] is True and "mirror" not in RULES["relative"].settings()
+
+
+def test_mirrored_search_continues_bit_for_bit_from_its_state():
+    rule = UpdateRule("mirrored", "rank", mirror=True)
+    f = lambda thetas: -np.sum((thetas - 1.0) ** 2, axis=1)  # noqa: E731
+
+    def search(steps, state=None):
+        s = RewardWeightedEM(np.zeros(4), 0.5, 0.05, n_best=3, runs=3, seeds=2, rule=rule)
+        if state is not None:
+            s.restore(state)
+        for _ in range(steps):
+            thetas = s.ask()
+            s.tell(thetas, f(thetas))
+        return s
+
+    straight, half = search(30), search(15)
+    assert half.mirror_next.any() or half.last_step.any()
+    resumed = search(15, half.state())
+    np.testing.assert_array_equal(resumed.mean, straight.mean)
+    np.testing.assert_array_equal(resumed.best[0], straight.best[0])
 
 
 def test_a_per_phase_rule_needs_phase_returns():
