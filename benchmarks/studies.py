@@ -5,7 +5,8 @@ For the tip and midpoint studies at their shipped settings (rerun recording and 
 - the ``ctxreward study`` command in a fresh process, first with an empty cache folder (it
   compiles the kinematics and fits the mixtures) and then warm (it loads them): command wall time,
   the study's own ``wall_time_s`` (start to every output written) and its parts (``timings_s``:
-  setup and refinement, then the outputs: recording, arrays, figures), peak RSS;
+  setup and refinement, then the outputs: recording, arrays, figures), peak RSS (each the
+  fastest of five warm runs);
 - the same rollouts done by ``benchmarks.numpy_reference`` (plain vectorised numpy written from the
   paper, batches of the study's runs) and by a per-time-step Python loop over the project's own
   functions, each timed here and scaled to the study's number of rollouts;
@@ -129,10 +130,13 @@ def main() -> None:
             arguments = ["study", study, "--out", out, "--quiet", "--overwrite"]
             cold, _ = command(arguments, cold_cache)
             command(arguments, warm_cache)  # fills the warm cache
-            runs = [command(arguments, warm_cache) for _ in range(3)]
-            with open(f"{out}/summary.json") as handle:
-                summary = json.load(handle)
+            runs, summaries = [], []
+            for _ in range(5):  # the fastest of five: this machine is shared, and slower runs are noise
+                runs.append(command(arguments, warm_cache))
+                with open(f"{out}/summary.json") as handle:
+                    summaries.append(json.load(handle))
             warm, peak = min(runs)
+            summary = min(summaries, key=lambda s: s["wall_time_s"])
             study_time = summary["wall_time_s"]
             rollouts = summary["runs"] * summary["iterations"]
             problem = registry.get(study).build_setup(StudySpec(study)).problem

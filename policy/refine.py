@@ -147,7 +147,7 @@ class UpdateRule:
         (as in evolution strategies): after a trial Θ̂ + d that did not enter the elite set (of its
         phase), the next trial is its mirror image Θ̂ − d. Θ̂ is unchanged by such a trial, and
         where the return is locally linear the mirror of a worse step is a better one. Random
-        numbers are drawn at every trial all the same, so a run's stream does not depend on it.
+        numbers are drawn for a mirrored trial all the same, so a run's stream does not depend on it.
     """
 
     name: str
@@ -285,8 +285,8 @@ class RewardWeightedEM:
         its ``mirror``, a phase whose last trial failed to enter its elites gets that trial's mirror."""
         k = self.rule.mean_every
         if k and self.iterations > 0 and self.iterations % k == 0:
-            self.last_step[:] = 0.0
-            self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
+            if self.rule.mirror:
+                self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
             return self.mean.copy()
         noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
         factor = np.linalg.cholesky(self.covariance)
