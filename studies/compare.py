@@ -18,7 +18,6 @@ method's mean best-so-far return reaches CMA-ES's final mean.
 
 from __future__ import annotations
 
-import io
 import json
 import time
 from dataclasses import replace
@@ -28,7 +27,7 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from policy import RULES
-from studies.figures import pyplot
+from studies.figures import pyplot, save_figure
 from studies.problem import Problem
 from studies.refinement import Refinement, RefinementResult, exploration_units
 from studies.results import summarize
@@ -205,7 +204,4 @@ def _plot(table: dict, path: Path) -> None:
     else:
         axes.flat[0].legend(fontsize=7)
     figure.tight_layout()
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=110)
-    plt.close(figure)
-    atomic_write(path, buffer.getvalue())
+    save_figure(figure, path)
