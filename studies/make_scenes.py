@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics import WamArm
+from kinematics.errors import InputError
 from policy import ObstacleReward
 from studies.make_demo import make_demonstration, write_csv
 from studies.midpoint import STUDY as MIDPOINT
@@ -141,8 +142,8 @@ def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100) -
         recipe = random_recipe(f"random_{seed}_{attempt}", rng)
         try:
             made.append(make_scene(recipe, root))
-        except RuntimeError as error:
-            print(f"rejected: {error}")
+        except (RuntimeError, InputError) as error:  # a failed check, or a scene a study refuses (module lengths, say)
+            print(f"rejected {recipe.name}: {error}")
             for leftover in (root / "scenes" / f"{recipe.name}.toml", root / "data" / f"{recipe.name}.csv"):
                 leftover.unlink(missing_ok=True)
     return made
