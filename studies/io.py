@@ -1,6 +1,6 @@
-"""Writing output files so that a reader never sees half of one (the atomic write of
-``kinematics.cache``), and several writers at once: :class:`Helpers`, a process forked early that
-gets ready (its slow imports) while this one still works, then writes with its own forks."""
+"""Several output writers at once: :class:`Helpers`, a process forked early that gets ready (its
+slow imports) while this one still works, then runs its tasks with its own forks. (Each file is
+written atomically by ``kinematics.cache.atomic_write``.)"""
 
 from __future__ import annotations
 
