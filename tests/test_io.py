@@ -60,3 +60,20 @@ def test_no_fork_from_another_thread():
     thread.start()
     thread.join()
     assert seen == [False]
+
+
+def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path, monkeypatch):
+    """The helper forked before the refinement (shared trial log, figures in two processes) and the
+    serial fallback write the same figures and arrays, and a recording with every trial."""
+    from studies import registry
+    from studies.recording import count_trials
+    from studies.setup import StudySpec
+
+    study, spec = registry.get("tip"), StudySpec("tip", runs=3, iterations=6, seed=2)
+    study.run(spec, tmp_path / "forked", quiet=True)
+    monkeypatch.setenv("CTXREWARD_SERIAL_OUTPUTS", "1")
+    study.run(spec, tmp_path / "serial", quiet=True)
+    for name in ("results.npz", "returns.png", "rewards.png", "policy.png", "motion.png"):
+        assert (tmp_path / "forked" / name).read_bytes() == (tmp_path / "serial" / name).read_bytes(), name
+    assert sum(count_trials(tmp_path / "forked" / "trials.rrd").values()) == 3 * 6
+    assert count_trials(tmp_path / "forked" / "trials.rrd") == count_trials(tmp_path / "serial" / "trials.rrd")
