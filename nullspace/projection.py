@@ -150,8 +150,10 @@ class NullspaceIntegrator:
             reference = q_start[:, None] + np.cumsum(qdot, axis=1) * dt - qdot * dt
         q0, e0 = self.settle_onto_task(q_start)
         arguments: list[np.ndarray | float] = [q0, qdot.reshape(B, steps * n), np.asarray(reference).reshape(B, steps * n), dt]
-        parameters = np.asarray(probe_parameters, dtype=float).reshape(-1)
         if probe is not None:
+            parameters = np.asarray([] if probe_parameters is None else probe_parameters, dtype=float).reshape(-1)
+            if parameters.size != probe.nnz_in(1):
+                raise ValueError(f"the probe {probe.name()} takes {probe.nnz_in(1)} parameters, got {parameters.size}")
             arguments.append(parameters)
         q, errors, *probed = self._rollout(steps, probe)(*arguments)
         q = np.concatenate([q0[:, None], q.reshape(B, steps, n)], axis=1)
@@ -160,6 +162,6 @@ class NullspaceIntegrator:
         errors = np.concatenate([e0[:, None], errors[:, :, :-1]], axis=1)
         if probe is None:
             return q, errors, refused
-        first = self._probe(probe)(q0, parameters)[0]
+        first = self._probe(probe)(q0, arguments[-1])[0]
         values = np.concatenate([first.reshape(B, 1, -1), probed[0].reshape(B, steps, -1)], axis=1)
         return q, errors, refused, values
