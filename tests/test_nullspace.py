@@ -156,3 +156,21 @@ def test_fused_midpoint_scoring_matches_scoring_the_rollout_afterwards():
     np.testing.assert_allclose(fused.rewards, separate.rewards, rtol=0, atol=1e-12)
     np.testing.assert_allclose(fused.returns, separate.returns, rtol=1e-13)
     assert fused.drift.keys() == separate.drift.keys()
+
+
+def test_a_probe_is_evaluated_at_every_integrated_configuration(robot):
+    import casadi as ca
+
+    from kinematics.compiled import build_function
+
+    integrator = NullspaceIntegrator(TipPoseTask(robot, robot.tip_position(robot.straight()), [0.0, 0.0]), tracking_gain=5.0)
+    q, shift = ca.SX.sym("q", robot.n_q), ca.SX.sym("shift", 3)
+    probe = build_function("test_probe_midpoint_shifted", [q, shift], [robot.symbolic_point(q, 1, 0.5) + shift], ["q", "shift"], ["p"])
+    start = np.tile(robot.straight() + 0.001, (2, 1))
+    velocities = np.random.default_rng(0).normal(scale=0.01, size=(2, 10, robot.n_q))
+    shift = np.array([0.1, -0.2, 0.3])
+    q_path, _, _, values = integrator.integrate(start, velocities, 0.05, probe=probe, probe_parameters=shift)
+    assert values.shape == (2, 11, 3)
+    np.testing.assert_allclose(values, robot.point(q_path.reshape(-1, robot.n_q), 1.5).reshape(2, 11, 3) + shift, atol=1e-15)
+    with pytest.raises(ValueError, match="takes 3 parameters, got 2"):
+        integrator.integrate(start, velocities, 0.05, probe=probe, probe_parameters=[1.0, 2.0])
