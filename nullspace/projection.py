@@ -77,6 +77,7 @@ class NullspaceIntegrator:
         self._error = build_function("nullspace_error", [q], [e], ["q"], ["e"])
         self._rollouts: dict[tuple, BatchedFunction] = {}
         self._probes: dict[str, BatchedFunction] = {}
+        self._last_settled: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         x = ca.MX.sym("q", n)
         settled = x
         for _ in range(settle):
@@ -129,8 +130,14 @@ class NullspaceIntegrator:
         return self._probes[probe.name()]
 
     def settle_onto_task(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gauss–Newton from q (B, n) onto the locked task: q (B, n) and the remaining errors (B, dim)."""
+        """Gauss–Newton from q (B, n) onto the locked task: q (B, n) and the remaining errors (B, dim).
+        The last result is kept: a study settles the same start before every trial."""
+        q = np.asarray(q, dtype=float)
+        last = self._last_settled
+        if last is not None and last[0].shape == q.shape and np.array_equal(last[0], q):
+            return last[1].copy(), last[2].copy()
         q_settled, errors = self._settle(q)
+        self._last_settled = (q.copy(), q_settled.copy(), errors.copy())
         return q_settled, errors
 
     def integrate(self, q_start: np.ndarray, qdot: np.ndarray, dt: float, reference: np.ndarray | None = None,

@@ -174,3 +174,17 @@ def test_a_probe_is_evaluated_at_every_integrated_configuration(robot):
     np.testing.assert_allclose(values, robot.point(q_path.reshape(-1, robot.n_q), 1.5).reshape(2, 11, 3) + shift, atol=1e-15)
     with pytest.raises(ValueError, match="takes 3 parameters, got 2"):
         integrator.integrate(start, velocities, 0.05, probe=probe, probe_parameters=[1.0, 2.0])
+
+
+def test_settling_the_same_start_again_gives_the_same_numbers_and_a_new_start_new_ones(robot):
+    integrator = NullspaceIntegrator(TipPoseTask(robot, robot.tip_position(robot.straight()) + [0.002, 0.0, -0.001], [0.0, 0.0]))
+    start = np.tile(robot.straight() + 0.002, (3, 1))
+    q1, e1 = integrator.settle_onto_task(start)
+    expected = q1.copy()
+    q1[:] = 0.0  # the caller's arrays are its own: the kept result is not changed through them
+    q2, e2 = integrator.settle_onto_task(start.copy())
+    np.testing.assert_array_equal(q2, expected)
+    np.testing.assert_array_equal(e2, e1)
+    assert np.max(np.abs(e2)) < 1e-10
+    q3, _ = integrator.settle_onto_task(start + 0.001)
+    assert not np.allclose(q3, expected)
