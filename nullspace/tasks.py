@@ -3,7 +3,9 @@
 A task is a small object with a function f(q) written in CasADi (exact Jacobian by automatic
 differentiation) and a target: ``error(q) = f(q) − target`` and ``jacobian(q) = ∂f/∂q``, for one
 configuration ``(3n,)`` or a batch ``(B, 3n)``. A new task is a new small class that implements
-:meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`).
+:meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`, with
+:meth:`Task.symbolic_drift` its CasADi twin so that a compiled rollout reports it at every step;
+a task with a numpy ``drift`` only has it computed from the errors).
 """
 
 from __future__ import annotations
@@ -60,6 +62,14 @@ class Task:
         """Named magnitudes of errors (..., dim) → (...): how far the task has drifted."""
         return {"error": np.linalg.norm(error, axis=-1)}
 
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+        """:meth:`drift` of one error (dim,) as CasADi expressions, the same names, so that a
+        compiled rollout can report it at every step; None for a subclass that defines
+        :meth:`drift` only (then it is computed from the errors in numpy)."""
+        if type(self).drift is not Task.drift:
+            return None
+        return {"error": ca.norm_2(error)}
+
 
 class TipPoseTask(Task):
     """The 5-D tip pose W = [y, θ1, θ2] (position and tip axis) held at a target."""
@@ -80,6 +90,10 @@ class TipPoseTask(Task):
             "axis_rad": axis_angle_between(error[..., 3:] + self.target[3:], self.target[3:]),
         }
 
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+        a, b = symbolic_tip_axis(error[3:] + self.target[3:]), tip_axis(self.target[3:])
+        return {"position_m": ca.norm_2(error[:3]), "axis_rad": ca.atan2(ca.norm_2(ca.cross(a, ca.DM(b))), ca.dot(a, ca.DM(b)))}
+
 
 class TipPositionTask(Task):
     """The 3-D tip position held at a target (the tip axis is free)."""
@@ -93,6 +107,9 @@ class TipPositionTask(Task):
 
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
         return {"position_m": np.linalg.norm(error, axis=-1)}
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+        return {"position_m": ca.norm_2(error)}
 
 
 class BodyPointTask(Task):
@@ -111,6 +128,15 @@ class BodyPointTask(Task):
 
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
         return {"position_m": np.linalg.norm(error, axis=-1)}
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+        return {"position_m": ca.norm_2(error)}
+
+
+def symbolic_tip_axis(angles: ca.SX) -> ca.SX:
+    """:func:`tip_axis` of one θ (2,) as a CasADi expression (3,)."""
+    z = ca.vertcat(ca.tan(angles[0]), ca.tan(angles[1]), 1)
+    return z / ca.norm_2(z)
 
 
 def tip_axis(angles: np.ndarray) -> np.ndarray:

@@ -84,10 +84,12 @@ class NullspaceProblem(Problem):
         return Rollout(q, drift)
 
     def evaluate(self, thetas: np.ndarray) -> Evaluation:
-        """Roll out and score; the tracked point and the body's obstacle distances are computed in
-        the integration's own compiled call (``score(rollout(thetas))`` up to rounding)."""
+        """Roll out and score; the tracked point, the body's obstacle distances and (where the locked
+        task has a symbolic drift) its drift are computed in the integration's own compiled call
+        (``score(rollout(thetas))`` up to rounding)."""
         q, drift, probed = self._integrate(np.atleast_2d(thetas), probed=True)
-        tracked, body_distances = probed[..., :3], probed[..., 3:]
+        k = len(self.obstacles)
+        tracked, body_distances = probed[..., :3], probed[..., 3:3 + k]
         point_distances = (np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
                            if self.viapoints else np.zeros((*tracked.shape[:2], 0)))
         return self._scored(q, tracked, body_distances, point_distances, drift)
@@ -101,19 +103,36 @@ class NullspaceProblem(Problem):
         probe = self._probe_function if probed else None
         q, errors, refused, *values = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1], probe=probe,
                                                                 probe_parameters=self._obstacle_centers() if probed else None)
-        drift = {k: v.max(axis=1) for k, v in self.locked.drift(errors).items()}
+        if probed and self._drift_names:  # the drift of every step came with the probe
+            first = 3 + len(self.obstacles)
+            drift = {name: values[0][..., first + i].max(axis=1) for i, name in enumerate(self._drift_names)}
+        else:
+            drift = {k: v.max(axis=1) for k, v in self.locked.drift(errors).items()}
         drift["refused_steps"] = refused
         return q, drift, values[0] if probed else None
 
     @cached_property
+    def _symbolic_drift(self) -> tuple[list[str], list[ca.SX], ca.SX]:
+        q = ca.SX.sym("q", self.robot.n_q)
+        drift = self.locked.symbolic_drift(self.locked.symbolic_error(q))
+        return ([], [], q) if drift is None else (list(drift), list(drift.values()), q)
+
+    @property
+    def _drift_names(self) -> list[str]:
+        return self._symbolic_drift[0]
+
+    @cached_property
     def _probe_function(self) -> ca.Function:
-        """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k)]."""
+        """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
+        the locked task's drift measures (its ``symbolic_drift``, if any)]."""
         robot, k = self.robot, len(self.obstacles)
+        names, drift, q = self._symbolic_drift
         module, fraction, index = robot.locate(self.tracked_point, BODY_POINTS_PER_MODULE)
-        q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
+        centers = ca.SX.sym("centers", 3 * k)
         tracked, distances = robot.symbolic_probe(q, module, fraction, index, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
-        name = f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}"
-        return build_function(name, [q, centers], [ca.vertcat(tracked, *distances)], ["q", "centers"], ["values"])
+        name = (f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
+                f"{self.locked.name}_{len(names)}")
+        return build_function(name, [q, centers], [ca.vertcat(tracked, *distances, *drift)], ["q", "centers"], ["values"])
 
 
 def lock_factory(lock: str | LockFactory) -> LockFactory:

@@ -156,6 +156,8 @@ def test_fused_midpoint_scoring_matches_scoring_the_rollout_afterwards():
     np.testing.assert_allclose(fused.rewards, separate.rewards, rtol=0, atol=1e-12)
     np.testing.assert_allclose(fused.returns, separate.returns, rtol=1e-13)
     assert fused.drift.keys() == separate.drift.keys()
+    for name in fused.drift:  # the compiled drift (the task's symbolic_drift) against numpy's drift of the errors
+        np.testing.assert_allclose(fused.drift[name], separate.drift[name], rtol=1e-12, atol=1e-18)
 
 
 def test_a_probe_is_evaluated_at_every_integrated_configuration(robot):
@@ -188,3 +190,43 @@ def test_settling_the_same_start_again_gives_the_same_numbers_and_a_new_start_ne
     assert np.max(np.abs(e2)) < 1e-10
     q3, _ = integrator.settle_onto_task(start + 0.001)
     assert not np.allclose(q3, expected)
+
+
+@pytest.mark.parametrize("make", [
+    lambda r: TipPoseTask(r, [0.01, 0.0, 0.29], [0.05, -0.02]),
+    lambda r: TipPositionTask(r, [0.0, 0.01, 0.3]),
+    lambda r: BodyPointTask(r, 1.5, [0.02, 0.0, 0.15]),
+])
+def test_symbolic_drift_is_the_numpy_drift(robot, make):
+    import casadi as ca
+
+    task = make(robot)
+    e = ca.SX.sym("e", task.dim)
+    symbolic = task.symbolic_drift(e)
+    function = ca.Function("drift", [e], list(symbolic.values()))
+    errors = np.random.default_rng(3).normal(scale=1e-3, size=(6, task.dim))
+    expected = task.drift(errors)
+    assert list(symbolic) == list(expected)
+    for row, error in enumerate(errors):
+        for value, name in zip(function.call([error]), symbolic):
+            np.testing.assert_allclose(float(value), expected[name][row], rtol=1e-12)
+
+
+def test_a_task_with_only_a_numpy_drift_has_no_symbolic_one(robot):
+    import casadi as ca
+
+    from nullspace.tasks import Task
+
+    class Custom(Task):
+        name, dim = "custom", 3
+
+        def expression(self, q):
+            return robot.symbolic_point(q, 1, 0.5)
+
+    class CustomDrift(Custom):
+        def drift(self, error):
+            return {"sum": np.abs(error).sum(axis=-1)}
+
+    e = ca.SX.sym("e", 3)
+    assert list(Custom(robot, [0.0, 0.0, 0.15]).symbolic_drift(e)) == ["error"]  # the base drift's twin
+    assert CustomDrift(robot, [0.0, 0.0, 0.15]).symbolic_drift(e) is None  # numpy only: computed from the errors
