@@ -88,11 +88,8 @@ class NullspaceProblem(Problem):
         task has a symbolic drift) its drift are computed in the integration's own compiled call
         (``score(rollout(thetas))`` up to rounding)."""
         q, drift, probed = self._integrate(np.atleast_2d(thetas), probed=True)
-        k = len(self.obstacles)
-        tracked, body_distances = probed[..., :3], probed[..., 3:3 + k]
-        point_distances = (np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
-                           if self.viapoints else np.zeros((*tracked.shape[:2], 0)))
-        return self._scored(q, tracked, body_distances, point_distances, drift)
+        tracked, body_distances = probed[..., :3], probed[..., 3:3 + len(self.obstacles)]
+        return self._scored(q, tracked, body_distances, self._point_distances(tracked), drift)
 
     def _integrate(self, thetas: np.ndarray, probed: bool) -> tuple[np.ndarray, dict, np.ndarray | None]:
         """q (B, N, n), the locked task's drift per run, and with ``probed`` the tracked point and
@@ -100,39 +97,30 @@ class NullspaceProblem(Problem):
         q_policy = self.policy.rollout(thetas, self.t)  # (B, N, n)
         velocities = np.diff(q_policy, axis=1) / self.dt
         start = np.broadcast_to(self.start, q_policy[:, 0].shape)
-        probe = self._probe_function if probed else None
+        probe, drift_names = self._probe if probed else (None, [])
         q, errors, refused, *values = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1], probe=probe,
                                                                 probe_parameters=self._obstacle_centers() if probed else None)
-        if probed and self._drift_names:  # the drift of every step came with the probe
+        if drift_names:  # the drift of every step came with the probe
             first = 3 + len(self.obstacles)
-            drift = {name: values[0][..., first + i].max(axis=1) for i, name in enumerate(self._drift_names)}
+            drift = {name: values[0][..., first + i].max(axis=1) for i, name in enumerate(drift_names)}
         else:
             drift = {k: v.max(axis=1) for k, v in self.locked.drift(errors).items()}
         drift["refused_steps"] = refused
         return q, drift, values[0] if probed else None
 
     @cached_property
-    def _symbolic_drift(self) -> tuple[list[str], list[ca.SX], ca.SX]:
-        q = ca.SX.sym("q", self.robot.n_q)
-        drift = self.locked.symbolic_drift(self.locked.symbolic_error(q))
-        return ([], [], q) if drift is None else (list(drift), list(drift.values()), q)
-
-    @property
-    def _drift_names(self) -> list[str]:
-        return self._symbolic_drift[0]
-
-    @cached_property
-    def _probe_function(self) -> ca.Function:
+    def _probe(self) -> tuple[ca.Function, list[str]]:
         """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
-        the locked task's drift measures (its ``symbolic_drift``, if any)]."""
+        the locked task's drift measures (its ``symbolic_drift``, if any)], and those measures' names."""
         robot, k = self.robot, len(self.obstacles)
-        names, drift, q = self._symbolic_drift
+        q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
+        drift = self.locked.symbolic_drift(self.locked.symbolic_error(q)) or {}
         module, fraction, index = robot.locate(self.tracked_point, BODY_POINTS_PER_MODULE)
-        centers = ca.SX.sym("centers", 3 * k)
         tracked, distances = robot.symbolic_probe(q, module, fraction, index, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
         name = (f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
-                f"{self.locked.name}_{len(names)}")
-        return build_function(name, [q, centers], [ca.vertcat(tracked, *distances, *drift)], ["q", "centers"], ["values"])
+                f"{self.locked.name}_{len(drift)}")
+        function = build_function(name, [q, centers], [ca.vertcat(tracked, *distances, *drift.values())], ["q", "centers"], ["values"])
+        return function, list(drift)
 
 
 def lock_factory(lock: str | LockFactory) -> LockFactory:

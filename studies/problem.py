@@ -125,9 +125,13 @@ class Problem:
         tracked, body_distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, self._obstacle_centers(),
                                                    BODY_POINTS_PER_MODULE)
         tracked = tracked.reshape(B, N, 3)
-        point_distances = (np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
-                           if self.viapoints else np.zeros((B, N, 0)))
-        return self._scored(q, tracked, body_distances.reshape(B, N, -1), point_distances, rollout.drift)
+        return self._scored(q, tracked, body_distances.reshape(B, N, -1), self._point_distances(tracked), rollout.drift)
+
+    def _point_distances(self, tracked: np.ndarray) -> np.ndarray:
+        """The tracked point's distance to each via-point: (B, N, 3) → (B, N, V) m."""
+        if not self.viapoints:
+            return np.zeros((*tracked.shape[:2], 0))
+        return np.stack([np.linalg.norm(tracked - v.point, axis=-1) for v in self.viapoints], axis=-1)
 
     def _obstacle_centers(self) -> np.ndarray:
         return np.array([o.center for o in self.obstacles]).reshape(-1, 3)

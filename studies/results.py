@@ -149,13 +149,6 @@ class StudyOutputs:
         plot_rewards(setup, result, out / "rewards.png", log)
 
 
-def write_outputs(setup: StudySetup, result: RefinementResult, out: Path, log: TrialLog | None = None,
-                  rrd: bool = False) -> None:
-    """Write a study's data and figures into ``out`` (:class:`StudyOutputs`, started now)."""
-    with StudyOutputs(setup, out, rrd) as outputs:
-        outputs.write(result, log)
-
-
 def write_summary(out: Path, summary: Summary) -> None:
     """report.md, then summary.json: the last file a finished study writes."""
     atomic_write(Path(out) / "report.md", report_markdown(summary).encode())

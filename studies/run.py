@@ -65,10 +65,10 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
         os.environ["CTXREWARD_THREADS"] = str(threads)
     setup = setup or study.build_setup(spec)
     problem = setup.problem
-    if keep_trials and log is None:
-        log = trial_log(study, setup, runs)
-    elif not keep_trials:
+    if not keep_trials:
         log = None
+    elif log is None:
+        log = trial_log(study, setup, runs)
     saved = checkpoint.ChunkCheckpoint(out, chunk)
     progress = saved.load(log) if (resume or not advance) and saved.exists() else None
     refinement = Refinement(problem, setup.settings, sequences, progress)

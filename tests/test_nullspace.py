@@ -23,15 +23,18 @@ def configurations(robot, count, seed=0, spread=0.02):
     return robot.straight() + np.random.default_rng(seed).normal(scale=spread, size=(count, robot.n_q))
 
 
+TASKS = [  # one of each redundancy task, made for a robot
+    lambda r: TipPoseTask(r, [0.01, 0.0, 0.29], [0.05, -0.02]),
+    lambda r: TipPositionTask(r, [0.0, 0.01, 0.3]),
+    lambda r: BodyPointTask(r, 1.5, [0.02, 0.0, 0.15]),
+]
+
+
 def central_difference(f, q, h=1e-6):
     return np.stack([(f(q + h * e) - f(q - h * e)) / (2 * h) for e in np.eye(q.size)], axis=-1)
 
 
-@pytest.mark.parametrize("make", [
-    lambda r: TipPoseTask(r, [0.01, 0.0, 0.29], [0.05, -0.02]),
-    lambda r: TipPositionTask(r, [0.0, 0.01, 0.3]),
-    lambda r: BodyPointTask(r, 1.5, [0.02, 0.0, 0.15]),
-])
+@pytest.mark.parametrize("make", TASKS)
 def test_task_errors_and_exact_jacobians(robot, make):
     task = make(robot)
     q = configurations(robot, 4)
@@ -192,11 +195,7 @@ def test_settling_the_same_start_again_gives_the_same_numbers_and_a_new_start_ne
     assert not np.allclose(q3, expected)
 
 
-@pytest.mark.parametrize("make", [
-    lambda r: TipPoseTask(r, [0.01, 0.0, 0.29], [0.05, -0.02]),
-    lambda r: TipPositionTask(r, [0.0, 0.01, 0.3]),
-    lambda r: BodyPointTask(r, 1.5, [0.02, 0.0, 0.15]),
-])
+@pytest.mark.parametrize("make", TASKS)
 def test_symbolic_drift_is_the_numpy_drift(robot, make):
     import casadi as ca
 
