@@ -273,13 +273,11 @@ class ContinuumRobot:
 
     def point(self, q: np.ndarray, s: float) -> np.ndarray:
         """Backbone point at arc parameter s ∈ [0, n] (s = n: the tip), (3,) or (B, 3)."""
-        module, fraction = self._check_arc(s)
-        return self._function(("point", module))(self.check_configuration(q), fraction)[0]
+        return self.point_and_jacobian(q, s)[0]
 
     def point_jacobian(self, q: np.ndarray, s: float) -> np.ndarray:
         """Exact d point(q, s)/dq, (3, 3n) or (B, 3, 3n)."""
-        module, fraction = self._check_arc(s)
-        return self._function(("point", module))(self.check_configuration(q), fraction)[1]
+        return self.point_and_jacobian(q, s)[1]
 
     def point_and_jacobian(self, q: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`point` and :meth:`point_jacobian` from one evaluation."""

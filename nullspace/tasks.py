@@ -5,7 +5,7 @@ differentiation) and a target: ``error(q) = f(q) − target`` and ``jacobian(q) 
 configuration ``(3n,)`` or a batch ``(B, 3n)``. A new task is a new small class that implements
 :meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`, with
 :meth:`Task.symbolic_drift` its CasADi twin so that a compiled rollout reports it at every step;
-a task with a numpy ``drift`` only has it computed from the errors).
+a task that overrides ``drift`` only has it computed from the errors).
 """
 
 from __future__ import annotations
@@ -47,11 +47,11 @@ class Task:
 
     def error(self, q: np.ndarray) -> np.ndarray:
         """f(q) − target: (dim,) or (B, dim)."""
-        return self._function()(self.robot.check_configuration(q))[0]
+        return self.error_and_jacobian(q)[0]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """∂f/∂q: (dim, 3n) or (B, dim, 3n), exact."""
-        return self._function()(self.robot.check_configuration(q))[1]
+        return self.error_and_jacobian(q)[1]
 
     def error_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Both from one evaluation (the fast path of loops that need both)."""
@@ -62,13 +62,19 @@ class Task:
         """Named magnitudes of errors (..., dim) → (...): how far the task has drifted."""
         return {"error": np.linalg.norm(error, axis=-1)}
 
-    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
-        """:meth:`drift` of one error (dim,) as CasADi expressions, the same names, so that a
-        compiled rollout can report it at every step; None for a subclass that defines
-        :meth:`drift` only (then it is computed from the errors in numpy)."""
-        if type(self).drift is not Task.drift:
-            return None
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        """:meth:`drift` of one error (dim,) as CasADi expressions with the same names (a class that
+        overrides one overrides both)."""
         return {"error": ca.norm_2(error)}
+
+    def compiled_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+        """:meth:`symbolic_drift`, for a compiled rollout to report the drift at every step, where
+        it is the twin of :meth:`drift` (both defined by the same class); None where a subclass
+        overrode :meth:`drift` only (then it is computed from the errors in numpy)."""
+        def owner(name: str) -> type:
+            return next(c for c in type(self).__mro__ if name in vars(c))
+
+        return self.symbolic_drift(error) if owner("drift") is owner("symbolic_drift") else None
 
 
 class TipPoseTask(Task):
@@ -90,12 +96,22 @@ class TipPoseTask(Task):
             "axis_rad": axis_angle_between(error[..., 3:] + self.target[3:], self.target[3:]),
         }
 
-    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
         a, b = symbolic_tip_axis(error[3:] + self.target[3:]), tip_axis(self.target[3:])
         return {"position_m": ca.norm_2(error[:3]), "axis_rad": ca.atan2(ca.norm_2(ca.cross(a, ca.DM(b))), ca.dot(a, ca.DM(b)))}
 
 
-class TipPositionTask(Task):
+class PositionTask(Task):
+    """A task whose error is a position (m): its drift is the distance from the target."""
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        return {"position_m": np.linalg.norm(error, axis=-1)}
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        return {"position_m": ca.norm_2(error)}
+
+
+class TipPositionTask(PositionTask):
     """The 3-D tip position held at a target (the tip axis is free)."""
 
     name = "tip_position"
@@ -105,14 +121,8 @@ class TipPositionTask(Task):
         positions, _ = self.robot.frames(q)
         return positions[-1]
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        return {"position_m": np.linalg.norm(error, axis=-1)}
 
-    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
-        return {"position_m": ca.norm_2(error)}
-
-
-class BodyPointTask(Task):
+class BodyPointTask(PositionTask):
     """The backbone point at arc parameter s ∈ [0, n] at a target position."""
 
     dim = 3
@@ -125,12 +135,6 @@ class BodyPointTask(Task):
 
     def expression(self, q: ca.SX) -> ca.SX:
         return self.robot.symbolic_point(q, self.module, self.fraction)
-
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        return {"position_m": np.linalg.norm(error, axis=-1)}
-
-    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
-        return {"position_m": ca.norm_2(error)}
 
 
 def symbolic_tip_axis(angles: ca.SX) -> ca.SX:

@@ -111,10 +111,10 @@ class NullspaceProblem(Problem):
     @cached_property
     def _probe(self) -> tuple[ca.Function, list[str]]:
         """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
-        the locked task's drift measures (its ``symbolic_drift``, if any)], and those measures' names."""
+        the locked task's drift measures (its ``compiled_drift``, if any)], and those measures' names."""
         robot, k = self.robot, len(self.obstacles)
         q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
-        drift = self.locked.symbolic_drift(self.locked.symbolic_error(q)) or {}
+        drift = self.locked.compiled_drift(self.locked.symbolic_error(q)) or {}
         module, fraction, index = robot.locate(self.tracked_point, BODY_POINTS_PER_MODULE)
         tracked, distances = robot.symbolic_probe(q, module, fraction, index, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
         name = (f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"

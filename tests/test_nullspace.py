@@ -226,6 +226,12 @@ def test_a_task_with_only_a_numpy_drift_has_no_symbolic_one(robot):
         def drift(self, error):
             return {"sum": np.abs(error).sum(axis=-1)}
 
+    class PositionDrift(TipPositionTask):  # a drift of its own on a task that has a symbolic one
+        def drift(self, error):
+            return {"sum": np.abs(error).sum(axis=-1)}
+
     e = ca.SX.sym("e", 3)
-    assert list(Custom(robot, [0.0, 0.0, 0.15]).symbolic_drift(e)) == ["error"]  # the base drift's twin
-    assert CustomDrift(robot, [0.0, 0.0, 0.15]).symbolic_drift(e) is None  # numpy only: computed from the errors
+    assert list(Custom(robot, [0.0, 0.0, 0.15]).compiled_drift(e)) == ["error"]  # the base drift's twin
+    assert CustomDrift(robot, [0.0, 0.0, 0.15]).compiled_drift(e) is None  # numpy only: computed from the errors
+    assert PositionDrift(robot, [0.0, 0.0, 0.3]).compiled_drift(e) is None
+    assert list(TipPositionTask(robot, [0.0, 0.0, 0.3]).compiled_drift(e)) == ["position_m"]
