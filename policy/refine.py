@@ -103,21 +103,30 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
-def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3) -> np.ndarray:
-    """Σ_j R⁰_j ln(R_j / R⁰_j): each candidate's term R_j counts by its change relative to the
-    reference R⁰_j, weighted by R⁰_j. terms (..., P), reference (..., P) broadcastable → (...).
+def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3, power: float = 0.0) -> np.ndarray:
+    """Σ_j R⁰_j u(R_j / R⁰_j): each candidate's term R_j counts by its change relative to the
+    reference R⁰_j, weighted by R⁰_j, through u(x) = (x^p − 1)/p, and u(x) = ln x for p = 0.
+    terms (..., P), reference (..., P) broadcastable → (...).
 
-    Near the reference it ranks like Σ_j R_j (the two agree to first order), but one term's large
-    absolute gain cannot pay for another's large relative loss: what it maximises is the weighted
-    geometric mean Π_j R_j^(R⁰_j), so every term has to grow with the others. Terms (and reference
-    terms) below ``floor`` × Σ_j R⁰_j are held at that floor: a candidate that hardly counts (an
-    irrelevant via-point, a profile near 0) cannot swing the ranking by tiny changes."""
+    Near the reference it ranks like Σ_j R_j (they agree to first order, for every p), but it ranks
+    like the weighted power mean (Σ_j R⁰_j x_j^p)^(1/p) of the ratios x_j = R_j / R⁰_j (for p = 0
+    their weighted geometric mean Π_j x_j^(R⁰_j)), so that one term's large absolute gain cannot pay
+    for another's large relative loss: every term has to grow with the others. The lower the power,
+    the more a loss counts against a gain: p = 1 is the return itself (Σ_j R_j − R⁰_j), p = 0 the
+    geometric mean, p = −1 the harmonic mean, p → −∞ the smallest ratio. Terms (and reference terms)
+    below ``floor`` × Σ_j R⁰_j are held at that floor: a candidate that hardly counts (an irrelevant
+    via-point, a profile near 0) cannot swing the ranking by tiny changes."""
     terms, reference = np.asarray(terms, dtype=float), np.asarray(reference, dtype=float)
     if np.any(terms < 0) or np.any(reference < 0):
         raise ValueError("relative credit needs non-negative reward terms (the candidates' values are in [0, 1])")
+    if not (np.isfinite(power) and power <= 1):
+        raise ValueError(f"the power of the relative credit must be a number ≤ 1 (1: the return itself), got {power!r}")
     least = np.maximum(floor * np.sum(reference, axis=-1, keepdims=True), np.finfo(float).tiny)
     held = np.maximum(reference, least)
-    return np.sum(held * np.log(np.maximum(terms, least) / held), axis=-1)
+    ratio = np.maximum(terms, least) / held
+    if power == 0:
+        return np.sum(held * np.log(ratio), axis=-1)
+    return np.sum(held * (ratio**power - 1.0), axis=-1) / power
 
 
 @dataclass(frozen=True)
@@ -143,6 +152,9 @@ class UpdateRule:
         of their reward terms R_j = Σ_t μ̂^r_tj r_tj (per phase: Σ_t h_i(t) μ̂^r_tj r_tj) against
         the initial policy's, so that no reward the profile marks as relevant is traded for
         another. Needs a weighting that accepts negative values (not "proportional").
+    credit_power : the power p of the relative credit (:func:`relative_credit`): 0, the weighted
+        geometric mean of the terms' ratios to the initial policy's; −1, their harmonic mean, where
+        a term's loss counts more against another's gain.
     mirror : False: every trial is a new sample. True: mirrored sampling with sequential selection
         (as in evolution strategies): after a trial Θ̂ + d that did not enter the elite set (of its
         phase), the next trial is its mirror image Θ̂ − d. Θ̂ is unchanged by such a trial, and
@@ -157,6 +169,7 @@ class UpdateRule:
     mean_every: int = 0
     relative: bool = False
     mirror: bool = False
+    credit_power: float = 0.0
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
@@ -165,6 +178,10 @@ class UpdateRule:
             raise ValueError(f"beta must be a positive number, got {self.beta!r}")
         if not (isinstance(self.mean_every, int) and self.mean_every >= 0):
             raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
+        if not (isinstance(self.credit_power, (int, float)) and np.isfinite(self.credit_power) and self.credit_power <= 1):
+            raise ValueError(f"credit_power must be a number ≤ 1, got {self.credit_power!r}")
+        if self.credit_power != 0 and not self.relative:
+            raise ValueError("credit_power is the power of the relative credit: it needs relative=True")
         if self.relative and self.weighting == "proportional":
             raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
 
@@ -197,6 +214,8 @@ class UpdateRule:
             record["relative"] = True
         if self.mirror:
             record["mirror"] = True
+        if self.credit_power:
+            record["credit_power"] = self.credit_power
         return record
 
 
@@ -213,6 +232,9 @@ RULES = {
     "relative_ranked": UpdateRule("relative_ranked", "rank", relative=True),
     "relative_mirrored": UpdateRule("relative_mirrored", "exponential", relative=True, mirror=True),
     "relative_phase_ranked_mean": UpdateRule("relative_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True),
+    "harmonic_mirrored": UpdateRule("harmonic_mirrored", "exponential", relative=True, mirror=True, credit_power=-1.0),
+    "harmonic_phase_ranked_mean": UpdateRule("harmonic_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True,
+                                             credit_power=-1.0),
 }
 
 

@@ -130,8 +130,9 @@ class Refinement:
         a relative rule the relative credit of their reward terms against the initial policy's."""
         if not self.settings.rule.relative:
             return trials.returns, trials.phase_returns
-        return (relative_credit(trials.terms, self.initial.terms[0]),
-                relative_credit(trials.phase_terms, self.initial.phase_terms[0]))
+        power = self.settings.rule.credit_power
+        return (relative_credit(trials.terms, self.initial.terms[0], power=power),
+                relative_credit(trials.phase_terms, self.initial.phase_terms[0], power=power))
 
     @property
     def done(self) -> bool:

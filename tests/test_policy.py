@@ -261,6 +261,36 @@ def test_relative_credit_ignores_terms_too_small_to_count():
     assert RULES["relative"].settings()["relative"] is True and "relative" not in RULES["paper"].settings()
 
 
+def test_relative_credit_of_a_power_ranks_like_the_weighted_power_mean_of_the_ratios():
+    reference = np.array([8.0, 2.0, 190.0])
+    terms = np.array([[9.0, 1.5, 200.0], [8.5, 2.5, 189.0], [12.0, 1.0, 201.0], [7.9, 2.1, 191.0]])
+    ratios, weights = terms / reference, reference / reference.sum()
+    for power in (-2.0, -1.0, -0.5, 0.5, 1.0):
+        credit = relative_credit(terms, reference, power=power)
+        # the closed form Σ_j R⁰_j ((R_j / R⁰_j)^p − 1) / p ...
+        np.testing.assert_allclose(credit, np.sum(reference * (ratios**power - 1.0), axis=-1) / power, rtol=1e-12)
+        # ... orders the trials as their weighted power mean M_p = (Σ_j w_j x_j^p)^(1/p) does
+        power_mean = np.sum(weights * ratios**power, axis=-1) ** (1.0 / power)
+        np.testing.assert_array_equal(np.argsort(credit), np.argsort(power_mean))
+        step = np.array([1e-4, -2e-4, 3e-4])  # first order: the change of Σ_j R_j, for every power
+        assert relative_credit(reference + step, reference, power=power) == pytest.approx(step.sum(), rel=1e-3)
+    # p = 1 is the return's own change; p → 0 the logarithm
+    np.testing.assert_allclose(relative_credit(terms, reference, power=1.0), terms.sum(-1) - reference.sum(), atol=1e-12)
+    np.testing.assert_allclose(relative_credit(terms, reference, power=-1e-5), relative_credit(terms, reference), atol=1e-4)
+    # the lower the power, the more a lopsided trade costs: 1.5 of via-point 2's 2.0 for 1.5 more at via-point 1
+    trade = reference + np.array([1.5, -1.5, 0.0])
+    assert relative_credit(trade, reference, power=-1.0) < relative_credit(trade, reference) < 0.0
+    assert relative_credit(trade, reference, power=1.0) == pytest.approx(0.0, abs=1e-12)
+    for bad in (1.5, np.nan, np.inf):
+        with pytest.raises(ValueError, match="power"):
+            relative_credit(terms, reference, power=bad)
+    with pytest.raises(ValueError, match="credit_power"):
+        UpdateRule("r", "rank", credit_power=-1.0)  # a power of the relative credit without relative credit
+    with pytest.raises(ValueError, match="credit_power"):
+        UpdateRule("r", "rank", relative=True, credit_power=2.0)
+    assert RULES["harmonic_mirrored"].settings()["credit_power"] == -1.0 and "credit_power" not in RULES["relative"].settings()
+
+
 def two_phase_returns(thetas, optimum):
     """A big term on the first half of Θ and a small one on the second: (total (B,), per phase (B, 2))."""
     big = 100 * np.exp(-np.sum((thetas[:, :4] - optimum[:4]) ** 2, axis=-1) / 0.5)
