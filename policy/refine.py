@@ -286,6 +286,7 @@ class RewardWeightedEM:
         self.initial_covariance = self._block_diagonal(initial_std)
         self.min_covariance = self._block_diagonal(min_std)
         self.covariance = np.array(np.broadcast_to(self.initial_covariance, (runs, blocks, self.block_dim, self.block_dim)))
+        self._factor: np.ndarray | None = None  # Cholesky factors of the covariances, kept where they did not change
         self.elite_thetas = np.zeros((runs, blocks, self.n_best, self.block_dim))
         self.elite_returns = np.full((runs, blocks, self.n_best), -np.inf)
         self.best_theta = self.mean.copy()
@@ -311,8 +312,9 @@ class RewardWeightedEM:
                 self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
             return self.mean.copy()
         noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
-        factor = np.linalg.cholesky(self.covariance)
-        step = (factor @ noise[..., None])[..., 0]
+        if self._factor is None:
+            self._factor = np.linalg.cholesky(self.covariance)
+        step = (self._factor @ noise[..., None])[..., 0]
         if self.rule.mirror:
             step = np.where(self.mirror_next[..., None], -self.last_step, step)
             self.last_step, self.asked_mirror = step, self.mirror_next.copy()
@@ -350,23 +352,32 @@ class RewardWeightedEM:
         order = np.argsort(-all_returns, axis=2, kind="stable")[:, :, : self.n_best]
         self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
         self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
+        entered = np.any(order == self.n_best, axis=2)  # (B, blocks): the new trial (last in all_*) is among the elites
         if self.rule.mirror:
-            entered = np.any(order == self.n_best, axis=2)  # the new trial (last in all_*) is among the elites
             sampled = np.zeros_like(entered) if self.asked_mirror is None else ~self.asked_mirror  # new samples, not mirrors
             self.mirror_next = ~entered & sampled
             self.asked_mirror = None
         self.iterations += 1
-        self._update()
+        self._update(entered)
 
-    def _update(self) -> None:
-        known = np.isfinite(self.elite_returns)
-        weights = self.rule.weights(self.elite_returns)
-        mean = np.sum(weights[..., None] * self.elite_thetas, axis=2)  # (B, blocks, d)
-        deviations = self.elite_thetas - mean[:, :, None, :]
-        spread = (deviations * weights[..., None]).transpose(0, 1, 3, 2) @ deviations
-        full = known.all(axis=2)
-        self.mean = mean.reshape(self.runs, self.dim)
-        self.covariance = np.where(full[..., None, None], spread + self.min_covariance, self.initial_covariance[None])
+    def _update(self, changed: np.ndarray) -> None:
+        """Eq. 3 for the (run, phase) pairs whose elites ``changed`` (B, blocks); the others keep
+        their Θ̂, Σ̂ and its Cholesky factor (the same numbers: they depend on the elites only)."""
+        runs, blocks = np.nonzero(changed)
+        if len(runs) == 0:
+            return
+        elite_returns, elite_thetas = self.elite_returns[runs, blocks], self.elite_thetas[runs, blocks]  # (n, M), (n, M, d)
+        weights = self.rule.weights(elite_returns)
+        mean = np.sum(weights[..., None] * elite_thetas, axis=1)  # (n, d)
+        deviations = elite_thetas - mean[:, None, :]
+        spread = (deviations * weights[..., None]).transpose(0, 2, 1) @ deviations
+        full = np.isfinite(elite_returns).all(axis=1)
+        covariance = np.where(full[:, None, None], spread + self.min_covariance[blocks], self.initial_covariance[blocks])
+        means = self.mean.reshape(self.runs, self.blocks, self.block_dim)  # a view: Θ̂ is updated in place
+        means[runs, blocks] = mean
+        self.covariance[runs, blocks] = covariance
+        if self._factor is not None:
+            self._factor[runs, blocks] = np.linalg.cholesky(covariance)
 
     def state(self) -> dict:
         """Everything the search needs to continue bit for bit (arrays and generator states)."""
@@ -389,6 +400,7 @@ class RewardWeightedEM:
             raise ValueError(f"saved search state is for {len(state['rngs'])} runs × {state['mean'].shape[-1]} parameters "
                              f"in {state['covariance'].shape[1]} phase(s), this search has {self.runs} × {self.dim} in {self.blocks}")
         self.mean, self.covariance = state["mean"].copy(), state["covariance"].copy()
+        self._factor = None
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
         self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
         self.iterations = state["iterations"]

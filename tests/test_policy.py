@@ -334,6 +334,21 @@ def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     np.testing.assert_array_equal(resumed.best[0], together.best[0])
 
 
+@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored"])
+def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule):
+    """Θ̂, Σ̂ and the sampling factor are updated only where a trial entered the elites: after a
+    search they equal eq. 3 recomputed from scratch on every run's and phase's elites."""
+    search, _ = search_two_phases(RULES[rule], iterations=60, runs=4)
+    weights = search.rule.weights(search.elite_returns)  # (B, K, M)
+    mean = np.einsum("bkm,bkmd->bkd", weights, search.elite_thetas)
+    deviations = search.elite_thetas - mean[:, :, None]
+    covariance = np.einsum("bkm,bkmd,bkme->bkde", weights, deviations, deviations) + search.min_covariance
+    np.testing.assert_allclose(search.mean.reshape(mean.shape), mean, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(search.covariance, covariance, rtol=1e-10, atol=1e-15)
+    search.ask()  # the factor is made on the first ask
+    np.testing.assert_array_equal(search._factor, np.linalg.cholesky(search.covariance))
+
+
 def test_every_kth_trial_is_the_mean_and_draws_no_random_numbers():
     rule = UpdateRule("m", "rank", mean_every=4)
     search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=2, seeds=5, rule=rule)
