@@ -235,6 +235,8 @@ RULES = {
     "harmonic_mirrored": UpdateRule("harmonic_mirrored", "exponential", relative=True, mirror=True, credit_power=-1.0),
     "harmonic_phase_ranked_mean": UpdateRule("harmonic_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True,
                                              credit_power=-1.0),
+    "harmonic_phase_ranked_mean_mirrored": UpdateRule("harmonic_phase_ranked_mean_mirrored", "rank", per_phase=True,
+                                                      mean_every=10, relative=True, credit_power=-1.0, mirror=True),
 }
 
 

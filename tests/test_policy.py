@@ -334,7 +334,7 @@ def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     np.testing.assert_array_equal(resumed.best[0], together.best[0])
 
 
-@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored"])
+@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored", "harmonic_phase_ranked_mean_mirrored"])
 def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule):
     """Θ̂, Σ̂ and the sampling factor are updated only where a trial entered the elites: after a
     search they equal eq. 3 recomputed from scratch on every run's and phase's elites."""
