@@ -91,9 +91,14 @@ def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewar
 
 def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
     """Runs, iterations, the update rule (the spec's, else the section's), M and exploration of a study section."""
+    name = spec.rule or section.rule
+    rule = update_rule(name, section.rule_beta)
+    if section.rule_beta is not None and spec.rule is None and rule.weighting != "exponential":
+        # (a rule chosen on the command line instead of the scene's takes the scene's β only if it can use it)
+        raise SceneError(f"scene {spec.scene_path}: rule_beta (β of an exponential weighting) is set, but the rule "
+                         f"{name!r} has {rule.weighting} weights: remove rule_beta or choose an exponential rule")
     return RefinementSettings(spec.runs or section.runs, spec.iterations or section.iterations, section.best,
-                              section.initial_exploration, section.min_exploration,
-                              update_rule(spec.rule or section.rule, section.rule_beta))
+                              section.initial_exploration, section.min_exploration, rule)
 
 
 @dataclass

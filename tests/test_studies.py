@@ -12,6 +12,7 @@ from studies import registry
 from studies.cli import main, parse_viapoints
 from studies.generalize import GeneralizeOptions
 from studies.recording import count_trials
+from studies.errors import SceneError
 from studies.setup import StudySpec
 
 
@@ -211,3 +212,10 @@ def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatc
     assert tip.build_setup(StudySpec("tip", scene_path=plain)).settings.rule.beta == 2.0  # the rule's own
     assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.beta == 7.5  # the scene's
     assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.settings()["beta"] == 7.5
+    # β means nothing to a rule that weighs by rank or in proportion: a clear error, not silence
+    ranked = tmp_path / "ranked.toml"
+    ranked.write_text(text.replace("[refinement]\n", "[refinement]\nrule_beta = 7.5\n"))  # the default rule weighs by rank
+    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_ranked_mean_mirrored' has rank weights"):
+        tip.build_setup(StudySpec("tip", scene_path=ranked))
+    # a rule chosen instead of the scene's (--rule) uses the scene's β only if it weighs exponentially
+    assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == RULES["paper"]
