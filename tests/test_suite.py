@@ -68,7 +68,7 @@ def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
     assert not any("no room" in p for p in check_study(MIDPOINT, source, contact_at=2))
 
 
-@pytest.mark.parametrize("name, seed", [("suite_a", 4), ("suite_c", 9)])  # seeds chosen before running
+@pytest.mark.parametrize("name, seed", [("suite_a", 4), ("suite_b", 8), ("suite_c", 9), ("suite_f_four_modules", 21)])  # seeds chosen before running
 def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
     s = registry.get("midpoint").run(StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True,
