@@ -375,8 +375,9 @@ class RewardWeightedEM:
         spread = (deviations * weights[..., None]).transpose(0, 2, 1) @ deviations
         full = np.isfinite(elite_returns).all(axis=1)
         covariance = np.where(full[:, None, None], spread + self.min_covariance[blocks], self.initial_covariance[blocks])
-        means = self.mean.reshape(self.runs, self.blocks, self.block_dim)  # a view: Θ̂ is updated in place
+        means = self.mean.reshape(self.runs, self.blocks, self.block_dim)
         means[runs, blocks] = mean
+        self.mean = means.reshape(self.runs, self.dim)  # (a view of the same array when Θ̂ is contiguous)
         self.covariance[runs, blocks] = covariance
         if self._factor is not None:
             self._factor[runs, blocks] = np.linalg.cholesky(covariance)
