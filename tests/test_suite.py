@@ -46,6 +46,16 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
 
 
+def test_the_four_module_example_scene_passes_the_midpoint_checks():
+    """studies/scenes/four_modules.toml (an example, not in the suite): its midpoint obstacle is
+    placed like the suite's, so the generator's checks of the midpoint study pass on it."""
+    from studies.make_scenes import check_study
+    from studies.midpoint import STUDY as MIDPOINT
+    from studies.scene import DEFAULT_SCENE
+
+    assert check_study(MIDPOINT, DEFAULT_SCENE.parent / "four_modules.toml", contact_at=2) == []
+
+
 def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
     """A scene whose via-point 2 lies on the transferred midpoint path leaves "closer than the
     initial policy" no room: the generator's check must say so (an earlier suite_c was such a scene)."""
