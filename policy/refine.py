@@ -160,6 +160,12 @@ class UpdateRule:
         phase), the next trial is its mirror image Θ̂ − d. Θ̂ is unchanged by such a trial, and
         where the return is locally linear the mirror of a worse step is a better one. Random
         numbers are drawn for a mirrored trial all the same, so a run's stream does not depend on it.
+    adapt_floor : False: the minimum exploration Σ0 is fixed (eq. 3). True: the success rule of
+        evolution strategies (Rechenberg's 1/5) shrinks it: each run (each phase) scales Σ0 by s²,
+        s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) after each sampled trial, with
+        1{entered} whether the trial entered the elites and d = 1 + n/2 for its n parameters. Once
+        fewer than a fifth of the trials enter the elites, the search is no longer a random walk at
+        the scene's Σ0 but closes in on the elites; s never exceeds 1, so Σ0 stays the largest floor.
     """
 
     name: str
@@ -170,6 +176,7 @@ class UpdateRule:
     relative: bool = False
     mirror: bool = False
     credit_power: float = 0.0
+    adapt_floor: bool = False
 
     def __post_init__(self) -> None:
         if self.weighting not in WEIGHTINGS:
@@ -216,6 +223,8 @@ class UpdateRule:
             record["mirror"] = True
         if self.credit_power:
             record["credit_power"] = self.credit_power
+        if self.adapt_floor:
+            record["adapt_floor"] = True
         return record
 
 
@@ -237,7 +246,11 @@ RULES = {
                                              credit_power=-1.0),
     "harmonic_phase_ranked_mean_mirrored": UpdateRule("harmonic_phase_ranked_mean_mirrored", "rank", per_phase=True,
                                                       mean_every=10, relative=True, credit_power=-1.0, mirror=True),
+    "harmonic_phase_adaptive": UpdateRule("harmonic_phase_adaptive", "rank", per_phase=True, mean_every=10, relative=True,
+                                          credit_power=-1.0, mirror=True, adapt_floor=True),
 }
+
+SUCCESS_TARGET = 0.2  # the success rule's target rate of trials entering the elites (Rechenberg's 1/5)
 
 
 class RewardWeightedEM:
@@ -257,7 +270,8 @@ class RewardWeightedEM:
     Each run keeps its M best (Θ_m, R_m) found so far (per phase with a per-phase rule); after every
     ``tell`` its Θ̂ and Σ̂^Θ follow eq. 3 (Σ̂ = Σ_m w_m (Θ_m − Θ̂)(Θ_m − Θ̂)ᵀ + Σ_0, w_m from the
     rule; block-diagonal per phase). Until M policies are known, the exploration covariance stays
-    diag(initial_std²). The paper's proportional weights need returns ≥ 0.
+    diag(initial_std²). The paper's proportional weights need returns ≥ 0. With the rule's
+    ``adapt_floor``, Σ_0 of each run and phase is scaled by ``floor_scale``² (B, blocks), ≤ 1.
     """
 
     def __init__(
@@ -299,6 +313,8 @@ class RewardWeightedEM:
         self.last_step = np.zeros((runs, blocks, self.block_dim))
         self.mirror_next = np.zeros((runs, blocks), dtype=bool)
         self.asked_mirror: np.ndarray | None = None  # what the last ask did (None: no ask since the last tell)
+        self.asked_sample = False  # whether the last ask sampled (not the mean trial, nor a tell without ask)
+        self.floor_scale = np.ones((runs, blocks))  # s of the success rule: Σ_0 is scaled by s²
 
     def _block_diagonal(self, std: np.ndarray) -> np.ndarray:
         """diag(std²) as (blocks, d, d)."""
@@ -309,7 +325,8 @@ class RewardWeightedEM:
         = k, every k-th trial after the initial policy is Θ̂ itself (no random numbers drawn); with
         its ``mirror``, a phase whose last trial failed to enter its elites gets that trial's mirror."""
         k = self.rule.mean_every
-        if k and self.iterations > 0 and self.iterations % k == 0:
+        self.asked_sample = not (k and self.iterations > 0 and self.iterations % k == 0)
+        if not self.asked_sample:
             if self.rule.mirror:
                 self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
             return self.mean.copy()
@@ -359,8 +376,20 @@ class RewardWeightedEM:
             sampled = np.zeros_like(entered) if self.asked_mirror is None else ~self.asked_mirror  # new samples, not mirrors
             self.mirror_next = ~entered & sampled
             self.asked_mirror = None
+        changed = entered
+        if self.rule.adapt_floor and self.asked_sample:
+            changed = entered | self._adapt_floor(entered)
+        self.asked_sample = False
         self.iterations += 1
-        self._update(entered)
+        self._update(changed)
+
+    def _adapt_floor(self, entered: np.ndarray) -> np.ndarray:
+        """The success rule on Σ_0 after a sampled trial; which (run, phase) scales changed (B, blocks)."""
+        damping = 1.0 + self.block_dim / 2.0
+        scale = np.minimum(1.0, self.floor_scale * np.exp((entered - SUCCESS_TARGET) / (damping * (1.0 - SUCCESS_TARGET))))
+        changed = scale != self.floor_scale
+        self.floor_scale = scale
+        return changed
 
     def _update(self, changed: np.ndarray) -> None:
         """Eq. 3 for the (run, phase) pairs whose elites ``changed`` (B, blocks); the others keep
@@ -374,7 +403,8 @@ class RewardWeightedEM:
         deviations = elite_thetas - mean[:, None, :]
         spread = (deviations * weights[..., None]).transpose(0, 2, 1) @ deviations
         full = np.isfinite(elite_returns).all(axis=1)
-        covariance = np.where(full[:, None, None], spread + self.min_covariance[blocks], self.initial_covariance[blocks])
+        floor = self.min_covariance[blocks] * (self.floor_scale[runs, blocks] ** 2)[:, None, None]
+        covariance = np.where(full[:, None, None], spread + floor, self.initial_covariance[blocks])
         means = self.mean.reshape(self.runs, self.blocks, self.block_dim)
         means[runs, blocks] = mean
         self.mean = means.reshape(self.runs, self.dim)  # (a view of the same array when Θ̂ is contiguous)
@@ -395,6 +425,7 @@ class RewardWeightedEM:
             "rngs": [rng.bit_generator.state for rng in self.rngs],
             "last_step": self.last_step.copy(),
             "mirror_next": self.mirror_next.copy(),
+            "floor_scale": self.floor_scale.copy(),
         }
 
     def restore(self, state: dict) -> None:
@@ -409,6 +440,8 @@ class RewardWeightedEM:
         self.iterations = state["iterations"]
         if "last_step" in state:  # absent from the checkpoints of versions without mirrored sampling
             self.last_step, self.mirror_next = state["last_step"].copy(), state["mirror_next"].copy()
+        if "floor_scale" in state:  # absent from the checkpoints of versions without the adaptive floor
+            self.floor_scale = state["floor_scale"].copy()
         for rng, rng_state in zip(self.rngs, state["rngs"]):
             rng.bit_generator.state = rng_state
 

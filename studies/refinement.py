@@ -17,10 +17,12 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 # "Update rules"). Both rank trials by the harmonic relative credit of their reward terms (the
 # weighted harmonic mean of each term's ratio to the initial policy's: no relevant reward is traded
 # for another) and follow a trial that failed to enter the elites with its mirror image (they reach
-# CMA-ES's return in fewer trials). The tip studies: per-phase credit with rank weights and a
-# noise-free trial of the mean every 10th iteration; the tip-locked studies, whose rollout couples
-# the phases through the integration: exponentiated weights on the whole trial (measured best there).
-DEFAULT_RULE = "harmonic_phase_ranked_mean_mirrored"
+# CMA-ES's return in fewer trials). The tip studies: per-phase credit with rank weights, a
+# noise-free trial of the mean every 10th iteration, and the success rule shrinking each phase's
+# floor Σ0 once few trials enter its elites; the tip-locked studies, whose rollout couples the phases
+# through the integration: exponentiated weights on the whole trial (measured best there; with
+# their 100 trials the success rule changed nothing measurable).
+DEFAULT_RULE = "harmonic_phase_adaptive"
 DEFAULT_LOCKED_RULE = "harmonic_mirrored"
 
 

@@ -318,7 +318,7 @@ def test_per_phase_credit_finds_what_the_whole_return_hides():
     assert phase.covariance.shape == (5, 2, 4, 4)  # block-diagonal: one block per phase
 
 
-@pytest.mark.parametrize("rule", ["phase", "phase_ranked_mean"])
+@pytest.mark.parametrize("rule", ["phase", "phase_ranked_mean", "harmonic_phase_adaptive"])
 def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     sequences = np.random.SeedSequence(3).spawn(3)
     together, optimum = search_two_phases(RULES[rule], iterations=40, seeds=sequences, runs=3)
@@ -334,7 +334,8 @@ def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     np.testing.assert_array_equal(resumed.best[0], together.best[0])
 
 
-@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored", "harmonic_phase_ranked_mean_mirrored"])
+@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored", "harmonic_phase_ranked_mean_mirrored",
+                                  "harmonic_phase_adaptive"])
 def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule):
     """Θ̂, Σ̂ and the sampling factor are updated only where a trial entered the elites: after a
     search they equal eq. 3 recomputed from scratch on every run's and phase's elites."""
@@ -342,7 +343,8 @@ def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule)
     weights = search.rule.weights(search.elite_returns)  # (B, K, M)
     mean = np.einsum("bkm,bkmd->bkd", weights, search.elite_thetas)
     deviations = search.elite_thetas - mean[:, :, None]
-    covariance = np.einsum("bkm,bkmd,bkme->bkde", weights, deviations, deviations) + search.min_covariance
+    floor = search.min_covariance * search.floor_scale[..., None, None] ** 2  # Σ_0, scaled by the success rule's s² if adaptive
+    covariance = np.einsum("bkm,bkmd,bkme->bkde", weights, deviations, deviations) + floor
     np.testing.assert_allclose(search.mean.reshape(mean.shape), mean, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(search.covariance, covariance, rtol=1e-10, atol=1e-15)
     search.ask()  # the factor is made on the first ask
@@ -394,6 +396,36 @@ def test_a_trial_that_fails_to_enter_the_elites_is_mirrored_once_through_the_mea
     for rng, reference in zip(search.rngs, plain.rngs):
         assert rng.bit_generator.state == reference.bit_generator.state
     assert rule.settings()["mirror"] is True and "mirror" not in RULES["relative"].settings()
+
+
+def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_it():
+    """s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) per run and phase after each sampled trial
+    (d = 1 + n/2), recomputed here from which trials entered the elites; mean trials leave s alone."""
+    rule = UpdateRule("adaptive", "rank", per_phase=True, mean_every=5, mirror=True, adapt_floor=True)
+    search = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
+    fixed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=replace(rule, adapt_floor=False), phases=2)
+    optimum = np.linspace(-1, 1, 8)
+    search.tell(search.mean.copy(), *two_phase_returns(search.mean, optimum))
+    fixed.tell(fixed.mean.copy(), *two_phase_returns(fixed.mean, optimum))
+    expected, damping = np.ones((3, 2)), 1.0 + 4 / 2.0
+    for iteration in range(1, 120):
+        worst = search.elite_returns[:, :, -1].copy()
+        thetas, other = search.ask(), fixed.ask()
+        fixed.tell(other, *two_phase_returns(other, optimum))
+        total, per_phase = two_phase_returns(thetas, optimum)
+        search.tell(thetas, total, per_phase)
+        if iteration % 5:  # a sampled trial
+            expected = np.minimum(1.0, expected * np.exp(((per_phase > worst) - 0.2) / (damping * 0.8)))
+        np.testing.assert_allclose(search.floor_scale, expected, rtol=1e-12)
+    assert np.all(search.floor_scale < 0.5)  # near the optimum few trials enter the elites: the floor shrank
+    for rng, reference in zip(search.rngs, fixed.rngs):  # the same random numbers as with a fixed floor
+        assert rng.bit_generator.state == reference.bit_generator.state
+    assert np.all(fixed.floor_scale == 1.0) and "adapt_floor" not in RULES["harmonic_phase_ranked_mean_mirrored"].settings()
+    assert rule.settings()["adapt_floor"] is True
+    old_checkpoint = {k: v for k, v in search.state().items() if k != "floor_scale"}  # before the adaptive floor existed
+    restored = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
+    restored.restore(old_checkpoint)
+    assert np.all(restored.floor_scale == 1.0)
 
 
 def test_mirrored_search_continues_bit_for_bit_from_its_state():

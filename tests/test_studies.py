@@ -100,7 +100,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "harmonic_mirrored", "harmonic_phase_ranked_mean_mirrored"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase
+@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "harmonic_mirrored", "harmonic_phase_adaptive"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor)
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -168,7 +168,7 @@ def test_demonstration_return_uses_the_study_candidates():
     assert abs(moved.demo_return - tip.demo_return) > 0.5
 
 
-@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_ranked_mean_mirrored", "harmonic_mirrored"])
+@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_adaptive", "harmonic_mirrored"])
 def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
     refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
@@ -215,7 +215,7 @@ def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatc
     # β means nothing to a rule that weighs by rank or in proportion: a clear error, not silence
     ranked = tmp_path / "ranked.toml"
     ranked.write_text(text.replace("[refinement]\n", "[refinement]\nrule_beta = 7.5\n"))  # the default rule weighs by rank
-    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_ranked_mean_mirrored' has rank weights"):
+    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_adaptive' has rank weights"):
         tip.build_setup(StudySpec("tip", scene_path=ranked))
     # a rule chosen instead of the scene's (--rule) uses the scene's β only if it weighs exponentially
     assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == RULES["paper"]
