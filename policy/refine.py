@@ -165,7 +165,8 @@ class UpdateRule:
         s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) after each sampled trial, with
         1{entered} whether the trial entered the elites and d = 1 + n/2 for its n parameters. Once
         fewer than a fifth of the trials enter the elites, the search is no longer a random walk at
-        the scene's Σ0 but closes in on the elites; s never exceeds 1, so Σ0 stays the largest floor.
+        the scene's Σ0 but closes in on the elites; s never exceeds 1, so Σ0 stays the largest floor,
+        and never falls below 1/100 (:data:`SMALLEST_FLOOR_SCALE`), so Σ̂ stays positive definite.
     """
 
     name: str
@@ -251,6 +252,8 @@ RULES = {
 }
 
 SUCCESS_TARGET = 0.2  # the success rule's target rate of trials entering the elites (Rechenberg's 1/5)
+SMALLEST_FLOOR_SCALE = 0.01  # its floor never shrinks below 1/100 of Σ0's std: with rank weights the
+# elites' spread alone is singular (μ < n), so Σ0 keeps Σ̂ positive definite, however long the search
 
 
 class RewardWeightedEM:
@@ -386,7 +389,8 @@ class RewardWeightedEM:
     def _adapt_floor(self, entered: np.ndarray) -> np.ndarray:
         """The success rule on Σ_0 after a sampled trial; which (run, phase) scales changed (B, blocks)."""
         damping = 1.0 + self.block_dim / 2.0
-        scale = np.minimum(1.0, self.floor_scale * np.exp((entered - SUCCESS_TARGET) / (damping * (1.0 - SUCCESS_TARGET))))
+        step = np.exp((entered - SUCCESS_TARGET) / (damping * (1.0 - SUCCESS_TARGET)))
+        scale = np.clip(self.floor_scale * step, SMALLEST_FLOOR_SCALE, 1.0)
         changed = scale != self.floor_scale
         self.floor_scale = scale
         return changed

@@ -415,7 +415,7 @@ def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_
         total, per_phase = two_phase_returns(thetas, optimum)
         search.tell(thetas, total, per_phase)
         if iteration % 5:  # a sampled trial
-            expected = np.minimum(1.0, expected * np.exp(((per_phase > worst) - 0.2) / (damping * 0.8)))
+            expected = np.clip(expected * np.exp(((per_phase > worst) - 0.2) / (damping * 0.8)), 0.01, 1.0)
         np.testing.assert_allclose(search.floor_scale, expected, rtol=1e-12)
     assert np.all(search.floor_scale < 0.5)  # near the optimum few trials enter the elites: the floor shrank
     for rng, reference in zip(search.rngs, fixed.rngs):  # the same random numbers as with a fixed floor
@@ -426,6 +426,10 @@ def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_
     restored = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
     restored.restore(old_checkpoint)
     assert np.all(restored.floor_scale == 1.0)
+    for _ in range(400):  # no trial enters: s stops at 1/100, where Σ̂ (rank weights: a singular spread + s² Σ0) is still SPD
+        thetas = search.ask()
+        search.tell(thetas, np.full(3, -1e9), np.full((3, 2), -1e9))
+    assert np.all(search.floor_scale == 0.01) and np.all(np.linalg.eigvalsh(search.covariance) > 0)
 
 
 def test_mirrored_search_continues_bit_for_bit_from_its_state():
