@@ -180,6 +180,9 @@ class UpdateRule:
     adapt_floor: bool = False
 
     def __post_init__(self) -> None:
+        for flag in ("per_phase", "relative", "mirror", "adapt_floor"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise ValueError(f"{flag} must be true or false, got {getattr(self, flag)!r}")
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
         if not (np.isfinite(self.beta) and self.beta > 0):

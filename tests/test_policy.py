@@ -422,6 +422,8 @@ def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_
         assert rng.bit_generator.state == reference.bit_generator.state
     assert np.all(fixed.floor_scale == 1.0) and "adapt_floor" not in RULES["harmonic_phase_ranked_mean_mirrored"].settings()
     assert rule.settings()["adapt_floor"] is True
+    with pytest.raises(ValueError, match="adapt_floor must be true or false"):
+        UpdateRule("adaptive", "rank", adapt_floor="yes")
     old_checkpoint = {k: v for k, v in search.state().items() if k != "floor_scale"}  # before the adaptive floor existed
     restored = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
     restored.restore(old_checkpoint)
