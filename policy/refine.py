@@ -246,6 +246,7 @@ RULES = {
     "relative_mirrored": UpdateRule("relative_mirrored", "exponential", relative=True, mirror=True),
     "relative_phase_ranked_mean": UpdateRule("relative_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True),
     "harmonic_mirrored": UpdateRule("harmonic_mirrored", "exponential", relative=True, mirror=True, credit_power=-1.0),
+    "power3_mirrored": UpdateRule("power3_mirrored", "exponential", relative=True, mirror=True, credit_power=-3.0),
     "harmonic_phase_ranked_mean": UpdateRule("harmonic_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True,
                                              credit_power=-1.0),
     "harmonic_phase_ranked_mean_mirrored": UpdateRule("harmonic_phase_ranked_mean_mirrored", "rank", per_phase=True,

@@ -14,16 +14,18 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 
 
 # The update rules of the studies unless the scene or the command line names another (README,
-# "Update rules"). Both rank trials by the harmonic relative credit of their reward terms (the
-# weighted harmonic mean of each term's ratio to the initial policy's: no relevant reward is traded
+# "Update rules"). Both rank trials by a relative credit of their reward terms of negative power (a
+# weighted power mean of each term's ratio to the initial policy's: no relevant reward is traded
 # for another) and follow a trial that failed to enter the elites with its mirror image (they reach
-# CMA-ES's return in fewer trials). The tip studies: per-phase credit with rank weights, a
-# noise-free trial of the mean every 10th iteration, and the success rule shrinking each phase's
-# floor Σ0 once few trials enter its elites; the tip-locked studies, whose rollout couples the phases
-# through the integration: exponentiated weights on the whole trial (measured best there; with
-# their 100 trials the success rule changed nothing measurable).
+# CMA-ES's return in fewer trials). The tip studies: the harmonic credit (p = −1), per phase with
+# rank weights, a noise-free trial of the mean every 10th iteration, and the success rule shrinking
+# each phase's floor Σ0 once few trials enter its elites. The tip-locked studies, whose rollout
+# couples the phases through the integration: exponentiated weights on the whole trial, and the
+# credit of power −3, where a via-point's loss weighs more (their via-point gains are small and a
+# slightly farther pass is the usual miss; the lower power held more claims there, while in the tip
+# study it slowed the return). Every choice measured on the suite and on scenes it never saw.
 DEFAULT_RULE = "harmonic_phase_adaptive"
-DEFAULT_LOCKED_RULE = "harmonic_mirrored"
+DEFAULT_LOCKED_RULE = "power3_mirrored"
 
 
 def update_rule(name: str, beta: float | None = None) -> UpdateRule:

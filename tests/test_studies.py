@@ -100,7 +100,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "harmonic_mirrored", "harmonic_phase_adaptive"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor)
+@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_mirrored", "harmonic_phase_adaptive"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor)
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -168,7 +168,7 @@ def test_demonstration_return_uses_the_study_candidates():
     assert abs(moved.demo_return - tip.demo_return) > 0.5
 
 
-@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_adaptive", "harmonic_mirrored"])
+@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_adaptive", "power3_mirrored"])
 def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
     refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
