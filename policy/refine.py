@@ -443,6 +443,7 @@ class RewardWeightedEM:
                              f"in {state['covariance'].shape[1]} phase(s), this search has {self.runs} × {self.dim} in {self.blocks}")
         self.mean, self.covariance = state["mean"].copy(), state["covariance"].copy()
         self._factor = None
+        self.asked_sample, self.asked_mirror = False, None  # a state is taken between a tell and the next ask
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
         self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
         self.iterations = state["iterations"]
