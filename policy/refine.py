@@ -103,6 +103,11 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
+def _is_credit_power(power: float) -> bool:
+    """A power the relative credit accepts: finite and ≤ 1 (1 is the return itself)."""
+    return bool(np.isfinite(power) and power <= 1)
+
+
 def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3, power: float = 0.0) -> np.ndarray:
     """Σ_j R⁰_j u(R_j / R⁰_j): each candidate's term R_j counts by its change relative to the
     reference R⁰_j, weighted by R⁰_j, through u(x) = (x^p − 1)/p, and u(x) = ln x for p = 0.
@@ -119,7 +124,7 @@ def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-
     terms, reference = np.asarray(terms, dtype=float), np.asarray(reference, dtype=float)
     if np.any(terms < 0) or np.any(reference < 0):
         raise ValueError("relative credit needs non-negative reward terms (the candidates' values are in [0, 1])")
-    if not (np.isfinite(power) and power <= 1):
+    if not _is_credit_power(power):
         raise ValueError(f"the power of the relative credit must be a number ≤ 1 (1: the return itself), got {power!r}")
     least = np.maximum(floor * np.sum(reference, axis=-1, keepdims=True), np.finfo(float).tiny)
     held = np.maximum(reference, least)
@@ -189,7 +194,7 @@ class UpdateRule:
             raise ValueError(f"beta must be a positive number, got {self.beta!r}")
         if not (isinstance(self.mean_every, int) and self.mean_every >= 0):
             raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
-        if not (isinstance(self.credit_power, (int, float)) and np.isfinite(self.credit_power) and self.credit_power <= 1):
+        if not (isinstance(self.credit_power, (int, float)) and _is_credit_power(self.credit_power)):
             raise ValueError(f"credit_power must be a number ≤ 1, got {self.credit_power!r}")
         if self.credit_power != 0 and not self.relative:
             raise ValueError("credit_power is the power of the relative credit: it needs relative=True")
