@@ -13,7 +13,10 @@ Every trial is scored with the learned return (eq. 3) for the curves and the tab
 the search; a run's final policy is the best it found by its own objective. Per scene the table has
 the claim counts (runs closer than the demonstration and than the initial policy to every relevant
 via-point, contact-free runs), the final return (mean ± std over runs), and the rollouts until a
-method's mean best-so-far return reaches CMA-ES's final mean.
+method's mean best-so-far return reaches CMA-ES's final mean, also as a fraction of CMA-ES's
+budget; across the scenes (``summary``) each method's summed claim counts, on how many scenes it
+needs at most half of CMA-ES's rollouts, and the fraction summed over the scenes (a method that
+never reaches CMA-ES's final mean counts its whole budget there: a lower bound of its cost).
 """
 
 from __future__ import annotations
@@ -127,7 +130,9 @@ def compare_scene(study: StudyDefinition, spec: StudySpec, names: list[str], qui
                   f"closer than demo {claims['runs_closer_than_demo']}/{settings.runs}")
     cma_final = rows["cma"]["final_return_mean"] if "cma" in rows else None
     for method, curve in curves.items():
-        rows[method]["rollouts_to_cma_final"] = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
+        reach = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
+        rows[method]["rollouts_to_cma_final"] = reach
+        rows[method]["fraction_of_cma_rollouts"] = None if reach is None else reach / settings.iterations
     return {"scene": str(setup.scene.path), "study": spec.study, "study_rule": settings.rule.name, "seed": spec.seed, "runs": settings.runs,
             "rollouts_per_run": settings.iterations, "initial_return": initial_return, "cma_final_return": cma_final,
             "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, c in curves.items()}}
@@ -148,28 +153,66 @@ def run_compare(study: StudyDefinition, specs: list[StudySpec], out: Path, names
     out.mkdir(parents=True, exist_ok=True)
     names = names or methods()
     table = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
+    table["summary"] = summarize_scenes(table["scenes"])
     atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
     atomic_write(out / "compare.md", compare_markdown(table).encode())
     _plot(table, out / "compare.png")
     return table
 
 
+CLAIM_COUNTS = ("runs_closer_than_demo", "runs_closer_than_initial", "runs_contact_free")
+
+
+def summarize_scenes(scenes: list[dict]) -> dict:
+    """Each method across the scenes: its summed claim counts (of ``runs`` in all), and, where the
+    scenes ran CMA-ES, on how many scenes it needed at most half of CMA-ES's rollouts and the summed
+    fraction: Σ_scenes (rollouts to CMA-ES's final mean, or the whole budget if never) / Σ budgets."""
+    summary: dict = {}
+    for method in scenes[0]["methods"] if scenes else []:
+        entries = [scene["methods"][method] for scene in scenes]
+        row: dict = {"scenes": len(scenes), "runs": sum(scene["runs"] for scene in scenes),
+                     **{key: sum(entry[key] for entry in entries) for key in CLAIM_COUNTS}}
+        if all(scene["cma_final_return"] is not None for scene in scenes):
+            used = [entry["rollouts_to_cma_final"] or scene["rollouts_per_run"] for entry, scene in zip(entries, scenes)]
+            row["scenes_at_most_half_of_cma"] = sum(
+                entry["rollouts_to_cma_final"] is not None and 2 * entry["rollouts_to_cma_final"] <= scene["rollouts_per_run"]
+                for entry, scene in zip(entries, scenes))
+            row["fraction_of_cma_rollouts_summed"] = sum(used) / sum(scene["rollouts_per_run"] for scene in scenes)
+        summary[method] = row
+    return summary
+
+
+def _fraction(value: float | None) -> str:
+    return "—" if value is None else f"{value:.2f}"
+
+
 def compare_markdown(table: dict) -> str:
     lines = [f"# compare: {table['study']} study, every method on the same Θ, initial policy, seeds and budget", "",
              "Claims: runs closer than the demonstration / than the initial policy to every relevant via-point, "
              "contact-free runs. Rollouts: until the method's mean best-so-far return reaches CMA-ES's final mean "
-             "(— never within the budget).", ""]
+             "(— never within the budget), and as a fraction of CMA-ES's rollouts.", ""]
+    summary = table.get("summary") or summarize_scenes(table["scenes"])
+    if len(table["scenes"]) > 1:
+        lines += [f"## Across the {len(table['scenes'])} scenes", "",
+                  "| method | closer than demo | closer than initial | contact-free | scenes at ≤ ½ of CMA-ES's rollouts | "
+                  "fraction of CMA-ES's rollouts, summed |", "|---|---|---|---|---|---|"]
+        for method, row in summary.items():
+            claims = [f"{row[key]}/{row['runs']}" for key in CLAIM_COUNTS]
+            half = row.get("scenes_at_most_half_of_cma")
+            speed = ["—" if half is None else f"{half}/{row['scenes']}", _fraction(row.get("fraction_of_cma_rollouts_summed"))]
+            lines.append("| " + " | ".join([method, *claims, *speed]) + " |")
+        lines.append("")
     for scene in table["scenes"]:
         runs = scene["runs"]
         lines += [f"## `{Path(scene['scene']).name}` (seed {scene['seed']}, {runs} runs × {scene['rollouts_per_run']} rollouts; "
                   f"initial return {scene['initial_return']:.2f})", "",
-                  "| method | closer than demo | closer than initial | contact-free | final return | rollouts to CMA-ES's final |",
-                  "|---|---|---|---|---|---|"]
+                  "| method | closer than demo | closer than initial | contact-free | final return | rollouts to CMA-ES's final | fraction of CMA-ES's |",
+                  "|---|---|---|---|---|---|---|"]
         for method, m in scene["methods"].items():
             reach = m["rollouts_to_cma_final"]
             lines.append(f"| {method} | {m['runs_closer_than_demo']}/{runs} | {m['runs_closer_than_initial']}/{runs} | "
                          f"{m['runs_contact_free']}/{runs} | {m['final_return_mean']:.2f} ± {m['final_return_std']:.2f} | "
-                         f"{reach if reach is not None else '—'} |")
+                         f"{reach if reach is not None else '—'} | {_fraction(None if reach is None else reach / scene['rollouts_per_run'])} |")
         lines.append("")
     return "\n".join(lines)
 

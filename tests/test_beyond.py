@@ -34,6 +34,19 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
         assert scene["methods"]["cma"]["rollouts_to_cma_final"] == 1 + int(np.flatnonzero(np.array(cma_curve) >= scene["cma_final_return"])[0])
         for method in scene["methods"].values():
             assert method["final_return_mean"] > scene["initial_return"]
+    # across the scenes: claims summed; speed against CMA-ES read off the (non-decreasing) curves
+    summary, budget = table["summary"], spec.iterations
+    assert json.loads((tmp_path / "compare.json").read_text())["summary"] == summary
+    assert "## Across the 2 scenes" in (tmp_path / "compare.md").read_text()
+    for method in methods():
+        row = summary[method]
+        assert row["runs_closer_than_initial"] == sum(s["methods"][method]["runs_closer_than_initial"] for s in table["scenes"])
+        assert row["runs"] == 2 * spec.runs and row["scenes"] == 2
+        curves = [np.array(s["curves"][method]) for s in table["scenes"]]
+        targets = [s["cma_final_return"] for s in table["scenes"]]
+        assert row["scenes_at_most_half_of_cma"] == sum(c[budget // 2 - 1] >= g for c, g in zip(curves, targets))
+        used = [np.sum(c < g) + 1 if c[-1] >= g else budget for c, g in zip(curves, targets)]
+        assert row["fraction_of_cma_rollouts_summed"] == pytest.approx(sum(used) / (2 * budget), abs=1e-12)
 
 
 def three_phases(seed=0):
