@@ -172,6 +172,13 @@ class UpdateRule:
         fewer than a fifth of the trials enter the elites, the search is no longer a random walk at
         the scene's Σ0 but closes in on the elites; s never exceeds 1, so Σ0 stays the largest floor,
         and never falls below 1/100 (:data:`SMALLEST_FLOOR_SCALE`), so Σ̂ stays positive definite.
+    pass_credit : 0 (the return's terms only), or a weight w > 0: the relative credit also counts
+        each via-point's closest pass, as one more term w · m_j exp(−α d*_j) per via-point (m_j its
+        profile mass Σ_t μ̂^r_tj, d*_j its closest approach; per phase, within the phase's window;
+        ``studies.problem.Problem.pass_terms``). The return hardly sees how close a path that
+        sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
+        ``relative``. Not a default: a search aimed at the closest-approach claims, to tell a scene
+        where the claims cannot be reached from one where a rule does not reach them.
     """
 
     name: str
@@ -183,6 +190,7 @@ class UpdateRule:
     mirror: bool = False
     credit_power: float = 0.0
     adapt_floor: bool = False
+    pass_credit: float = 0.0
 
     def __post_init__(self) -> None:
         for flag in ("per_phase", "relative", "mirror", "adapt_floor"):
@@ -200,6 +208,11 @@ class UpdateRule:
             raise ValueError("credit_power is the power of the relative credit: it needs relative=True")
         if self.relative and self.weighting == "proportional":
             raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
+        if isinstance(self.pass_credit, bool) or not (isinstance(self.pass_credit, (int, float)) and np.isfinite(self.pass_credit)
+                                                        and self.pass_credit >= 0):
+            raise ValueError(f"pass_credit must be a weight ≥ 0 (0: off), got {self.pass_credit!r}")
+        if self.pass_credit and not self.relative:
+            raise ValueError("pass_credit adds terms to the relative credit: it needs relative=True")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
         """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
@@ -234,6 +247,8 @@ class UpdateRule:
             record["credit_power"] = self.credit_power
         if self.adapt_floor:
             record["adapt_floor"] = True
+        if self.pass_credit:
+            record["pass_credit"] = self.pass_credit
         return record
 
 
@@ -258,6 +273,10 @@ RULES = {
                                                       mean_every=10, relative=True, credit_power=-1.0, mirror=True),
     "harmonic_phase_adaptive": UpdateRule("harmonic_phase_adaptive", "rank", per_phase=True, mean_every=10, relative=True,
                                           credit_power=-1.0, mirror=True, adapt_floor=True),
+    # searches aimed at the closest-approach claims (not defaults; README, "Update rules")
+    "harmonic_phase_pass": UpdateRule("harmonic_phase_pass", "rank", per_phase=True, mean_every=10, relative=True,
+                                      credit_power=-1.0, mirror=True, adapt_floor=True, pass_credit=1.0),
+    "power3_pass": UpdateRule("power3_pass", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_credit=1.0),
 }
 
 SUCCESS_TARGET = 0.2  # the success rule's target rate of trials entering the elites (Rechenberg's 1/5)

@@ -203,6 +203,30 @@ class Problem:
         """(K, N): h_i(t), or Σ_(t ≤ t') h_i(t) at t' for a time-coupled rollout."""
         return np.cumsum(self.phase_weights, axis=1) if self.time_coupled else self.phase_weights
 
+    def pass_terms(self, tracked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each via-point's closest pass as a term of the relative credit (``UpdateRule.pass_credit``):
+        P_j = m_j exp(−α d*_j) (B, V), with m_j = Σ_t μ̂^r_tj its profile mass and d*_j the tracked
+        point's closest approach, and per policy component P_ij = m_ij exp(−α d*_ij) (B, K, V),
+        with m_ij = Σ_t w_i(t) μ̂^r_tj and d*_ij the closest approach over the steps where the
+        component's window w_i (h_i, or the reward to go's Σ_(t ≤ t') h_i for a time-coupled
+        rollout) is at least half its largest value. tracked (B, N, 3) in the robot's frame."""
+        names = [c.name for c in self.candidates]
+        columns = [names.index(v.name) for v in self.viapoints]
+        context = None if self.context_of is None else self.context_of(tracked)
+        profile = np.broadcast_to(self.profile.profile if context is None else self.profile.at(context),
+                                  (*tracked.shape[:2], len(names)))[..., columns]  # (B, N, V)
+        distances = self._point_distances(tracked)  # (B, N, V)
+        windows = self._term_windows  # (K, N)
+        inside = windows >= 0.5 * windows.max(axis=1, keepdims=True)
+
+        def reward(distance: np.ndarray) -> np.ndarray:  # (..., V) m → exp(−α_j d)
+            return np.stack([v.of_distance(distance[..., k]) for k, v in enumerate(self.viapoints)], axis=-1)
+
+        whole = profile.sum(axis=1) * reward(distances.min(axis=1))
+        closest = np.stack([distances[:, steps].min(axis=1) for steps in inside], axis=1)  # (B, K, V)
+        masses = np.einsum("kn,bnv->bkv", windows, profile)
+        return whole, masses * reward(closest)
+
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Return (eq. 3) of rewards (..., N, P) along tracked paths (..., N, 3) in the robot's frame,
         with the profile read at the paths' own contexts when the context is not time alone."""

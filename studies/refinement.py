@@ -116,6 +116,7 @@ class Refinement:
             phases=problem.policy.n_components,
         )
         self.initial = problem.evaluate(self.theta0[None])
+        self.initial_passes = problem.pass_terms(self.initial.tracked) if settings.rule.pass_credit else None
         if progress is None:
             returns, phase_returns = self.ranking(self.initial)
             self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0))
@@ -132,12 +133,21 @@ class Refinement:
 
     def ranking(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray]:
         """What the search ranks trials by, (B,) and per phase (B, K): their returns (eq. 3), or with
-        a relative rule the relative credit of their reward terms against the initial policy's."""
-        if not self.settings.rule.relative:
+        a relative rule the relative credit of their reward terms against the initial policy's (with
+        the rule's ``pass_credit``, and of their via-points' closest passes: ``Problem.pass_terms``)."""
+        rule = self.settings.rule
+        if not rule.relative:
             return trials.returns, trials.phase_returns
-        power = self.settings.rule.credit_power
-        return (relative_credit(trials.terms, self.initial.terms[0], power=power),
-                relative_credit(trials.phase_terms, self.initial.phase_terms[0], power=power))
+        terms, phase_terms = trials.terms, trials.phase_terms
+        reference, phase_reference = self.initial.terms[0], self.initial.phase_terms[0]
+        if self.initial_passes is not None:  # each via-point's closest pass counts as one more term
+            passes, phase_passes = self.problem.pass_terms(trials.tracked)
+            initial, initial_phases = self.initial_passes
+            terms, reference = np.concatenate([terms, rule.pass_credit * passes], -1), np.concatenate([reference, rule.pass_credit * initial[0]])
+            phase_terms = np.concatenate([phase_terms, rule.pass_credit * phase_passes], -1)
+            phase_reference = np.concatenate([phase_reference, rule.pass_credit * initial_phases[0]], -1)
+        return (relative_credit(terms, reference, power=rule.credit_power),
+                relative_credit(phase_terms, phase_reference, power=rule.credit_power))
 
     @property
     def done(self) -> bool:

@@ -460,3 +460,19 @@ def test_a_per_phase_rule_needs_phase_returns():
         search.tell(np.zeros((2, 4)), np.ones(2))
     with pytest.raises(ValueError, match="equal phases"):
         RewardWeightedEM(np.zeros(5), 1.0, 0.1, rule=RULES["phase"], phases=2)
+
+
+@pytest.mark.parametrize("weight, message", [(-1.0, "pass_credit must be a weight"), (float("nan"), "pass_credit must be a weight"),
+                                             (True, "pass_credit must be a weight"), ("1", "pass_credit must be a weight")])
+def test_pass_credit_must_be_a_weight(weight, message):
+    with pytest.raises(ValueError, match=message):
+        UpdateRule("passing", "exponential", relative=True, pass_credit=weight)
+
+
+def test_pass_credit_needs_the_relative_credit_and_is_recorded():
+    with pytest.raises(ValueError, match="pass_credit adds terms to the relative credit: it needs relative=True"):
+        UpdateRule("passing", "exponential", pass_credit=1.0)
+    assert RULES["power3_pass"].settings()["pass_credit"] == 1.0 and "pass_credit" not in RULES["power3_mirrored"].settings()
+    # otherwise the searches aimed at the pass are their defaults' twins
+    for name, twin in (("power3_pass", "power3_mirrored"), ("harmonic_phase_pass", "harmonic_phase_adaptive")):
+        assert replace(RULES[name], name=twin, pass_credit=0.0) == RULES[twin]

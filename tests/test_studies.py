@@ -198,6 +198,54 @@ def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     assert np.all(np.abs(ranked - best.returns) > 100)  # credit relative to the initial policy, not the ~200 of eq. 3
 
 
+@pytest.mark.parametrize("study", ["tip", "midpoint"])
+def test_pass_terms_are_the_closest_approach_reward_times_the_profile_mass(study):
+    """A straight path past via-point 2 at h = 4 mm, closest at step 60: its pass term is
+    m_2 exp(−α h) in closed form, and the phase whose window holds step 60 has m_i2 exp(−α h)."""
+    setup = registry.get(study).build_setup(StudySpec(study, runs=2, iterations=2, seed=1))
+    problem = setup.problem
+    via = problem.viapoints[1]
+    n = len(problem.t)
+    normal, along, h = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 0.004
+    path = via.point + h * normal + np.outer((np.arange(n) - 60) * 1e-3, along)  # (N, 3), 1 mm per step
+    whole, phases = problem.pass_terms(path[None])
+    column = [c.name for c in problem.candidates].index(via.name)
+    mass = problem.profile.profile[:, column].sum()
+    assert whole[0, 1] == pytest.approx(mass * np.exp(-via.alpha * h), rel=1e-12)
+    windows = np.cumsum(problem.phase_weights, axis=1) if problem.time_coupled else problem.phase_weights
+    masses = windows @ problem.profile.profile[:, column]
+    holds = windows[:, 60] >= 0.5 * windows.max(axis=1)
+    np.testing.assert_allclose(phases[0, holds, 1], masses[holds] * np.exp(-via.alpha * h), rtol=1e-12)
+    assert np.all(phases[0, ~holds, 1] < masses[~holds] * np.exp(-via.alpha * h))  # the pass is outside those windows
+
+
+@pytest.mark.parametrize("rule", ["harmonic_phase_pass", "power3_pass"])
+def test_pass_credit_ranks_by_the_terms_and_the_closest_passes(rule):
+    """The ranking of a pass rule is the relative credit of [reward terms, w · m_j exp(−α d*_j)], with
+    the closest approaches d*_j taken from ``viapoint_distances`` and the masses from the profile."""
+    from dataclasses import replace
+
+    from policy import RULES, relative_credit
+    from studies.refinement import Refinement
+
+    setup = registry.get("tip").build_setup(StudySpec("tip", runs=4, iterations=3, seed=2))
+    refinement = Refinement(setup.problem, replace(setup.settings, rule=RULES[rule]), np.random.SeedSequence(2).spawn(4))
+    trials = refinement.step()
+    problem, power = setup.problem, RULES[rule].credit_power
+    columns = [[c.name for c in problem.candidates].index(v.name) for v in problem.viapoints]
+    masses = problem.profile.profile[:, columns].sum(axis=0)
+    alphas = np.array([v.alpha for v in problem.viapoints])
+
+    def with_passes(evaluation):
+        closest = problem.viapoint_distances(evaluation.tracked)  # (B, V)
+        return np.concatenate([evaluation.terms, RULES[rule].pass_credit * masses * np.exp(-alphas * closest)], axis=-1)
+
+    expected = relative_credit(with_passes(trials), with_passes(refinement.initial)[0], power=power)
+    np.testing.assert_allclose(refinement.ranking(trials)[0], expected, rtol=1e-12)
+    without = relative_credit(trials.terms, refinement.initial.terms[0], power=power)
+    assert not np.allclose(expected, without)
+
+
 def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatch):
     from policy import RULES, UpdateRule
     from studies.scene import DEFAULT_SCENE
