@@ -212,6 +212,8 @@ class Problem:
         rollout) is at least half its largest value. tracked (B, N, 3) in the robot's frame."""
         names = [c.name for c in self.candidates]
         columns = [names.index(v.name) for v in self.viapoints]
+        if not columns:  # no via-point among the candidates: no pass to credit
+            return np.zeros((len(tracked), 0)), np.zeros((len(tracked), len(self.phase_weights), 0))
         context = None if self.context_of is None else self.context_of(tracked)
         profile = np.broadcast_to(self.profile.profile if context is None else self.profile.at(context),
                                   (*tracked.shape[:2], len(names)))[..., columns]  # (B, N, V)

@@ -217,6 +217,11 @@ def test_pass_terms_are_the_closest_approach_reward_times_the_profile_mass(study
     holds = windows[:, 60] >= 0.5 * windows.max(axis=1)
     np.testing.assert_allclose(phases[0, holds, 1], masses[holds] * np.exp(-via.alpha * h), rtol=1e-12)
     assert np.all(phases[0, ~holds, 1] < masses[~holds] * np.exp(-via.alpha * h))  # the pass is outside those windows
+    import copy
+
+    no_viapoints = copy.copy(problem)
+    no_viapoints.candidates = list(problem.obstacles)
+    assert [a.shape for a in no_viapoints.pass_terms(path[None])] == [(1, 0), (1, len(problem.phase_weights), 0)]
 
 
 @pytest.mark.parametrize("rule", ["harmonic_phase_pass", "power3_pass"])
