@@ -34,7 +34,10 @@ to regenerate the suite (a test checks every shipped suite scene against the sam
     python -m studies.make_scenes --held-out DIR --random 12 --seed 1  # 12 random recipes that pass
 
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
-holds elsewhere.
+holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
+take a witness policy); a study run with ``--rule harmonic_phase_pass`` (tip) or ``power3_pass``
+(midpoint), searches aimed at the closest-approach claims, is a practical test: what they cannot
+hold, the other rules do not either (README, "Update rules").
 """
 
 from __future__ import annotations
