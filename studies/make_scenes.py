@@ -36,7 +36,7 @@ to regenerate the suite (a test checks every shipped suite scene against the sam
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
 holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
 take a witness policy); a study run with ``--rule harmonic_phase_pass`` (tip) or ``power3_pass``
-(midpoint), searches aimed at the closest-approach claims, is a practical test: on 26 of the 27
+(midpoint), searches aimed at the closest-approach claims, is a practical test: on 42 of the 43
 scene-seed pairs outside the suite that they missed, the default rules missed too (README,
 "Update rules").
 """
