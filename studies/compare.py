@@ -228,8 +228,10 @@ def _plot(table: dict, path: Path) -> None:
     style.get("cma", {}).update(color="black", lw=1.8, ls="--")
     for axis, scene in zip(axes.flat, scenes):
         for method, curve in scene["curves"].items():
-            # the rule the study would use on this scene (its default, or the scene's) stands out
-            width = {"lw": 2.4} if method == scene.get("study_rule") else {}
+            # the rule the study would use on this scene (its default, or the scene's) stands out; the
+            # paper's rule and the baselines keep their weight, the other rules recede
+            key = method == scene.get("study_rule") or method in ("paper", *BASELINES)
+            width = {"lw": 2.4} if method == scene.get("study_rule") else {} if key else {"lw": 0.9, "alpha": 0.7}
             axis.plot(np.arange(1, len(curve) + 1), curve, label=method, **{**style.get(method, {}), **width})
         if scene["cma_final_return"] is not None:
             axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8)  # the goal: CMA-ES's final mean
