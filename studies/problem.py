@@ -105,10 +105,14 @@ class Problem:
     def obstacles(self) -> list[ObstacleReward]:
         return [c for c in self.candidates if isinstance(c, ObstacleReward)]
 
+    def _viapoint_columns(self) -> list[int]:
+        """Where the via-points' columns are among the candidates' (V,)."""
+        names = [c.name for c in self.candidates]
+        return [names.index(v.name) for v in self.viapoints]
+
     def viapoint_profile_max(self) -> np.ndarray:
         """The largest value of the learned profile of each via-point (V,)."""
-        names = [c.name for c in self.candidates]
-        return self.profile.profile.max(axis=0)[[names.index(v.name) for v in self.viapoints]]
+        return self.profile.profile.max(axis=0)[self._viapoint_columns()]
 
     def relevant_viapoints(self) -> np.ndarray:
         """Which via-points matter (V,) bool: their profile reaches :data:`RELEVANCE_THRESHOLD`."""
@@ -164,11 +168,14 @@ class Problem:
         """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
         return self.robot.body_points(q, BODY_POINTS_PER_MODULE)
 
+    def _profile_along(self, tracked: np.ndarray) -> np.ndarray:
+        """μ̂^r_tj at the trials' own contexts: (N, P) for a context of time alone, else (B, N, P)."""
+        context = None if self.context_of is None else self.context_of(tracked)
+        return self.profile.profile if context is None else self.profile.at(context)
+
     def _weighted_rewards(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """μ̂^r_tj r_tj (B, N, P): the rewards weighted by the profile at the trials' own contexts."""
-        context = None if self.context_of is None else self.context_of(tracked)
-        profile = self.profile.profile if context is None else self.profile.at(context)
-        return profile * rewards
+        return self._profile_along(tracked) * rewards
 
     def phase_returns(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
         """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with
@@ -210,13 +217,10 @@ class Problem:
         with m_ij = Σ_t w_i(t) μ̂^r_tj and d*_ij the closest approach over the steps where the
         component's window w_i (h_i, or the reward to go's Σ_(t ≤ t') h_i for a time-coupled
         rollout) is at least half its largest value. tracked (B, N, 3) in the robot's frame."""
-        names = [c.name for c in self.candidates]
-        columns = [names.index(v.name) for v in self.viapoints]
+        columns = self._viapoint_columns()
         if not columns:  # no via-point among the candidates: no pass to credit
             return np.zeros((len(tracked), 0)), np.zeros((len(tracked), len(self.phase_weights), 0))
-        context = None if self.context_of is None else self.context_of(tracked)
-        profile = np.broadcast_to(self.profile.profile if context is None else self.profile.at(context),
-                                  (*tracked.shape[:2], len(names)))[..., columns]  # (B, N, V)
+        profile = np.broadcast_to(self._profile_along(tracked), (*tracked.shape[:2], len(self.candidates)))[..., columns]  # (B, N, V)
         distances = self._point_distances(tracked)  # (B, N, V)
         windows = self._term_windows  # (K, N)
         inside = windows >= 0.5 * windows.max(axis=1, keepdims=True)

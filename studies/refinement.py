@@ -141,11 +141,12 @@ class Refinement:
         terms, phase_terms = trials.terms, trials.phase_terms
         reference, phase_reference = self.initial.terms[0], self.initial.phase_terms[0]
         if self.initial_passes is not None:  # each via-point's closest pass counts as one more term
+            w = rule.pass_credit
             passes, phase_passes = self.problem.pass_terms(trials.tracked)
             initial, initial_phases = self.initial_passes
-            terms, reference = np.concatenate([terms, rule.pass_credit * passes], -1), np.concatenate([reference, rule.pass_credit * initial[0]])
-            phase_terms = np.concatenate([phase_terms, rule.pass_credit * phase_passes], -1)
-            phase_reference = np.concatenate([phase_reference, rule.pass_credit * initial_phases[0]], -1)
+            terms, phase_terms = np.concatenate([terms, w * passes], -1), np.concatenate([phase_terms, w * phase_passes], -1)
+            reference, phase_reference = (np.concatenate([reference, w * initial[0]]),
+                                          np.concatenate([phase_reference, w * initial_phases[0]], -1))
         return (relative_credit(terms, reference, power=rule.credit_power),
                 relative_credit(phase_terms, phase_reference, power=rule.credit_power))
 
