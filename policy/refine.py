@@ -56,6 +56,19 @@ class GMMPolicy:
         )
         return np.tile(per_component, self.n_components)
 
+    def output_mean_transform(self, maps: np.ndarray) -> np.ndarray:
+        """The (dim, dim) map of Θ that applies ``maps[i]`` (K, O, O) to component i's output mean μ_i^O
+        and leaves its a_i,1 as it is: block-diagonal per component."""
+        K, O, D = self.n_components, self.n_outputs, self.n_dims
+        maps = np.asarray(maps, dtype=float)
+        if maps.shape != (K, O, O):
+            raise ValueError(f"output maps must be ({K}, {O}, {O}), one per component, got {maps.shape}")
+        transform = np.eye(self.dim)
+        for i in range(K):
+            start = i * (O + D)
+            transform[start : start + O, start : start + O] = maps[i]
+        return transform
+
     def decode(self, thetas: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Θ (B, dim) → priors (B, K), means (B, K, D), covariances (B, K, D, D), all SPD."""
         thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
@@ -179,6 +192,11 @@ class UpdateRule:
         sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
         ``relative``. Not a default: a search aimed at the closest-approach claims, to tell a scene
         where the claims cannot be reached from one where a rule does not reach them.
+    nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
+        (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
+        those that leave the tracked point where it is (the nullspace of its Jacobian), the noise is
+        γ times wider (``studies.refinement.exploration_shape``). A body that must clear an obstacle
+        while its tip passes a via-point then explores the body's shape without losing the pass.
     """
 
     name: str
@@ -191,6 +209,7 @@ class UpdateRule:
     credit_power: float = 0.0
     adapt_floor: bool = False
     pass_credit: float = 0.0
+    nullspace_exploration: float = 1.0
 
     def __post_init__(self) -> None:
         for flag in ("per_phase", "relative", "mirror", "adapt_floor"):
@@ -213,6 +232,9 @@ class UpdateRule:
             raise ValueError(f"pass_credit must be a weight ≥ 0 (0: off), got {self.pass_credit!r}")
         if self.pass_credit and not self.relative:
             raise ValueError("pass_credit adds terms to the relative credit: it needs relative=True")
+        gamma = self.nullspace_exploration
+        if isinstance(gamma, bool) or not (isinstance(gamma, (int, float)) and np.isfinite(gamma) and gamma >= 1):
+            raise ValueError(f"nullspace_exploration must be a number ≥ 1 (1: the same noise in every direction), got {gamma!r}")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
         """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
@@ -249,6 +271,8 @@ class UpdateRule:
             record["adapt_floor"] = True
         if self.pass_credit:
             record["pass_credit"] = self.pass_credit
+        if self.nullspace_exploration != 1:
+            record["nullspace_exploration"] = self.nullspace_exploration
         return record
 
 
@@ -277,6 +301,9 @@ RULES = {
     "harmonic_phase_pass": UpdateRule("harmonic_phase_pass", "rank", per_phase=True, mean_every=10, relative=True,
                                       credit_power=-1.0, mirror=True, adapt_floor=True, pass_credit=1.0),
     "power3_pass": UpdateRule("power3_pass", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_credit=1.0),
+    # the tip default: harmonic_phase_adaptive exploring the tip's redundant directions 10 times wider
+    "harmonic_phase_nullspace": UpdateRule("harmonic_phase_nullspace", "rank", per_phase=True, mean_every=10, relative=True,
+                                           credit_power=-1.0, mirror=True, adapt_floor=True, nullspace_exploration=10.0),
 }
 
 SUCCESS_TARGET = 0.2  # the success rule's target rate of trials entering the elites (Rechenberg's 1/5)
@@ -315,6 +342,7 @@ class RewardWeightedEM:
         seeds: int | Sequence[np.random.SeedSequence] = 0,
         rule: UpdateRule = PAPER_RULE,
         phases: int = 1,
+        shape: np.ndarray | None = None,
     ):
         mean = np.asarray(mean, dtype=float)
         dim = mean.shape[-1]
@@ -330,8 +358,8 @@ class RewardWeightedEM:
         self.runs, self.dim, self.n_best, self.rule, self.blocks = runs, dim, int(n_best), rule, blocks
         self.block_dim = dim // blocks
         self.mean = np.array(np.broadcast_to(mean, (runs, dim)))
-        self.initial_covariance = self._block_diagonal(initial_std)
-        self.min_covariance = self._block_diagonal(min_std)
+        self.initial_covariance = self._shaped(self._block_diagonal(initial_std), shape)
+        self.min_covariance = self._shaped(self._block_diagonal(min_std), shape)
         self.covariance = np.array(np.broadcast_to(self.initial_covariance, (runs, blocks, self.block_dim, self.block_dim)))
         self._factor: np.ndarray | None = None  # Cholesky factors of the covariances, kept where they did not change
         self.elite_thetas = np.zeros((runs, blocks, self.n_best, self.block_dim))
@@ -350,6 +378,25 @@ class RewardWeightedEM:
     def _block_diagonal(self, std: np.ndarray) -> np.ndarray:
         """diag(std²) as (blocks, d, d)."""
         return np.stack([np.diag(part**2) for part in std.reshape(self.blocks, self.block_dim)])
+
+    def _shaped(self, covariance: np.ndarray, shape: np.ndarray | None) -> np.ndarray:
+        """S Σ Sᵀ per block (blocks, d, d) for a (dim, dim) shape S without terms across the phases."""
+        if shape is None:
+            return covariance
+        shape = np.asarray(shape, dtype=float)
+        if shape.shape != (self.dim, self.dim) or not np.all(np.isfinite(shape)):
+            raise ValueError(f"the exploration shape must be a finite ({self.dim}, {self.dim}) matrix, got {shape.shape}")
+        d = self.block_dim
+        blocks = np.stack([shape[b * d : (b + 1) * d, b * d : (b + 1) * d] for b in range(self.blocks)])
+        outside = shape.copy()
+        for b in range(self.blocks):
+            outside[b * d : (b + 1) * d, b * d : (b + 1) * d] = 0
+        if np.any(outside):
+            raise ValueError("the exploration shape mixes parameters of different phases: it must be block-diagonal per phase")
+        singular = np.linalg.svd(blocks, compute_uv=False)
+        if np.any(singular[..., -1] <= 1e-12 * singular[..., 0]):
+            raise ValueError("the exploration shape must be invertible: a singular one would never explore some directions")
+        return blocks @ covariance @ np.swapaxes(blocks, -1, -2)
 
     def ask(self) -> np.ndarray:
         """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim); with the rule's ``mean_every``

@@ -19,12 +19,13 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 # for another) and follow a trial that failed to enter the elites with its mirror image (they reach
 # CMA-ES's return in fewer trials). The tip studies: the harmonic credit (p = −1), per phase with
 # rank weights, a noise-free trial of the mean every 10th iteration, and the success rule shrinking
-# each phase's floor Σ0 once few trials enter its elites. The tip-locked studies, whose rollout
+# each phase's floor Σ0 once few trials enter its elites, and exploration 10 times wider along the
+# tip's redundant directions (the body's shape changes, the tip's path hardly). The tip-locked studies, whose rollout
 # couples the phases through the integration: exponentiated weights on the whole trial, and the
 # credit of power −3, where a via-point's loss weighs more (their via-point gains are small and a
 # slightly farther pass is the usual miss; the lower power held more claims there, while in the tip
-# study it slowed the return). Every choice measured on the suite and on scenes it never saw.
-DEFAULT_RULE = "harmonic_phase_adaptive"
+# study it slowed the return; the wider redundant exploration lost claims there). Every choice measured on the suite and on scenes it never saw.
+DEFAULT_RULE = "harmonic_phase_nullspace"
 DEFAULT_LOCKED_RULE = "power3_mirrored"
 
 
@@ -81,6 +82,23 @@ def exploration_units(problem: Problem) -> np.ndarray:
     return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
 
 
+def exploration_shape(problem: Problem, gamma: float) -> np.ndarray:
+    """The (dim, dim) shape S of the exploration noise (Σ → S Σ Sᵀ) for ``nullspace_exploration`` γ.
+
+    For each component i of the policy, at its mean configuration q_i, the Jacobian J_i (3, 3n) of
+    the tracked point splits the output mean's noise into the part that moves the point (J_i⁺ J_i)
+    and the redundant rest (I − J_i⁺ J_i), which only changes the body's shape: the rest is widened
+    by γ, S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i). J_i S_i = J_i, so the tracked point's own spread is the
+    isotropic noise's. The a_i,1 parameters keep their noise."""
+    policy = problem.policy
+    maps = []
+    for mean in policy.gmm.means[:, policy.n_inputs :]:
+        jacobian = problem.robot.point_jacobian(mean, problem.tracked_point)  # (3, 3n)
+        moving = np.linalg.pinv(jacobian) @ jacobian
+        maps.append(moving + gamma * (np.eye(len(mean)) - moving))
+    return policy.output_mean_transform(np.stack(maps))
+
+
 def _accumulate(name: str, so_far: np.ndarray, trial: np.ndarray) -> np.ndarray:
     """Counts (names ending in ``_steps``) add up over trials; magnitudes keep their largest value."""
     return so_far + trial if name.endswith("_steps") else np.maximum(so_far, trial)
@@ -114,6 +132,7 @@ class Refinement:
             seeds=seeds,
             rule=settings.rule,
             phases=problem.policy.n_components,
+            shape=exploration_shape(problem, settings.rule.nullspace_exploration) if settings.rule.nullspace_exploration != 1 else None,
         )
         self.initial = problem.evaluate(self.theta0[None])
         self.initial_passes = problem.pass_terms(self.initial.tracked) if settings.rule.pass_credit else None

@@ -476,3 +476,49 @@ def test_pass_credit_needs_the_relative_credit_and_is_recorded():
     # otherwise the searches aimed at the pass are their defaults' twins
     for name, twin in (("power3_pass", "power3_mirrored"), ("harmonic_phase_pass", "harmonic_phase_adaptive")):
         assert replace(RULES[name], name=twin, pass_credit=0.0) == RULES[twin]
+
+
+def test_a_shaped_search_samples_from_s_sigma_s_transposed_in_each_phase():
+    """With a block-diagonal shape S the first samples are N(Θ̂, S diag(std²) Sᵀ): the sample
+    covariance of 20,000 draws is within 5% of it, phase by phase, and zero across phases."""
+    rng = np.random.default_rng(3)
+    blocks = [np.eye(3) + 0.5 * rng.normal(size=(3, 3)) for _ in range(2)]
+    shape = np.zeros((6, 6))
+    shape[:3, :3], shape[3:, 3:] = blocks
+    std = np.array([1.0, 2.0, 0.5, 1.0, 1.0, 3.0])
+    search = RewardWeightedEM(np.zeros(6), std, 0.1 * std, runs=20_000, rule=RULES["phase"], phases=2, shape=shape)
+    samples = search.ask()
+    covariance = np.cov(samples.T)
+    for b, S in enumerate(blocks):
+        expected = S @ np.diag(std[3 * b : 3 * b + 3] ** 2) @ S.T
+        part = covariance[3 * b : 3 * b + 3, 3 * b : 3 * b + 3]
+        assert np.abs(part - expected).max() < 0.05 * np.abs(expected).max()
+    assert np.abs(covariance[:3, 3:]).max() < 0.05 * np.abs(covariance).max()
+    np.testing.assert_allclose(search.min_covariance[1], blocks[1] @ np.diag((0.1 * std[3:]) ** 2) @ blocks[1].T, rtol=1e-12)
+
+
+@pytest.mark.parametrize("shape, message", [(np.eye(5), r"finite \(6, 6\) matrix"), (np.full((6, 6), np.nan), "finite"),
+                                            (np.ones((6, 6)), "mixes parameters of different phases"),
+                                            (np.diag([1.0, 1, 0, 1, 1, 1]), "must be invertible")])
+def test_a_bad_exploration_shape_is_rejected(shape, message):
+    with pytest.raises(ValueError, match=message):
+        RewardWeightedEM(np.zeros(6), 1.0, 0.1, rule=RULES["phase"], phases=2, shape=shape)
+
+
+@pytest.mark.parametrize("gamma", [0.5, 0.0, float("nan"), float("inf"), True, "10"])
+def test_nullspace_exploration_must_be_at_least_one(gamma):
+    with pytest.raises(ValueError, match="nullspace_exploration must be a number ≥ 1"):
+        UpdateRule("wide", "rank", nullspace_exploration=gamma)
+
+
+def test_output_mean_transform_maps_only_the_output_means(policy):
+    policy, _ = policy
+    maps = np.stack([np.diag([1.0, 2.0, 3.0]) * (i + 1) for i in range(policy.n_components)])
+    thetas = np.random.default_rng(8).normal(size=policy.dim)
+    moved = (policy.output_mean_transform(maps) @ thetas).reshape(policy.n_components, -1)
+    parts = thetas.reshape(policy.n_components, -1)
+    O = policy.n_outputs
+    np.testing.assert_allclose(moved[:, :O], np.einsum("kij,kj->ki", maps, parts[:, :O]))
+    np.testing.assert_array_equal(moved[:, O:], parts[:, O:])
+    with pytest.raises(ValueError, match="one per component"):
+        policy.output_mean_transform(maps[:1])

@@ -100,7 +100,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_mirrored", "harmonic_phase_adaptive"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor)
+@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_mirrored", "harmonic_phase_nullspace"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor and the shaped exploration)
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -168,7 +168,7 @@ def test_demonstration_return_uses_the_study_candidates():
     assert abs(moved.demo_return - tip.demo_return) > 0.5
 
 
-@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_adaptive", "power3_mirrored"])
+@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_nullspace", "power3_mirrored"])
 def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
     refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
@@ -272,3 +272,39 @@ def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatc
         tip.build_setup(StudySpec("tip", scene_path=ranked))
     # a rule chosen instead of the scene's (--rule) uses the scene's β only if it weighs exponentially
     assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == RULES["paper"]
+
+
+def test_exploration_shape_widens_only_the_tracked_points_redundant_directions():
+    """S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i) at each component's mean: J_i S_i = J_i (the tip's spread is
+    the isotropic noise's), S_i v = γ v on a nullspace basis from the SVD of J_i, and the search's
+    first exploration covariance is u² (P_R + γ² N Nᵀ) on μ_i^O and u² I on a_i,1."""
+    from dataclasses import replace
+
+    from policy import RULES
+    from studies.refinement import Refinement, exploration_shape, exploration_units
+
+    setup = registry.get("tip").build_setup(StudySpec("tip", runs=2, iterations=2, seed=1))
+    problem, gamma = setup.problem, RULES["harmonic_phase_nullspace"].nullspace_exploration
+    policy = problem.policy
+    O, D = policy.n_outputs, policy.n_dims
+    shape = exploration_shape(problem, gamma)
+    refinement = Refinement(problem, replace(setup.settings, rule=RULES["harmonic_phase_nullspace"]), np.random.SeedSequence(1).spawn(2))
+    units = exploration_units(problem)
+    for i, mean in enumerate(policy.gmm.means[:, policy.n_inputs :]):
+        block = slice(i * (O + D), (i + 1) * (O + D))
+        S = shape[block, block][:O, :O]
+        J = problem.robot.point_jacobian(mean, problem.tracked_point)
+        np.testing.assert_allclose(J @ S, J, atol=1e-12)
+        _, singular, vt = np.linalg.svd(J)
+        null = vt[len(singular):].T  # (O, O − 3)
+        np.testing.assert_allclose(S @ null, gamma * null, atol=1e-12)
+        np.testing.assert_array_equal(shape[block, block][O:, O:], np.eye(D))
+        u = setup.settings.initial_exploration * units[block][:O]
+        assert np.all(u == u[0])  # q's unit is the rest length for every coordinate
+        range_projector = np.eye(O) - null @ null.T
+        expected = u[0] ** 2 * (range_projector + gamma**2 * null @ null.T)
+        np.testing.assert_allclose(refinement.search.initial_covariance[i][:O, :O], expected, rtol=1e-10, atol=1e-16)
+    assert np.count_nonzero(shape - np.diag(np.diag(shape))) and not np.any(shape[: O + D, O + D :])  # no term across phases
+    settings = refinement.settings.rule.settings()
+    assert settings["nullspace_exploration"] == gamma and "nullspace_exploration" not in RULES["harmonic_phase_adaptive"].settings()
+    assert replace(RULES["harmonic_phase_nullspace"], name="harmonic_phase_adaptive", nullspace_exploration=1.0) == RULES["harmonic_phase_adaptive"]
