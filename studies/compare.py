@@ -37,6 +37,7 @@ from studies.results import summarize
 from studies.setup import StudyDefinition, StudySetup, StudySpec
 
 BASELINES = ("uniform", "cma")
+STUDY_RULE_COLOUR = "#b00020"  # the rule the study would use, in no colour of the palette
 
 
 def methods() -> list[str]:
@@ -231,7 +232,7 @@ def _plot(table: dict, path: Path) -> None:
             # the rule the study would use on this scene (its default, or the scene's) stands out; the
             # paper's rule and the baselines keep their weight, the other rules recede
             key = method == scene.get("study_rule") or method in ("paper", *BASELINES)
-            width = {"lw": 2.4} if method == scene.get("study_rule") else {} if key else {"lw": 0.9, "alpha": 0.7}
+            width = {"lw": 2.6, "color": STUDY_RULE_COLOUR} if method == scene.get("study_rule") else {} if key else {"lw": 0.9, "alpha": 0.7}
             axis.plot(np.arange(1, len(curve) + 1), curve, label=method, **{**style.get(method, {}), **width})
         if scene["cma_final_return"] is not None:
             axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8)  # the goal: CMA-ES's final mean

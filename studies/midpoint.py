@@ -79,6 +79,10 @@ class NullspaceProblem(Problem):
         """The tip pose at the start configuration, which the locked task holds."""
         return self.robot.tip_position(self.start), self.robot.tip_rotation(self.start)[:, 2]
 
+    def held_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """The locked task's Jacobian stacked on the tracked point's: (dim + 3, 3n)."""
+        return np.vstack([self.locked.jacobian(q), super().held_jacobian(q)])
+
     def rollout(self, thetas: np.ndarray) -> Rollout:
         q, drift, _ = self._integrate(thetas, probed=False)
         return Rollout(q, drift)

@@ -253,6 +253,11 @@ class Problem:
         other.profile = profile
         return other
 
+    def held_jacobian(self, q: np.ndarray) -> np.ndarray:
+        """The Jacobian (m, 3n) of what a configuration q (3n,) must hold: the tracked point's
+        position here; with a locked task, that task's too. Its nullspace is the robot's redundancy."""
+        return self.robot.point_jacobian(q, self.tracked_point)
+
     def viapoint_distances(self, tracked: np.ndarray) -> np.ndarray:
         """Closest approach of the tracked point to each via-point: (..., N, 3) → (..., V) metres."""
         return np.stack([np.linalg.norm(tracked - v.point, axis=-1).min(axis=-1) for v in self.viapoints], axis=-1)

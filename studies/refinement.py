@@ -85,15 +85,16 @@ def exploration_units(problem: Problem) -> np.ndarray:
 def exploration_shape(problem: Problem, gamma: float) -> np.ndarray:
     """The (dim, dim) shape S of the exploration noise (Σ → S Σ Sᵀ) for ``nullspace_exploration`` γ.
 
-    For each component i of the policy, at its mean configuration q_i, the Jacobian J_i (3, 3n) of
-    the tracked point splits the output mean's noise into the part that moves the point (J_i⁺ J_i)
-    and the redundant rest (I − J_i⁺ J_i), which only changes the body's shape: the rest is widened
-    by γ, S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i). J_i S_i = J_i, so the tracked point's own spread is the
+    For each component i of the policy, at its mean configuration q_i, the Jacobian J_i of what the
+    configuration must hold (``Problem.held_jacobian``: the tracked point, and a locked task where
+    there is one) splits the output mean's noise into the part that moves those (J_i⁺ J_i) and the
+    redundant rest (I − J_i⁺ J_i), which only changes the body's shape: the rest is widened by γ,
+    S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i). J_i S_i = J_i, so the tracked point's own spread is the
     isotropic noise's. The a_i,1 parameters keep their noise."""
     policy = problem.policy
     maps = []
     for mean in policy.gmm.means[:, policy.n_inputs :]:
-        jacobian = problem.robot.point_jacobian(mean, problem.tracked_point)  # (3, 3n)
+        jacobian = problem.held_jacobian(mean)  # (m, 3n)
         moving = np.linalg.pinv(jacobian) @ jacobian
         maps.append(moving + gamma * (np.eye(len(mean)) - moving))
     return policy.output_mean_transform(np.stack(maps))

@@ -268,7 +268,7 @@ def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatc
     # β means nothing to a rule that weighs by rank or in proportion: a clear error, not silence
     ranked = tmp_path / "ranked.toml"
     ranked.write_text(text.replace("[refinement]\n", "[refinement]\nrule_beta = 7.5\n"))  # the default rule weighs by rank
-    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_adaptive' has rank weights"):
+    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_nullspace' has rank weights"):
         tip.build_setup(StudySpec("tip", scene_path=ranked))
     # a rule chosen instead of the scene's (--rule) uses the scene's β only if it weighs exponentially
     assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == RULES["paper"]
@@ -308,3 +308,23 @@ def test_exploration_shape_widens_only_the_tracked_points_redundant_directions()
     settings = refinement.settings.rule.settings()
     assert settings["nullspace_exploration"] == gamma and "nullspace_exploration" not in RULES["harmonic_phase_adaptive"].settings()
     assert replace(RULES["harmonic_phase_nullspace"], name="harmonic_phase_adaptive", nullspace_exploration=1.0) == RULES["harmonic_phase_adaptive"]
+
+
+def test_a_locked_studys_redundant_directions_leave_the_lock_and_the_tracked_point_alone():
+    """Midpoint study (tip pose locked, 5-D; mid-point tracked, 3-D; 9 joint values): at each
+    component's mean the shape keeps the lock's and the mid-point's Jacobians, J S = J, and widens
+    the one direction left (the SVD nullspace of both stacked) by γ."""
+    from studies.refinement import exploration_shape
+
+    problem = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2, seed=1)).problem
+    policy = problem.policy
+    O, D = policy.n_outputs, policy.n_dims
+    shape = exploration_shape(problem, 7.0)
+    for i, mean in enumerate(policy.gmm.means[:, policy.n_inputs :]):
+        S = shape[i * (O + D) : i * (O + D) + O, i * (O + D) : i * (O + D) + O]
+        lock, point = problem.locked.jacobian(mean), problem.robot.point_jacobian(mean, problem.tracked_point)
+        np.testing.assert_allclose(lock @ S, lock, atol=1e-12)
+        np.testing.assert_allclose(point @ S, point, atol=1e-12)
+        _, singular, vt = np.linalg.svd(np.vstack([lock, point]))
+        assert len(vt) - np.count_nonzero(singular > 1e-9) == 1
+        np.testing.assert_allclose(S @ vt[-1], 7.0 * vt[-1], atol=1e-12)
