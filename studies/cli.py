@@ -5,6 +5,7 @@
         tip, generalize [--viapoints "x,y,z;x,y,z;x,y,z"], midpoint [--point 1.5], and every study
         the registry finds (``studies.registry``)
     ctxreward compare [--study tip] [--scene FILE] [--runs R] [--iterations I] [--seed S]
+    ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo]
     ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
                     [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd]
 
@@ -25,6 +26,7 @@ from studies.checkpoint import read_spec, spec_from_record
 from studies.compare import methods, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.generalize import parse_viapoints
+from studies.probe import AGAINST, probe, write_probe
 from studies.results import headline
 from studies.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
 from studies.run import StudyInterrupted
@@ -70,6 +72,16 @@ def _integer_at_least(minimum: int, kind: str):
 
 _positive_int = _integer_at_least(1, "positive")
 _non_negative_int = _integer_at_least(0, "non-negative")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
 
 
 def _reward_components(text: str) -> int | str:
@@ -140,6 +152,18 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--reward-components", type=_reward_components)
     compare.add_argument("--out", type=Path, default=Path("results") / "compare")
     compare.add_argument("--quiet", action="store_true")
+    probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.probe)")
+    probe.add_argument("--study", choices=sweepable, default="tip")
+    probe.add_argument("--scene", type=Path, help="scene file (default: the paper's)")
+    probe.add_argument("--rollouts", type=_positive_int, default=5000, help="rollouts per restart (default 5000)")
+    probe.add_argument("--restarts", type=_positive_int, default=3, help="independent CMA-ES runs (default 3)")
+    probe.add_argument("--seed", type=_non_negative_int, default=0)
+    probe.add_argument("--step", type=_positive_float, default=0.02,
+                       help="CMA-ES's initial step, in rest lengths (q) and durations (t) (default 0.02)")
+    probe.add_argument("--against", choices=AGAINST,
+                       help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
+                            "(default: the study's claims: both for tip, initial for tip-locked)")
+    probe.add_argument("--out", type=Path, default=Path("results") / "probe")
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
     sweep.add_argument("--study", choices=sweepable, default="tip")
     sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0])
@@ -201,6 +225,13 @@ def main(argv: list[str] | None = None) -> int:
                      for scene in scenes or [DEFAULT_SCENE]]
             run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
             print((args.out / "compare.md").read_text(), end="")
+            return 0
+        if args.command == "probe":
+            scene = args.scene or DEFAULT_SCENE
+            registry.load_scene(scene)
+            setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
+            write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
+            print((args.out / "probe.md").read_text(), end="")
             return 0
         if args.command == "sweep":
             rows = run_sweep_command(args)

@@ -35,11 +35,10 @@ to regenerate the suite (a test checks every shipped suite scene against the sam
 
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
 holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
-take a witness policy). A long search aimed at the claims themselves is the practical test (the
-README's "Update rules": CMA-ES on the body's penetration of the obstacle, then on the worst ratio
-of a relevant via-point's closest pass to the demonstration's and the initial policy's; it met every
-tip claim on a scene where the previous default met none, and met no midpoint claim on two scenes
-where every rule misses, in 20,000 rollouts).
+take a witness policy). ``ctxreward probe --scene FILE`` (``studies.probe``), a long CMA-ES search
+aimed at the claims themselves, is the practical test: it met every tip claim on a scene where the
+previous default met none, and no midpoint claim on two scenes where every rule misses, in 20,000
+rollouts.
 """
 
 from __future__ import annotations

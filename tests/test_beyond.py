@@ -97,3 +97,61 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     np.testing.assert_allclose(trials.returns[0], expected, rtol=1e-12)
     assert not np.isclose(trials.returns[0], problem.profile.weigh(trials.rewards[0]))
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["reward_components"] == 5
+
+
+def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_ratio_is_the_claims():
+    """On the paper's tip scene, whose transferred policy touches the obstacle: the initial policy
+    has penetration > 0 and its worst ratio is max_j d_init,j / min(d_demo,j, d_init,j) ≥ 1; over
+    40 perturbed policies, penetration = 0 exactly where ``contact_free`` holds, and a policy meets
+    the claims exactly when it is closer than both on every relevant via-point and contact-free."""
+    from studies.probe import ClaimsObjective
+
+    setup = TIP.build_setup(StudySpec("tip", runs=2, iterations=2))
+    problem = setup.problem
+    objective = ClaimsObjective(setup, "both")
+    theta0 = problem.policy.encode()
+    ratio, penetration, free, drift = objective.parts(problem.evaluate(theta0[None]))
+    relevant = np.flatnonzero(problem.relevant_viapoints())
+    demo = problem.viapoint_distances(setup.demo_tracked)[relevant]
+    initial = problem.viapoint_distances(problem.evaluate(theta0[None]).tracked)[0, relevant]
+    assert ratio[0] == pytest.approx(np.max(initial / np.minimum(demo, initial)), rel=1e-12) and ratio[0] >= 1
+    assert penetration[0] > 0 and not free[0] and drift is None
+    from studies.refinement import exploration_units
+
+    thetas = theta0 + 0.03 * exploration_units(problem) * np.random.default_rng(2).normal(size=(40, len(theta0)))
+    trials = problem.evaluate(thetas)
+    ratio, penetration, free, _ = objective.parts(trials)
+    assert 0 < free.sum() < 40  # both kinds among them
+    np.testing.assert_array_equal(penetration == 0, free)
+    closest = problem.viapoint_distances(trials.tracked)[:, relevant]
+    expected = np.all(closest < demo, axis=1) & np.all(closest < initial, axis=1) & free
+    np.testing.assert_array_equal(objective.meets(ratio, free, None), expected)
+    with pytest.raises(Exception, match="--against must be one of"):
+        ClaimsObjective(setup, "nearest")
+
+
+def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
+    """The paper's midpoint scene, 2 restarts × 150 rollouts: a restart that says it meets the claims
+    holds a Θ that, rolled out again, is contact-free, within the drift bound and closer than the
+    initial policy to every relevant via-point; the same seed gives the same policies."""
+    from studies.probe import probe, write_probe
+
+    setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2))
+    result = probe(setup, rollouts=150, restarts=2, seed=3)
+    assert result.against == "initial" and result.witnesses >= 1
+    problem = setup.problem
+    relevant = np.flatnonzero(problem.relevant_viapoints())
+    initial = problem.viapoint_distances(problem.evaluate(problem.policy.encode()[None]).tracked)[0, relevant]
+    for restart in result.restarts:
+        trial = problem.evaluate(np.array(restart.theta)[None])
+        closest = problem.viapoint_distances(trial.tracked)[0, relevant]
+        drift = max(float(np.max(v)) for k, v in trial.drift.items() if k != "refused_steps")
+        holds = bool(problem.contact_free(trial.body)[0] and drift <= 1e-6 and np.all(closest < initial))
+        assert holds == restart.meets_claims
+        np.testing.assert_allclose(closest, restart.closest_m, rtol=1e-12)
+        assert restart.rollouts == 150 and (restart.first_meeting_rollout is not None) >= restart.meets_claims
+    again = probe(setup, rollouts=150, restarts=2, seed=3)
+    assert [r.theta for r in again.restarts] == [r.theta for r in result.restarts]
+    write_probe(result, tmp_path)
+    record = json.loads((tmp_path / "probe.json").read_text())
+    assert record["witnesses"] == result.witnesses and "restarts met every claim" in (tmp_path / "probe.md").read_text()

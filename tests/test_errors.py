@@ -46,6 +46,9 @@ CASES = [
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
     (["sweep", "--seeds", "a,b"], "--seeds must be integers"),
     (["study", "nothing"], "invalid choice"),
+    (["probe", "--rollouts", "0"], "argument --rollouts: expected a positive integer, got '0'"),
+    (["probe", "--step", "-1"], "argument --step: expected a positive number, got '-1'"),
+    (["probe", "--scene", "{scene}"], "unknown key(s) ['alfa'] in [rewards]"),
 ]
 
 
@@ -54,7 +57,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
     files = bad_files(tmp_path)
     argv = [a.format(tmp=tmp_path, **files) for a in argv]
     argv += ([] if "--out" in argv or "--resume" in argv else ["--out", str(tmp_path / "out")]) + ["--quiet"]
-    if argv[0] == "sweep":
+    if argv[0] in ("sweep", "probe"):  # no progress bar to quiet
         argv = argv[:-1]
     try:
         status = main(argv)

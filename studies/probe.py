@@ -1,0 +1,194 @@
+"""Can a scene's claims be met at all? A long search aimed at the claims themselves.
+
+The refinement maximises the learned return (eq. 3); the claims are about closest passes and
+contact. Where a rule misses a claim, either no policy of the same Θ meets it (the scene's limit)
+or the rule does not find one. The probe tells them apart with CMA-ES (the ``cma`` package) on an
+objective made of the claims, from the transferred policy, lexicographic in effect:
+
+    f(Θ) = 1000 · P(Θ) + max_j d*_j(Θ) / d̄_j + 10⁶ · max(0, drift(Θ) − 10⁻⁶)
+
+- P: the body's penetration of the obstacles, Σ_t Σ_o max(0, −clearance_o(t)) in metres (0 when
+  contact-free), weighted so that any contact costs more than any pass;
+- d*_j: the closest approach of the tracked point to relevant via-point j (the claims' measure),
+  d̄_j its target: the smaller of the demonstration's and the initial policy's (``against="both"``,
+  the tip study's claims) or the initial policy's (``"initial"``, the tip-locked studies' claims);
+- drift: a locked task's largest drift (tip-locked studies only; the claims allow 10⁻⁶).
+
+A policy meets the claims exactly when it is contact-free, within the drift and f < 1 without the
+penalties: every max ratio below 1. Each restart is one CMA-ES run (restarts in lockstep, one
+batched evaluation per generation) with its own seed; the probe reports per restart the best
+policy found, whether it meets the claims, and when it first did. A restart that meets them is a
+witness: the claim is within reach of Θ. None meeting them in a long budget (thousands of
+rollouts, against the refinement's hundreds) is evidence, not proof, that it is not.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from kinematics.cache import atomic_write
+from studies.errors import OptionError
+from studies.problem import Evaluation
+from studies.refinement import exploration_units
+from studies.setup import StudySetup
+
+CONTACT_WEIGHT = 1e3  # per metre of penetration: any contact outweighs any pass ratio
+DRIFT_LIMIT = 1e-6  # the tip-locked claims' drift bound (m and rad)
+DRIFT_WEIGHT = 1e6
+AGAINST = ("both", "initial", "demo")
+
+
+@dataclass
+class RestartResult:
+    seed: int
+    meets_claims: bool
+    contact_free: bool
+    closest_m: list[float]  # (relevant via-points,) closest approach of the best policy found
+    ratio: float  # max_j d*_j / d̄_j of that policy
+    penetration_m: float
+    drift: float | None  # largest locked-task drift, where there is a lock
+    learned_return: float  # its eq. 3 return
+    rollouts: int
+    first_meeting_rollout: int | None  # 1-based rollout of the restart at which a policy first met the claims
+    theta: list[float]  # (dim,) the best policy found: a witness where it meets the claims
+
+
+@dataclass
+class ProbeResult:
+    scene: str
+    study: str
+    against: str
+    relevant_viapoints: list[str]
+    target_m: list[float]  # d̄_j
+    demo_m: list[float]
+    initial_m: list[float]
+    rollouts_per_restart: int
+    restarts: list[RestartResult]
+
+    @property
+    def witnesses(self) -> int:
+        return sum(r.meets_claims for r in self.restarts)
+
+
+class ClaimsObjective:
+    """f(Θ) of the module docstring, on a study's problem; batched: (B, dim) → (B,)."""
+
+    def __init__(self, setup: StudySetup, against: str):
+        if against not in AGAINST:
+            raise OptionError(f"--against must be one of {', '.join(AGAINST)}, got {against!r}")
+        problem = setup.problem
+        self.problem = problem
+        self.relevant = np.flatnonzero(problem.relevant_viapoints())
+        if not len(self.relevant):
+            raise OptionError(f"scene {setup.scene.path}: no relevant via-point, so there is no pass claim to probe")
+        self.demo = problem.viapoint_distances(setup.demo_tracked)[self.relevant]
+        self.initial = problem.viapoint_distances(problem.evaluate(problem.policy.encode()[None]).tracked)[0, self.relevant]
+        self.target = {"both": np.minimum(self.demo, self.initial), "initial": self.initial, "demo": self.demo}[against]
+
+    def parts(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Per policy (B,): the worst pass ratio, the penetration (m), contact-free, the drift (or None)."""
+        problem = self.problem
+        closest = problem.viapoint_distances(trials.tracked)[:, self.relevant]
+        body = trials.body
+        penetration = sum(np.maximum(0.0, -o.clearance(body)).sum(axis=-1) for o in problem.obstacles)
+        penetration = np.broadcast_to(np.asarray(penetration, dtype=float), (len(closest),))
+        drift = None
+        if trials.drift:
+            drift = np.max([np.asarray(v, dtype=float) for k, v in trials.drift.items() if k != "refused_steps"], axis=0)
+        return (closest / self.target).max(axis=1), penetration, problem.contact_free(body), drift
+
+    def value(self, ratio: np.ndarray, penetration: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
+        excess = 0.0 if drift is None else np.maximum(0.0, drift - DRIFT_LIMIT)
+        return CONTACT_WEIGHT * penetration + ratio + DRIFT_WEIGHT * excess
+
+    def meets(self, ratio: np.ndarray, free: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
+        within = True if drift is None else drift <= DRIFT_LIMIT
+        return (ratio < 1.0) & free & within
+
+
+def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
+          against: str | None = None) -> ProbeResult:
+    """CMA-ES on the claims (module docstring): ``restarts`` runs of ``rollouts`` each, from the
+    transferred policy, initial step ``step`` in exploration units (rest lengths for q, durations for t).
+    ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones."""
+    import cma  # on first use (start-up time)
+
+    if against is None:
+        against = "initial" if setup.problem.locked_tip() is not None else "both"
+    if rollouts < 1 or restarts < 1 or not (np.isfinite(step) and step > 0):
+        raise OptionError(f"the probe needs rollouts ≥ 1, restarts ≥ 1 and a positive step; got {rollouts}, {restarts}, {step}")
+    objective = ClaimsObjective(setup, against)
+    problem = objective.problem
+    theta0 = problem.policy.encode()
+    seeds = [int(s.generate_state(1)[0]) % (2**31 - 1) + 1 for s in np.random.SeedSequence(seed).spawn(restarts)]
+    strategies = [cma.CMAEvolutionStrategy(theta0, step, {"CMA_stds": exploration_units(problem), "seed": s, "verbose": -9})
+                  for s in seeds]
+    used = np.zeros(restarts, dtype=int)
+    first_meeting: list[int | None] = [None] * restarts
+    best_value = np.full(restarts, np.inf)
+    best_theta = np.tile(theta0, (restarts, 1))
+    while used.min() < rollouts:
+        active = [r for r in range(restarts) if used[r] < rollouts]
+        population = [np.array(strategies[r].ask()) for r in active]
+        sizes = [len(p) for p in population]
+        trials = problem.evaluate(np.concatenate(population))
+        ratio, penetration, free, drift = objective.parts(trials)
+        values = objective.value(ratio, penetration, drift)
+        meets = objective.meets(ratio, free, drift)
+        start = 0
+        for r, candidates, size in zip(active, population, sizes):
+            part = slice(start, start + size)
+            strategies[r].tell(list(candidates), list(values[part]))
+            take = min(size, rollouts - used[r])  # rollouts beyond the budget are told but not counted
+            counted = values[part][:take]
+            if first_meeting[r] is None and meets[part][:take].any():
+                first_meeting[r] = int(used[r] + np.argmax(meets[part][:take])) + 1
+            winner = int(np.argmin(counted))
+            if counted[winner] < best_value[r]:
+                best_value[r], best_theta[r] = counted[winner], candidates[winner]
+            used[r] += take
+            start += size
+    final = problem.evaluate(best_theta)
+    ratio, penetration, free, drift = objective.parts(final)
+    meets = objective.meets(ratio, free, drift)
+    closest = problem.viapoint_distances(final.tracked)[:, objective.relevant]
+    learned = problem.weigh(final.tracked, final.rewards)
+    results = [
+        RestartResult(seeds[r], bool(meets[r]), bool(free[r]), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
+                      None if drift is None else float(drift[r]), float(learned[r]), int(used[r]), first_meeting[r],
+                      best_theta[r].tolist())
+        for r in range(restarts)
+    ]
+    names = [problem.viapoints[j].name for j in objective.relevant]
+    return ProbeResult(str(setup.scene.path), setup.spec.study, against, names, objective.target.tolist(), objective.demo.tolist(),
+                       objective.initial.tolist(), rollouts, results)
+
+
+def write_probe(result: ProbeResult, out: Path) -> None:
+    """probe.json and probe.md in ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "probe.json", json.dumps({**asdict(result), "witnesses": result.witnesses}, indent=2).encode())
+    atomic_write(out / "probe.md", probe_markdown(result).encode())
+
+
+def probe_markdown(result: ProbeResult) -> str:
+    mm = lambda values: ", ".join(f"{1000 * v:.2f}" for v in values)  # noqa: E731
+    lines = [
+        f"# claims probe: {result.study} study, `{result.scene}`",
+        "",
+        f"Relevant via-points {', '.join(result.relevant_viapoints)}: targets {mm(result.target_m)} mm "
+        f"(against {result.against}; demonstration {mm(result.demo_m)}, initial policy {mm(result.initial_m)}).",
+        f"**{result.witnesses} of {len(result.restarts)} restarts met every claim** in {result.rollouts_per_restart} rollouts each.",
+        "",
+        "| restart seed | meets the claims | first met at rollout | closest passes (mm) | worst ratio | contact-free | learned return |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in result.restarts:
+        lines.append(f"| {r.seed} | {'yes' if r.meets_claims else 'no'} | {r.first_meeting_rollout or '—'} | {mm(r.closest_m)} | "
+                     f"{r.ratio:.3f} | {'yes' if r.contact_free else 'no'} | {r.learned_return:.2f} |")
+    return "\n".join(lines) + "\n"
