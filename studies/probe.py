@@ -5,10 +5,11 @@ contact. Where a rule misses a claim, either no policy of the same Θ meets it (
 or the rule does not find one. The probe tells them apart with CMA-ES (the ``cma`` package) on an
 objective made of the claims, from the transferred policy, lexicographic in effect:
 
-    f(Θ) = 1000 · P(Θ) + max_j d*_j(Θ) / d̄_j + 10⁶ · max(0, drift(Θ) − 10⁻⁶)
+    f(Θ) = max_j d*_j(Θ) / d̄_j + [P(Θ) > 0] · (100 + 1000 · P(Θ)) + 10⁶ · max(0, drift(Θ) − 10⁻⁶)
 
 - P: the body's penetration of the obstacles, Σ_t Σ_o max(0, −clearance_o(t)) in metres (0 when
-  contact-free), weighted so that any contact costs more than any pass;
+  contact-free); any contact costs more than any pass ratio (CMA-ES ranks: every contact-free
+  policy ranks above every one in contact), and less penetration is better among those;
 - d*_j: the closest approach of the tracked point to relevant via-point j (the claims' measure),
   d̄_j its target: the smaller of the demonstration's and the initial policy's (``against="both"``,
   the tip study's claims) or the initial policy's (``"initial"``, the tip-locked studies' claims);
@@ -36,7 +37,8 @@ from studies.problem import Evaluation
 from studies.refinement import exploration_units
 from studies.setup import StudySetup
 
-CONTACT_WEIGHT = 1e3  # per metre of penetration: any contact outweighs any pass ratio
+CONTACT_OFFSET = 100.0  # any contact: more than any pass ratio
+CONTACT_WEIGHT = 1e3  # per metre of penetration, among policies in contact
 DRIFT_LIMIT = 1e-6  # the tip-locked claims' drift bound (m and rad)
 DRIFT_WEIGHT = 1e6
 AGAINST = ("both", "initial", "demo")
@@ -103,7 +105,7 @@ class ClaimsObjective:
 
     def value(self, ratio: np.ndarray, penetration: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
         excess = 0.0 if drift is None else np.maximum(0.0, drift - DRIFT_LIMIT)
-        return CONTACT_WEIGHT * penetration + ratio + DRIFT_WEIGHT * excess
+        return ratio + np.where(penetration > 0, CONTACT_OFFSET + CONTACT_WEIGHT * penetration, 0.0) + DRIFT_WEIGHT * excess
 
     def meets(self, ratio: np.ndarray, free: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
         within = True if drift is None else drift <= DRIFT_LIMIT
