@@ -1,6 +1,8 @@
 """The scene suite: every scene passes the checks it was made with, and the default update rule
 holds the paper's claims on suite scenes other than the shipped one."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -44,6 +46,25 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
+
+
+def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_path):
+    """tests/data/random_14_21.toml, a random scene (not in the suite) whose obstacle touches the
+    transferred body while its tip passes via-point 3: with isotropic noise (the previous default,
+    ``harmonic_phase_adaptive`` = the default with γ = 1) the runs escape the contact by passing
+    via-point 3 farther (13–15 mm against the initial 13.5 and the demonstration's 9.9: none of 30
+    closer than the demonstration); the default, exploring the tip's nullspace, keeps the pass."""
+    from policy import RULES
+
+    scene = Path(__file__).parent / "data" / "random_14_21.toml"
+    tip = registry.get("tip")
+    wide = tip.run(StudySpec("tip", scene_path=scene, seed=2), tmp_path / "wide", rrd=False, quiet=True, jobs=2)
+    assert wide.update_rule["nullspace_exploration"] == RULES[DEFAULT_RULE].nullspace_exploration > 1
+    c = wide.claims
+    assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
+    plain = tip.run(StudySpec("tip", scene_path=scene, seed=2, rule="harmonic_phase_adaptive"), tmp_path / "plain", rrd=False,
+                    quiet=True, jobs=2)
+    assert plain.claims.runs_contact_free == 30 and plain.claims.runs_closer_than_demo < 10
 
 
 def test_the_four_module_example_scene_passes_the_midpoint_checks():
