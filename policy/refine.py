@@ -194,9 +194,10 @@ class UpdateRule:
         where the claims cannot be reached from one where a rule does not reach them.
     nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
         (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
-        those that leave the tracked point where it is (the nullspace of its Jacobian), the noise is
-        γ times wider (``studies.refinement.exploration_shape``). A body that must clear an obstacle
-        while its tip passes a via-point then explores the body's shape without losing the pass.
+        those that leave the tracked point (and a locked task) where they are, the nullspace of their
+        Jacobian, the noise is γ times wider (``studies.refinement.exploration_shape``). A body that
+        must clear an obstacle while its tip passes a via-point then explores the body's shape
+        without losing the pass. The default of the tip studies (γ = 10); see the README.
     """
 
     name: str
