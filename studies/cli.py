@@ -26,6 +26,7 @@ from studies.checkpoint import read_spec, spec_from_record
 from studies.compare import methods, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.generalize import parse_viapoints
+from studies.outdir import OutputDirectory
 from studies.probe import AGAINST, probe, write_probe
 from studies.results import headline
 from studies.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
@@ -223,14 +224,16 @@ def main(argv: list[str] | None = None) -> int:
                 registry.load_scene(scene)
             specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
                      for scene in scenes or [DEFAULT_SCENE]]
-            run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
+            with OutputDirectory(args.out):  # one writer at a time; a file for --out is refused
+                run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
             print((args.out / "compare.md").read_text(), end="")
             return 0
         if args.command == "probe":
             scene = args.scene or DEFAULT_SCENE
             registry.load_scene(scene)
             setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
-            write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
+            with OutputDirectory(args.out):
+                write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
             print((args.out / "probe.md").read_text(), end="")
             return 0
         if args.command == "sweep":

@@ -49,6 +49,8 @@ CASES = [
     (["probe", "--rollouts", "0"], "argument --rollouts: expected a positive integer, got '0'"),
     (["probe", "--step", "-1"], "argument --step: expected a positive number, got '-1'"),
     (["probe", "--scene", "{scene}"], "unknown key(s) ['alfa'] in [rewards]"),
+    (["probe", "--rollouts", "1", "--restarts", "1", "--out", "{scene}"], "is a file, not a directory"),
+    (["compare", "--runs", "1", "--iterations", "1", "--methods", "paper", "--out", "{scene}"], "is a file, not a directory"),
 ]
 
 
