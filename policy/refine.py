@@ -190,8 +190,8 @@ class UpdateRule:
         profile mass Σ_t μ̂^r_tj, d*_j its closest approach; per phase, within the phase's window;
         ``studies.problem.Problem.pass_terms``). The return hardly sees how close a path that
         sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
-        ``relative``. Not a default: a search aimed at the closest-approach claims, to tell a scene
-        where the claims cannot be reached from one where a rule does not reach them.
+        ``relative``. Not a default: a search aimed at the closest-approach claims. It does not
+        tell whether a scene's claims can be reached at all; ``ctxreward probe`` does.
     nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
         (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
         those that leave the tracked point (and a locked task) where they are, the nullspace of their
