@@ -389,10 +389,8 @@ class RewardWeightedEM:
             raise ValueError(f"the exploration shape must be a finite ({self.dim}, {self.dim}) matrix, got {shape.shape}")
         d = self.block_dim
         blocks = np.stack([shape[b * d : (b + 1) * d, b * d : (b + 1) * d] for b in range(self.blocks)])
-        outside = shape.copy()
-        for b in range(self.blocks):
-            outside[b * d : (b + 1) * d, b * d : (b + 1) * d] = 0
-        if np.any(outside):
+        across_phases = np.kron(np.eye(self.blocks), np.ones((d, d))) == 0
+        if np.any(shape[across_phases]):
             raise ValueError("the exploration shape mixes parameters of different phases: it must be block-diagonal per phase")
         singular = np.linalg.svd(blocks, compute_uv=False)
         if np.any(singular[..., -1] <= 1e-12 * singular[..., 0]):

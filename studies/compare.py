@@ -68,13 +68,18 @@ def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> t
     return scores, refinement.search.best[0]
 
 
+def cma_seed(sequence: np.random.SeedSequence) -> int:
+    """The ``cma`` package's seed (a positive 31-bit integer) of one run's seed sequence."""
+    return int(sequence.generate_state(1)[0]) % (2**31 - 1) + 1
+
+
 def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
     import cma  # on first use (start-up time)
 
     theta0 = problem.policy.encode()
     stds = settings.initial_exploration * exploration_units(problem)
     strategies = [
-        cma.CMAEvolutionStrategy(theta0, 1.0, {"CMA_stds": stds, "seed": int(s.generate_state(1)[0]) % (2**31 - 1) + 1,
+        cma.CMAEvolutionStrategy(theta0, 1.0, {"CMA_stds": stds, "seed": cma_seed(s),
                                                "verbose": -9, "maxfevals": settings.iterations})
         for s in seeds
     ]

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics.cache import atomic_write
+from studies.compare import cma_seed
 from studies.errors import OptionError
 from studies.problem import Evaluation
 from studies.refinement import exploration_units
@@ -99,8 +100,8 @@ class ClaimsObjective:
         penetration = sum(np.maximum(0.0, -o.clearance(body)).sum(axis=-1) for o in problem.obstacles)
         penetration = np.broadcast_to(np.asarray(penetration, dtype=float), (len(closest),))
         drift = None
-        if trials.drift:
-            drift = np.max([np.asarray(v, dtype=float) for k, v in trials.drift.items() if k != "refused_steps"], axis=0)
+        if trials.drift:  # the largest drift magnitude; names ending in _steps are counts
+            drift = np.max([np.asarray(v, dtype=float) for k, v in trials.drift.items() if not k.endswith("_steps")], axis=0)
         return (closest / self.target).max(axis=1), penetration, problem.contact_free(body), drift
 
     def value(self, ratio: np.ndarray, penetration: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
@@ -126,7 +127,7 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
     objective = ClaimsObjective(setup, against)
     problem = objective.problem
     theta0 = problem.policy.encode()
-    seeds = [int(s.generate_state(1)[0]) % (2**31 - 1) + 1 for s in np.random.SeedSequence(seed).spawn(restarts)]
+    seeds = [cma_seed(s) for s in np.random.SeedSequence(seed).spawn(restarts)]
     strategies = [cma.CMAEvolutionStrategy(theta0, step, {"CMA_stds": exploration_units(problem), "seed": s, "verbose": -9})
                   for s in seeds]
     used = np.zeros(restarts, dtype=int)
