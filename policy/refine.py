@@ -192,12 +192,21 @@ class UpdateRule:
         sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
         ``relative``. Not a default: a search aimed at the closest-approach claims. It does not
         tell whether a scene's claims can be reached at all; ``ctxreward probe`` does.
+    pass_guard : 0 (off), or a weight w > 0: the relative credit also counts each via-point's
+        closest pass *capped at the initial policy's*, as one more term w · m_j exp(−α max(d*_j, d⁰_j))
+        per via-point (m_j, d*_j as for ``pass_credit``; d⁰_j the initial policy's closest approach).
+        A trial that passes a via-point farther than the transferred policy loses credit; one that
+        passes closer gains none (the return's own terms pay for that). It keeps a search from
+        trading a via-point's pass for lingering near it, where eq. 4 is flat and the return grows
+        while the pass gets farther, without the pass credit's pull towards closer passes, which
+        costs return. Needs ``relative``. Part of the tip-locked studies' default; see the README.
     nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
         (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
         those that leave the tracked point (and a locked task) where they are, the nullspace of their
         Jacobian, the noise is γ times wider (``studies.refinement.exploration_shape``). A body that
         must clear an obstacle while its tip passes a via-point then explores the body's shape
-        without losing the pass. The default of the tip studies (γ = 10); see the README.
+        without losing the pass. The tip studies' default has γ = 10, the tip-locked studies' γ = 3
+        (there the lock and the tracked point leave fewer redundant directions); see the README.
     """
 
     name: str
@@ -210,6 +219,7 @@ class UpdateRule:
     credit_power: float = 0.0
     adapt_floor: bool = False
     pass_credit: float = 0.0
+    pass_guard: float = 0.0
     nullspace_exploration: float = 1.0
 
     def __post_init__(self) -> None:
@@ -228,11 +238,12 @@ class UpdateRule:
             raise ValueError("credit_power is the power of the relative credit: it needs relative=True")
         if self.relative and self.weighting == "proportional":
             raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
-        if isinstance(self.pass_credit, bool) or not (isinstance(self.pass_credit, (int, float)) and np.isfinite(self.pass_credit)
-                                                        and self.pass_credit >= 0):
-            raise ValueError(f"pass_credit must be a weight ≥ 0 (0: off), got {self.pass_credit!r}")
-        if self.pass_credit and not self.relative:
-            raise ValueError("pass_credit adds terms to the relative credit: it needs relative=True")
+        for weight in ("pass_credit", "pass_guard"):
+            value = getattr(self, weight)
+            if isinstance(value, bool) or not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+                raise ValueError(f"{weight} must be a weight ≥ 0 (0: off), got {value!r}")
+            if value and not self.relative:
+                raise ValueError(f"{weight} adds terms to the relative credit: it needs relative=True")
         gamma = self.nullspace_exploration
         if isinstance(gamma, bool) or not (isinstance(gamma, (int, float)) and np.isfinite(gamma) and gamma >= 1):
             raise ValueError(f"nullspace_exploration must be a number ≥ 1 (1: the same noise in every direction), got {gamma!r}")
@@ -272,6 +283,8 @@ class UpdateRule:
             record["adapt_floor"] = True
         if self.pass_credit:
             record["pass_credit"] = self.pass_credit
+        if self.pass_guard:
+            record["pass_guard"] = self.pass_guard
         if self.nullspace_exploration != 1:
             record["nullspace_exploration"] = self.nullspace_exploration
         return record
@@ -302,6 +315,9 @@ RULES = {
     "harmonic_phase_pass": UpdateRule("harmonic_phase_pass", "rank", per_phase=True, mean_every=10, relative=True,
                                       credit_power=-1.0, mirror=True, adapt_floor=True, pass_credit=1.0),
     "power3_pass": UpdateRule("power3_pass", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_credit=1.0),
+    # the tip-locked default: power3_mirrored with the pass guard and the redundancy explored 3 times wider
+    "power3_guarded": UpdateRule("power3_guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=1.0,
+                                 nullspace_exploration=3.0),
     # the tip default: harmonic_phase_adaptive exploring the tip's redundant directions 10 times wider
     "harmonic_phase_nullspace": UpdateRule("harmonic_phase_nullspace", "rank", per_phase=True, mean_every=10, relative=True,
                                            credit_power=-1.0, mirror=True, adapt_floor=True, nullspace_exploration=10.0),

@@ -16,17 +16,19 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 # The update rules of the studies unless the scene or the command line names another (README,
 # "Update rules"). Both rank trials by a relative credit of their reward terms of negative power (a
 # weighted power mean of each term's ratio to the initial policy's: no relevant reward is traded
-# for another) and follow a trial that failed to enter the elites with its mirror image (they reach
-# CMA-ES's return in fewer trials). The tip studies: the harmonic credit (p = −1), per phase with
-# rank weights, a noise-free trial of the mean every 10th iteration, and the success rule shrinking
-# each phase's floor Σ0 once few trials enter its elites, and exploration 10 times wider along the
-# tip's redundant directions (the body's shape changes, the tip's path hardly). The tip-locked studies, whose rollout
-# couples the phases through the integration: exponentiated weights on the whole trial, and the
-# credit of power −3, where a via-point's loss weighs more (their via-point gains are small and a
-# slightly farther pass is the usual miss; the lower power held more claims there, while in the tip
-# study it slowed the return; the wider redundant exploration lost claims there). Every choice measured on the suite and on scenes it never saw.
+# for another), follow a trial that failed to enter the elites with its mirror image (they reach
+# CMA-ES's return in fewer trials), and explore the robot's redundancy wider (the body's shape
+# changes, the tracked point's path hardly). The tip studies: the harmonic credit (p = −1), per
+# phase with rank weights, a noise-free trial of the mean every 10th iteration, the success rule
+# shrinking each phase's floor Σ0 once few trials enter its elites, and redundancy 10 times wider.
+# The tip-locked studies, whose rollout couples the phases through the integration: exponentiated
+# weights on the whole trial, the credit of power −3, where a via-point's loss weighs more, the pass
+# guard (a trial passing a relevant via-point farther than the initial policy loses credit: there
+# the usual miss was a path lingering near a via-point, which the return pays for), and redundancy
+# 3 times wider (the lock leaves fewer redundant directions; 10 lost claims there). Every choice
+# measured on the suite and on scenes it never saw (docs/refinement.md).
 DEFAULT_RULE = "harmonic_phase_nullspace"
-DEFAULT_LOCKED_RULE = "power3_mirrored"
+DEFAULT_LOCKED_RULE = "power3_guarded"
 
 
 def update_rule(name: str, beta: float | None = None) -> UpdateRule:
@@ -136,7 +138,8 @@ class Refinement:
             shape=exploration_shape(problem, settings.rule.nullspace_exploration) if settings.rule.nullspace_exploration != 1 else None,
         )
         self.initial = problem.evaluate(self.theta0[None])
-        self.initial_passes = problem.pass_terms(self.initial.tracked) if settings.rule.pass_credit else None
+        rule = settings.rule
+        self.initial_passes = problem.pass_terms(self.initial.tracked) if rule.pass_credit or rule.pass_guard else None
         if progress is None:
             returns, phase_returns = self.ranking(self.initial)
             self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0))
@@ -154,21 +157,29 @@ class Refinement:
     def ranking(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray]:
         """What the search ranks trials by, (B,) and per phase (B, K): their returns (eq. 3), or with
         a relative rule the relative credit of their reward terms against the initial policy's (with
-        the rule's ``pass_credit``, and of their via-points' closest passes: ``Problem.pass_terms``)."""
+        the rule's ``pass_credit``, and of their via-points' closest passes; with its ``pass_guard``,
+        and of those passes capped at the initial policy's: ``Problem.pass_terms``)."""
         rule = self.settings.rule
         if not rule.relative:
             return trials.returns, trials.phase_returns
-        terms, phase_terms = trials.terms, trials.phase_terms
-        reference, phase_reference = self.initial.terms[0], self.initial.phase_terms[0]
+        terms, phase_terms = [trials.terms], [trials.phase_terms]
+        reference, phase_reference = [self.initial.terms[0]], [self.initial.phase_terms[0]]
         if self.initial_passes is not None:  # each via-point's closest pass counts as one more term
-            w = rule.pass_credit
             passes, phase_passes = self.problem.pass_terms(trials.tracked)
             initial, initial_phases = self.initial_passes
-            terms, phase_terms = np.concatenate([terms, w * passes], -1), np.concatenate([phase_terms, w * phase_passes], -1)
-            reference, phase_reference = (np.concatenate([reference, w * initial[0]]),
-                                          np.concatenate([phase_reference, w * initial_phases[0]], -1))
-        return (relative_credit(terms, reference, power=rule.credit_power),
-                relative_credit(phase_terms, phase_reference, power=rule.credit_power))
+            if rule.pass_credit:
+                terms.append(rule.pass_credit * passes)
+                phase_terms.append(rule.pass_credit * phase_passes)
+                reference.append(rule.pass_credit * initial[0])
+                phase_reference.append(rule.pass_credit * initial_phases[0])
+            if rule.pass_guard:  # a pass closer than the initial policy's counts as the initial's
+                terms.append(rule.pass_guard * np.minimum(passes, initial))
+                phase_terms.append(rule.pass_guard * np.minimum(phase_passes, initial_phases))
+                reference.append(rule.pass_guard * initial[0])
+                phase_reference.append(rule.pass_guard * initial_phases[0])
+        power = rule.credit_power
+        return (relative_credit(np.concatenate(terms, -1), np.concatenate(reference, -1), power=power),
+                relative_credit(np.concatenate(phase_terms, -1), np.concatenate(phase_reference, -1), power=power))
 
     @property
     def done(self) -> bool:

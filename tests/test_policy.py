@@ -462,20 +462,27 @@ def test_a_per_phase_rule_needs_phase_returns():
         RewardWeightedEM(np.zeros(5), 1.0, 0.1, rule=RULES["phase"], phases=2)
 
 
-@pytest.mark.parametrize("weight, message", [(-1.0, "pass_credit must be a weight"), (float("nan"), "pass_credit must be a weight"),
-                                             (True, "pass_credit must be a weight"), ("1", "pass_credit must be a weight")])
-def test_pass_credit_must_be_a_weight(weight, message):
-    with pytest.raises(ValueError, match=message):
-        UpdateRule("passing", "exponential", relative=True, pass_credit=weight)
+@pytest.mark.parametrize("field", ["pass_credit", "pass_guard"])
+@pytest.mark.parametrize("weight", [-1.0, float("nan"), float("inf"), True, "1"])
+def test_pass_weights_must_be_weights(field, weight):
+    with pytest.raises(ValueError, match=f"{field} must be a weight ≥ 0"):
+        UpdateRule("passing", "exponential", relative=True, **{field: weight})
 
 
-def test_pass_credit_needs_the_relative_credit_and_is_recorded():
-    with pytest.raises(ValueError, match="pass_credit adds terms to the relative credit: it needs relative=True"):
-        UpdateRule("passing", "exponential", pass_credit=1.0)
+@pytest.mark.parametrize("field", ["pass_credit", "pass_guard"])
+def test_pass_weights_need_the_relative_credit(field):
+    with pytest.raises(ValueError, match=f"{field} adds terms to the relative credit: it needs relative=True"):
+        UpdateRule("passing", "exponential", **{field: 1.0})
+
+
+def test_pass_credit_and_guard_are_recorded():
     assert RULES["power3_pass"].settings()["pass_credit"] == 1.0 and "pass_credit" not in RULES["power3_mirrored"].settings()
     # otherwise the searches aimed at the pass are their defaults' twins
     for name, twin in (("power3_pass", "power3_mirrored"), ("harmonic_phase_pass", "harmonic_phase_adaptive")):
         assert replace(RULES[name], name=twin, pass_credit=0.0) == RULES[twin]
+    # the tip-locked default is power3_mirrored with the pass guard and wider redundant exploration
+    assert RULES["power3_guarded"].settings()["pass_guard"] == 1.0 and "pass_guard" not in RULES["power3_pass"].settings()
+    assert replace(RULES["power3_guarded"], name="power3_mirrored", pass_guard=0.0, nullspace_exploration=1.0) == RULES["power3_mirrored"]
 
 
 def test_a_shaped_search_samples_from_s_sigma_s_transposed_in_each_phase():

@@ -100,7 +100,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_mirrored", "harmonic_phase_nullspace"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, whole and per phase (with the adaptive floor and the shaped exploration)
+@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_guarded", "harmonic_phase_nullspace"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, the pass guard and shaped exploration, whole and per phase (with the adaptive floor)
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -168,7 +168,7 @@ def test_demonstration_return_uses_the_study_candidates():
     assert abs(moved.demo_return - tip.demo_return) > 0.5
 
 
-@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_nullspace", "power3_mirrored"])
+@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_nullspace", "power3_guarded"])
 def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
     refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
@@ -249,6 +249,51 @@ def test_pass_credit_ranks_by_the_terms_and_the_closest_passes(rule):
     np.testing.assert_allclose(refinement.ranking(trials)[0], expected, rtol=1e-12)
     without = relative_credit(trials.terms, refinement.initial.terms[0], power=power)
     assert not np.allclose(expected, without)
+
+
+def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_policys():
+    """The guard's ranking is the relative credit of [reward terms, w · m_j exp(−α max(d*_j, d⁰_j))],
+    recomputed from ``viapoint_distances``; with the reward terms held at the initial policy's, a
+    path that passes every relevant via-point no farther than the initial policy has credit 0 and
+    one that passes any of them farther has credit < 0: the guard never pays for a closer pass."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from policy import RULES, UpdateRule, relative_credit
+    from studies.refinement import Refinement
+
+    rule = UpdateRule("guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=2.0)
+    setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=4, iterations=3, seed=2))
+    problem = setup.problem
+    refinement = Refinement(problem, replace(setup.settings, rule=rule), np.random.SeedSequence(2).spawn(4))
+    trials = refinement.step()
+    columns = [[c.name for c in problem.candidates].index(v.name) for v in problem.viapoints]
+    masses = problem.profile.profile[:, columns].sum(axis=0)
+    alphas = np.array([v.alpha for v in problem.viapoints])
+    initial_closest = problem.viapoint_distances(refinement.initial.tracked)  # (1, V)
+
+    def guarded(evaluation):
+        closest = np.maximum(problem.viapoint_distances(evaluation.tracked), initial_closest)
+        return np.concatenate([evaluation.terms, rule.pass_guard * masses * np.exp(-alphas * closest)], axis=-1)
+
+    expected = relative_credit(guarded(trials), guarded(refinement.initial)[0], power=rule.credit_power)
+    np.testing.assert_allclose(refinement.ranking(trials)[0], expected, rtol=1e-12)
+    unguarded = Refinement(problem, replace(setup.settings, rule=RULES["power3_mirrored"]), np.random.SeedSequence(2).spawn(4))
+    assert not np.allclose(expected, unguarded.ranking(trials)[0])
+
+    # the initial reward terms along shifted paths: only a farther pass of a relevant via-point costs credit
+    rng = np.random.default_rng(7)
+    initial = refinement.initial
+    shifts = rng.normal(scale=0.002, size=(40, 1, 3))
+    paths = initial.tracked + shifts  # (40, N, 3)
+    held = SimpleNamespace(terms=np.repeat(initial.terms, 40, axis=0), phase_terms=np.repeat(initial.phase_terms, 40, axis=0),
+                           tracked=paths)
+    credit, _ = refinement.ranking(held)
+    relevant = problem.relevant_viapoints()
+    farther = np.any(problem.viapoint_distances(paths)[:, relevant] > initial_closest[:, relevant], axis=1)
+    assert 0 < farther.sum() < 40  # both kinds of path are tried
+    assert np.all(credit[farther] < 0)
+    np.testing.assert_allclose(credit[~farther], 0.0, atol=1e-12)
 
 
 def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatch):
