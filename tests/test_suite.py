@@ -110,6 +110,23 @@ def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, 
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
 
 
+def test_the_pass_guard_holds_the_previous_midpoint_defaults_documented_miss(tmp_path):
+    """`suite_f_four_modules` at seed 31 was a miss of the previous tip-locked default,
+    `power3_mirrored` (17 of 20 closer than the initial policy; its misses pass a via-point a little
+    farther while both via-point terms grow). The default, the same rule with the pass guard and
+    wider redundant exploration, holds it: the study's own numbers, via the study's runner."""
+    from studies.refinement import DEFAULT_LOCKED_RULE
+
+    path = next(p for p in suite_scenes() if p.stem == "suite_f_four_modules")
+    counts = {}
+    for rule in ("power3_mirrored", DEFAULT_LOCKED_RULE):
+        s = registry.get("midpoint").run(StudySpec("midpoint", scene_path=path, seed=31, rule=rule), tmp_path / rule, rrd=False,
+                                         quiet=True, jobs=1)
+        assert s.claims.runs_contact_free == 20 and s.update_rule["name"] == rule
+        counts[rule] = s.claims.runs_closer_than_initial
+    assert counts["power3_mirrored"] < 18 <= counts[DEFAULT_LOCKED_RULE]
+
+
 def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):
     from studies.make_scenes import HELD_OUT, make_scene
 
