@@ -167,16 +167,12 @@ class Refinement:
         if self.initial_passes is not None:  # each via-point's closest pass counts as one more term
             passes, phase_passes = self.problem.pass_terms(trials.tracked)
             initial, initial_phases = self.initial_passes
-            if rule.pass_credit:
-                terms.append(rule.pass_credit * passes)
-                phase_terms.append(rule.pass_credit * phase_passes)
-                reference.append(rule.pass_credit * initial[0])
-                phase_reference.append(rule.pass_credit * initial_phases[0])
-            if rule.pass_guard:  # a pass closer than the initial policy's counts as the initial's
-                terms.append(rule.pass_guard * np.minimum(passes, initial))
-                phase_terms.append(rule.pass_guard * np.minimum(phase_passes, initial_phases))
-                reference.append(rule.pass_guard * initial[0])
-                phase_reference.append(rule.pass_guard * initial_phases[0])
+            for weight, capped in ((rule.pass_credit, False), (rule.pass_guard, True)):
+                if weight:  # the guard caps each pass at the initial policy's: a closer pass gains nothing
+                    terms.append(weight * (np.minimum(passes, initial) if capped else passes))
+                    phase_terms.append(weight * (np.minimum(phase_passes, initial_phases) if capped else phase_passes))
+                    reference.append(weight * initial[0])
+                    phase_reference.append(weight * initial_phases[0])
         power = rule.credit_power
         return (relative_credit(np.concatenate(terms, -1), np.concatenate(reference, -1), power=power),
                 relative_credit(np.concatenate(phase_terms, -1), np.concatenate(phase_reference, -1), power=power))
