@@ -205,7 +205,7 @@ class UpdateRule:
         those that leave the tracked point (and a locked task) where they are, the nullspace of their
         Jacobian, the noise is γ times wider (``studies.refinement.exploration_shape``). A body that
         must clear an obstacle while its tip passes a via-point then explores the body's shape
-        without losing the pass. The tip studies' default has γ = 10, the tip-locked studies' γ = 3
+        without losing the pass. The tip studies' default has γ = 10, the tip-locked studies' γ = 6
         (there the lock and the tracked point leave fewer redundant directions); see the README.
     """
 
@@ -315,9 +315,9 @@ RULES = {
     "harmonic_phase_pass": UpdateRule("harmonic_phase_pass", "rank", per_phase=True, mean_every=10, relative=True,
                                       credit_power=-1.0, mirror=True, adapt_floor=True, pass_credit=1.0),
     "power3_pass": UpdateRule("power3_pass", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_credit=1.0),
-    # the tip-locked default: power3_mirrored with the pass guard and the redundancy explored 3 times wider
+    # the tip-locked default: power3_mirrored with the pass guard and the redundancy explored 6 times wider
     "power3_guarded": UpdateRule("power3_guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=1.0,
-                                 nullspace_exploration=3.0),
+                                 nullspace_exploration=6.0),
     # the tip default: harmonic_phase_adaptive exploring the tip's redundant directions 10 times wider
     "harmonic_phase_nullspace": UpdateRule("harmonic_phase_nullspace", "rank", per_phase=True, mean_every=10, relative=True,
                                            credit_power=-1.0, mirror=True, adapt_floor=True, nullspace_exploration=10.0),

@@ -25,7 +25,7 @@ from studies.scene import StudySection, count, one_of, positive, scene_field
 # weights on the whole trial, the credit of power −3, where a via-point's loss weighs more, the pass
 # guard (a trial passing a relevant via-point farther than the initial policy loses credit: there
 # the usual miss was a path lingering near a via-point, which the return pays for), and redundancy
-# 3 times wider (the lock leaves fewer redundant directions; 10 lost claims there). Every choice
+# 6 times wider (the lock leaves fewer redundant directions; 3 held fewer claims with 4 modules, 10 climbed slower). Every choice
 # measured on the suite and on scenes it never saw (docs/refinement.md).
 DEFAULT_RULE = "harmonic_phase_nullspace"
 DEFAULT_LOCKED_RULE = "power3_guarded"
