@@ -116,6 +116,12 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
+def _is_number_at_least(value: object, least: float) -> bool:
+    """A finite int or float (not a bool) ≥ ``least``: what a rule's weights and widths accept."""
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
+            and value >= least)
+
+
 def _is_credit_power(power: float) -> bool:
     """A power the relative credit accepts: finite and ≤ 1 (1 is the return itself)."""
     return bool(np.isfinite(power) and power <= 1)
@@ -240,12 +246,12 @@ class UpdateRule:
             raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
         for weight in ("pass_credit", "pass_guard"):
             value = getattr(self, weight)
-            if isinstance(value, bool) or not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
+            if not _is_number_at_least(value, 0):
                 raise ValueError(f"{weight} must be a weight ≥ 0 (0: off), got {value!r}")
             if value and not self.relative:
                 raise ValueError(f"{weight} adds terms to the relative credit: it needs relative=True")
         gamma = self.nullspace_exploration
-        if isinstance(gamma, bool) or not (isinstance(gamma, (int, float)) and np.isfinite(gamma) and gamma >= 1):
+        if not _is_number_at_least(gamma, 1):
             raise ValueError(f"nullspace_exploration must be a number ≥ 1 (1: the same noise in every direction), got {gamma!r}")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
