@@ -28,7 +28,7 @@ import numpy as np
 
 from benchmarks import numpy_reference as reference
 from studies import registry
-from studies.setup import StudySpec
+from studies.pipeline.setup import StudySpec
 
 
 def command(arguments: list[str], cache: str) -> tuple[float, float]:

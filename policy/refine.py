@@ -194,7 +194,7 @@ class UpdateRule:
     pass_credit : 0 (the return's terms only), or a weight w > 0: the relative credit also counts
         each via-point's closest pass, as one more term w · m_j exp(−α d*_j) per via-point (m_j its
         profile mass Σ_t μ̂^r_tj, d*_j its closest approach; per phase, within the phase's window;
-        ``studies.problem.Problem.pass_terms``). The return hardly sees how close a path that
+        ``studies.pipeline.problem.Problem.pass_terms``). The return hardly sees how close a path that
         sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
         ``relative``. Not a default: a search aimed at the closest-approach claims. It does not
         tell whether a scene's claims can be reached at all; ``ctxreward probe`` does.
@@ -209,7 +209,7 @@ class UpdateRule:
     nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
         (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
         those that leave the tracked point (and a locked task) where they are, the nullspace of their
-        Jacobian, the noise is γ times wider (``studies.refinement.exploration_shape``). A body that
+        Jacobian, the noise is γ times wider (``studies.pipeline.refinement.exploration_shape``). A body that
         must clear an obstacle while its tip passes a via-point then explores the body's shape
         without losing the pass. The tip studies' default has γ = 10, the tip-locked studies' γ = 6
         (there the lock and the tracked point leave fewer redundant directions); see the README.

@@ -22,19 +22,19 @@ from pathlib import Path
 
 from policy import RULES
 from studies import registry
-from studies.checkpoint import read_spec, spec_from_record
-from studies.compare import methods, run_compare
+from studies.runner.checkpoint import read_spec, spec_from_record
+from studies.tools.compare import methods, run_compare
 from studies.errors import InputError, OptionError, ResumeError
-from studies.generalize import parse_viapoints
-from studies.outdir import OutputDirectory
-from studies.probe import AGAINST, probe, write_probe
-from studies.results import headline
-from studies.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
-from studies.run import StudyInterrupted
-from studies.scene import DEFAULT_SCENE, suite_scenes
-from studies.schema import GeneralizeSummary, Summary
-from studies.setup import StudySpec
-from studies.sweep import grid, run_sweep
+from studies.builtin.generalize import parse_viapoints
+from studies.runner.outdir import OutputDirectory
+from studies.tools.probe import AGAINST, probe, write_probe
+from studies.outputs.results import headline
+from studies.pipeline.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
+from studies.runner.run import StudyInterrupted
+from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
+from studies.outputs.schema import GeneralizeSummary, Summary
+from studies.pipeline.setup import StudySpec
+from studies.tools.sweep import grid, run_sweep
 
 __all__ = ["main", "build_parser", "parse_viapoints"]
 
@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--reward-components", type=_reward_components)
     compare.add_argument("--out", type=Path, default=Path("results") / "compare")
     compare.add_argument("--quiet", action="store_true")
-    probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.probe)")
+    probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.tools.probe)")
     probe.add_argument("--study", choices=sweepable, default="tip")
     probe.add_argument("--scene", type=Path, help="scene file (default: the paper's)")
     probe.add_argument("--rollouts", type=_positive_int, default=5000, help="rollouts per restart (default 5000)")

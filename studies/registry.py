@@ -14,9 +14,11 @@ from importlib.metadata import entry_points
 from pathlib import Path
 
 import studies.examples
-from studies import generalize, midpoint, tip
+from studies.builtin import generalize
+from studies.builtin import midpoint
+from studies.builtin import tip
 from studies.errors import OptionError
-from studies.scene import DEFAULT_SCENE, Scene, load_scene as load_scene_sections
+from studies.pipeline.scene import DEFAULT_SCENE, Scene, load_scene as load_scene_sections
 from studies.study import Study
 
 BUILT_IN = (tip.STUDY, generalize.STUDY, midpoint.STUDY)

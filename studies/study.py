@@ -3,7 +3,7 @@
 A study is a :class:`Study` subclass with
 
 - ``name``, ``help``: its command ``ctxreward study <name>``;
-- ``sections``: its own scene sections (name → :class:`~studies.scene.StudySection` dataclass);
+- ``sections``: its own scene sections (name → :class:`~studies.pipeline.scene.StudySection` dataclass);
 - ``Options``: a frozen dataclass of the options it has beyond every study's (a tracked point,
   displaced via-points, ...), with :meth:`add_arguments` / :meth:`options_from_arguments` for the
   command line and :meth:`options_record` / :meth:`options_from_record` for ``run.json``;
@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from studies.errors import OptionError
-from studies.run import run_study
-from studies.scene import Scene, load_scene
-from studies.schema import GeneralizeSummary, Summary
-from studies.setup import StudySetup, StudySpec
+from studies.runner.run import run_study
+from studies.pipeline.scene import Scene, load_scene
+from studies.outputs.schema import GeneralizeSummary, Summary
+from studies.pipeline.setup import StudySetup, StudySpec
 
 
 @dataclass(frozen=True)

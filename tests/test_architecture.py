@@ -10,7 +10,7 @@ import pytest
 
 from kinematics.least_squares import DampedLeastSquares
 from studies import registry
-from studies.schema import GeneralizeSummary, Summary, read_summary
+from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
@@ -73,10 +73,10 @@ def test_import_graph_has_no_cycle():
 
 def test_the_checks_catch_a_cycle_and_an_upward_arrow():
     graph = import_graph()
-    assert "studies.setup" in graph["studies.run"] and "kinematics" in graph["nullspace.tasks"]
+    assert "studies.pipeline.setup" in graph["studies.runner.run"] and "kinematics" in graph["nullspace.tasks"]
     assert find_cycle({"studies.a": {"studies.b"}, "studies.b": {"studies.c"}, "studies.c": {"studies.a"}}) == [
         "studies.a", "studies.b", "studies.c", "studies.a"]
-    assert upward_imports({"nullspace.x": {"studies.run"}, "studies.run": {"policy"}}) == [("nullspace.x", "studies.run")]
+    assert upward_imports({"nullspace.x": {"studies.runner.run"}, "studies.runner.run": {"policy"}}) == [("nullspace.x", "studies.runner.run")]
 
 
 def test_registry_finds_the_built_in_studies_and_the_example():

@@ -8,9 +8,9 @@ import pytest
 
 from policy import GMM
 from studies import registry
-from studies.compare import methods, run_compare
-from studies.scene import DEFAULT_SCENE
-from studies.setup import StudySpec
+from studies.tools.compare import methods, run_compare
+from studies.pipeline.scene import DEFAULT_SCENE
+from studies.pipeline.setup import StudySpec
 
 TIP = registry.get("tip")
 
@@ -104,7 +104,7 @@ def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_
     has penetration > 0 and its worst ratio is max_j d_init,j / min(d_demo,j, d_init,j) ≥ 1; over
     40 perturbed policies, penetration = 0 exactly where ``contact_free`` holds, and a policy meets
     the claims exactly when it is closer than both on every relevant via-point and contact-free."""
-    from studies.probe import ClaimsObjective
+    from studies.tools.probe import ClaimsObjective
 
     setup = TIP.build_setup(StudySpec("tip", runs=2, iterations=2))
     problem = setup.problem
@@ -116,7 +116,7 @@ def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_
     initial = problem.viapoint_distances(problem.evaluate(theta0[None]).tracked)[0, relevant]
     assert ratio[0] == pytest.approx(np.max(initial / np.minimum(demo, initial)), rel=1e-12) and ratio[0] >= 1
     assert penetration[0] > 0 and not free[0] and drift is None
-    from studies.refinement import exploration_units
+    from studies.pipeline.refinement import exploration_units
 
     thetas = theta0 + 0.03 * exploration_units(problem) * np.random.default_rng(2).normal(size=(40, len(theta0)))
     trials = problem.evaluate(thetas)
@@ -134,7 +134,7 @@ def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
     """The paper's midpoint scene, 2 restarts × 150 rollouts: a restart that says it meets the claims
     holds a Θ that, rolled out again, is contact-free, within the drift bound and closer than the
     initial policy to every relevant via-point; the same seed gives the same policies."""
-    from studies.probe import probe, write_probe
+    from studies.tools.probe import probe, write_probe
 
     setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2))
     result = probe(setup, rollouts=150, restarts=2, seed=3)

@@ -3,7 +3,7 @@
 import pytest
 
 from studies.cli import main
-from studies.scene import DEFAULT_SCENE
+from studies.pipeline.scene import DEFAULT_SCENE
 
 DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
 

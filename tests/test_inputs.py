@@ -3,9 +3,9 @@
 
 import pytest
 
-from studies.demo import DemonstrationError, load_demonstration
+from studies.pipeline.demo import DemonstrationError, load_demonstration
 from studies.registry import load_scene
-from studies.scene import DEFAULT_SCENE, SceneError
+from studies.pipeline.scene import DEFAULT_SCENE, SceneError
 
 
 def edited_scene(tmp_path, old, new):
@@ -81,7 +81,7 @@ def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
 
     from kinematics import WamArm
     from policy import ObstacleReward
-    from studies.make_demo import make_demonstration
+    from studies.tools.make_demo import make_demonstration
 
     arm = WamArm()
     shipped = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv", arm)
@@ -101,8 +101,8 @@ def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
 
 
 def test_a_demonstration_that_does_not_move_the_tool_is_an_error(tmp_path):
-    from studies.setup import StudySpec
-    from studies.tip import STUDY
+    from studies.pipeline.setup import StudySpec
+    from studies.builtin.tip import STUDY
 
     path = tmp_path / "still.csv"
     path.write_text("t,q1,q2,q3,q4,q5,q6,q7\n0,0,0,0,1.5,0,0,0\n1,0,0,0,1.5,0,0,0\n2,0.0001,0,0,1.5,0,0,0\n")

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from studies.io import Helpers, can_fork
+from studies.outputs.io import Helpers, can_fork
 
 
 def write(name):
@@ -66,8 +66,8 @@ def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path, mon
     """The helper forked before the refinement (shared trial log, figures in two processes) and the
     serial fallback write the same figures and arrays, and a recording with every trial."""
     from studies import registry
-    from studies.recording import count_trials
-    from studies.setup import StudySpec
+    from studies.outputs.recording import count_trials
+    from studies.pipeline.setup import StudySpec
 
     study, spec = registry.get("tip"), StudySpec("tip", runs=3, iterations=6, seed=2)
     study.run(spec, tmp_path / "forked", quiet=True)

@@ -8,10 +8,10 @@ import pytest
 from kinematics import ContinuumRobot
 from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
 from nullspace.tasks import axis_angle_between
-from studies.recording import count_trials
-from studies.midpoint import STUDY as MIDPOINT
-from studies.scene import DEFAULT_SCENE
-from studies.setup import StudySpec
+from studies.outputs.recording import count_trials
+from studies.builtin.midpoint import STUDY as MIDPOINT
+from studies.pipeline.scene import DEFAULT_SCENE
+from studies.pipeline.setup import StudySpec
 
 
 @pytest.fixture(scope="module")

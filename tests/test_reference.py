@@ -8,9 +8,9 @@ import numpy as np
 
 from benchmarks import numpy_reference as reference
 from studies import registry
-from studies.problem import Problem, TipProblem
-from studies.setup import StudySpec
-from studies.scene import DEFAULT_SCENE
+from studies.pipeline.problem import Problem, TipProblem
+from studies.pipeline.setup import StudySpec
+from studies.pipeline.scene import DEFAULT_SCENE
 
 
 def test_numpy_reference_gives_the_projects_returns():

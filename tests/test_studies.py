@@ -10,10 +10,10 @@ from rerun.chunk import RrdReader
 
 from studies import registry
 from studies.cli import main, parse_viapoints
-from studies.generalize import GeneralizeOptions
-from studies.recording import count_trials
+from studies.builtin.generalize import GeneralizeOptions
+from studies.outputs.recording import count_trials
 from studies.errors import SceneError
-from studies.setup import StudySpec
+from studies.pipeline.setup import StudySpec
 
 
 def run_study(spec, out, **options):
@@ -175,7 +175,7 @@ def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     from dataclasses import replace
 
     from policy import RULES
-    from studies.refinement import Refinement
+    from studies.pipeline.refinement import Refinement
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
     settings = replace(setup.settings, rule=RULES[rule])
@@ -231,7 +231,7 @@ def test_pass_credit_ranks_by_the_terms_and_the_closest_passes(rule):
     from dataclasses import replace
 
     from policy import RULES, relative_credit
-    from studies.refinement import Refinement
+    from studies.pipeline.refinement import Refinement
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=4, iterations=3, seed=2))
     refinement = Refinement(setup.problem, replace(setup.settings, rule=RULES[rule]), np.random.SeedSequence(2).spawn(4))
@@ -260,7 +260,7 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
     from types import SimpleNamespace
 
     from policy import RULES, UpdateRule, relative_credit
-    from studies.refinement import Refinement
+    from studies.pipeline.refinement import Refinement
 
     rule = UpdateRule("guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=2.0)
     setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=4, iterations=3, seed=2))
@@ -298,7 +298,7 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
 
 def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatch):
     from policy import RULES, UpdateRule
-    from studies.scene import DEFAULT_SCENE
+    from studies.pipeline.scene import DEFAULT_SCENE
 
     monkeypatch.setitem(RULES, "gentle", UpdateRule("gentle", "exponential", beta=2.0, relative=True))
     text = DEFAULT_SCENE.read_text().replace('file = "../data/', f'file = "{DEFAULT_SCENE.parent.parent / "data"}/')
@@ -326,7 +326,7 @@ def test_exploration_shape_widens_only_the_tracked_points_redundant_directions()
     from dataclasses import replace
 
     from policy import RULES
-    from studies.refinement import Refinement, exploration_shape, exploration_units
+    from studies.pipeline.refinement import Refinement, exploration_shape, exploration_units
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=2, iterations=2, seed=1))
     problem, gamma = setup.problem, RULES["harmonic_phase_nullspace"].nullspace_exploration
@@ -359,7 +359,7 @@ def test_a_locked_studys_redundant_directions_leave_the_lock_and_the_tracked_poi
     """Midpoint study (tip pose locked, 5-D; mid-point tracked, 3-D; 9 joint values): at each
     component's mean the shape keeps the lock's and the mid-point's Jacobians, J S = J, and widens
     the one direction left (the SVD nullspace of both stacked) by γ."""
-    from studies.refinement import exploration_shape
+    from studies.pipeline.refinement import exploration_shape
 
     problem = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2, seed=1)).problem
     policy = problem.policy

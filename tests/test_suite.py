@@ -8,12 +8,12 @@ import pytest
 
 from kinematics import WamArm
 from studies import registry
-from studies.demo import load_demonstration
-from studies.make_demo import make_demonstration
-from studies.make_scenes import RECIPES, check_scene, waypoints
-from studies.refinement import DEFAULT_RULE
-from studies.scene import suite_scenes
-from studies.setup import StudySpec
+from studies.pipeline.demo import load_demonstration
+from studies.tools.make_demo import make_demonstration
+from studies.tools.make_scenes import RECIPES, check_scene, waypoints
+from studies.pipeline.refinement import DEFAULT_RULE
+from studies.pipeline.scene import suite_scenes
+from studies.pipeline.setup import StudySpec
 
 RECIPE = {recipe.name: recipe for recipe in RECIPES}
 
@@ -70,9 +70,9 @@ def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_
 def test_the_four_module_example_scene_passes_the_midpoint_checks():
     """studies/scenes/four_modules.toml (an example, not in the suite): its midpoint obstacle is
     placed like the suite's, so the generator's checks of the midpoint study pass on it."""
-    from studies.make_scenes import check_study
-    from studies.midpoint import STUDY as MIDPOINT
-    from studies.scene import DEFAULT_SCENE
+    from studies.tools.make_scenes import check_study
+    from studies.builtin.midpoint import STUDY as MIDPOINT
+    from studies.pipeline.scene import DEFAULT_SCENE
 
     assert check_study(MIDPOINT, DEFAULT_SCENE.parent / "four_modules.toml", contact_at=2) == []
 
@@ -80,8 +80,8 @@ def test_the_four_module_example_scene_passes_the_midpoint_checks():
 def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
     """A scene whose via-point 2 lies on the transferred midpoint path leaves "closer than the
     initial policy" no room: the generator's check must say so (an earlier suite_c was such a scene)."""
-    from studies.make_scenes import _transferred, check_study
-    from studies.midpoint import STUDY as MIDPOINT
+    from studies.tools.make_scenes import _transferred, check_study
+    from studies.builtin.midpoint import STUDY as MIDPOINT
 
     source = suite_scenes()[0]
     setup, evaluation = _transferred(MIDPOINT, source)
@@ -115,7 +115,7 @@ def test_the_pass_guard_holds_the_previous_midpoint_defaults_documented_miss(tmp
     `power3_mirrored` (17 of 20 closer than the initial policy; its misses pass a via-point a little
     farther while both via-point terms grow). The default, the same rule with the pass guard and
     wider redundant exploration, holds it: the study's own numbers, via the study's runner."""
-    from studies.refinement import DEFAULT_LOCKED_RULE
+    from studies.pipeline.refinement import DEFAULT_LOCKED_RULE
 
     path = next(p for p in suite_scenes() if p.stem == "suite_f_four_modules")
     counts = {}
@@ -128,7 +128,7 @@ def test_the_pass_guard_holds_the_previous_midpoint_defaults_documented_miss(tmp
 
 
 def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):
-    from studies.make_scenes import HELD_OUT, make_scene
+    from studies.tools.make_scenes import HELD_OUT, make_scene
 
     recipe = HELD_OUT[0]
     path = make_scene(recipe, tmp_path)
@@ -140,7 +140,7 @@ def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):
 def test_random_scenes_keep_only_recipes_that_pass_the_checks(tmp_path):
     """Seed 1's first recipe fails a check (its demonstration passes a via-point at 1.5 cm) and
     leaves no file behind; the second passes and is written."""
-    from studies.make_scenes import make_random_scenes
+    from studies.tools.make_scenes import make_random_scenes
 
     made = make_random_scenes(tmp_path, count=1, seed=1)
     assert [p.name for p in made] == ["random_1_2.toml"]
@@ -154,7 +154,7 @@ def test_a_random_recipe_that_a_study_refuses_is_rejected_too(tmp_path, monkeypa
     """A recipe whose scene a study refuses raises an InputError while it is made (as `--seed 5`'s
     second recipe did: its midpoint transfer needs modules shorter than the robot allows, and the
     generator stopped with a traceback): it is rejected, its files removed, and the next one tried."""
-    import studies.make_scenes as make_scenes
+    import studies.tools.make_scenes as make_scenes
     from studies.errors import SceneError
 
     real, calls = make_scenes.make_scene, []
@@ -177,8 +177,8 @@ def test_random_scenes_are_never_written_into_the_shipped_suite():
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-m", "studies.make_scenes", "--random", "1"], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "studies.tools.make_scenes", "--random", "1"], capture_output=True, text=True)
     assert result.returncode == 2 and "--random N needs --held-out DIR" in result.stderr
-    result = subprocess.run([sys.executable, "-m", "studies.make_scenes", "--random", "-1", "--held-out", "unused"],
+    result = subprocess.run([sys.executable, "-m", "studies.tools.make_scenes", "--random", "-1", "--held-out", "unused"],
                             capture_output=True, text=True)
     assert result.returncode == 2 and "positive number of scenes" in result.stderr

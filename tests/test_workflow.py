@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from studies.recording import count_trials
-from studies.scene import DEFAULT_SCENE
+from studies.outputs.recording import count_trials
+from studies.pipeline.scene import DEFAULT_SCENE
 
 
 ITERATIONS = 2500  # long enough to be interrupted after its first checkpoints (700 could finish first)
@@ -75,7 +75,7 @@ def test_resume_without_a_study_is_a_clear_error(tmp_path):
 def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
     from dask.distributed import LocalCluster
 
-    from studies.sweep import grid, run_sweep
+    from studies.tools.sweep import grid, run_sweep
 
     specs = grid("tip", [DEFAULT_SCENE], seeds=[0, 1], runs=[3], iterations=[8])
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
@@ -90,7 +90,7 @@ def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
 
 
 def test_sweep_skips_finished_studies(tmp_path):
-    from studies.sweep import grid, run_sweep
+    from studies.tools.sweep import grid, run_sweep
 
     specs = grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
     first = run_sweep(specs, tmp_path, quiet=True)
@@ -131,7 +131,7 @@ def small(out, *options):
 
 
 def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
-    from studies.outdir import OutputDirectory
+    from studies.runner.outdir import OutputDirectory
 
     with OutputDirectory(tmp_path / "busy"):
         assert small(tmp_path / "busy") == 2
@@ -168,7 +168,7 @@ def test_an_interrupted_study_is_kept_and_a_damaged_checkpoint_is_a_clear_error(
 
 
 def test_sweep_cells_are_keyed_by_what_determines_their_numbers(tmp_path):
-    from studies.sweep import grid, run_sweep
+    from studies.tools.sweep import grid, run_sweep
 
     folders = [tmp_path / "a", tmp_path / "b"]
     text = DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"))

@@ -18,10 +18,10 @@ import numpy as np
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
 from studies.examples.vertical_line import TipOnVerticalLine
-from studies.midpoint import STUDY as MIDPOINT, MidpointOptions
-from studies.scene import PACKAGE_DIR
-from studies.schema import Summary
-from studies.setup import StudySpec
+from studies.builtin.midpoint import STUDY as MIDPOINT, MidpointOptions
+from studies.pipeline.scene import PACKAGE_DIR
+from studies.outputs.schema import Summary
+from studies.pipeline.setup import StudySpec
 
 FOUR_MODULES = PACKAGE_DIR / "scenes" / "four_modules.toml"
 

@@ -21,10 +21,10 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
-from studies.refinement import LockedRefinementKeys
-from studies.midpoint import build_locked_setup
-from studies.scene import indices, non_negative, plane_point, positive, scene_field, xyz
-from studies.setup import StudySetup, StudySpec
+from studies.pipeline.refinement import LockedRefinementKeys
+from studies.builtin.midpoint import build_locked_setup
+from studies.pipeline.scene import indices, non_negative, plane_point, positive, scene_field, xyz
+from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
 
 

@@ -1,7 +1,7 @@
 """Run one refinement study (tip, one generalisation set, or midpoint) and write its results.
 
 The runs are split into chunks (one per job); each chunk checkpoints its progress every
-``CHECKPOINT_EVERY`` iterations (``studies.checkpoint``). SIGINT or SIGTERM stops the study at the
+``CHECKPOINT_EVERY`` iterations (``studies.runner.checkpoint``). SIGINT or SIGTERM stops the study at the
 end of the current iteration (with ``--jobs`` > 1: at the workers' last checkpoint), writes every
 output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=True`` continues.
 """
@@ -21,15 +21,15 @@ from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from kinematics.compiled import thread_count
-from studies import checkpoint
+from studies.runner import checkpoint
 from studies.errors import ResumeError
-from studies.outdir import OutputDirectory
-from studies.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
-from studies.refinement import Refinement, RefinementResult
-from studies.results import StudyOutputs, summarize, write_summary
-from studies.trial_log import TrialLog
-from studies.schema import Summary
-from studies.setup import StudyDefinition, StudySetup, StudySpec
+from studies.runner.outdir import OutputDirectory
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
+from studies.pipeline.refinement import Refinement, RefinementResult
+from studies.outputs.results import StudyOutputs, summarize, write_summary
+from studies.outputs.trial_log import TrialLog
+from studies.outputs.schema import Summary
+from studies.pipeline.setup import StudyDefinition, StudySetup, StudySpec
 
 CHECKPOINT_EVERY = 25  # iterations
 _STOP = threading.Event()

@@ -17,12 +17,12 @@ import numpy as np
 
 from kinematics import WamArm
 from policy import evaluate_rewards
-from studies.demo import JointDemonstration, load_demonstration
+from studies.pipeline.demo import JointDemonstration, load_demonstration
 from studies.errors import SceneError, UrdfError
-from studies.problem import Problem
-from studies.refinement import RefinementSettings, update_rule
-from studies.scene import DEFAULT_SCENE, Scene
-from studies.transfer import DemonstrationRewards, scaled_candidates
+from studies.pipeline.problem import Problem
+from studies.pipeline.refinement import RefinementSettings, update_rule
+from studies.pipeline.scene import DEFAULT_SCENE, Scene
+from studies.pipeline.transfer import DemonstrationRewards, scaled_candidates
 
 
 @dataclass(frozen=True)
@@ -127,7 +127,7 @@ class StudySetup:
 
 
 class StudyDefinition(Protocol):
-    """What the run lifecycle (``studies.run``) needs of a study; :class:`studies.study.Study` implements it."""
+    """What the run lifecycle (``studies.runner.run``) needs of a study; :class:`studies.study.Study` implements it."""
 
     name: str
     body_snapshots: int  # time steps of every trial whose body the recording keeps

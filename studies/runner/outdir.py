@@ -20,7 +20,7 @@ from pathlib import Path
 from studies.errors import InputError
 
 LOCK = ".lock"
-CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.checkpoint)
+CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 
 
 class OutputError(InputError):

@@ -6,7 +6,7 @@ a start point, two points offset by a few centimetres from the relevant via-poin
 its timing follows a minimum-jerk profile (slow start and stop). Joint angles come from damped
 least-squares position IK on the shipped URDF (Pinocchio), warm-started step to step, with a
 nullspace pull towards a relaxed posture and the joint limits kept. Run
-``python -m studies.make_demo`` to regenerate the file.
+``python -m studies.tools.make_demo`` to regenerate the file.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ WAYPOINTS = np.array(
 )
 PHASES = np.array([0.0, 0.37, 0.68, 1.0])
 POSTURE = np.array([0.0, 0.3, 0.0, 1.2, 0.0, 0.3, 0.0])  # relaxed elbow-up posture, rad
-OUTPUT = Path(__file__).resolve().parent / "data" / "wam_demo.csv"
+OUTPUT = Path(__file__).resolve().parents[1] / "data" / "wam_demo.csv"
 
 
 def minimum_jerk(u: np.ndarray) -> np.ndarray:

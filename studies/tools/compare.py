@@ -30,11 +30,11 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from policy import RULES
-from studies.figures import pyplot, save_figure
-from studies.problem import Problem
-from studies.refinement import Refinement, RefinementResult, exploration_units
-from studies.results import summarize
-from studies.setup import StudyDefinition, StudySetup, StudySpec
+from studies.outputs.figures import pyplot, save_figure
+from studies.pipeline.problem import Problem
+from studies.pipeline.refinement import Refinement, RefinementResult, exploration_units
+from studies.outputs.results import summarize
+from studies.pipeline.setup import StudyDefinition, StudySetup, StudySpec
 
 BASELINES = ("uniform", "cma")
 STUDY_RULE_COLOUR = "#b00020"  # the rule the study would use, in no colour of the palette

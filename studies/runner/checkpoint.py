@@ -1,7 +1,7 @@
 """Checkpoints of a running study, so that an interrupted study loses nothing it has finished.
 
 ``OUT/.checkpoint/`` holds ``run.json`` (the study's spec and the hashes of its inputs) and, per
-chunk of runs, ``chunk_<k>.pkl`` (the refinement's :class:`~studies.refinement.Progress`: search
+chunk of runs, ``chunk_<k>.pkl`` (the refinement's :class:`~studies.pipeline.refinement.Progress`: search
 state with generator states, returns) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
 trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
 and ends with exactly the numbers of an uninterrupted run; a finished study removes them.
@@ -21,10 +21,10 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from studies.errors import ResumeError
-from studies.outdir import CHECKPOINT as DIRECTORY
-from studies.trial_log import TrialLog
-from studies.refinement import Progress
-from studies.setup import StudySetup, StudySpec
+from studies.runner.outdir import CHECKPOINT as DIRECTORY
+from studies.outputs.trial_log import TrialLog
+from studies.pipeline.refinement import Progress
+from studies.pipeline.setup import StudySetup, StudySpec
 
 
 

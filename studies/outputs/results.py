@@ -11,14 +11,14 @@ from typing import Any
 import numpy as np
 
 from kinematics.cache import atomic_write
-from studies import figures
-from studies.figures import plot_motion, plot_policy, plot_returns, plot_rewards
-from studies.io import Helpers
-from studies.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.trial_log import TrialLog
-from studies.refinement import RefinementResult
-from studies.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
-from studies.setup import StudySetup
+from studies.outputs import figures
+from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
+from studies.outputs.io import Helpers
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
+from studies.outputs.trial_log import TrialLog
+from studies.pipeline.refinement import RefinementResult
+from studies.outputs.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
+from studies.pipeline.setup import StudySetup
 
 
 
@@ -93,7 +93,7 @@ class StudyOutputs:
     """The writers of a study's outputs, started before the refinement so that their imports
     (pyplot, rerun: ~0.3 s each) and matplotlib's first drawing overlap it.
 
-    A helper process (``studies.io.Helpers``) waits for the results; then it writes the recording,
+    A helper process (``studies.outputs.io.Helpers``) waits for the results; then it writes the recording,
     the policy and returns figures and a fork of it the motion and rewards figures, while this
     process writes the arrays. ``log``: the study's :class:`TrialLog` if it was made in shared memory
     before this (the helpers then read it in place); any other log is sent to them with the results.
@@ -135,7 +135,7 @@ class StudyOutputs:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
         if self.rrd:
-            from studies.recording import write_recording  # rerun costs ~0.3 s of start-up: only when recording
+            from studies.outputs.recording import write_recording  # rerun costs ~0.3 s of start-up: only when recording
 
             write_recording(out / "trials.rrd", setup, result, log)
         plot_policy(setup, result, out / "policy.png")

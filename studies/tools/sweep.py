@@ -21,11 +21,12 @@ import numpy as np
 from joblib import Parallel, delayed, parallel_config
 
 from kinematics.cache import atomic_write
-from studies import checkpoint, registry
-from studies.outdir import OutputDirectory
+from studies import registry
+from studies.runner import checkpoint
+from studies.runner.outdir import OutputDirectory
 from studies.errors import OptionError
-from studies.schema import Summary
-from studies.setup import StudySpec
+from studies.outputs.schema import Summary
+from studies.pipeline.setup import StudySpec
 
 COLUMNS = (
     "study", "scene", "seed", "runs", "iterations", "wall_time_s", "return_initial", "return_final_mean",

@@ -1,4 +1,4 @@
-"""What the recording keeps of every trial while a study runs (numpy only; ``studies.recording``
+"""What the recording keeps of every trial while a study runs (numpy only; ``studies.outputs.recording``
 writes it to rerun): decimated, float32 arrays per run and iteration, saved in checkpoints."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import mmap
 
 import numpy as np
 
-from studies.problem import Evaluation
+from studies.pipeline.problem import Evaluation
 
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
@@ -20,7 +20,7 @@ class TrialLog:
     (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
 
     ``shared``: the arrays live in shared memory, so a process forked after this log was made
-    (``studies.io.Helpers``) reads what this one fills without a copy being sent.
+    (``studies.outputs.io.Helpers``) reads what this one fills without a copy being sent.
     """
 
     def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,

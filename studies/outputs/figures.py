@@ -34,7 +34,7 @@ def collections():
 
 def warm_up() -> None:
     """Import pyplot and draw one small figure (a 3D axis, text, a PNG), so that fonts, renderer
-    and encoder are loaded before a study's figures are due (``studies.results.StudyOutputs``)."""
+    and encoder are loaded before a study's figures are due (``studies.outputs.results.StudyOutputs``)."""
     plt = pyplot()
     figure = plt.figure(figsize=(1, 1))
     figure.add_subplot(1, 2, 1).plot([0, 1], [0, 1], label="x")

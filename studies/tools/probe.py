@@ -32,11 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from kinematics.cache import atomic_write
-from studies.compare import cma_seed
+from studies.tools.compare import cma_seed
 from studies.errors import OptionError
-from studies.problem import Evaluation
-from studies.refinement import exploration_units
-from studies.setup import StudySetup
+from studies.pipeline.problem import Evaluation
+from studies.pipeline.refinement import exploration_units
+from studies.pipeline.setup import StudySetup
 
 CONTACT_OFFSET = 100.0  # any contact: more than any pass ratio
 CONTACT_WEIGHT = 1e3  # per metre of penetration, among policies in contact

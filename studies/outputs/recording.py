@@ -21,7 +21,7 @@ never one entity per trial):
                                                reward profile μ̂^r(t), rewards r(t) and configuration
                                                q(t) of the initial and best motions, plotted against t
 
-Trials are collected in a :class:`studies.trial_log.TrialLog` (decimated, float32) while a study runs, and sent with
+Trials are collected in a :class:`studies.outputs.trial_log.TrialLog` (decimated, float32) while a study runs, and sent with
 ``send_columns``: one call per entity and run.
 """
 
@@ -35,10 +35,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
-from studies.problem import BODY_POINTS_PER_MODULE
-from studies.refinement import RefinementResult
-from studies.setup import StudySetup
-from studies.trial_log import TrialLog
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE
+from studies.pipeline.refinement import RefinementResult
+from studies.pipeline.setup import StudySetup
+from studies.outputs.trial_log import TrialLog
 
 
 

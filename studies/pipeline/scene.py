@@ -23,12 +23,12 @@ import numpy as np
 
 from studies.errors import SceneError
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parents[1]  # studies/
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
 
 
 def suite_scenes() -> list[Path]:
-    """The scene suite made by ``studies.make_scenes``: ``scenes/suite_*.toml``."""
+    """The scene suite made by ``studies.tools.make_scenes``: ``scenes/suite_*.toml``."""
     return sorted((PACKAGE_DIR / "scenes").glob("suite_*.toml"))
 
 REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC

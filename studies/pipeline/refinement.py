@@ -9,8 +9,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule, relative_credit
-from studies.problem import Evaluation, Problem
-from studies.scene import StudySection, count, one_of, positive, scene_field
+from studies.pipeline.problem import Evaluation, Problem
+from studies.pipeline.scene import StudySection, count, one_of, positive, scene_field
 
 
 # The update rules of the studies unless the scene or the command line names another (README,

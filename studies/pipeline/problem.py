@@ -7,7 +7,7 @@
 
 A problem owns the robot, the context t, the policy Ω^q, the (scaled) reward candidates and the
 reward profile. :class:`TipProblem` rolls q(t) out by GMR (Section IV-B); the tip-locked problem of
-Section IV-D (``studies.midpoint``) integrates projected velocities instead, and shares the scoring.
+Section IV-D (``studies.builtin.midpoint``) integrates projected velocities instead, and shares the scoring.
 """
 
 from __future__ import annotations

@@ -12,16 +12,16 @@ from typing import Any
 import numpy as np
 
 from kinematics.cache import atomic_write
-from studies import checkpoint
+from studies.runner import checkpoint
 from studies.errors import OptionError, SceneError
-from studies.figures import plot_returns_of_sets
-from studies.outdir import OutputDirectory
-from studies.run import StudyInterrupted, run_study
-from studies.scene import Scene, StudySection, xyz_sets, scene_field
-from studies.schema import GeneralizeSummary, Summary
-from studies.setup import StudySetup, StudySpec
+from studies.outputs.figures import plot_returns_of_sets
+from studies.runner.outdir import OutputDirectory
+from studies.runner.run import StudyInterrupted, run_study
+from studies.pipeline.scene import Scene, StudySection, xyz_sets, scene_field
+from studies.outputs.schema import GeneralizeSummary, Summary
+from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
-from studies.tip import RefinementSection, build_tip_setup
+from studies.builtin.tip import RefinementSection, build_tip_setup
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ import numpy as np
 
 from kinematics import ContinuumRobot, WamArm
 from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
-from studies.demo import JointDemonstration
+from studies.pipeline.demo import JointDemonstration
 from studies.errors import DemonstrationError
-from studies.scene import Scene
+from studies.pipeline.scene import Scene
 
 MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has nothing to learn from
 

@@ -5,18 +5,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from studies.problem import TipProblem
-from studies.refinement import RefinementKeys
-from studies.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
+from studies.pipeline.problem import TipProblem
+from studies.pipeline.refinement import RefinementKeys
+from studies.pipeline.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
                            refinement_settings)
 from studies.study import Study
-from studies.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
+from studies.pipeline.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
 
 
 @dataclass(frozen=True)
 class RefinementSection(RefinementKeys):
     """``[refinement]``: the self-refinement of the tip (and generalisation) studies (its keys:
-    ``studies.refinement.RefinementKeys``)."""
+    ``studies.pipeline.refinement.RefinementKeys``)."""
 
 
 def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = None) -> StudySetup:

@@ -22,12 +22,12 @@ from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
 from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
-from studies.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
-from studies.refinement import LockedRefinementKeys
-from studies.scene import Scene, angles, indices, non_negative, one_of, positive, scene_field, xyz
-from studies.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
+from studies.pipeline.refinement import LockedRefinementKeys
+from studies.pipeline.scene import Scene, angles, indices, non_negative, one_of, positive, scene_field, xyz
+from studies.pipeline.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
-from studies.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
+from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
 
 LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot, tip position, tip angles) -> task
 
@@ -35,7 +35,7 @@ LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot
 @dataclass(frozen=True)
 class MidpointSection(LockedRefinementKeys):
     """``[midpoint]``: the locked tip, the tracked point, the study's obstacle, and the refinement's
-    keys (``studies.refinement.RefinementKeys``)."""
+    keys (``studies.pipeline.refinement.RefinementKeys``)."""
 
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
     lock: str = scene_field(one_of(LOCKS))  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)

@@ -4,14 +4,14 @@ Every scene is built the way ``scenes/paper.toml`` was, from a :class:`Recipe`:
 
 1. Via-points (demonstration coordinates, WAM frame 0): one irrelevant, far from the motion, and
    two relevant ones that the demonstration passes at about 3 cm (its tool path goes through
-   waypoints 3 cm from them, on a minimum-jerk timing: ``studies.make_demo``).
+   waypoints 3 cm from them, on a minimum-jerk timing: ``studies.tools.make_demo``).
 2. The demonstration: joint trajectory by the project's position IK on the shipped WAM URDF.
 3. The tip study's obstacle: the transferred policy (the scaled demonstration by least-squares IK
-   of the continuum robot, ``studies.tip``) is rolled out, and the obstacle is put against its
+   of the continuum robot, ``studies.builtin.tip``) is rolled out, and the obstacle is put against its
    body, below its tip, at the time the tip passes the via-point named by ``contact_at``: the
    transferred body touches it for a few steps while the tip passes that via-point, so that
    escaping contact and passing the via-point compete.
-4. The midpoint study's obstacle: the same against the tip-locked transfer (``studies.midpoint``),
+4. The midpoint study's obstacle: the same against the tip-locked transfer (``studies.builtin.midpoint``),
    on the body above the tracked point.
 
 Each obstacle is placed by trying a few arc positions, directions around the body and depths in a
@@ -26,16 +26,16 @@ via-point 2 at 0.5 mm, a tenth of the demonstration's 4.9 mm, in the midpoint st
 offset of via-point 2 was turned from (0.5, 0, 1) to (1, 0, 0.5), the first of four directions
 tried that passes the check.) Run
 
-    python -m studies.make_scenes
+    python -m studies.tools.make_scenes
 
 to regenerate the suite (a test checks every shipped suite scene against the same checks),
 
-    python -m studies.make_scenes --held-out DIR                    # the three held-out recipes
-    python -m studies.make_scenes --held-out DIR --random 12 --seed 1  # 12 random recipes that pass
+    python -m studies.tools.make_scenes --held-out DIR                    # the three held-out recipes
+    python -m studies.tools.make_scenes --held-out DIR --random 12 --seed 1  # 12 random recipes that pass
 
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
 holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
-take a witness policy). ``ctxreward probe --scene FILE`` (``studies.probe``), a long CMA-ES search
+take a witness policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
 aimed at the claims themselves, is the practical test: it met every tip claim on a scene where the
 previous default met none, and no midpoint claim on two scenes where every rule misses, in 20,000
 rollouts.
@@ -51,11 +51,11 @@ import numpy as np
 from kinematics import WamArm
 from kinematics.errors import InputError
 from policy import ObstacleReward
-from studies.make_demo import make_demonstration, write_csv
-from studies.midpoint import STUDY as MIDPOINT
-from studies.scene import PACKAGE_DIR
-from studies.setup import StudySpec
-from studies.tip import STUDY as TIP
+from studies.tools.make_demo import make_demonstration, write_csv
+from studies.builtin.midpoint import STUDY as MIDPOINT
+from studies.pipeline.scene import PACKAGE_DIR
+from studies.pipeline.setup import StudySpec
+from studies.builtin.tip import STUDY as TIP
 
 LINK_RADIUS = 0.04  # m: the WAM links grown for the demonstration's contact check
 OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-point
@@ -98,7 +98,7 @@ RECIPES = (
 
 
 # Scenes made the same way but not shipped, to check what was tuned on the suite against scenes it
-# never saw: ``python -m studies.make_scenes --held-out DIR`` writes them into DIR/scenes, DIR/data.
+# never saw: ``python -m studies.tools.make_scenes --held-out DIR`` writes them into DIR/scenes, DIR/data.
 HELD_OUT = (
     Recipe("held_out_g", (0.00, -0.40, 0.95), ((0.44, 0.10, 0.70), (0.33, -0.12, 0.60)), ((0, -0.6, 1), (0.3, -0.5, 1)),
            (0.22, 0.30, 0.60), (0.12, -0.30, 0.58), (0.30, 0.68), contact_at=2, radius=0.045),
@@ -169,7 +169,7 @@ def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple) -> str
     point = 1.5 if n == 3 else 2.0
     viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
                           for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
-    return f'''# Suite scene {recipe.name}, made by `python -m studies.make_scenes` (see that module): built like
+    return f'''# Suite scene {recipe.name}, made by `python -m studies.tools.make_scenes` (see that module): built like
 # paper.toml, with the tip study's obstacle against the transferred body while the tip passes
 # via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}.
 name = "{recipe.name}"
@@ -347,7 +347,7 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
 if __name__ == "__main__":
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m studies.make_scenes", description="make the scene suite")
+    parser = argparse.ArgumentParser(prog="python -m studies.tools.make_scenes", description="make the scene suite")
     parser.add_argument("--held-out", type=Path, metavar="DIR",
                         help="write the held-out scenes (made the same way, not shipped) into DIR/scenes and DIR/data instead")
     parser.add_argument("--random", type=int, metavar="N",
