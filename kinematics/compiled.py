@@ -5,7 +5,7 @@
 then the machine's C compiler) and calls it with numpy arrays whose leading axis is the batch,
 ``(B, n)``, returning outputs shaped ``(B, *shape)``; one input ``(n,)`` gives outputs without the
 batch axis. A batch is one ``Function.map(B)`` call, never a Python loop over its elements; a function made
-with ``threaded=True`` splits its batches over threads (:func:`thread_count`).
+with ``threaded=True`` splits its batches over threads (a call's ``threads``, default :func:`thread_count`).
 
 The compiled library is kept in the cache folder (``kinematics.cache``) under a name made from a
 hash of its C source, the compiler flags, the CasADi version and the machine type: a second run
@@ -44,9 +44,7 @@ def compiler() -> str | None:
 
 
 def thread_count() -> int:
-    """Threads a threaded batch is split over: ``$CTXREWARD_THREADS``, else the CPUs this process may use."""
-    if os.environ.get("CTXREWARD_THREADS"):
-        return max(1, int(os.environ["CTXREWARD_THREADS"]))
+    """The CPUs this process may use: what a threaded batch is split over unless told otherwise."""
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
@@ -122,29 +120,30 @@ class BatchedFunction:
         # Split a batch over threads: worth it for heavy elements (a whole rollout); measured no
         # faster for one configuration's kinematics (README, Performance).
         self.threaded = threaded
-        self._evaluators: dict[int, tuple] = {}
+        self._evaluators: dict[tuple[int, int], tuple] = {}
         self.input_sizes = [function.nnz_in(i) for i in range(function.n_in())]
         self.output_shapes = [
             (function.size1_out(i), function.size2_out(i)) for i in range(function.n_out())
         ]
 
-    def _evaluator(self, batch: int) -> tuple:
-        if batch not in self._evaluators:
-            threads = min(thread_count(), batch) if self.threaded else 1
+    def _evaluator(self, batch: int, threads: int | None) -> tuple:
+        threads = min(threads or thread_count(), batch) if self.threaded else 1
+        if (batch, threads) not in self._evaluators:
             if batch == 1:
                 mapped = self.function
             elif threads > 1:
                 mapped = self.function.map(batch, "thread", threads)
             else:
                 mapped = self.function.map(batch)
-            self._evaluators[batch] = (mapped, *mapped.buffer())
-        return self._evaluators[batch]
+            self._evaluators[batch, threads] = (mapped, *mapped.buffer())
+        return self._evaluators[batch, threads]
 
-    def __call__(self, *inputs: np.ndarray | float) -> list[np.ndarray]:
+    def __call__(self, *inputs: np.ndarray | float, threads: int | None = None) -> list[np.ndarray]:
+        """Outputs for the inputs; a threaded function splits the batch over ``threads`` (default: every CPU)."""
         first = np.asarray(inputs[0], dtype=float)
         single = first.ndim == 1
         batch = 1 if single else first.shape[0]
-        _, buffer, evaluate = self._evaluator(batch)
+        _, buffer, evaluate = self._evaluator(batch, threads)
         # A (n, B) column-major CasADi matrix is a C-ordered numpy (B, n) array.
         arguments = [
             np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float).reshape(-1, size), (batch, size)))

@@ -129,19 +129,20 @@ class NullspaceIntegrator:
             self._probes[probe.name()] = BatchedFunction(probe)
         return self._probes[probe.name()]
 
-    def settle_onto_task(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def settle_onto_task(self, q: np.ndarray, threads: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Gauss–Newton from q (B, n) onto the locked task: q (B, n) and the remaining errors (B, dim).
         The last result is kept: a study settles the same start before every trial."""
         q = np.asarray(q, dtype=float)
         last = self._last_settled
         if last is not None and last[0].shape == q.shape and np.array_equal(last[0], q):
             return last[1].copy(), last[2].copy()
-        q_settled, errors = self._settle(q)
+        q_settled, errors = self._settle(q, threads=threads)
         self._last_settled = (q.copy(), q_settled.copy(), errors.copy())
         return q_settled, errors
 
     def integrate(self, q_start: np.ndarray, qdot: np.ndarray, dt: float, reference: np.ndarray | None = None,
-                  probe: ca.Function | None = None, probe_parameters: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+                  probe: ca.Function | None = None, probe_parameters: np.ndarray | None = None,
+                  threads: int | None = None) -> tuple[np.ndarray, ...]:
         """Roll out from q_start (B, n) with velocities q̇ (B, N−1, n), time step dt (s).
 
         ``reference`` (B, N−1, n): the configurations q_ref,k the motion is pulled towards when
@@ -150,19 +151,20 @@ class NullspaceIntegrator:
         errors (B, N, dim) at every step, and the number of refused steps of each run (B,); with a
         ``probe`` (a CasADi function (q (n,), parameters (p,)) → (m,), dense, with a unique name)
         also its values (B, N, m) at every configuration, for the given ``probe_parameters`` (p,).
+        The runs are split over ``threads`` (default: every CPU); the numbers do not depend on it.
         """
         qdot = np.asarray(qdot, dtype=float)
         B, steps, n = qdot.shape
         if reference is None:
             reference = q_start[:, None] + np.cumsum(qdot, axis=1) * dt - qdot * dt
-        q0, e0 = self.settle_onto_task(q_start)
+        q0, e0 = self.settle_onto_task(q_start, threads)
         arguments: list[np.ndarray | float] = [q0, qdot.reshape(B, steps * n), np.asarray(reference).reshape(B, steps * n), dt]
         if probe is not None:
             parameters = np.asarray([] if probe_parameters is None else probe_parameters, dtype=float).reshape(-1)
             if parameters.size != probe.nnz_in(1):
                 raise ValueError(f"the probe {probe.name()} takes {probe.nnz_in(1)} parameters, got {parameters.size}")
             arguments.append(parameters)
-        q, errors, *probed = self._rollout(steps, probe)(*arguments)
+        q, errors, *probed = self._rollout(steps, probe)(*arguments, threads=threads)
         q = np.concatenate([q0[:, None], q.reshape(B, steps, n)], axis=1)
         errors = errors.reshape(B, steps, -1)
         refused = errors[:, :, -1].sum(axis=1).round().astype(int)

@@ -2,7 +2,7 @@
 (eq. 4), and the reward-weighted EM self-refinement of a GMM policy (eq. 3)."""
 
 from policy.gmm import GMM, gmr
-from policy.refine import PAPER_RULE, RULES, GMMPolicy, RewardWeightedEM, UpdateRule, relative_credit
+from policy.refine import GMMPolicy, RewardWeightedEM, SearchOptions
 from policy.rewards import ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
 
 __all__ = [
@@ -10,10 +10,7 @@ __all__ = [
     "gmr",
     "GMMPolicy",
     "RewardWeightedEM",
-    "UpdateRule",
-    "RULES",
-    "PAPER_RULE",
-    "relative_credit",
+    "SearchOptions",
     "ObstacleReward",
     "RewardProfile",
     "ViaPointReward",

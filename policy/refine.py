@@ -116,143 +116,52 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 WEIGHTINGS = ("proportional", "exponential", "rank")
 
 
-def _is_number_at_least(value: object, least: float) -> bool:
-    """A finite int or float (not a bool) ≥ ``least``: what a rule's weights and widths accept."""
-    return (isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
-            and value >= least)
-
-
-def _is_credit_power(power: float) -> bool:
-    """A power the relative credit accepts: finite and ≤ 1 (1 is the return itself)."""
-    return bool(np.isfinite(power) and power <= 1)
-
-
-def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3, power: float = 0.0) -> np.ndarray:
-    """Σ_j R⁰_j u(R_j / R⁰_j): each candidate's term R_j counts by its change relative to the
-    reference R⁰_j, weighted by R⁰_j, through u(x) = (x^p − 1)/p, and u(x) = ln x for p = 0.
-    terms (..., P), reference (..., P) broadcastable → (...).
-
-    Near the reference it ranks like Σ_j R_j (they agree to first order, for every p), but it ranks
-    like the weighted power mean (Σ_j R⁰_j x_j^p)^(1/p) of the ratios x_j = R_j / R⁰_j (for p = 0
-    their weighted geometric mean Π_j x_j^(R⁰_j)), so that one term's large absolute gain cannot pay
-    for another's large relative loss: every term has to grow with the others. The lower the power,
-    the more a loss counts against a gain: p = 1 is the return itself (Σ_j R_j − R⁰_j), p = 0 the
-    geometric mean, p = −1 the harmonic mean, p → −∞ the smallest ratio. Terms (and reference terms)
-    below ``floor`` × Σ_j R⁰_j are held at that floor: a candidate that hardly counts (an irrelevant
-    via-point, a profile near 0) cannot swing the ranking by tiny changes."""
-    terms, reference = np.asarray(terms, dtype=float), np.asarray(reference, dtype=float)
-    if np.any(terms < 0) or np.any(reference < 0):
-        raise ValueError("relative credit needs non-negative reward terms (the candidates' values are in [0, 1])")
-    if not _is_credit_power(power):
-        raise ValueError(f"the power of the relative credit must be a number ≤ 1 (1: the return itself), got {power!r}")
-    least = np.maximum(floor * np.sum(reference, axis=-1, keepdims=True), np.finfo(float).tiny)
-    held = np.maximum(reference, least)
-    ratio = np.maximum(terms, least) / held
-    if power == 0:
-        return np.sum(held * np.log(ratio), axis=-1)
-    return np.sum(held * (ratio**power - 1.0), axis=-1) / power
+def _flag(options: object, name: str) -> None:
+    if not isinstance(getattr(options, name), (bool, np.bool_)):
+        raise ValueError(f"{name} must be true or false, got {getattr(options, name)!r}")
 
 
 @dataclass(frozen=True)
-class UpdateRule:
-    """How the search weighs its elites (eq. 3) and which return ranks them.
+class SearchOptions:
+    """What :class:`RewardWeightedEM` does with the trials it is told about; the defaults are eq. 3.
 
-    weighting : "proportional", w_m = R_m / Σ R (the paper's eq. 3); "exponential",
+    weighting : "proportional", w_m = R_m / Σ R (eq. 3); "exponential",
         w_m ∝ exp(β (R_m − R_max) / (R_max − R_min)) over the elites (PI²/PoWER style: the weights
         follow the spread of the elites' returns, not their size); or "rank", CMA-ES's recombination
-        weights on the elites: w_m ∝ ln(μ + ½) − ln m for the m-th best, m ≤ μ = ⌊M/2⌋ (at least 1),
-        0 for the rest. They depend on the order of the returns only, so a large term of the return,
-        like the obstacle's, cannot flatten them.
-    per_phase : False: one elite set ranked by the whole return R. True: context-dependent credit:
-        each component i of the policy keeps its own elite set of its own parameters, ranked by its
-        phase return R_i = Σ_t h_i(t) r̄(t) (h_i its time window: the GMR responsibility of the
-        initial policy; r̄ the profile-weighted reward), and its parameters follow eq. 3 on those elites.
+        weights w_m ∝ ln(μ + ½) − ln m for the m-th best, m ≤ μ = ⌊M/2⌋ (at least 1), 0 for the rest.
+        Rank weights depend on the order of the returns only, so a large term of the return, like
+        the obstacle's, cannot flatten them.
     beta : β of the exponential weighting.
-    mean_every : 0 (the paper: every trial is sampled), or k: every k-th trial is the current Θ̂
-        itself, without exploration noise. The weighted mean of the elites averages their noise
-        away (what evolution strategies call genetic repair), so it is often better than any
-        sample; tried every k-th time it can become the best policy found.
-    relative : False: trials are ranked by their return (eq. 3). True: by :func:`relative_credit`
-        of their reward terms R_j = Σ_t μ̂^r_tj r_tj (per phase: Σ_t h_i(t) μ̂^r_tj r_tj) against
-        the initial policy's, so that no reward the profile marks as relevant is traded for
-        another. Needs a weighting that accepts negative values (not "proportional").
-    credit_power : the power p of the relative credit (:func:`relative_credit`): 0, the weighted
-        geometric mean of the terms' ratios to the initial policy's; −1, their harmonic mean, where
-        a term's loss counts more against another's gain.
-    mirror : False: every trial is a new sample. True: mirrored sampling with sequential selection
-        (as in evolution strategies): after a trial Θ̂ + d that did not enter the elite set (of its
-        phase), the next trial is its mirror image Θ̂ − d. Θ̂ is unchanged by such a trial, and
-        where the return is locally linear the mirror of a worse step is a better one. Random
-        numbers are drawn for a mirrored trial all the same, so a run's stream does not depend on it.
-    adapt_floor : False: the minimum exploration Σ0 is fixed (eq. 3). True: the success rule of
-        evolution strategies (Rechenberg's 1/5) shrinks it: each run (each phase) scales Σ0 by s²,
-        s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) after each sampled trial, with
-        1{entered} whether the trial entered the elites and d = 1 + n/2 for its n parameters. Once
-        fewer than a fifth of the trials enter the elites, the search is no longer a random walk at
-        the scene's Σ0 but closes in on the elites; s never exceeds 1, so Σ0 stays the largest floor,
-        and never falls below 1/100 (:data:`SMALLEST_FLOOR_SCALE`), so Σ̂ stays positive definite.
-    pass_credit : 0 (the return's terms only), or a weight w > 0: the relative credit also counts
-        each via-point's closest pass, as one more term w · m_j exp(−α d*_j) per via-point (m_j its
-        profile mass Σ_t μ̂^r_tj, d*_j its closest approach; per phase, within the phase's window;
-        ``studies.pipeline.problem.Problem.pass_terms``). The return hardly sees how close a path that
-        sweeps past a via-point comes to it; this credit does, at the cost of return. Needs
-        ``relative``. Not a default: a search aimed at the closest-approach claims. It does not
-        tell whether a scene's claims can be reached at all; ``ctxreward probe`` does.
-    pass_guard : 0 (off), or a weight w > 0: the relative credit also counts each via-point's
-        closest pass *capped at the initial policy's*, as one more term w · m_j exp(−α max(d*_j, d⁰_j))
-        per via-point (m_j, d*_j as for ``pass_credit``; d⁰_j the initial policy's closest approach).
-        A trial that passes a via-point farther than the transferred policy loses credit; one that
-        passes closer gains none (the return's own terms pay for that). It keeps a search from
-        trading a via-point's pass for lingering near it, where eq. 4 is flat and the return grows
-        while the pass gets farther, without the pass credit's pull towards closer passes, which
-        costs return. Needs ``relative``. Part of the tip-locked studies' default; see the README.
-    nullspace_exploration : γ ≥ 1. 1: exploration noise of the same size in every direction of q
-        (eq. 3's Σ). γ > 1: along the redundant directions of each component's mean configuration,
-        those that leave the tracked point (and a locked task) where they are, the nullspace of their
-        Jacobian, the noise is γ times wider (``studies.pipeline.refinement.exploration_shape``). A body that
-        must clear an obstacle while its tip passes a via-point then explores the body's shape
-        without losing the pass. The tip studies' default has γ = 10, the tip-locked studies' γ = 6
-        (there the lock and the tracked point leave fewer redundant directions); see the README.
+    per_phase : False: one elite set ranked by the value told for the whole trial. True: each of the
+        ``phases`` blocks of Θ (one per policy component) keeps its own elites, ranked by the value
+        told for that phase, and follows eq. 3 on them.
+    mean_every : 0 (eq. 3: every trial is sampled), or k: every k-th trial is the current Θ̂ itself,
+        without noise. The weighted mean of the elites averages their noise away (genetic repair in
+        evolution strategies), so it is often better than any sample.
+    mirror : mirrored sampling with sequential selection: after a trial Θ̂ + d that did not enter the
+        elites (of its phase), the next trial is Θ̂ − d. Random numbers are drawn for a mirrored
+        trial all the same, so a run's stream does not depend on it.
+    adapt_floor : the success rule of evolution strategies (Rechenberg's 1/5) scales Σ0 of each run
+        and phase by s², s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) after each sampled
+        trial, d = 1 + n/2 for the phase's n parameters; s stays in [:data:`SMALLEST_FLOOR_SCALE`, 1].
     """
 
-    name: str
     weighting: str = "proportional"
-    per_phase: bool = False
     beta: float = 10.0
+    per_phase: bool = False
     mean_every: int = 0
-    relative: bool = False
     mirror: bool = False
-    credit_power: float = 0.0
     adapt_floor: bool = False
-    pass_credit: float = 0.0
-    pass_guard: float = 0.0
-    nullspace_exploration: float = 1.0
 
     def __post_init__(self) -> None:
-        for flag in ("per_phase", "relative", "mirror", "adapt_floor"):
-            if not isinstance(getattr(self, flag), (bool, np.bool_)):
-                raise ValueError(f"{flag} must be true or false, got {getattr(self, flag)!r}")
+        for name in ("per_phase", "mirror", "adapt_floor"):
+            _flag(self, name)
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
-        if not (np.isfinite(self.beta) and self.beta > 0):
+        if isinstance(self.beta, bool) or not (isinstance(self.beta, (int, float)) and np.isfinite(self.beta) and self.beta > 0):
             raise ValueError(f"beta must be a positive number, got {self.beta!r}")
-        if not (isinstance(self.mean_every, int) and self.mean_every >= 0):
+        if isinstance(self.mean_every, bool) or not (isinstance(self.mean_every, int) and self.mean_every >= 0):
             raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
-        if not (isinstance(self.credit_power, (int, float)) and _is_credit_power(self.credit_power)):
-            raise ValueError(f"credit_power must be a number ≤ 1, got {self.credit_power!r}")
-        if self.credit_power != 0 and not self.relative:
-            raise ValueError("credit_power is the power of the relative credit: it needs relative=True")
-        if self.relative and self.weighting == "proportional":
-            raise ValueError("relative credit can be negative: use the exponential or rank weighting, not the proportional one")
-        for weight in ("pass_credit", "pass_guard"):
-            value = getattr(self, weight)
-            if not _is_number_at_least(value, 0):
-                raise ValueError(f"{weight} must be a weight ≥ 0 (0: off), got {value!r}")
-            if value and not self.relative:
-                raise ValueError(f"{weight} adds terms to the relative credit: it needs relative=True")
-        gamma = self.nullspace_exploration
-        if not _is_number_at_least(gamma, 1):
-            raise ValueError(f"nullspace_exploration must be a number ≥ 1 (1: the same noise in every direction), got {gamma!r}")
 
     def weights(self, returns: np.ndarray) -> np.ndarray:
         """Normalised weights (..., M) of elites with returns (..., M); −inf marks an empty slot."""
@@ -272,62 +181,6 @@ class UpdateRule:
         # All-zero returns carry no preference: weigh the known policies equally.
         return np.where(total > 0, raw / np.where(total > 0, total, 1.0), known / known.sum(axis=-1, keepdims=True))
 
-    def settings(self) -> dict:
-        """The rule as JSON values (summary.json's ``update_rule``)."""
-        record: dict = {"name": self.name, "weighting": self.weighting, "per_phase": self.per_phase}
-        if self.weighting == "exponential":
-            record["beta"] = self.beta
-        if self.mean_every:
-            record["mean_every"] = self.mean_every
-        if self.relative:
-            record["relative"] = True
-        if self.mirror:
-            record["mirror"] = True
-        if self.credit_power:
-            record["credit_power"] = self.credit_power
-        if self.adapt_floor:
-            record["adapt_floor"] = True
-        if self.pass_credit:
-            record["pass_credit"] = self.pass_credit
-        if self.pass_guard:
-            record["pass_guard"] = self.pass_guard
-        if self.nullspace_exploration != 1:
-            record["nullspace_exploration"] = self.nullspace_exploration
-        return record
-
-
-PAPER_RULE = UpdateRule("paper")
-RULES = {
-    "paper": PAPER_RULE,  # eq. 3 exactly
-    "exponentiated": UpdateRule("exponentiated", "exponential"),
-    "phase": UpdateRule("phase", "exponential", per_phase=True),
-    "phase_proportional": UpdateRule("phase_proportional", "proportional", per_phase=True),
-    "ranked": UpdateRule("ranked", "rank"),
-    "phase_ranked": UpdateRule("phase_ranked", "rank", per_phase=True),
-    "phase_ranked_mean": UpdateRule("phase_ranked_mean", "rank", per_phase=True, mean_every=10),
-    "relative": UpdateRule("relative", "exponential", relative=True),
-    "relative_ranked": UpdateRule("relative_ranked", "rank", relative=True),
-    "relative_mirrored": UpdateRule("relative_mirrored", "exponential", relative=True, mirror=True),
-    "relative_phase_ranked_mean": UpdateRule("relative_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True),
-    "harmonic_mirrored": UpdateRule("harmonic_mirrored", "exponential", relative=True, mirror=True, credit_power=-1.0),
-    "power3_mirrored": UpdateRule("power3_mirrored", "exponential", relative=True, mirror=True, credit_power=-3.0),
-    "harmonic_phase_ranked_mean": UpdateRule("harmonic_phase_ranked_mean", "rank", per_phase=True, mean_every=10, relative=True,
-                                             credit_power=-1.0),
-    "harmonic_phase_ranked_mean_mirrored": UpdateRule("harmonic_phase_ranked_mean_mirrored", "rank", per_phase=True,
-                                                      mean_every=10, relative=True, credit_power=-1.0, mirror=True),
-    "harmonic_phase_adaptive": UpdateRule("harmonic_phase_adaptive", "rank", per_phase=True, mean_every=10, relative=True,
-                                          credit_power=-1.0, mirror=True, adapt_floor=True),
-    # searches aimed at the closest-approach claims (not defaults; README, "Update rules")
-    "harmonic_phase_pass": UpdateRule("harmonic_phase_pass", "rank", per_phase=True, mean_every=10, relative=True,
-                                      credit_power=-1.0, mirror=True, adapt_floor=True, pass_credit=1.0),
-    "power3_pass": UpdateRule("power3_pass", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_credit=1.0),
-    # the tip-locked default: power3_mirrored with the pass guard and the redundancy explored 6 times wider
-    "power3_guarded": UpdateRule("power3_guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=1.0,
-                                 nullspace_exploration=6.0),
-    # the tip default: harmonic_phase_adaptive exploring the tip's redundant directions 10 times wider
-    "harmonic_phase_nullspace": UpdateRule("harmonic_phase_nullspace", "rank", per_phase=True, mean_every=10, relative=True,
-                                           credit_power=-1.0, mirror=True, adapt_floor=True, nullspace_exploration=10.0),
-}
 
 SUCCESS_TARGET = 0.2  # the success rule's target rate of trials entering the elites (Rechenberg's 1/5)
 SMALLEST_FLOOR_SCALE = 0.01  # its floor never shrinks below 1/100 of Σ0's std: with rank weights the
@@ -344,14 +197,14 @@ class RewardWeightedEM:
     min_std : (dim,) standard deviations of the minimum exploration noise Σ_0 = diag(min_std²).
     n_best : M, the size of the ordered set of best policies used as importance sampling.
     runs : B. seeds : an int (spawns one stream per run) or B ``numpy.random.SeedSequence``.
-    rule : the :class:`UpdateRule` (default: the paper's eq. 3).
-    phases : with a per-phase rule, the number K of equal, contiguous blocks of Θ (one per
+    options : the :class:`SearchOptions` (default: eq. 3 exactly).
+    phases : with a per-phase search, the number K of equal, contiguous blocks of Θ (one per
         policy component, as :class:`GMMPolicy` lays them out) that keep their own elites.
 
-    Each run keeps its M best (Θ_m, R_m) found so far (per phase with a per-phase rule); after every
+    Each run keeps its M best (Θ_m, R_m) found so far (per phase with a per-phase search); after every
     ``tell`` its Θ̂ and Σ̂^Θ follow eq. 3 (Σ̂ = Σ_m w_m (Θ_m − Θ̂)(Θ_m − Θ̂)ᵀ + Σ_0, w_m from the
     rule; block-diagonal per phase). Until M policies are known, the exploration covariance stays
-    diag(initial_std²). The paper's proportional weights need returns ≥ 0. With the rule's
+    diag(initial_std²). The paper's proportional weights need returns ≥ 0. With the options'
     ``adapt_floor``, Σ_0 of each run and phase is scaled by ``floor_scale``² (B, blocks), ≤ 1.
     """
 
@@ -363,7 +216,7 @@ class RewardWeightedEM:
         n_best: int = 10,
         runs: int = 1,
         seeds: int | Sequence[np.random.SeedSequence] = 0,
-        rule: UpdateRule = PAPER_RULE,
+        options: SearchOptions = SearchOptions(),
         phases: int = 1,
         shape: np.ndarray | None = None,
     ):
@@ -375,10 +228,10 @@ class RewardWeightedEM:
             raise ValueError("initial_std must be positive and min_std non-negative")
         if n_best < 1:
             raise ValueError(f"n_best (M) must be at least 1, got {n_best}")
-        blocks = phases if rule.per_phase else 1
+        blocks = phases if options.per_phase else 1
         if blocks < 1 or dim % blocks:
             raise ValueError(f"{dim} parameters cannot be split into {phases} equal phases")
-        self.runs, self.dim, self.n_best, self.rule, self.blocks = runs, dim, int(n_best), rule, blocks
+        self.runs, self.dim, self.n_best, self.options, self.blocks = runs, dim, int(n_best), options, blocks
         self.block_dim = dim // blocks
         self.mean = np.array(np.broadcast_to(mean, (runs, dim)))
         self.initial_covariance = self._shaped(self._block_diagonal(initial_std), shape)
@@ -420,20 +273,20 @@ class RewardWeightedEM:
         return blocks @ covariance @ np.swapaxes(blocks, -1, -2)
 
     def ask(self) -> np.ndarray:
-        """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim); with the rule's ``mean_every``
+        """One new policy per run sampled from N(Θ̂, Σ̂^Θ): (B, dim); with ``options.mean_every``
         = k, every k-th trial after the initial policy is Θ̂ itself (no random numbers drawn); with
         its ``mirror``, a phase whose last trial failed to enter its elites gets that trial's mirror."""
-        k = self.rule.mean_every
+        k = self.options.mean_every
         self.asked_sample = not (k and self.iterations > 0 and self.iterations % k == 0)
         if not self.asked_sample:
-            if self.rule.mirror:
+            if self.options.mirror:
                 self.asked_mirror = np.ones_like(self.mirror_next)  # a mean trial is never mirrored
             return self.mean.copy()
         noise = np.stack([rng.standard_normal(self.dim) for rng in self.rngs]).reshape(self.runs, self.blocks, self.block_dim)
         if self._factor is None:
             self._factor = np.linalg.cholesky(self.covariance)
         step = (self._factor @ noise[..., None])[..., 0]
-        if self.rule.mirror:
+        if self.options.mirror:
             step = np.where(self.mirror_next[..., None], -self.last_step, step)
             self.last_step, self.asked_mirror = step, self.mirror_next.copy()
         return self.mean + step.reshape(self.runs, self.dim)
@@ -441,7 +294,7 @@ class RewardWeightedEM:
     def tell(self, thetas: np.ndarray, returns: np.ndarray, phase_returns: np.ndarray | None = None) -> None:
         """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3).
 
-        A per-phase rule also needs ``phase_returns`` (B, K): each phase's share of the return."""
+        A per-phase search also needs ``phase_returns`` (B, K): each phase's share of the return."""
         thetas = np.asarray(thetas, dtype=float)
         returns = np.asarray(returns, dtype=float)
         if thetas.shape != (self.runs, self.dim) or returns.shape != (self.runs,):
@@ -450,16 +303,16 @@ class RewardWeightedEM:
                 f"got {thetas.shape} and {returns.shape}"
             )
         ranking = returns[:, None]
-        if self.rule.per_phase:
+        if self.options.per_phase:
             if phase_returns is None or np.shape(phase_returns) != (self.runs, self.blocks):
-                raise ValueError(f"the {self.rule.name!r} rule needs phase returns ({self.runs}, {self.blocks}), "
+                raise ValueError(f"a per-phase search needs phase returns ({self.runs}, {self.blocks}), "
                                  f"got {None if phase_returns is None else np.shape(phase_returns)}")
             ranking = np.asarray(phase_returns, dtype=float)
-        bad = ~np.isfinite(ranking) | ((ranking < 0) if self.rule.weighting == "proportional" else False)
+        bad = ~np.isfinite(ranking) | ((ranking < 0) if self.options.weighting == "proportional" else False)
         if np.any(bad) or not np.all(np.isfinite(returns)):
             run = int(np.flatnonzero(bad.any(axis=1) | ~np.isfinite(returns))[0])
             raise ValueError(
-                f"returns must be finite{' and non-negative (eq. 3 weighs by them)' if self.rule.weighting == 'proportional' else ''}; "
+                f"returns must be finite{' and non-negative (eq. 3 weighs by them)' if self.options.weighting == 'proportional' else ''}; "
                 f"run {run} got {returns[run]} ({ranking[run].tolist()} per phase)"
             )
         improved = returns > self.best_return
@@ -471,12 +324,12 @@ class RewardWeightedEM:
         self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
         self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
         entered = np.any(order == self.n_best, axis=2)  # (B, blocks): the new trial (last in all_*) is among the elites
-        if self.rule.mirror:
+        if self.options.mirror:
             sampled = np.zeros_like(entered) if self.asked_mirror is None else ~self.asked_mirror  # new samples, not mirrors
             self.mirror_next = ~entered & sampled
             self.asked_mirror = None
         changed = entered
-        if self.rule.adapt_floor and self.asked_sample:
+        if self.options.adapt_floor and self.asked_sample:
             changed = entered | self._adapt_floor(entered)
         self.asked_sample = False
         self.iterations += 1
@@ -498,7 +351,7 @@ class RewardWeightedEM:
         if len(runs) == 0:
             return
         elite_returns, elite_thetas = self.elite_returns[runs, blocks], self.elite_thetas[runs, blocks]  # (n, M), (n, M, d)
-        weights = self.rule.weights(elite_returns)
+        weights = self.options.weights(elite_returns)
         mean = np.sum(weights[..., None] * elite_thetas, axis=1)  # (n, d)
         deviations = elite_thetas - mean[:, None, :]
         spread = (deviations * weights[..., None]).transpose(0, 2, 1) @ deviations
@@ -539,10 +392,8 @@ class RewardWeightedEM:
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
         self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
         self.iterations = state["iterations"]
-        if "last_step" in state:  # absent from the checkpoints of versions without mirrored sampling
-            self.last_step, self.mirror_next = state["last_step"].copy(), state["mirror_next"].copy()
-        if "floor_scale" in state:  # absent from the checkpoints of versions without the adaptive floor
-            self.floor_scale = state["floor_scale"].copy()
+        self.last_step, self.mirror_next = state["last_step"].copy(), state["mirror_next"].copy()
+        self.floor_scale = state["floor_scale"].copy()
         for rng, rng_state in zip(self.rngs, state["rngs"]):
             rng.bit_generator.state = rng_state
 

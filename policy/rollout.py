@@ -78,12 +78,13 @@ class CompiledTipRollout:
                               axis=-1).reshape(len(priors), -1)
 
     def __call__(self, priors: np.ndarray, means: np.ndarray, covariances: np.ndarray, t: np.ndarray,
-                 obstacles: np.ndarray, viapoints: np.ndarray) -> tuple[np.ndarray, ...]:
+                 obstacles: np.ndarray, viapoints: np.ndarray, threads: int | None = None) -> tuple[np.ndarray, ...]:
         """B mixtures at the N times t (N,): q (B, N, O), tracked (B, N, 3) m, the backbone's distances
         to the obstacle centres (k, 3) → (B, N, k) m, the tracked point's to the via-points (V, 3) → (B, N, V) m."""
         B, N = len(priors), len(t)
         outputs = self._run(N)(self.parameters(priors, means, covariances), np.asarray(t, dtype=float),
-                               np.asarray(obstacles, dtype=float).reshape(-1), np.asarray(viapoints, dtype=float).reshape(-1))
+                               np.asarray(obstacles, dtype=float).reshape(-1), np.asarray(viapoints, dtype=float).reshape(-1),
+                               threads=threads)
         q, tracked, body_distances, point_distances = (np.swapaxes(o, 1, 2) for o in outputs)  # (B, ·, N) → (B, N, ·)
         if not (np.all(np.isfinite(tracked)) and np.all(np.isfinite(body_distances))):
             self.robot.check_configuration(q)  # names the degenerate module

@@ -1,10 +1,10 @@
 """The ``ctxreward`` command.
 
     ctxreward study <name> [--runs R] [--iterations I] [--seed S] [--scene FILE] [--demo FILE] [--out DIR]
-                           [--no-rrd] [--jobs N] [--quiet] [--resume OUT] [study options]
+                           [--rule PRESET[+OPTION=VALUE...]] [--no-rrd] [--jobs N] [--quiet] [--resume OUT] [study options]
         tip, generalize [--viapoints "x,y,z;x,y,z;x,y,z"], midpoint [--point 1.5], and every study
         the registry finds (``studies.registry``)
-    ctxreward compare [--study tip] [--scene FILE] [--runs R] [--iterations I] [--seed S]
+    ctxreward compare [--study tip] [--scene FILE] [--suite] [--methods paper,tip,cma,...] [--runs R] [--iterations I] [--seed S]
     ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo]
     ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
                     [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd]
@@ -20,17 +20,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from policy import RULES
 from studies import registry
 from studies.runner.checkpoint import read_spec, spec_from_record
-from studies.tools.compare import methods, run_compare
+from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.builtin.generalize import parse_viapoints
 from studies.runner.outdir import OutputDirectory
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
-from studies.pipeline.refinement import DEFAULT_LOCKED_RULE, DEFAULT_RULE
-from studies.runner.run import StudyInterrupted
+from studies.pipeline.rule import OPTIONS, PRESETS, parse_rule
+from studies.runner.run import StudyInterrupted, run_study
 from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
 from studies.outputs.schema import GeneralizeSummary, Summary
 from studies.pipeline.setup import StudySpec
@@ -97,12 +96,19 @@ def _reward_components(text: str) -> int | str:
     return value
 
 
+def _rule(text: str) -> str:
+    """An update rule PRESET[+OPTION=VALUE...], checked now."""
+    try:
+        return parse_rule(text).label
+    except InputError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _methods(text: str) -> list[str]:
     names = [name.strip() for name in text.split(",") if name.strip()]
-    unknown = [name for name in names if name not in methods()]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(f"unknown method(s) {unknown}; expected some of {methods()}")
-    return names
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated methods: update rules PRESET[+OPTION=VALUE...] or {list(BASELINES)}")
+    return [name if name in BASELINES else _rule(name) for name in names]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -125,8 +131,9 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
-    sub.add_argument("--rule", choices=sorted(RULES), help=f"the refinement's update rule (default: the scene's, else {DEFAULT_RULE!r}, "
-                                                                   f"{DEFAULT_LOCKED_RULE!r} for tip-locked studies)")
+    sub.add_argument("--rule", type=_rule, metavar="PRESET[+OPTION=VALUE...]",
+                     help=f"the refinement's update rule: a preset of {list(PRESETS)} with options of {list(OPTIONS)} set on it, "
+                          f"e.g. tip_locked+pass_guard=0 (default: the scene's, else 'tip', 'tip_locked' for tip-locked studies)")
     sub.add_argument("--resume", type=Path, metavar="OUT",
                      help="continue the interrupted study in OUT (its settings are read from OUT)")
     sub.add_argument("--overwrite", action="store_true", help="replace what the output directory holds (default: refuse)")
@@ -142,40 +149,42 @@ def build_parser() -> argparse.ArgumentParser:
         _add_common_study_arguments(sub, name)
         study.add_arguments(sub)
     sweepable = [name for name, study in registry.studies_by_name().items() if study.sweepable]
-    compare = commands.add_parser("compare", help="every update rule, a context-free ablation and CMA-ES, on a scene or the suite")
-    compare.add_argument("--study", choices=sweepable, default="tip")
+    compare = commands.add_parser("compare", help="update rules, a context-free ablation and CMA-ES, on a scene or the suite")
+    compare.add_argument("--study", choices=sweepable, default="tip", help="the study whose setup every method refines (default: tip)")
     compare.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
     compare.add_argument("--suite", action="store_true", help="every scene of the suite (studies/scenes/suite_*.toml)")
-    compare.add_argument("--methods", type=_methods, help=f"comma-separated, from {methods()} (default: all)")
-    compare.add_argument("--runs", type=_positive_int)
-    compare.add_argument("--iterations", type=_positive_int, help="rollouts per run (the same budget for every method)")
-    compare.add_argument("--seed", type=_non_negative_int, default=0)
-    compare.add_argument("--reward-components", type=_reward_components)
-    compare.add_argument("--out", type=Path, default=Path("results") / "compare")
-    compare.add_argument("--quiet", action="store_true")
+    compare.add_argument("--methods", type=_methods, metavar="M1,M2,...",
+                         help=f"comma-separated: update rules PRESET[+OPTION=VALUE...] and {list(BASELINES)} "
+                              f"(default: {', '.join([*PRESETS, *BASELINES])})")
+    compare.add_argument("--runs", type=_positive_int, help="runs per method (default: the scene's)")
+    compare.add_argument("--iterations", type=_positive_int, help="rollouts per run, the same budget for every method (default: the scene's)")
+    compare.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the runs' random streams, the same for every method (default: 0)")
+    compare.add_argument("--reward-components", type=_reward_components, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
+    compare.add_argument("--out", type=Path, default=Path("results") / "compare", help="output directory (default: results/compare)")
+    compare.add_argument("--quiet", action="store_true", help="no line per method")
     probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.tools.probe)")
-    probe.add_argument("--study", choices=sweepable, default="tip")
+    probe.add_argument("--study", choices=sweepable, default="tip", help="the study whose claims are probed (default: tip)")
     probe.add_argument("--scene", type=Path, help="scene file (default: the paper's)")
     probe.add_argument("--rollouts", type=_positive_int, default=5000, help="rollouts per restart (default 5000)")
     probe.add_argument("--restarts", type=_positive_int, default=3, help="independent CMA-ES runs (default 3)")
-    probe.add_argument("--seed", type=_non_negative_int, default=0)
+    probe.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the restarts (default: 0)")
     probe.add_argument("--step", type=_positive_float, default=0.02,
                        help="CMA-ES's initial step, in rest lengths (q) and durations (t) (default 0.02)")
     probe.add_argument("--against", choices=AGAINST,
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
                             "(default: the study's claims: both for tip, initial for tip-locked)")
-    probe.add_argument("--out", type=Path, default=Path("results") / "probe")
+    probe.add_argument("--out", type=Path, default=Path("results") / "probe", help="output directory (default: results/probe)")
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
-    sweep.add_argument("--study", choices=sweepable, default="tip")
-    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0])
+    sweep.add_argument("--study", choices=sweepable, default="tip", help="the study of every cell (default: tip)")
+    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
     sweep.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
     sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1), help="runs per study, e.g. 10,30")
     sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
     sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     sweep.add_argument("--scheduler", help="address of a Dask distributed scheduler (tcp://host:8786)")
-    sweep.add_argument("--out", type=Path, default=Path("results") / "sweep")
+    sweep.add_argument("--out", type=Path, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
     sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
-    sweep.add_argument("--quiet", action="store_true")
+    sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
 
@@ -187,7 +196,8 @@ def run_sweep_command(args: argparse.Namespace) -> list[dict]:
     return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd, quiet=args.quiet)
 
 
-def run_command(args: argparse.Namespace) -> Summary | GeneralizeSummary:
+def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, Path]:
+    """Run (or resume) the study the arguments name; its summary and output directory."""
     study = registry.get(args.study)
     if args.resume is not None:
         given = [f"--{name.replace('_', '-')}" for name in RESUME_CONFLICTS if getattr(args, name) not in (None, False)]
@@ -206,8 +216,9 @@ def run_command(args: argparse.Namespace) -> Summary | GeneralizeSummary:
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
-    return study.run(spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
-                     overwrite=args.overwrite)
+    summary = run_study(study, spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
+                        overwrite=args.overwrite)
+    return summary, out
 
 
 # Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
@@ -240,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
             rows = run_sweep_command(args)
             print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")
             return 0
-        summary = run_command(args)
+        summary, out = run_command(args)
     except StudyInterrupted as interrupted:
         sys.stderr.write(f"ctxreward: {interrupted}\n")
         return 128 + int(interrupted.signal_number)
@@ -249,8 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sets = summary.sets if isinstance(summary, GeneralizeSummary) else [summary]
     print("\n".join(headline(s) for s in sets))
-    if args.out is None and not args.quiet:
-        print(f"results in results/{args.study}/")
+    if not args.quiet:
+        print(f"results in {out}/")
     return 0
 
 

@@ -8,10 +8,11 @@ A study is a :class:`Study` subclass with
   displaced via-points, ...), with :meth:`add_arguments` / :meth:`options_from_arguments` for the
   command line and :meth:`options_record` / :meth:`options_from_record` for ``run.json``;
 - :meth:`build_setup`: scene + demonstration → reward profile → transfer → problem and settings;
-- :meth:`summary_fields`: top-level keys it adds to ``summary.json``.
+- :meth:`summary_fields`: top-level keys it adds to ``summary.json``;
+- for a study made of several refinements (the generalisation), :meth:`parts` and :meth:`combine`.
 
-``studies.registry`` finds the studies; the command line, sweeps, checkpoints and results take
-everything else from these declarations.
+``studies.registry`` finds the studies; ``studies.runner.run.run_study`` runs any of them, and the
+command line, sweeps, checkpoints and results take everything else from these declarations.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from studies.errors import OptionError
-from studies.runner.run import run_study
 from studies.pipeline.scene import Scene, load_scene
 from studies.outputs.schema import GeneralizeSummary, Summary
 from studies.pipeline.setup import StudySetup, StudySpec
@@ -79,8 +79,11 @@ class Study:
         """Top-level keys this study adds to summary.json."""
         return {}
 
-    def run(self, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-            resume: bool = False, overwrite: bool = False) -> Summary | GeneralizeSummary:
-        """Run the study into ``out``: continue the interrupted study there (``resume``), or start
-        a new one in an empty directory (``overwrite``: clear what it holds first)."""
-        return run_study(self, spec, out, rrd=rrd, jobs=jobs, quiet=quiet, resume=resume, overwrite=overwrite)
+    def parts(self, spec: StudySpec) -> dict[str, StudySpec]:
+        """The refinements a study is made of, by sub-directory name; empty (the default): one
+        refinement, in the output directory itself."""
+        return {}
+
+    def combine(self, out: Path, summaries: list[Summary]) -> GeneralizeSummary:
+        """The top-level summary (and any files of its own in ``out``) of a study made of :meth:`parts`."""
+        raise NotImplementedError(f"the {self.name} study has parts but does not combine them")

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from policy import GMM
+from studies.runner.run import run_study
 from studies import registry
-from studies.tools.compare import methods, run_compare
+from studies.tools.compare import default_methods, run_compare
 from studies.pipeline.scene import DEFAULT_SCENE
 from studies.pipeline.setup import StudySpec
 
@@ -19,17 +20,17 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
     spec = StudySpec("tip", runs=3, iterations=24, seed=4)
     table = run_compare(TIP, [spec, spec.with_(scene_path=DEFAULT_SCENE.parent / "suite_a.toml")], tmp_path, quiet=True)
     assert [Path(s["scene"]).name for s in table["scenes"]] == ["paper.toml", "suite_a.toml"]
-    assert list(table["scenes"][0]["methods"]) == methods() and "paper" in methods() and "cma" in methods()
+    assert list(table["scenes"][0]["methods"]) == default_methods() == ["paper", "tip", "tip_locked", "uniform", "cma"]
     for name in ("compare.json", "compare.md", "compare.png"):
         assert (tmp_path / name).stat().st_size > 0
     # each rule's entry is exactly the tip study with that rule, the same seed and budget
-    for rule in ("paper", "phase"):
-        study = TIP.run(spec.with_(rule=rule), tmp_path / rule, rrd=False, quiet=True)
+    for rule in ("paper", "tip"):
+        study = run_study(TIP, spec.with_(rule=rule), tmp_path / rule, rrd=False, quiet=True)
         entry = table["scenes"][0]["methods"][rule]
         np.testing.assert_allclose(entry["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
         assert entry["runs_closer_than_demo"] == study.claims.runs_closer_than_demo
     for scene in table["scenes"]:
-        assert scene["study_rule"] == TIP.build_setup(spec).settings.rule.name  # the one the figure draws thick
+        assert scene["study_rule"] == TIP.build_setup(spec).settings.rule.label == "tip"  # the one the figure draws thick
         cma_curve = scene["curves"]["cma"]
         assert scene["methods"]["cma"]["rollouts_to_cma_final"] == 1 + int(np.flatnonzero(np.array(cma_curve) >= scene["cma_final_return"])[0])
         for method in scene["methods"].values():
@@ -38,7 +39,7 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
     summary, budget = table["summary"], spec.iterations
     assert json.loads((tmp_path / "compare.json").read_text())["summary"] == summary
     assert "## Across the 2 scenes" in (tmp_path / "compare.md").read_text()
-    for method in methods():
+    for method in default_methods():
         row = summary[method]
         assert row["runs_closer_than_initial"] == sum(s["methods"][method]["runs_closer_than_initial"] for s in table["scenes"])
         assert row["runs"] == 2 * spec.runs and row["scenes"] == 2
@@ -71,7 +72,7 @@ def test_dirichlet_process_keeps_the_components_it_needs():
 
 @pytest.mark.parametrize("method, expected", [("auto", 8), ("dirichlet", 4)])
 def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method, expected):
-    s = TIP.run(StudySpec("tip", runs=2, iterations=3, reward_components=method), tmp_path, rrd=False, quiet=True)
+    s = run_study(TIP, StudySpec("tip", runs=2, iterations=3, reward_components=method), tmp_path, rrd=False, quiet=True)
     assert s.reward_components == expected
     names = s.candidates
     assert s.reward_profile_max[names.index("viapoint_1")] < 0.05  # still irrelevant
@@ -82,7 +83,7 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     text = DEFAULT_SCENE.read_text().replace('context = "time" ', 'context = "time+obstacle_distance" ')
     scene.write_text(text.replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")))
     spec = StudySpec("tip", scene_path=scene, runs=3, iterations=20)
-    s = TIP.run(spec, tmp_path / "out", rrd=False, quiet=True)
+    s = run_study(TIP, spec, tmp_path / "out", rrd=False, quiet=True)
     assert s.reward_context == "time+obstacle_distance" and s.claims.runs_improved == 3
 
     setup = TIP.build_setup(spec)
@@ -146,7 +147,7 @@ def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
         trial = problem.evaluate(np.array(restart.theta)[None])
         closest = problem.viapoint_distances(trial.tracked)[0, relevant]
         drift = max(float(np.max(v)) for k, v in trial.drift.items() if k != "refused_steps")
-        holds = bool(problem.contact_free(trial.body)[0] and drift <= 1e-6 and np.all(closest < initial))
+        holds = bool(problem.contact_free(problem.body(trial))[0] and drift <= 1e-6 and np.all(closest < initial))
         assert holds == restart.meets_claims
         np.testing.assert_allclose(closest, restart.closest_m, rtol=1e-12)
         assert restart.rollouts == 150 and (restart.first_meeting_rollout is not None) >= restart.meets_claims

@@ -6,6 +6,7 @@ import threading
 
 import pytest
 
+from studies.runner.run import run_study
 from studies.outputs.io import Helpers, can_fork
 
 
@@ -16,12 +17,10 @@ def write(name):
 
 
 @pytest.mark.parametrize("serial", [False, True])
-def test_every_task_runs_on_the_payload_and_a_failing_task_raises(tmp_path, monkeypatch, serial):
-    if serial:
-        monkeypatch.setenv("CTXREWARD_SERIAL_OUTPUTS", "1")
-    assert can_fork() is (not serial)
+def test_every_task_runs_on_the_payload_and_a_failing_task_raises(tmp_path, serial):
+    assert can_fork()
     ready = []
-    with Helpers([write("a"), write("b")], ready=lambda: ready.append(1)) as helpers:
+    with Helpers([write("a"), write("b")], ready=lambda: ready.append(1), parallel=not serial) as helpers:
         helpers.run(tmp_path, here=lambda: (tmp_path / "here").write_text("h"))
     pids = {(tmp_path / name).read_text() for name in "ab"}
     assert (tmp_path / "here").read_text() == "h"
@@ -34,7 +33,7 @@ def test_every_task_runs_on_the_payload_and_a_failing_task_raises(tmp_path, monk
     def fails(payload):
         raise OSError("disk full")
 
-    with pytest.raises(OSError if serial else RuntimeError), Helpers([write("c"), fails]) as helpers:
+    with pytest.raises(OSError if serial else RuntimeError), Helpers([write("c"), fails], parallel=not serial) as helpers:
         helpers.run(tmp_path, here=lambda: (tmp_path / "after").write_text("a"))
     assert (tmp_path / "c").exists() and (serial or (tmp_path / "after").exists())  # this process finished its part first
 
@@ -62,7 +61,7 @@ def test_no_fork_from_another_thread():
     assert seen == [False]
 
 
-def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path, monkeypatch):
+def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path):
     """The helper forked before the refinement (shared trial log, figures in two processes) and the
     serial fallback write the same figures and arrays, and a recording with every trial."""
     from studies import registry
@@ -70,9 +69,8 @@ def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path, mon
     from studies.pipeline.setup import StudySpec
 
     study, spec = registry.get("tip"), StudySpec("tip", runs=3, iterations=6, seed=2)
-    study.run(spec, tmp_path / "forked", quiet=True)
-    monkeypatch.setenv("CTXREWARD_SERIAL_OUTPUTS", "1")
-    study.run(spec, tmp_path / "serial", quiet=True)
+    run_study(study, spec, tmp_path / "forked", quiet=True)
+    run_study(study, spec, tmp_path / "serial", quiet=True, parallel_outputs=False)
     for name in ("results.npz", "returns.png", "rewards.png", "policy.png", "motion.png"):
         assert (tmp_path / "forked" / name).read_bytes() == (tmp_path / "serial" / name).read_bytes(), name
     assert sum(count_trials(tmp_path / "forked" / "trials.rrd").values()) == 3 * 6

@@ -8,6 +8,7 @@ import pytest
 from kinematics import ContinuumRobot
 from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
 from nullspace.tasks import axis_angle_between
+from studies.runner.run import run_study
 from studies.outputs.recording import count_trials
 from studies.builtin.midpoint import STUDY as MIDPOINT
 from studies.pipeline.scene import DEFAULT_SCENE
@@ -114,7 +115,7 @@ def test_lock_guard_holds_where_corrections_fail(robot):
 
 def test_midpoint_study_shows_the_papers_claims(tmp_path):
     """Default scene, 20 runs × 100 iterations (Section IV-D), rerun recording included."""
-    s = MIDPOINT.run(StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
+    s = run_study(MIDPOINT, StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
     c = s.claims
     assert s.candidates == ["viapoint_2", "viapoint_3", "obstacle"] and s.tracked_point == 1.5
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6

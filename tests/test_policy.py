@@ -7,8 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from policy import (RULES, GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, UpdateRule, ViaPointReward,
-                    evaluate_rewards, relative_credit)
+from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, RewardWeightedEM, SearchOptions, ViaPointReward, evaluate_rewards
 
 
 def random_spd(rng, D):
@@ -209,19 +208,19 @@ def test_negative_or_nan_returns_are_rejected():
         search.tell(np.zeros((2, 2)), np.array([np.nan, 1.0]))
 
 
-def test_update_rule_weights_are_the_closed_forms():
+def test_search_weights_are_the_closed_forms():
     returns = np.array([[4.0, 3.0, 1.0, -np.inf]])
-    np.testing.assert_allclose(RULES["paper"].weights(returns), [[0.5, 0.375, 0.125, 0.0]])
+    np.testing.assert_allclose(SearchOptions().weights(returns), [[0.5, 0.375, 0.125, 0.0]])
     beta = 10.0
     expected = np.exp(beta * (np.array([4.0, 3.0, 1.0]) - 4.0) / 3.0)
-    np.testing.assert_allclose(UpdateRule("e", "exponential", beta=beta).weights(returns)[0, :3], expected / expected.sum())
-    assert UpdateRule("e", "exponential").weights(returns)[0, 3] == 0.0
-    np.testing.assert_allclose(UpdateRule("e", "exponential").weights(np.full((1, 3), 7.0)), [[1 / 3] * 3])  # no spread
+    np.testing.assert_allclose(SearchOptions("exponential", beta=beta).weights(returns)[0, :3], expected / expected.sum())
+    assert SearchOptions("exponential").weights(returns)[0, 3] == 0.0
+    np.testing.assert_allclose(SearchOptions("exponential").weights(np.full((1, 3), 7.0)), [[1 / 3] * 3])  # no spread
     # the exponential weights depend on the spread of the returns, not on a constant added to all
-    shifted = UpdateRule("e", "exponential").weights(returns + 200.0)
-    np.testing.assert_allclose(shifted, UpdateRule("e", "exponential").weights(returns))
+    shifted = SearchOptions("exponential").weights(returns + 200.0)
+    np.testing.assert_allclose(shifted, SearchOptions("exponential").weights(returns))
     # rank weights: ln(μ + ½) − ln m for the μ = M/2 best by position in the order of the returns, whatever their values
-    rank = UpdateRule("r", "rank")
+    rank = SearchOptions("rank")
     six = np.array([[6.0, 5.0, 4.0, 3.0, 2.0, -np.inf]])
     expected = np.log(3.5) - np.log([1.0, 2.0, 3.0])
     np.testing.assert_allclose(rank.weights(six)[0], np.concatenate([expected / expected.sum(), [0, 0, 0]]))
@@ -231,66 +230,6 @@ def test_update_rule_weights_are_the_closed_forms():
     np.testing.assert_allclose(rank.weights(np.array([[2.0, 7.0, 3.0]])), [[0.0, 1.0, 0.0]])  # M = 3: μ = 1, the best
 
 
-def test_relative_credit_is_the_weighted_log_of_each_terms_change():
-    reference = np.array([8.0, 2.0, 190.0])
-    terms = np.array([[9.0, 1.5, 200.0], [8.0, 2.0, 190.0]])
-    expected = np.sum(reference * np.log(terms / reference), axis=-1)
-    np.testing.assert_allclose(relative_credit(terms, reference), expected, rtol=1e-14)
-    assert relative_credit(reference, reference) == 0.0
-    # to first order it is the change of the plain sum Σ_j R_j ...
-    step = np.array([1e-4, -2e-4, 3e-4])
-    assert relative_credit(reference + step, reference) == pytest.approx(step.sum(), rel=1e-3)
-    # ... but a trade that keeps the sum is worse than the reference, and worse the more lopsided it is
-    trades = reference + np.array([[1.0, -1.0, 0.0], [1.9, -1.9, 0.0]])
-    credit = relative_credit(trades, reference)
-    assert credit[1] < credit[0] < 0.0
-    # per phase: (B, K, P) against (K, P)
-    phases = np.stack([terms, terms[::-1]], axis=1)
-    np.testing.assert_allclose(relative_credit(phases, np.stack([reference, reference]))[:, 0], expected)
-
-
-def test_relative_credit_ignores_terms_too_small_to_count():
-    """A candidate whose term is below 1/1000 of the total (an irrelevant via-point) cannot move the ranking."""
-    reference = np.array([8.0, 2.0, 1e-9])
-    np.testing.assert_array_equal(relative_credit(np.array([8.0, 2.0, 1e-6]), reference), 0.0)
-    assert np.isfinite(relative_credit(np.array([0.0, 0.0, 0.0]), reference))
-    with pytest.raises(ValueError, match="non-negative"):
-        relative_credit(np.array([-1.0, 2.0, 0.0]), reference)
-    with pytest.raises(ValueError, match="proportional"):
-        UpdateRule("r", "proportional", relative=True)
-    assert RULES["relative"].settings()["relative"] is True and "relative" not in RULES["paper"].settings()
-
-
-def test_relative_credit_of_a_power_ranks_like_the_weighted_power_mean_of_the_ratios():
-    reference = np.array([8.0, 2.0, 190.0])
-    terms = np.array([[9.0, 1.5, 200.0], [8.5, 2.5, 189.0], [12.0, 1.0, 201.0], [7.9, 2.1, 191.0]])
-    ratios, weights = terms / reference, reference / reference.sum()
-    for power in (-2.0, -1.0, -0.5, 0.5, 1.0):
-        credit = relative_credit(terms, reference, power=power)
-        # the closed form Σ_j R⁰_j ((R_j / R⁰_j)^p − 1) / p ...
-        np.testing.assert_allclose(credit, np.sum(reference * (ratios**power - 1.0), axis=-1) / power, rtol=1e-12)
-        # ... orders the trials as their weighted power mean M_p = (Σ_j w_j x_j^p)^(1/p) does
-        power_mean = np.sum(weights * ratios**power, axis=-1) ** (1.0 / power)
-        np.testing.assert_array_equal(np.argsort(credit), np.argsort(power_mean))
-        step = np.array([1e-4, -2e-4, 3e-4])  # first order: the change of Σ_j R_j, for every power
-        assert relative_credit(reference + step, reference, power=power) == pytest.approx(step.sum(), rel=1e-3)
-    # p = 1 is the return's own change; p → 0 the logarithm
-    np.testing.assert_allclose(relative_credit(terms, reference, power=1.0), terms.sum(-1) - reference.sum(), atol=1e-12)
-    np.testing.assert_allclose(relative_credit(terms, reference, power=-1e-5), relative_credit(terms, reference), atol=1e-4)
-    # the lower the power, the more a lopsided trade costs: 1.5 of via-point 2's 2.0 for 1.5 more at via-point 1
-    trade = reference + np.array([1.5, -1.5, 0.0])
-    assert relative_credit(trade, reference, power=-1.0) < relative_credit(trade, reference) < 0.0
-    assert relative_credit(trade, reference, power=1.0) == pytest.approx(0.0, abs=1e-12)
-    for bad in (1.5, np.nan, np.inf):
-        with pytest.raises(ValueError, match="power"):
-            relative_credit(terms, reference, power=bad)
-    with pytest.raises(ValueError, match="credit_power"):
-        UpdateRule("r", "rank", credit_power=-1.0)  # a power of the relative credit without relative credit
-    with pytest.raises(ValueError, match="credit_power"):
-        UpdateRule("r", "rank", relative=True, credit_power=2.0)
-    assert RULES["harmonic_mirrored"].settings()["credit_power"] == -1.0 and "credit_power" not in RULES["relative"].settings()
-
-
 def two_phase_returns(thetas, optimum):
     """A big term on the first half of Θ and a small one on the second: (total (B,), per phase (B, 2))."""
     big = 100 * np.exp(-np.sum((thetas[:, :4] - optimum[:4]) ** 2, axis=-1) / 0.5)
@@ -298,9 +237,9 @@ def two_phase_returns(thetas, optimum):
     return big + small, np.stack([big, small], axis=1)
 
 
-def search_two_phases(rule, iterations=300, seeds=0, runs=5):
+def search_two_phases(options, iterations=300, seeds=0, runs=5):
     optimum = np.linspace(-1, 1, 8)
-    search = RewardWeightedEM(np.zeros(8), initial_std=0.5, min_std=0.1, n_best=10, runs=runs, seeds=seeds, rule=rule, phases=2)
+    search = RewardWeightedEM(np.zeros(8), initial_std=0.5, min_std=0.1, n_best=10, runs=runs, seeds=seeds, options=options, phases=2)
     search.tell(search.mean.copy(), *two_phase_returns(search.mean, optimum))
     for _ in range(iterations):
         thetas = search.ask()
@@ -311,21 +250,25 @@ def search_two_phases(rule, iterations=300, seeds=0, runs=5):
 def test_per_phase_credit_finds_what_the_whole_return_hides():
     """The small term's parameters: eq. 3 on the whole return leaves them far from their optimum
     (its weights barely differ), per-phase credit brings them to it."""
-    paper, optimum = search_two_phases(RULES["paper"])
-    phase, _ = search_two_phases(RULES["phase"])
+    paper, optimum = search_two_phases(SearchOptions())
+    phase, _ = search_two_phases(SearchOptions("exponential", per_phase=True))
     small_error = lambda s: np.abs(s.best[0][:, 4:] - optimum[4:]).max(axis=1)  # noqa: E731
     assert np.all(small_error(phase) < 0.3) and np.median(small_error(paper)) > 3 * np.median(small_error(phase))
     assert phase.covariance.shape == (5, 2, 4, 4)  # block-diagonal: one block per phase
 
 
-@pytest.mark.parametrize("rule", ["phase", "phase_ranked_mean", "harmonic_phase_adaptive"])
-def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
+PHASE_RANKED_MEAN = SearchOptions("rank", per_phase=True, mean_every=10)
+TIP_SEARCH = SearchOptions("rank", per_phase=True, mean_every=10, mirror=True, adapt_floor=True)  # the tip preset's
+
+
+@pytest.mark.parametrize("options", [SearchOptions("exponential", per_phase=True), PHASE_RANKED_MEAN, TIP_SEARCH])
+def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(options):
     sequences = np.random.SeedSequence(3).spawn(3)
-    together, optimum = search_two_phases(RULES[rule], iterations=40, seeds=sequences, runs=3)
-    alone, _ = search_two_phases(RULES[rule], iterations=40, seeds=[np.random.SeedSequence(3).spawn(3)[1]], runs=1)
+    together, optimum = search_two_phases(options, iterations=40, seeds=sequences, runs=3)
+    alone, _ = search_two_phases(options, iterations=40, seeds=[np.random.SeedSequence(3).spawn(3)[1]], runs=1)
     np.testing.assert_array_equal(alone.mean[0], together.mean[1])
-    half, _ = search_two_phases(RULES[rule], iterations=20, seeds=np.random.SeedSequence(3).spawn(3), runs=3)
-    resumed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=10, runs=3, seeds=0, rule=RULES[rule], phases=2)
+    half, _ = search_two_phases(options, iterations=20, seeds=np.random.SeedSequence(3).spawn(3), runs=3)
+    resumed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=10, runs=3, seeds=0, options=options, phases=2)
     resumed.restore(half.state())
     for _ in range(20):
         thetas = resumed.ask()
@@ -334,13 +277,13 @@ def test_per_phase_search_is_lockstep_and_resumes_bit_for_bit(rule):
     np.testing.assert_array_equal(resumed.best[0], together.best[0])
 
 
-@pytest.mark.parametrize("rule", ["paper", "phase_ranked_mean", "harmonic_mirrored", "harmonic_phase_ranked_mean_mirrored",
-                                  "harmonic_phase_adaptive"])
-def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule):
+@pytest.mark.parametrize("options", [SearchOptions(), PHASE_RANKED_MEAN, SearchOptions("exponential", mirror=True),
+                                     SearchOptions("rank", per_phase=True, mean_every=10, mirror=True), TIP_SEARCH])
+def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(options):
     """Θ̂, Σ̂ and the sampling factor are updated only where a trial entered the elites: after a
     search they equal eq. 3 recomputed from scratch on every run's and phase's elites."""
-    search, _ = search_two_phases(RULES[rule], iterations=60, runs=4)
-    weights = search.rule.weights(search.elite_returns)  # (B, K, M)
+    search, _ = search_two_phases(options, iterations=60, runs=4)
+    weights = search.options.weights(search.elite_returns)  # (B, K, M)
     mean = np.einsum("bkm,bkmd->bkd", weights, search.elite_thetas)
     deviations = search.elite_thetas - mean[:, :, None]
     floor = search.min_covariance * search.floor_scale[..., None, None] ** 2  # Σ_0, scaled by the success rule's s² if adaptive
@@ -352,8 +295,8 @@ def test_the_kept_mean_covariance_and_factor_are_eq3_of_the_current_elites(rule)
 
 
 def test_every_kth_trial_is_the_mean_and_draws_no_random_numbers():
-    rule = UpdateRule("m", "rank", mean_every=4)
-    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=2, seeds=5, rule=rule)
+    options = SearchOptions("rank", mean_every=4)
+    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=2, seeds=5, options=options)
     search.tell(search.mean.copy(), np.zeros(2))
     for iteration in range(1, 10):
         thetas = search.ask()
@@ -365,15 +308,15 @@ def test_every_kth_trial_is_the_mean_and_draws_no_random_numbers():
         for _ in range(7):
             reference.standard_normal(3)
         assert rng.bit_generator.state == reference.bit_generator.state
-    assert rule.settings()["mean_every"] == 4 and "mean_every" not in RULES["phase"].settings()
-    with pytest.raises(ValueError, match="mean_every"):
-        UpdateRule("m", mean_every=-1)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="mean_every"):
+            SearchOptions(mean_every=bad)
 
 
 def test_a_trial_that_fails_to_enter_the_elites_is_mirrored_once_through_the_mean():
-    rule = UpdateRule("mirrored", "exponential", mirror=True)
-    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, rule=rule)
-    plain = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, rule=replace(rule, mirror=False))
+    options = SearchOptions("exponential", mirror=True)
+    search = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, options=options)
+    plain = RewardWeightedEM(np.zeros(3), 1.0, 0.1, n_best=2, runs=4, seeds=7, options=replace(options, mirror=False))
     optimum = np.array([1.0, -2.0, 0.5])
     returns = lambda thetas: -np.sum((thetas - optimum) ** 2, axis=1)  # noqa: E731
     search.tell(search.mean.copy(), returns(search.mean))
@@ -395,15 +338,14 @@ def test_a_trial_that_fails_to_enter_the_elites_is_mirrored_once_through_the_mea
     assert mirrored_count > 10
     for rng, reference in zip(search.rngs, plain.rngs):
         assert rng.bit_generator.state == reference.bit_generator.state
-    assert rule.settings()["mirror"] is True and "mirror" not in RULES["relative"].settings()
 
 
 def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_it():
     """s ← min(1, s · exp((1{entered} − ⅕) / (d (1 − ⅕)))) per run and phase after each sampled trial
     (d = 1 + n/2), recomputed here from which trials entered the elites; mean trials leave s alone."""
-    rule = UpdateRule("adaptive", "rank", per_phase=True, mean_every=5, mirror=True, adapt_floor=True)
-    search = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
-    fixed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=replace(rule, adapt_floor=False), phases=2)
+    options = SearchOptions("rank", per_phase=True, mean_every=5, mirror=True, adapt_floor=True)
+    search = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, options=options, phases=2)
+    fixed = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, options=replace(options, adapt_floor=False), phases=2)
     optimum = np.linspace(-1, 1, 8)
     search.tell(search.mean.copy(), *two_phase_returns(search.mean, optimum))
     fixed.tell(fixed.mean.copy(), *two_phase_returns(fixed.mean, optimum))
@@ -420,14 +362,9 @@ def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_
     assert np.all(search.floor_scale < 0.5)  # near the optimum few trials enter the elites: the floor shrank
     for rng, reference in zip(search.rngs, fixed.rngs):  # the same random numbers as with a fixed floor
         assert rng.bit_generator.state == reference.bit_generator.state
-    assert np.all(fixed.floor_scale == 1.0) and "adapt_floor" not in RULES["harmonic_phase_ranked_mean_mirrored"].settings()
-    assert rule.settings()["adapt_floor"] is True
+    assert np.all(fixed.floor_scale == 1.0)
     with pytest.raises(ValueError, match="adapt_floor must be true or false"):
-        UpdateRule("adaptive", "rank", adapt_floor="yes")
-    old_checkpoint = {k: v for k, v in search.state().items() if k != "floor_scale"}  # before the adaptive floor existed
-    restored = RewardWeightedEM(np.zeros(8), 0.5, 0.1, n_best=4, runs=3, seeds=4, rule=rule, phases=2)
-    restored.restore(old_checkpoint)
-    assert np.all(restored.floor_scale == 1.0)
+        SearchOptions("rank", adapt_floor="yes")  # type: ignore[arg-type]
     for _ in range(400):  # no trial enters: s stops at 1/100, where Σ̂ (rank weights: a singular spread + s² Σ0) is still SPD
         thetas = search.ask()
         search.tell(thetas, np.full(3, -1e9), np.full((3, 2), -1e9))
@@ -435,11 +372,11 @@ def test_the_success_rule_shrinks_the_floor_after_failed_trials_and_never_grows_
 
 
 def test_mirrored_search_continues_bit_for_bit_from_its_state():
-    rule = UpdateRule("mirrored", "rank", mirror=True)
+    options = SearchOptions("rank", mirror=True)
     f = lambda thetas: -np.sum((thetas - 1.0) ** 2, axis=1)  # noqa: E731
 
     def search(steps, state=None):
-        s = RewardWeightedEM(np.zeros(4), 0.5, 0.05, n_best=3, runs=3, seeds=2, rule=rule)
+        s = RewardWeightedEM(np.zeros(4), 0.5, 0.05, n_best=3, runs=3, seeds=2, options=options)
         if state is not None:
             s.restore(state)
         for _ in range(steps):
@@ -454,35 +391,12 @@ def test_mirrored_search_continues_bit_for_bit_from_its_state():
     np.testing.assert_array_equal(resumed.best[0], straight.best[0])
 
 
-def test_a_per_phase_rule_needs_phase_returns():
-    search = RewardWeightedEM(np.zeros(4), 1.0, 0.1, runs=2, rule=RULES["phase"], phases=2)
+def test_a_per_phase_search_needs_phase_returns():
+    search = RewardWeightedEM(np.zeros(4), 1.0, 0.1, runs=2, options=SearchOptions("exponential", per_phase=True), phases=2)
     with pytest.raises(ValueError, match="phase returns"):
         search.tell(np.zeros((2, 4)), np.ones(2))
     with pytest.raises(ValueError, match="equal phases"):
-        RewardWeightedEM(np.zeros(5), 1.0, 0.1, rule=RULES["phase"], phases=2)
-
-
-@pytest.mark.parametrize("field", ["pass_credit", "pass_guard"])
-@pytest.mark.parametrize("weight", [-1.0, float("nan"), float("inf"), True, "1"])
-def test_pass_weights_must_be_weights(field, weight):
-    with pytest.raises(ValueError, match=f"{field} must be a weight ≥ 0"):
-        UpdateRule("passing", "exponential", relative=True, **{field: weight})
-
-
-@pytest.mark.parametrize("field", ["pass_credit", "pass_guard"])
-def test_pass_weights_need_the_relative_credit(field):
-    with pytest.raises(ValueError, match=f"{field} adds terms to the relative credit: it needs relative=True"):
-        UpdateRule("passing", "exponential", **{field: 1.0})
-
-
-def test_pass_credit_and_guard_are_recorded():
-    assert RULES["power3_pass"].settings()["pass_credit"] == 1.0 and "pass_credit" not in RULES["power3_mirrored"].settings()
-    # otherwise the searches aimed at the pass are their defaults' twins
-    for name, twin in (("power3_pass", "power3_mirrored"), ("harmonic_phase_pass", "harmonic_phase_adaptive")):
-        assert replace(RULES[name], name=twin, pass_credit=0.0) == RULES[twin]
-    # the tip-locked default is power3_mirrored with the pass guard and wider redundant exploration
-    assert RULES["power3_guarded"].settings()["pass_guard"] == 1.0 and "pass_guard" not in RULES["power3_pass"].settings()
-    assert replace(RULES["power3_guarded"], name="power3_mirrored", pass_guard=0.0, nullspace_exploration=1.0) == RULES["power3_mirrored"]
+        RewardWeightedEM(np.zeros(5), 1.0, 0.1, options=SearchOptions("exponential", per_phase=True), phases=2)
 
 
 def test_a_shaped_search_samples_from_s_sigma_s_transposed_in_each_phase():
@@ -493,7 +407,7 @@ def test_a_shaped_search_samples_from_s_sigma_s_transposed_in_each_phase():
     shape = np.zeros((6, 6))
     shape[:3, :3], shape[3:, 3:] = blocks
     std = np.array([1.0, 2.0, 0.5, 1.0, 1.0, 3.0])
-    search = RewardWeightedEM(np.zeros(6), std, 0.1 * std, runs=20_000, rule=RULES["phase"], phases=2, shape=shape)
+    search = RewardWeightedEM(np.zeros(6), std, 0.1 * std, runs=20_000, options=SearchOptions("exponential", per_phase=True), phases=2, shape=shape)
     samples = search.ask()
     covariance = np.cov(samples.T)
     for b, S in enumerate(blocks):
@@ -509,13 +423,7 @@ def test_a_shaped_search_samples_from_s_sigma_s_transposed_in_each_phase():
                                             (np.diag([1.0, 1, 0, 1, 1, 1]), "must be invertible")])
 def test_a_bad_exploration_shape_is_rejected(shape, message):
     with pytest.raises(ValueError, match=message):
-        RewardWeightedEM(np.zeros(6), 1.0, 0.1, rule=RULES["phase"], phases=2, shape=shape)
-
-
-@pytest.mark.parametrize("gamma", [0.5, 0.0, float("nan"), float("inf"), True, "10"])
-def test_nullspace_exploration_must_be_at_least_one(gamma):
-    with pytest.raises(ValueError, match="nullspace_exploration must be a number ≥ 1"):
-        UpdateRule("wide", "rank", nullspace_exploration=gamma)
+        RewardWeightedEM(np.zeros(6), 1.0, 0.1, options=SearchOptions("exponential", per_phase=True), phases=2, shape=shape)
 
 
 def test_output_mean_transform_maps_only_the_output_means(policy):

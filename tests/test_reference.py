@@ -25,7 +25,7 @@ def test_numpy_reference_gives_the_projects_returns():
                                          obstacle.radius + obstacle.body_radius)
         evaluation = problem.evaluate(thetas)
         np.testing.assert_allclose(evaluation.returns, expected, rtol=1e-12)
-        np.testing.assert_allclose(evaluation.body, reference.body(evaluation.q, 4), atol=1e-14)
+        np.testing.assert_allclose(problem.body(evaluation), reference.body(evaluation.q, 4), atol=1e-14)
         assert len(np.unique(evaluation.rewards[..., -1])) == 2  # some trials touch the obstacle: both branches tested
 
 
@@ -41,7 +41,7 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
         np.testing.assert_allclose(fused.rewards, generic.rewards, atol=1e-13)
         np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
         np.testing.assert_allclose(fused.phase_returns, generic.phase_returns, rtol=1e-14)
-        np.testing.assert_allclose(fused.body, generic.body, atol=1e-15)
+        np.testing.assert_allclose(problem.body(fused), problem.body(generic), atol=1e-15)
 
 
 def test_numpy_reference_gives_the_projects_tip_locked_rollouts():

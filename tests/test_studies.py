@@ -13,11 +13,13 @@ from studies.cli import main, parse_viapoints
 from studies.builtin.generalize import GeneralizeOptions
 from studies.outputs.recording import count_trials
 from studies.errors import SceneError
+from studies.pipeline.rule import parse_rule
 from studies.pipeline.setup import StudySpec
+from studies.runner import run as runner
 
 
 def run_study(spec, out, **options):
-    return registry.get(spec.study).run(spec, out, **options)
+    return runner.run_study(registry.get(spec.study), spec, out, **options)
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +102,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "relative_phase_ranked_mean", "relative", "power3_guarded", "harmonic_phase_nullspace"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, the pass guard and shaped exploration, whole and per phase (with the adaptive floor)
+@pytest.mark.parametrize("rule", ["paper", "paper+weighting=rank+per_phase=true+mean_every=10+relative=true", "paper+weighting=exponential+relative=true", "tip_locked", "tip"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, the pass guard and shaped exploration, whole and per phase (with the adaptive floor)
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -108,7 +110,7 @@ def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     again = run_study(spec, tmp_path / "c", rrd=False, quiet=True)
     for key in ("returns", "viapoint_distance", "contact_free"):
         assert getattr(one, key) == getattr(two, key) == getattr(again, key)
-    assert one.update_rule["name"] == rule
+    assert one.update_rule == parse_rule(rule).settings()
 
 
 def test_tip_study_shows_the_papers_claims(tmp_path):
@@ -168,17 +170,16 @@ def test_demonstration_return_uses_the_study_candidates():
     assert abs(moved.demo_return - tip.demo_return) > 0.5
 
 
-@pytest.mark.parametrize("rule", ["relative", "harmonic_phase_nullspace", "power3_guarded"])
+@pytest.mark.parametrize("rule", ["paper+weighting=exponential+relative=true", "tip", "tip_locked"])
 def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
     """The relative credit's reference (the initial policy's terms) is recomputed by a resumed
     refinement: 6 + 6 iterations from a checkpoint give the numbers of 12 straight."""
     from dataclasses import replace
 
-    from policy import RULES
     from studies.pipeline.refinement import Refinement
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
-    settings = replace(setup.settings, rule=RULES[rule])
+    settings = replace(setup.settings, rule=parse_rule(rule))
     seeds = np.random.SeedSequence(5).spawn(3)
     straight = Refinement(setup.problem, settings, seeds)
     while not straight.done:
@@ -224,26 +225,26 @@ def test_pass_terms_are_the_closest_approach_reward_times_the_profile_mass(study
     assert [a.shape for a in no_viapoints.pass_terms(path[None])] == [(1, 0), (1, len(problem.phase_weights), 0)]
 
 
-@pytest.mark.parametrize("rule", ["harmonic_phase_pass", "power3_pass"])
+@pytest.mark.parametrize("rule", ["tip+nullspace_exploration=1+pass_credit=1", "tip_locked+pass_guard=0+nullspace_exploration=1+pass_credit=1"])
 def test_pass_credit_ranks_by_the_terms_and_the_closest_passes(rule):
     """The ranking of a pass rule is the relative credit of [reward terms, w · m_j exp(−α d*_j)], with
     the closest approaches d*_j taken from ``viapoint_distances`` and the masses from the profile."""
     from dataclasses import replace
 
-    from policy import RULES, relative_credit
+    from studies.pipeline.ranking import relative_credit
     from studies.pipeline.refinement import Refinement
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=4, iterations=3, seed=2))
-    refinement = Refinement(setup.problem, replace(setup.settings, rule=RULES[rule]), np.random.SeedSequence(2).spawn(4))
+    refinement = Refinement(setup.problem, replace(setup.settings, rule=parse_rule(rule)), np.random.SeedSequence(2).spawn(4))
     trials = refinement.step()
-    problem, power = setup.problem, RULES[rule].credit_power
+    problem, power = setup.problem, parse_rule(rule).ranking.credit_power
     columns = [[c.name for c in problem.candidates].index(v.name) for v in problem.viapoints]
     masses = problem.profile.profile[:, columns].sum(axis=0)
     alphas = np.array([v.alpha for v in problem.viapoints])
 
     def with_passes(evaluation):
         closest = problem.viapoint_distances(evaluation.tracked)  # (B, V)
-        return np.concatenate([evaluation.terms, RULES[rule].pass_credit * masses * np.exp(-alphas * closest)], axis=-1)
+        return np.concatenate([evaluation.terms, parse_rule(rule).ranking.pass_credit * masses * np.exp(-alphas * closest)], axis=-1)
 
     expected = relative_credit(with_passes(trials), with_passes(refinement.initial)[0], power=power)
     np.testing.assert_allclose(refinement.ranking(trials)[0], expected, rtol=1e-12)
@@ -259,10 +260,10 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
     from dataclasses import replace
     from types import SimpleNamespace
 
-    from policy import RULES, UpdateRule, relative_credit
+    from studies.pipeline.ranking import relative_credit
     from studies.pipeline.refinement import Refinement
 
-    rule = UpdateRule("guarded", "exponential", relative=True, mirror=True, credit_power=-3.0, pass_guard=2.0)
+    rule = parse_rule("tip_locked+pass_guard=2+nullspace_exploration=1")
     setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=4, iterations=3, seed=2))
     problem = setup.problem
     refinement = Refinement(problem, replace(setup.settings, rule=rule), np.random.SeedSequence(2).spawn(4))
@@ -274,11 +275,11 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
 
     def guarded(evaluation):
         closest = np.maximum(problem.viapoint_distances(evaluation.tracked), initial_closest)
-        return np.concatenate([evaluation.terms, rule.pass_guard * masses * np.exp(-alphas * closest)], axis=-1)
+        return np.concatenate([evaluation.terms, rule.ranking.pass_guard * masses * np.exp(-alphas * closest)], axis=-1)
 
-    expected = relative_credit(guarded(trials), guarded(refinement.initial)[0], power=rule.credit_power)
+    expected = relative_credit(guarded(trials), guarded(refinement.initial)[0], power=rule.ranking.credit_power)
     np.testing.assert_allclose(refinement.ranking(trials)[0], expected, rtol=1e-12)
-    unguarded = Refinement(problem, replace(setup.settings, rule=RULES["power3_mirrored"]), np.random.SeedSequence(2).spawn(4))
+    unguarded = Refinement(problem, replace(setup.settings, rule=parse_rule("tip_locked+pass_guard=0+nullspace_exploration=1")), np.random.SeedSequence(2).spawn(4))
     assert not np.allclose(expected, unguarded.ranking(trials)[0])
 
     # the initial reward terms along shifted paths: only a farther pass of a relevant via-point costs credit
@@ -296,44 +297,21 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
     np.testing.assert_allclose(credit[~farther], 0.0, atol=1e-12)
 
 
-def test_rule_beta_from_the_scene_overrides_only_when_given(tmp_path, monkeypatch):
-    from policy import RULES, UpdateRule
-    from studies.pipeline.scene import DEFAULT_SCENE
-
-    monkeypatch.setitem(RULES, "gentle", UpdateRule("gentle", "exponential", beta=2.0, relative=True))
-    text = DEFAULT_SCENE.read_text().replace('file = "../data/', f'file = "{DEFAULT_SCENE.parent.parent / "data"}/')
-    plain = tmp_path / "plain.toml"
-    plain.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "gentle"\n'))
-    tuned = tmp_path / "tuned.toml"
-    tuned.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "gentle"\nrule_beta = 7.5\n'))
-    tip = registry.get("tip")
-    assert tip.build_setup(StudySpec("tip", scene_path=plain)).settings.rule.beta == 2.0  # the rule's own
-    assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.beta == 7.5  # the scene's
-    assert tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule.settings()["beta"] == 7.5
-    # β means nothing to a rule that weighs by rank or in proportion: a clear error, not silence
-    ranked = tmp_path / "ranked.toml"
-    ranked.write_text(text.replace("[refinement]\n", "[refinement]\nrule_beta = 7.5\n"))  # the default rule weighs by rank
-    with pytest.raises(SceneError, match="rule_beta.*'harmonic_phase_nullspace' has rank weights"):
-        tip.build_setup(StudySpec("tip", scene_path=ranked))
-    # a rule chosen instead of the scene's (--rule) uses the scene's β only if it weighs exponentially
-    assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == RULES["paper"]
-
-
 def test_exploration_shape_widens_only_the_tracked_points_redundant_directions():
     """S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i) at each component's mean: J_i S_i = J_i (the tip's spread is
     the isotropic noise's), S_i v = γ v on a nullspace basis from the SVD of J_i, and the search's
     first exploration covariance is u² (P_R + γ² N Nᵀ) on μ_i^O and u² I on a_i,1."""
     from dataclasses import replace
 
-    from policy import RULES
-    from studies.pipeline.refinement import Refinement, exploration_shape, exploration_units
+    from studies.pipeline.exploration import Exploration, exploration_units
+    from studies.pipeline.refinement import Refinement
 
     setup = registry.get("tip").build_setup(StudySpec("tip", runs=2, iterations=2, seed=1))
-    problem, gamma = setup.problem, RULES["harmonic_phase_nullspace"].nullspace_exploration
+    problem, gamma = setup.problem, parse_rule("tip").exploration.nullspace
     policy = problem.policy
     O, D = policy.n_outputs, policy.n_dims
-    shape = exploration_shape(problem, gamma)
-    refinement = Refinement(problem, replace(setup.settings, rule=RULES["harmonic_phase_nullspace"]), np.random.SeedSequence(1).spawn(2))
+    shape = Exploration(gamma).shape(problem)
+    refinement = Refinement(problem, replace(setup.settings, rule=parse_rule("tip")), np.random.SeedSequence(1).spawn(2))
     units = exploration_units(problem)
     for i, mean in enumerate(policy.gmm.means[:, policy.n_inputs :]):
         block = slice(i * (O + D), (i + 1) * (O + D))
@@ -350,21 +328,20 @@ def test_exploration_shape_widens_only_the_tracked_points_redundant_directions()
         expected = u[0] ** 2 * (range_projector + gamma**2 * null @ null.T)
         np.testing.assert_allclose(refinement.search.initial_covariance[i][:O, :O], expected, rtol=1e-10, atol=1e-16)
     assert np.count_nonzero(shape - np.diag(np.diag(shape))) and not np.any(shape[: O + D, O + D :])  # no term across phases
-    settings = refinement.settings.rule.settings()
-    assert settings["nullspace_exploration"] == gamma and "nullspace_exploration" not in RULES["harmonic_phase_adaptive"].settings()
-    assert replace(RULES["harmonic_phase_nullspace"], name="harmonic_phase_adaptive", nullspace_exploration=1.0) == RULES["harmonic_phase_adaptive"]
+    assert refinement.settings.rule.settings()["nullspace_exploration"] == gamma > 1
+    assert Exploration(1.0).shape(problem) is None  # γ = 1: eq. 3's isotropic noise, no shape
 
 
 def test_a_locked_studys_redundant_directions_leave_the_lock_and_the_tracked_point_alone():
     """Midpoint study (tip pose locked, 5-D; mid-point tracked, 3-D; 9 joint values): at each
     component's mean the shape keeps the lock's and the mid-point's Jacobians, J S = J, and widens
     the one direction left (the SVD nullspace of both stacked) by γ."""
-    from studies.pipeline.refinement import exploration_shape
+    from studies.pipeline.exploration import Exploration
 
     problem = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2, seed=1)).problem
     policy = problem.policy
     O, D = policy.n_outputs, policy.n_dims
-    shape = exploration_shape(problem, 7.0)
+    shape = Exploration(7.0).shape(problem)
     for i, mean in enumerate(policy.gmm.means[:, policy.n_inputs :]):
         S = shape[i * (O + D) : i * (O + D) + O, i * (O + D) : i * (O + D) + O]
         lock, point = problem.locked.jacobian(mean), problem.robot.point_jacobian(mean, problem.tracked_point)

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from kinematics import WamArm
+from studies.runner.run import run_study
 from studies import registry
 from studies.pipeline.demo import load_demonstration
 from studies.tools.make_demo import make_demonstration
 from studies.tools.make_scenes import RECIPES, check_scene, waypoints
-from studies.pipeline.refinement import DEFAULT_RULE
+from studies.pipeline.rule import PRESETS
 from studies.pipeline.scene import suite_scenes
 from studies.pipeline.setup import StudySpec
 
@@ -41,8 +42,8 @@ def test_suite_demonstration_is_the_generator_output():
 @pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5), ("suite_f_four_modules", 19)])
 def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
-    s = registry.get("tip").run(StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
-    assert s.update_rule["name"] == DEFAULT_RULE
+    s = run_study(registry.get("tip"), StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
+    assert s.update_rule == PRESETS["tip"].settings()  # the tip studies' default
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
@@ -50,19 +51,16 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
 
 def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_path):
     """tests/data/random_14_21.toml, a random scene (not in the suite) whose obstacle touches the
-    transferred body while its tip passes via-point 3: with isotropic noise (the previous default,
-    ``harmonic_phase_adaptive`` = the default with γ = 1) the runs escape the contact by passing
+    transferred body while its tip passes via-point 3: with isotropic noise (``tip`` with γ = 1) the runs escape the contact by passing
     via-point 3 farther (13–15 mm against the initial 13.5 and the demonstration's 9.9: none of 30
     closer than the demonstration); the default, exploring the tip's nullspace, keeps the pass."""
-    from policy import RULES
-
     scene = Path(__file__).parent / "data" / "random_14_21.toml"
     tip = registry.get("tip")
-    wide = tip.run(StudySpec("tip", scene_path=scene, seed=2), tmp_path / "wide", rrd=False, quiet=True, jobs=2)
-    assert wide.update_rule["nullspace_exploration"] == RULES[DEFAULT_RULE].nullspace_exploration > 1
+    wide = run_study(tip, StudySpec("tip", scene_path=scene, seed=2), tmp_path / "wide", rrd=False, quiet=True, jobs=2)
+    assert wide.update_rule["nullspace_exploration"] == PRESETS["tip"].exploration.nullspace > 1
     c = wide.claims
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
-    plain = tip.run(StudySpec("tip", scene_path=scene, seed=2, rule="harmonic_phase_adaptive"), tmp_path / "plain", rrd=False,
+    plain = run_study(tip, StudySpec("tip", scene_path=scene, seed=2, rule="tip+nullspace_exploration=1"), tmp_path / "plain", rrd=False,
                     quiet=True, jobs=2)
     assert plain.claims.runs_contact_free == 30 and plain.claims.runs_closer_than_demo < 10
 
@@ -102,7 +100,7 @@ def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
 @pytest.mark.parametrize("name, seed", [("suite_a", 4), ("suite_b", 8), ("suite_c", 9), ("suite_f_four_modules", 21)])  # seeds chosen before running
 def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
-    s = registry.get("midpoint").run(StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True,
+    s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True,
                                      jobs=1)
     c = s.claims
     assert c.initial_contact_steps > 0
@@ -110,21 +108,19 @@ def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, 
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
 
 
-def test_the_pass_guard_holds_the_previous_midpoint_defaults_documented_miss(tmp_path):
-    """`suite_f_four_modules` at seed 31 was a miss of the previous tip-locked default,
-    `power3_mirrored` (17 of 20 closer than the initial policy; its misses pass a via-point a little
-    farther while both via-point terms grow). The default, the same rule with the pass guard and
-    wider redundant exploration, holds it: the study's own numbers, via the study's runner."""
-    from studies.pipeline.refinement import DEFAULT_LOCKED_RULE
-
+def test_the_pass_guard_holds_a_miss_of_the_tip_locked_default_without_it(tmp_path):
+    """`suite_f_four_modules` at seed 31 is a miss of ``tip_locked`` without the pass guard and the
+    wider redundant exploration (17 of 20 closer than the initial policy; its misses pass a
+    via-point a little farther while both via-point terms grow). The default holds it."""
     path = next(p for p in suite_scenes() if p.stem == "suite_f_four_modules")
     counts = {}
-    for rule in ("power3_mirrored", DEFAULT_LOCKED_RULE):
-        s = registry.get("midpoint").run(StudySpec("midpoint", scene_path=path, seed=31, rule=rule), tmp_path / rule, rrd=False,
+    without = "tip_locked+pass_guard=0+nullspace_exploration=1"
+    for rule in (without, "tip_locked"):
+        s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=31, rule=rule), tmp_path / rule.replace('+', '_'), rrd=False,
                                          quiet=True, jobs=1)
-        assert s.claims.runs_contact_free == 20 and s.update_rule["name"] == rule
+        assert s.claims.runs_contact_free == 20 and s.update_rule["name"] == "tip_locked"
         counts[rule] = s.claims.runs_closer_than_initial
-    assert counts["power3_mirrored"] < 18 <= counts[DEFAULT_LOCKED_RULE]
+    assert counts[without] < 18 <= counts["tip_locked"]
 
 
 def test_held_out_scenes_are_made_elsewhere_and_pass_the_same_checks(tmp_path):

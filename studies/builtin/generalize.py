@@ -4,7 +4,6 @@ refined against displaced via-points, one tip study per via-point set in ``OUT/s
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,11 +11,8 @@ from typing import Any
 import numpy as np
 
 from kinematics.cache import atomic_write
-from studies.runner import checkpoint
 from studies.errors import OptionError, SceneError
 from studies.outputs.figures import plot_returns_of_sets
-from studies.runner.outdir import OutputDirectory
-from studies.runner.run import StudyInterrupted, run_study
 from studies.pipeline.scene import Scene, StudySection, xyz_sets, scene_field
 from studies.outputs.schema import GeneralizeSummary, Summary
 from studies.pipeline.setup import StudySetup, StudySpec
@@ -88,47 +84,26 @@ class GeneralizeStudy(Study):
     def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
         return {"displaced_viapoints": [list(p) for p in self.options(setup.spec).viapoints]}
 
-    def run(self, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-            resume: bool = False, overwrite: bool = False) -> GeneralizeSummary:
-        """One refinement study per via-point set, each in ``out/set_<k>``; with ``resume``,
-        finished sets are read back and the interrupted one continues."""
-        with OutputDirectory(out) as directory:
-            if resume:
-                checkpoint.read_spec(out)
-            directory.prepare(resume, overwrite)
-            return self._run_sets(spec, Path(out), rrd, jobs, quiet, resume)
-
-    def _run_sets(self, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool) -> GeneralizeSummary:
+    def parts(self, spec: StudySpec) -> dict[str, StudySpec]:
+        """One tip study per via-point set (the spec's, else the scene's), in ``set_<k>``."""
         scene = self.load_scene(spec.scene_path)
         sets = self.options(spec).sets or scene.section("generalize").viapoint_sets
         for k, viapoints in enumerate(sets):
             if len(viapoints) != len(scene.rewards.viapoints):
                 raise OptionError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
-        options = GeneralizeOptions(sets=tuple(sets))
-        checkpoint.write_spec(out, checkpoint.spec_record(spec, self.options_record(options)))
-        summaries: list[Summary] = []
-        for k, viapoints in enumerate(sets, start=1):
-            directory = out / f"set_{k}"
-            finished = directory / "summary.json"
-            if resume and finished.is_file() and not (directory / checkpoint.DIRECTORY).exists():
-                summaries.append(Summary.from_json(json.loads(finished.read_text())))
-                continue
-            set_resume = resume and checkpoint.resumable(directory)
-            set_spec = spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints)))
-            try:
-                summaries.append(run_study(self, set_spec, directory, rrd, jobs, quiet, set_resume, overwrite=not set_resume))
-            except StudyInterrupted as interrupted:  # resume the whole generalisation, not one set
-                raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
+        return {f"set_{k}": spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints))) for k, viapoints in enumerate(sets, start=1)}
+
+    def combine(self, out: Path, summaries: list[Summary]) -> GeneralizeSummary:
+        """summary.json and report.md with every set, and returns.png of every set on one scale."""
         top = GeneralizeSummary(summaries)
         curves = []
-        for k in range(1, len(sets) + 1):
+        for k in range(1, len(summaries) + 1):
             with np.load(out / f"set_{k}" / "results.npz") as results:
                 curves.append(results["curve"])
         plot_returns_of_sets(curves, [s.returns.initial[0] for s in summaries], [s.returns.demo for s in summaries],
-                             [f"set {k}" for k in range(1, len(sets) + 1)], out / "returns.png")
+                             [f"set {k}" for k in range(1, len(summaries) + 1)], out / "returns.png")
         atomic_write(out / "report.md", generalize_report(top).encode())
         atomic_write(out / "summary.json", top.write_text().encode())
-        checkpoint.clear(out)
         return top
 
 

@@ -24,7 +24,7 @@ from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement import LockedRefinementKeys
-from studies.pipeline.scene import Scene, angles, indices, non_negative, one_of, positive, scene_field, xyz
+from studies.pipeline.scene import Scene, angles, indices, non_negative, positive, scene_field, xyz
 from studies.pipeline.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
@@ -33,32 +33,9 @@ LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot
 
 
 @dataclass(frozen=True)
-class MidpointSection(LockedRefinementKeys):
-    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle, and the refinement's
-    keys (``studies.pipeline.refinement.RefinementKeys``)."""
-
-    point: float = scene_field(positive)  # arc parameter s of the tracked body point
-    lock: str = scene_field(one_of(LOCKS))  # the locked task: "tip_pose" (5-D, the paper's) or "tip_position" (3-D)
-    viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
-    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
-    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
-    tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
-    obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
-    obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
-
-    def check(self, scene: Scene) -> None:
-        n_via = len(scene.rewards.viapoints)
-        if not all(1 <= i <= n_via for i in self.viapoints):
-            raise SceneError(f"scene {scene.path}: [midpoint] viapoints must be indices in 1..{n_via}, got {list(self.viapoints)}")
-        if not 0 < self.point < scene.robot.modules:
-            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter strictly inside the body, "
-                             f"in (0, {scene.robot.modules})")
-
-
-@dataclass(frozen=True)
 class MidpointOptions:
     point: float | None = None  # arc parameter s of the tracked point (default: the scene's)
-    lock: str | LockFactory | None = None  # a name in nullspace.tasks.LOCKS or a module-level factory (default: the scene's)
+    lock: str | None = None  # a lock name, as a scene's ``lock`` (default: the scene's)
 
 
 class NullspaceProblem(Problem):
@@ -83,19 +60,20 @@ class NullspaceProblem(Problem):
         """The locked task's Jacobian stacked on the tracked point's: (dim + 3, 3n)."""
         return np.vstack([self.locked.jacobian(q), super().held_jacobian(q)])
 
-    def rollout(self, thetas: np.ndarray) -> Rollout:
-        q, drift, _ = self._integrate(thetas, probed=False)
+    def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:
+        q, drift, _ = self._integrate(thetas, False, threads)
         return Rollout(q, drift)
 
-    def evaluate(self, thetas: np.ndarray) -> Evaluation:
+    def evaluate(self, thetas: np.ndarray, threads: int | None = None) -> Evaluation:
         """Roll out and score; the tracked point, the body's obstacle distances and (where the locked
         task has a symbolic drift) its drift are computed in the integration's own compiled call
         (``score(rollout(thetas))`` up to rounding)."""
-        q, drift, probed = self._integrate(np.atleast_2d(thetas), probed=True)
+        q, drift, probed = self._integrate(np.atleast_2d(thetas), True, threads)
+        assert probed is not None
         tracked, body_distances = probed[..., :3], probed[..., 3:3 + len(self.obstacles)]
         return self._scored(q, tracked, body_distances, self._point_distances(tracked), drift)
 
-    def _integrate(self, thetas: np.ndarray, probed: bool) -> tuple[np.ndarray, dict, np.ndarray | None]:
+    def _integrate(self, thetas: np.ndarray, probed: bool, threads: int | None) -> tuple[np.ndarray, dict, np.ndarray | None]:
         """q (B, N, n), the locked task's drift per run, and with ``probed`` the tracked point and
         the obstacle distances at every step (B, N, 3 + k)."""
         q_policy = self.policy.rollout(thetas, self.t)  # (B, N, n)
@@ -103,7 +81,8 @@ class NullspaceProblem(Problem):
         start = np.broadcast_to(self.start, q_policy[:, 0].shape)
         probe, drift_names = self._probe if probed else (None, [])
         q, errors, refused, *values = self.integrator.integrate(start, velocities, self.dt, reference=q_policy[:, :-1], probe=probe,
-                                                                probe_parameters=self._obstacle_centers() if probed else None)
+                                                                probe_parameters=self._obstacle_centers() if probed else None,
+                                                                threads=threads)
         if drift_names:  # the drift of every step came with the probe
             first = 3 + len(self.obstacles)
             drift = {name: values[0][..., first + i].max(axis=1) for i, name in enumerate(drift_names)}
@@ -127,12 +106,59 @@ class NullspaceProblem(Problem):
         return function, list(drift)
 
 
-def lock_factory(lock: str | LockFactory) -> LockFactory:
-    if isinstance(lock, str):
-        if lock not in LOCKS:
-            raise OptionError(f"unknown lock {lock!r}; expected one of {sorted(LOCKS)} or a callable (robot, position, angles) -> Task")
+def lock_factory(lock: str) -> LockFactory:
+    """The factory of a lock name: one of ``nullspace.tasks.LOCKS``, or ``"package.module:factory"``,
+    a module-level function (robot, tip position (3,) m, tip angles (2,) rad) → Task that Python can
+    import (from an installed package, or a module on ``PYTHONPATH``)."""
+    if lock in LOCKS:
         return LOCKS[lock]
-    return lock
+    module, colon, name = lock.partition(":")
+    expected = (f"expected one of {sorted(LOCKS)} or 'package.module:factory', a module-level function "
+                f"(robot, tip position, tip angles) -> Task (docs/extending.md)")
+    if not colon or not module or not name:
+        raise OptionError(f"unknown lock {lock!r}; {expected}")
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as error:
+        raise OptionError(f"lock {lock!r}: cannot import {name!r} from {module!r} ({error}); make the module importable "
+                          f"(install its package, e.g. pip install -e ., or add its folder to PYTHONPATH)") from None
+    if not callable(factory):
+        raise OptionError(f"lock {lock!r} is not a function; {expected}")
+    return factory
+
+
+def lock_name(value, where: str, path) -> str:
+    """A scene's lock: a name :func:`lock_factory` knows (imported now, so a bad one fails early)."""
+    if not isinstance(value, str):
+        raise SceneError(f"{where} must be a string, got {value!r}")
+    try:
+        lock_factory(value)
+    except OptionError as error:
+        raise SceneError(f"{where}: {error}") from None
+    return value
+
+
+@dataclass(frozen=True)
+class MidpointSection(LockedRefinementKeys):
+    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle, and the refinement's
+    keys (``studies.pipeline.refinement.RefinementKeys``)."""
+
+    point: float = scene_field(positive)  # arc parameter s of the tracked body point
+    lock: str = scene_field(lock_name)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
+    viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
+    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
+    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
+    tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
+    obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
+    obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
+
+    def check(self, scene: Scene) -> None:
+        n_via = len(scene.rewards.viapoints)
+        if not all(1 <= i <= n_via for i in self.viapoints):
+            raise SceneError(f"scene {scene.path}: [midpoint] viapoints must be indices in 1..{n_via}, got {list(self.viapoints)}")
+        if not 0 < self.point < scene.robot.modules:
+            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter strictly inside the body, "
+                             f"in (0, {scene.robot.modules})")
 
 
 def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
@@ -193,23 +219,6 @@ class MidpointStudy(Study):
     def options_from_arguments(self, args: argparse.Namespace) -> MidpointOptions:
         return MidpointOptions(point=args.point)
 
-    def options_record(self, options: Any) -> dict[str, Any]:
-        options = options or MidpointOptions()
-        lock = options.lock
-        return {"point": options.point,
-                "lock": lock if (lock is None or isinstance(lock, str)) else f"{lock.__module__}:{lock.__qualname__}"}
-
-    def options_from_record(self, record: dict[str, Any]) -> MidpointOptions:
-        options = super().options_from_record(record)
-        lock = options.lock
-        if isinstance(lock, str) and ":" in lock:
-            module, name = lock.split(":", 1)
-            try:
-                lock = getattr(importlib.import_module(module), name)
-            except (ImportError, AttributeError):
-                raise OptionError(f"cannot resume: the study's lock {lock!r} is not an importable module-level function") from None
-        return MidpointOptions(options.point, lock)
-
     def build_setup(self, spec: StudySpec) -> StudySetup:
         options = self.options(spec)
         m = self.load_scene(spec.scene_path).section("midpoint")
@@ -218,7 +227,9 @@ class MidpointStudy(Study):
                                   lambda robot: factory(robot, np.array(m.tip_position), np.array(m.tip_angles)))
 
     def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
-        return {"locked_task": setup.problem.locked.name}
+        problem = setup.problem
+        assert isinstance(problem, NullspaceProblem)
+        return {"locked_task": problem.locked.name}
 
 
 STUDY = MidpointStudy()

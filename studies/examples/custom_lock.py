@@ -1,9 +1,10 @@
-"""A new redundancy task for the midpoint study, given in code rather than by name.
+"""A new redundancy task for the midpoint study, named by its import path.
 
 The 4-module robot of ``scenes/four_modules.toml`` keeps its tip on the vertical line through the
 scene's tip position (the task of ``vertical_line.py``) while the backbone point at s = 2 passes
 the via-points. A lock is any module-level function (robot, tip position, tip angles) -> Task; a
-study resumed later imports it again by name.
+scene's ``lock``, a :class:`MidpointOptions` and ``run.json`` name it as ``"package.module:function"``,
+so a study resumed later imports it again.
 
     python -m studies.examples.custom_lock [OUT]
 """
@@ -17,26 +18,34 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
-from studies.examples.vertical_line import TipOnVerticalLine
 from studies.builtin.midpoint import STUDY as MIDPOINT, MidpointOptions
-from studies.pipeline.scene import PACKAGE_DIR
+from studies.examples.vertical_line import TipOnVerticalLine
 from studies.outputs.schema import Summary
+from studies.pipeline.scene import PACKAGE_DIR
 from studies.pipeline.setup import StudySpec
+from studies.runner.run import StudyInterrupted, run_study
 
 FOUR_MODULES = PACKAGE_DIR / "scenes" / "four_modules.toml"
+LOCK = "studies.examples.custom_lock:vertical_line_lock"  # its import path, even when this file runs as __main__
 
 
-def vertical_line_lock(robot: ContinuumRobot, position, angles) -> Task:
-    """The lock factory a midpoint study takes: (robot, tip position, tip angles) → task."""
+def vertical_line_lock(robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray) -> Task:
+    """The lock factory a midpoint study takes: (robot, tip position (3,), tip angles (2,)) → task."""
     return TipOnVerticalLine(robot, np.asarray(position)[:2])
 
 
 def main(out: str | Path = "results/custom_lock", runs: int = 20, iterations: int = 100, **options) -> Summary:
     spec = StudySpec("midpoint", scene_path=FOUR_MODULES, runs=runs, iterations=iterations,
-                     options=MidpointOptions(point=2.0, lock=vertical_line_lock))
-    return MIDPOINT.run(spec, Path(out), **options)
+                     options=MidpointOptions(point=2.0, lock=LOCK))
+    summary = run_study(MIDPOINT, spec, Path(out), **options)
+    assert isinstance(summary, Summary)
+    return summary
 
 
 if __name__ == "__main__":
-    summary = main(*sys.argv[1:2])
-    print(f"locked-task drift: {summary.tip_drift}; contact-free runs: {summary.claims.runs_contact_free}")
+    try:
+        result = main(sys.argv[1] if len(sys.argv) > 1 else "results/custom_lock")
+    except StudyInterrupted as interrupted:  # Ctrl-C: the partial outputs are written; say how to continue
+        print(f"custom_lock: {interrupted}", file=sys.stderr)
+        sys.exit(128 + interrupted.signal_number)
+    print(f"locked-task drift: {result.tip_drift}; contact-free runs: {result.claims.runs_contact_free}")

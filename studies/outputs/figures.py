@@ -133,8 +133,8 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     steps = np.linspace(0, len(problem.t) - 1, snapshots).round().astype(int)
     for label, evaluation, b, color in (("initial", result.initial, 0, "tab:orange"), ("refined (best run)", result.final, best, "tab:green")):
         axis.plot(*evaluation.tracked[b].T, color=color, lw=1.6, label=f"{label}: tracked point")
-        for k, step in enumerate(steps):
-            body = evaluation.body[b, step]
+        bodies = problem.body(evaluation, steps)[b]
+        for k, body in enumerate(bodies):
             axis.plot(*body.T, color=color, lw=1.0, alpha=0.8, label=f"{label}: body" if k == 0 else None)
             axis.scatter(*body[::per_module].T, color=color, s=18, depthshade=False)
     axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)")
@@ -149,7 +149,7 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     if locked is not None:
         position, tip_axis = locked
         axis.quiver(*position, *(0.04 * tip_axis), color="k", lw=2, label="locked tip axis")
-    everything = np.concatenate([result.initial.body[0].reshape(-1, 3), setup.demo_tracked, points])
+    everything = np.concatenate([problem.body(result.initial)[0].reshape(-1, 3), setup.demo_tracked, points])
     center, half = everything.mean(axis=0), np.ptp(everything, axis=0).max() / 2
     for setter, c in zip((axis.set_xlim, axis.set_ylim, axis.set_zlim), center):
         setter(c - half, c + half)

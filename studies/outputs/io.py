@@ -17,10 +17,9 @@ Task = Callable[[Any], None]
 
 
 def can_fork() -> bool:
-    """Whether :class:`Helpers` fork: on a system with ``fork``, from the main thread (not, say,
-    a Dask worker's thread), unless ``CTXREWARD_SERIAL_OUTPUTS`` is set."""
-    return (hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
-            and not os.environ.get("CTXREWARD_SERIAL_OUTPUTS"))
+    """Whether :class:`Helpers` can fork: on a system with ``fork``, from the main thread (not, say,
+    a Dask worker's thread)."""
+    return hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
 
 
 def _helper(tasks: list[Task], ready: Callable[[], None] | None, reader, writer) -> None:
@@ -53,14 +52,15 @@ class Helpers:
     tasks start at full speed when :meth:`run` sends the payload; it then runs the first task and
     forks itself for each other one. The helper ignores SIGINT (this process handles it) and exits
     when this process cancels or ends; if it is gone before the payload is sent, the tasks run
-    here. Where :func:`can_fork` says no, :meth:`run` runs the tasks here, one after the other.
+    here. Without ``parallel``, or where :func:`can_fork` says no, :meth:`run` runs the tasks here,
+    one after the other.
     Use as a context manager: leaving it without :meth:`run` (an error) cancels the helper.
     """
 
-    def __init__(self, tasks: list[Task], ready: Callable[[], None] | None = None):
+    def __init__(self, tasks: list[Task], ready: Callable[[], None] | None = None, parallel: bool = True):
         self.tasks = list(tasks)
         self.process: Any = None
-        if can_fork() and self.tasks:
+        if parallel and can_fork() and self.tasks:
             context = multiprocessing.get_context("fork")
             reader, self.writer = context.Pipe(duplex=False)
             self.process = context.Process(target=_helper, args=(self.tasks, ready, reader, self.writer),

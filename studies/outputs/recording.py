@@ -198,7 +198,7 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     for j, name in enumerate(names):
         recording.log_series(f"profile/{name}", profile[:, j])
     for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
-        recording.log_motion(label, evaluation.body[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
+        recording.log_motion(label, problem.body(evaluation)[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
         for j, name in enumerate(names):
             recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], color)
         for k in range(evaluation.q.shape[-1]):

@@ -49,8 +49,8 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     initial_distance = problem.viapoint_distances(result.initial.tracked)
     final_distance = problem.viapoint_distances(result.final.tracked)
     demo_distance = problem.viapoint_distances(setup.demo_tracked)
-    initial_free = problem.contact_free(result.initial.body)
-    final_free = problem.contact_free(result.final.body)
+    initial_free = problem.contact_free(problem.body(result.initial))
+    final_free = problem.contact_free(problem.body(result.final))
     viapoint_names = [v.name for v in problem.viapoints]
     viapoint_profile_max = problem.viapoint_profile_max()
     relevant_mask = problem.relevant_viapoints()
@@ -90,18 +90,19 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
 
 
 class StudyOutputs:
-    """The writers of a study's outputs, started before the refinement so that their imports
-    (pyplot, rerun: ~0.3 s each) and matplotlib's first drawing overlap it.
+    """The writers of a study's outputs, made before the refinement starts.
 
-    A helper process (``studies.outputs.io.Helpers``) waits for the results; then it writes the recording,
-    the policy and returns figures and a fork of it the motion and rewards figures, while this
-    process writes the arrays. ``log``: the study's :class:`TrialLog` if it was made in shared memory
-    before this (the helpers then read it in place); any other log is sent to them with the results.
+    With ``parallel`` (where the system can fork), a helper process (``studies.outputs.io.Helpers``)
+    forked now gets ready (pyplot's and rerun's imports, matplotlib's first drawing) while the
+    refinement runs; given the result, it writes the recording, the policy and returns figures and a
+    fork of it the motion and rewards figures, while this process writes the arrays. ``log``: the
+    study's :class:`TrialLog`, made before this (in shared memory, so the helper reads it as it is
+    filled); the recording and rewards.png draw its trials.
     """
 
-    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None):
-        self.setup, self.out, self.rrd, self.shared_log = setup, Path(out), rrd, log
-        self.helpers = Helpers([self._recording_policy_returns, self._motion_rewards], ready=self._ready)
+    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None, parallel: bool = True):
+        self.setup, self.out, self.rrd, self.log = setup, Path(out), rrd, log
+        self.helpers = Helpers([self._recording_policy_returns, self._motion_rewards], ready=self._ready, parallel=parallel)
 
     def __enter__(self) -> "StudyOutputs":
         return self
@@ -109,29 +110,23 @@ class StudyOutputs:
     def __exit__(self, *exc) -> None:
         self.helpers.cancel()
 
-    def write(self, result: RefinementResult, log: TrialLog | None = None) -> None:
-        """Write every output of ``result`` (each file atomically); ``log``, the recorded trials,
-        fills the recording and adds the progression to rewards.png."""
-        shared = log is not None and log is self.shared_log
-        self.helpers.run((result, ("shared", log.filled) if shared else log),
-                         lambda: _write_arrays(self.setup, result, self.out))
+    def write(self, result: RefinementResult) -> None:
+        """Write every output of ``result`` (each file atomically), with the trials of ``log`` up to its ``filled``."""
+        filled = 0 if self.log is None else self.log.filled
+        self.helpers.run((result, filled), lambda: _write_arrays(self.setup, result, self.out))
 
     def _ready(self) -> None:
         figures.warm_up()
         if self.rrd:
             import rerun  # noqa: F401  # its start-up, here rather than when the results are due
 
-    def _unpacked(self, payload) -> tuple[RefinementResult, TrialLog | None]:
-        result, log = payload
-        for evaluation in (result.initial, result.final):
-            evaluation.body_of = self.setup.problem.body_points  # not pickled (compiled functions)
-        if isinstance(log, tuple):  # ("shared", filled): the log this process shares with the study's
-            assert self.shared_log is not None
-            self.shared_log.filled = log[1]
-            log = self.shared_log
-        return result, log
+    def _unpacked(self, payload: tuple[RefinementResult, int]) -> tuple[RefinementResult, TrialLog | None]:
+        result, filled = payload
+        if self.log is not None:
+            self.log.filled = filled  # (a helper's copy of the counter; the arrays are shared)
+        return result, self.log
 
-    def _recording_policy_returns(self, payload) -> None:
+    def _recording_policy_returns(self, payload: tuple[RefinementResult, int]) -> None:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
         if self.rrd:
@@ -142,7 +137,7 @@ class StudyOutputs:
         plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
                      float(result.initial.returns[0]), setup.demo_return)
 
-    def _motion_rewards(self, payload) -> None:
+    def _motion_rewards(self, payload: tuple[RefinementResult, int]) -> None:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
         plot_motion(setup, result, out / "motion.png", list(setup.problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)

@@ -3,6 +3,7 @@ writes it to rerun): decimated, float32 arrays per run and iteration, saved in c
 
 from __future__ import annotations
 
+import copy
 import mmap
 
 import numpy as np
@@ -31,18 +32,18 @@ class TrialLog:
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
         R = len(self.runs)
-        zeros = _shared_zeros if shared else np.zeros
+        zeros = _shared_zeros
         self.tracked = zeros((R, iterations, N, 3), np.float32)
         self.body = zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
         self.rewards = zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
         self.returns = zeros((R, iterations), np.float64)
         self.filled = 0
 
-    def add(self, iteration: int, trials: Evaluation) -> None:
-        """One trial of every run (an evaluation of R policies): its tracked path, its body at the
-        snapshot steps, its sampled rewards and its return."""
+    def add(self, iteration: int, trials: Evaluation, body: np.ndarray) -> None:
+        """One trial of every run (an evaluation of R policies): its tracked path, its ``body`` at the
+        snapshot steps (R, snapshots, P, 3), its sampled rewards and its return."""
         self.tracked[:, iteration] = trials.tracked
-        self.body[:, iteration] = trials.body_at(self.snapshot_steps)
+        self.body[:, iteration] = body
         self.rewards[:, iteration] = trials.rewards[:, self.reward_steps].transpose(0, 2, 1)
         self.returns[:, iteration] = trials.returns
         self.filled = iteration + 1
@@ -60,14 +61,17 @@ class TrialLog:
             getattr(self, name)[:, start:stop] = block[name]
         self.filled = max(self.filled, stop)
 
-    @staticmethod
-    def merge(logs: list["TrialLog"]) -> "TrialLog":
-        """One log of the runs of several (same shapes but the run axis)."""
-        merged = logs[0]
-        for name in ("runs", "tracked", "body", "rewards", "returns"):
-            setattr(merged, name, np.concatenate([getattr(log, name) for log in logs]))
-        merged.filled = min(log.filled for log in logs)
-        return merged
+    def part(self, runs: np.ndarray) -> "TrialLog":
+        """The log of some of this log's runs (a contiguous range of them), sharing its arrays."""
+        rows = np.flatnonzero(np.isin(self.runs, runs))
+        start, stop = int(rows[0]), int(rows[-1]) + 1
+        if stop - start != len(runs):
+            raise ValueError(f"a part of a trial log is a contiguous range of its runs, got {list(runs)}")
+        part = copy.copy(self)
+        part.runs = self.runs[start:stop]
+        for name in self.ARRAYS:
+            setattr(part, name, getattr(self, name)[start:stop])
+        return part
 
 
 def _shared_zeros(shape: tuple[int, ...], dtype: type) -> np.ndarray:

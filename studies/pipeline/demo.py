@@ -37,7 +37,7 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
     expected_header = ["t"] + [f"q{i}" for i in range(1, arm.n_joints + 1)]
     if not lines or [h.strip() for h in lines[0].split(",")] != expected_header:
         raise DemonstrationError(f"{path}, line 1: header must be {','.join(expected_header)}")
-    rows = []
+    rows: list[list[float]] = []
     for number, line in enumerate(lines[1:], start=2):
         if not line.strip():
             continue

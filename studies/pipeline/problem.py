@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -41,36 +41,17 @@ class Rollout:
 
 @dataclass
 class Evaluation:
-    """Rollouts of B policies over N steps, scored.
-
-    The body points are computed from q when first asked for (:attr:`body`, or :meth:`body_at`
-    a few steps): scoring needs only the tracked point and the obstacle distances."""
+    """Rollouts of B policies over N steps, scored (plain arrays: it pickles as it is). Body points
+    are computed from q when needed: ``Problem.body(evaluation)``."""
 
     q: np.ndarray  # (B, N, 3n)
     tracked: np.ndarray  # (B, N, 3) m
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
-    phase_returns: np.ndarray  # (B, K) each policy component's credit (Problem.phase_returns)
-    terms: np.ndarray  # (B, P) each candidate's share of the return, Σ_t μ̂^r_tj r_tj (Problem.reward_terms)
+    phase_returns: np.ndarray  # (B, K) each policy component's credit, Σ_t h_i(t) Σ_j μ̂^r_tj r_tj
+    terms: np.ndarray  # (B, P) each candidate's share of the return, Σ_t μ̂^r_tj r_tj
     phase_terms: np.ndarray  # (B, K, P) the same per policy component (its credit split by candidate)
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
-    body_of: Callable[[np.ndarray], np.ndarray] | None = field(default=None, repr=False)  # q (M, 3n) → (M, P_body, 3)
-
-    def __getstate__(self) -> dict:
-        # The robot's compiled functions do not pickle (a worker's result): the receiver re-attaches them.
-        return {**self.__dict__, "body_of": None}
-
-    def body_at(self, steps: np.ndarray) -> np.ndarray:
-        """Body points at the given time steps: (B, len(steps), P_body, 3) m."""
-        if self.body_of is None:
-            raise ValueError("this evaluation has no robot to compute body points with")
-        q = self.q[:, steps]
-        return self.body_of(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
-
-    @cached_property
-    def body(self) -> np.ndarray:
-        """Body points at every step, (B, N, P_body, 3) m."""
-        return self.body_at(np.arange(self.q.shape[1]))
 
 
 class Problem:
@@ -118,8 +99,9 @@ class Problem:
         """Which via-points matter (V,) bool: their profile reaches :data:`RELEVANCE_THRESHOLD`."""
         return self.viapoint_profile_max() >= RELEVANCE_THRESHOLD
 
-    def rollout(self, thetas: np.ndarray) -> Rollout:
-        """q(t) of each policy: thetas (B, dim) → Rollout with q (B, N, 3n)."""
+    def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:
+        """q(t) of each policy: thetas (B, dim) → Rollout with q (B, N, 3n); compiled batches are split
+        over ``threads`` (default: every CPU), which never changes the numbers."""
         raise NotImplementedError
 
     def score(self, rollout: Rollout) -> Evaluation:
@@ -161,12 +143,17 @@ class Problem:
         returns = self.weigh(tracked, rewards)
         weighted = self._weighted_rewards(tracked, rewards)  # once: with a 2-D context it is a GMR per trial
         terms, phase_terms = self._terms(weighted)
-        return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms, drift,
-                          self.body_points)
+        return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms, drift)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
         """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
         return self.robot.body_points(q, BODY_POINTS_PER_MODULE)
+
+    def body(self, evaluation: Evaluation, steps: np.ndarray | None = None) -> np.ndarray:
+        """Body points of an evaluation's rollouts at the given time steps (default: every step):
+        (B, len(steps), P_body, 3) m."""
+        q = evaluation.q if steps is None else evaluation.q[:, steps]
+        return self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
 
     def _profile_along(self, tracked: np.ndarray) -> np.ndarray:
         """μ̂^r_tj at the trials' own contexts: (N, P) for a context of time alone, else (B, N, P)."""
@@ -177,25 +164,12 @@ class Problem:
         """μ̂^r_tj r_tj (B, N, P): the rewards weighted by the profile at the trials' own contexts."""
         return self._profile_along(tracked) * rewards
 
-    def phase_returns(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
-        """Context-dependent credit of each policy component (B, K): R_i = Σ_t h_i(t) r̄(t), with
-        r̄(t) = Σ_j μ̂^r_tj r_tj the profile-weighted reward at step t; for a time-coupled rollout
-        r̄ is summed from t to the end (the reward to go)."""
-        return self._phase_returns(self._weighted_rewards(tracked, rewards))
-
     def _phase_returns(self, weighted: np.ndarray) -> np.ndarray:
         per_step = np.sum(weighted, axis=-1)  # (B, N)
         if self.time_coupled:
             per_step = np.cumsum(per_step[..., ::-1], axis=-1)[..., ::-1]
         # an elementwise sum, not a matrix product: BLAS may sum in an order that depends on B
         return np.sum(per_step[:, None, :] * self.phase_weights, axis=-1)
-
-    def reward_terms(self, tracked: np.ndarray, rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each candidate's share of the return, R_j = Σ_t μ̂^r_tj r_tj (B, P), and of each policy
-        component's credit, R_ij = Σ_t h_i(t) μ̂^r_tj r_tj (B, K, P); for a time-coupled rollout
-        the reward to go, Σ_t h_i(t) Σ_(t' ≥ t) μ̂^r_t'j r_t'j = Σ_t' (Σ_(t ≤ t') h_i(t)) μ̂^r_t'j r_t'j.
-        Summed over j they give the return and the phase returns up to rounding."""
-        return self._terms(self._weighted_rewards(tracked, rewards))
 
     def _terms(self, weighted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # matrix products one trial at a time (a stacked matmul): the same numbers for any B
@@ -243,9 +217,9 @@ class Problem:
         """The tip pose a rollout holds, position (3,) m and unit axis (3,), or None (a free tip)."""
         return None
 
-    def evaluate(self, thetas: np.ndarray) -> Evaluation:
+    def evaluate(self, thetas: np.ndarray, threads: int | None = None) -> Evaluation:
         """Roll out and score: thetas (B, dim) or (dim,)."""
-        return self.score(self.rollout(np.atleast_2d(thetas)))
+        return self.score(self.rollout(np.atleast_2d(thetas), threads))
 
     def with_profile(self, profile) -> "Problem":
         """The same problem weighing the rewards with another profile (an object with ``weigh``)."""
@@ -278,19 +252,19 @@ class TipProblem(Problem):
         super().__init__(robot, t, policy, candidates, profile, float(robot.n_modules), context_of)
         self._compiled: CompiledTipRollout | None = None
 
-    def rollout(self, thetas: np.ndarray) -> Rollout:
+    def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:
         return Rollout(self.policy.rollout(thetas, self.t))
 
-    def evaluate(self, thetas: np.ndarray) -> Evaluation:
+    def evaluate(self, thetas: np.ndarray, threads: int | None = None) -> Evaluation:
         """Roll out and score in one compiled call (GMR, FK, distances): the numbers of
         ``score(rollout(thetas))`` up to rounding."""
         thetas = np.atleast_2d(thetas)
         if self.policy.n_inputs != 1 or any(not isinstance(c, (ViaPointReward, ObstacleReward)) for c in self.candidates):
-            return super().evaluate(thetas)
+            return super().evaluate(thetas, threads)
         if self._compiled is None:
             self._compiled = CompiledTipRollout(self.robot, self.policy.n_components, self.tracked_point,
                                                 BODY_POINTS_PER_MODULE, len(self.obstacles), len(self.viapoints))
         viapoints = np.array([v.point for v in self.viapoints]).reshape(-1, 3)
         q, tracked, body_distances, point_distances = self._compiled(
-            *self.policy.decode(thetas), self.t, self._obstacle_centers(), viapoints)
+            *self.policy.decode(thetas), self.t, self._obstacle_centers(), viapoints, threads)
         return self._scored(q, tracked, body_distances, point_distances, None)

@@ -1,40 +1,29 @@
-"""The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3, or a variant of its
-update: ``policy.refine.UpdateRule``) in lockstep."""
+"""The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3, with the study's
+update rule, ``studies.pipeline.rule``) in lockstep, one trial per run per iteration."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from policy import PAPER_RULE, RULES, RewardWeightedEM, UpdateRule, relative_credit
+from policy import RewardWeightedEM
+from studies.errors import OptionError, SceneError
+from studies.pipeline.exploration import exploration_units
 from studies.pipeline.problem import Evaluation, Problem
-from studies.pipeline.scene import StudySection, count, one_of, positive, scene_field
+from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
+from studies.pipeline.scene import StudySection, count, positive, scene_field
 
 
-# The update rules of the studies unless the scene or the command line names another (README,
-# "Update rules"). Both rank trials by a relative credit of their reward terms of negative power (a
-# weighted power mean of each term's ratio to the initial policy's: no relevant reward is traded
-# for another), follow a trial that failed to enter the elites with its mirror image (they reach
-# CMA-ES's return in fewer trials), and explore the robot's redundancy wider (the body's shape
-# changes, the tracked point's path hardly). The tip studies: the harmonic credit (p = −1), per
-# phase with rank weights, a noise-free trial of the mean every 10th iteration, the success rule
-# shrinking each phase's floor Σ0 once few trials enter its elites, and redundancy 10 times wider.
-# The tip-locked studies, whose rollout couples the phases through the integration: exponentiated
-# weights on the whole trial, the credit of power −3, where a via-point's loss weighs more, the pass
-# guard (a trial passing a relevant via-point farther than the initial policy loses credit: there
-# the usual miss was a path lingering near a via-point, which the return pays for), and redundancy
-# 6 times wider (the lock leaves fewer redundant directions; 3 held fewer claims with 4 modules, 10 climbed slower). Every choice
-# measured on the suite and on scenes it never saw (docs/refinement.md).
-DEFAULT_RULE = "harmonic_phase_nullspace"
-DEFAULT_LOCKED_RULE = "power3_guarded"
-
-
-def update_rule(name: str, beta: float | None = None) -> UpdateRule:
-    """A rule of ``policy.refine.RULES`` by name, with another β for an exponential weighting."""
-    rule = RULES[name]
-    return rule if beta is None or rule.weighting != "exponential" else replace(rule, beta=beta)
+def rule_text(value, where: str, path) -> str:
+    """An update rule, ``PRESET[+OPTION=VALUE...]`` (``studies.pipeline.rule``)."""
+    if not isinstance(value, str):
+        raise SceneError(f"{where} must be a string PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}, got {value!r}")
+    try:
+        parse_rule(value)
+    except OptionError as error:
+        raise SceneError(f"{where}: {error}") from None
+    return value
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -47,15 +36,14 @@ class RefinementKeys(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
     min_exploration: float = scene_field(positive)  # std of Σ0, same units
-    rule: str = scene_field(one_of(RULES), DEFAULT_RULE)  # update rule (policy.refine.RULES); optional
-    rule_beta: float | None = scene_field(positive, None)  # β of an exponential weighting; optional (default: the rule's own)
+    rule: str = scene_field(rule_text, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
 
 
 @dataclass(frozen=True, kw_only=True)
 class LockedRefinementKeys(RefinementKeys):
-    """The same keys for a tip-locked study, whose default rule is :data:`DEFAULT_LOCKED_RULE`."""
+    """The same keys for a tip-locked study, whose default rule is the ``tip_locked`` preset."""
 
-    rule: str = scene_field(one_of(RULES), DEFAULT_LOCKED_RULE)
+    rule: str = scene_field(rule_text, "tip_locked")
 
 
 @dataclass(frozen=True)
@@ -65,7 +53,7 @@ class RefinementSettings:
     best: int  # M
     initial_exploration: float  # std in units of (duration for t, rest length for q)
     min_exploration: float
-    rule: UpdateRule = PAPER_RULE  # how eq. 3 weighs and ranks the elites
+    rule: UpdateRule = PRESETS["paper"]  # how eq. 3 weighs and ranks the elites
 
 
 @dataclass
@@ -76,30 +64,6 @@ class RefinementResult:
     final: Evaluation  # B runs
     curve: np.ndarray  # (B, iterations) return of each trial
     drift: dict[str, np.ndarray] | None = None  # largest locked-task drift of every trial of each run: name → (B,)
-
-
-def exploration_units(problem: Problem) -> np.ndarray:
-    """Per-parameter unit of exploration: the duration for time, the module rest length for q."""
-    duration = float(problem.t[-1] - problem.t[0])
-    return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
-
-
-def exploration_shape(problem: Problem, gamma: float) -> np.ndarray:
-    """The (dim, dim) shape S of the exploration noise (Σ → S Σ Sᵀ) for ``nullspace_exploration`` γ.
-
-    For each component i of the policy, at its mean configuration q_i, the Jacobian J_i of what the
-    configuration must hold (``Problem.held_jacobian``: the tracked point, and a locked task where
-    there is one) splits the output mean's noise into the part that moves those (J_i⁺ J_i) and the
-    redundant rest (I − J_i⁺ J_i), which only changes the body's shape: the rest is widened by γ,
-    S_i = J_i⁺ J_i + γ (I − J_i⁺ J_i). J_i S_i = J_i, so the tracked point's own spread is the
-    isotropic noise's. The a_i,1 parameters keep their noise."""
-    policy = problem.policy
-    maps = []
-    for mean in policy.gmm.means[:, policy.n_inputs :]:
-        jacobian = problem.held_jacobian(mean)  # (m, 3n)
-        moving = np.linalg.pinv(jacobian) @ jacobian
-        maps.append(moving + gamma * (np.eye(len(mean)) - moving))
-    return policy.output_mean_transform(np.stack(maps))
 
 
 def _accumulate(name: str, so_far: np.ndarray, trial: np.ndarray) -> np.ndarray:
@@ -121,8 +85,10 @@ class Refinement:
     """B runs of the self-refinement, advanced one iteration (one trial per run) at a time."""
 
     def __init__(self, problem: Problem, settings: RefinementSettings, seeds: list[np.random.SeedSequence],
-                 progress: Progress | None = None):
-        self.problem, self.settings = problem, settings
+                 progress: Progress | None = None, threads: int | None = None):
+        """``progress``: a checkpoint to continue from. ``threads``: what the compiled rollouts may use
+        (default: every CPU); the numbers do not depend on it."""
+        self.problem, self.settings, self.threads = problem, settings, threads
         runs = len(seeds)
         self.theta0 = problem.policy.encode()
         units = exploration_units(problem)
@@ -133,13 +99,13 @@ class Refinement:
             n_best=settings.best,
             runs=runs,
             seeds=seeds,
-            rule=settings.rule,
+            options=settings.rule.search,
             phases=problem.policy.n_components,
-            shape=exploration_shape(problem, settings.rule.nullspace_exploration) if settings.rule.nullspace_exploration != 1 else None,
+            shape=settings.rule.exploration.shape(problem),
         )
-        self.initial = problem.evaluate(self.theta0[None])
-        rule = settings.rule
-        self.initial_passes = problem.pass_terms(self.initial.tracked) if rule.pass_credit or rule.pass_guard else None
+        self.initial = problem.evaluate(self.theta0[None], threads)
+        self.ranking_of = settings.rule.ranking
+        self.initial_passes = problem.pass_terms(self.initial.tracked) if self.ranking_of.counts_passes else None
         if progress is None:
             returns, phase_returns = self.ranking(self.initial)
             self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0))
@@ -155,27 +121,8 @@ class Refinement:
             self.drift = None if progress.drift is None else {k: v.copy() for k, v in progress.drift.items()}
 
     def ranking(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray]:
-        """What the search ranks trials by, (B,) and per phase (B, K): their returns (eq. 3), or with
-        a relative rule the relative credit of their reward terms against the initial policy's (with
-        the rule's ``pass_credit``, and of their via-points' closest passes; with its ``pass_guard``,
-        and of those passes capped at the initial policy's: ``Problem.pass_terms``)."""
-        rule = self.settings.rule
-        if not rule.relative:
-            return trials.returns, trials.phase_returns
-        terms, phase_terms = [trials.terms], [trials.phase_terms]
-        reference, phase_reference = [self.initial.terms[0]], [self.initial.phase_terms[0]]
-        if self.initial_passes is not None:  # each via-point's closest pass counts as one more term
-            passes, phase_passes = self.problem.pass_terms(trials.tracked)
-            initial, initial_phases = self.initial_passes
-            for weight, capped in ((rule.pass_credit, False), (rule.pass_guard, True)):
-                if weight:  # the guard caps each pass at the initial policy's: a closer pass gains nothing
-                    terms.append(weight * (np.minimum(passes, initial) if capped else passes))
-                    phase_terms.append(weight * (np.minimum(phase_passes, initial_phases) if capped else phase_passes))
-                    reference.append(weight * initial[0])
-                    phase_reference.append(weight * initial_phases[0])
-        power = rule.credit_power
-        return (relative_credit(np.concatenate(terms, -1), np.concatenate(reference, -1), power=power),
-                relative_credit(np.concatenate(phase_terms, -1), np.concatenate(phase_reference, -1), power=power))
+        """What the search ranks trials by, (B,) and per phase (B, K): the rule's ``Ranking``."""
+        return self.ranking_of.rank(self.problem, self.initial, trials, self.initial_passes)
 
     @property
     def done(self) -> bool:
@@ -184,11 +131,12 @@ class Refinement:
     def step(self) -> Evaluation:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()
-        trials = self.problem.evaluate(thetas)
+        trials = self.problem.evaluate(thetas, self.threads)
         self.search.tell(thetas, *self.ranking(trials))
         self.curve[:, self.iteration] = trials.returns
-        if self.drift is not None:
-            self.drift = {k: _accumulate(k, v, trials.drift[k]) for k, v in self.drift.items()}
+        if self.drift is not None and trials.drift is not None:
+            drift = trials.drift
+            self.drift = {k: _accumulate(k, v, drift[k]) for k, v in self.drift.items()}
         self.iteration += 1
         return trials
 
@@ -199,20 +147,5 @@ class Refinement:
     def result(self) -> RefinementResult:
         """The initial policy and the best policy found so far by each run (partial if not done)."""
         final_thetas, _ = self.search.best
-        return RefinementResult(self.theta0, self.initial, final_thetas, self.problem.evaluate(final_thetas),
+        return RefinementResult(self.theta0, self.initial, final_thetas, self.problem.evaluate(final_thetas, self.threads),
                                 self.curve[:, : self.iteration].copy(), self.drift)
-
-
-def refine(
-    problem: Problem,
-    settings: RefinementSettings,
-    seeds: list[np.random.SeedSequence],
-    on_trials: Callable[[int, Evaluation], None] | None = None,
-) -> RefinementResult:
-    """Run ``len(seeds)`` independent refinements from the transferred policy, one trial each per iteration."""
-    refinement = Refinement(problem, settings, seeds)
-    while not refinement.done:
-        trials = refinement.step()
-        if on_trials is not None:
-            on_trials(refinement.iteration - 1, trials)
-    return refinement.result()

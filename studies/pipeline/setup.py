@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +20,8 @@ from policy import evaluate_rewards
 from studies.pipeline.demo import JointDemonstration, load_demonstration
 from studies.errors import SceneError, UrdfError
 from studies.pipeline.problem import Problem
-from studies.pipeline.refinement import RefinementSettings, update_rule
+from studies.pipeline.refinement import RefinementSettings
+from studies.pipeline.rule import parse_rule
 from studies.pipeline.scene import DEFAULT_SCENE, Scene
 from studies.pipeline.transfer import DemonstrationRewards, scaled_candidates
 
@@ -37,7 +38,7 @@ class StudySpec:
     urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
     tool_frame: str = "tool"  # its end-effector frame
     options: Any = None  # the study's own Options (a frozen dataclass); None: its defaults
-    rule: str | None = None  # the refinement's update rule, a name in policy.refine.RULES (default: the scene's)
+    rule: str | None = None  # the refinement's update rule PRESET[+OPTION=VALUE...] (default: the scene's)
 
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)
@@ -91,12 +92,7 @@ def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewar
 
 def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
     """Runs, iterations, the update rule (the spec's, else the section's), M and exploration of a study section."""
-    name = spec.rule or section.rule
-    rule = update_rule(name, section.rule_beta)
-    if section.rule_beta is not None and spec.rule is None and rule.weighting != "exponential":
-        # (a rule chosen on the command line instead of the scene's takes the scene's β only if it can use it)
-        raise SceneError(f"scene {spec.scene_path}: rule_beta (β of an exponential weighting) is set, but the rule "
-                         f"{name!r} has {rule.weighting} weights: remove rule_beta or choose an exponential rule")
+    rule = parse_rule(spec.rule or section.rule)
     return RefinementSettings(spec.runs or section.runs, spec.iterations or section.iterations, section.best,
                               section.initial_exploration, section.min_exploration, rule)
 
@@ -124,16 +120,3 @@ class StudySetup:
         unscaled = scaled_candidates(self.problem.candidates, 1.0 / self.scale, demo.obstacle.body_radius)
         rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
         return float(self.problem.weigh(self.demo_tracked, rewards))
-
-
-class StudyDefinition(Protocol):
-    """What the run lifecycle (``studies.runner.run``) needs of a study; :class:`studies.study.Study` implements it."""
-
-    name: str
-    body_snapshots: int  # time steps of every trial whose body the recording keeps
-
-    def build_setup(self, spec: StudySpec) -> StudySetup: ...
-
-    def options_record(self, options: Any) -> dict[str, Any]: ...
-
-    def summary_fields(self, setup: StudySetup) -> dict[str, Any]: ...

@@ -90,8 +90,7 @@ def extract_rewards(
     links = arm.link_points(joints)
     candidates = demo_candidates(scene, keep=keep, obstacle=obstacle)
     rewards = evaluate_rewards(candidates, tool, links)
-    obstacle = next(c for c in candidates if isinstance(c, ObstacleReward))
-    context = reward_context(scene.rewards.context, t, tool, obstacle)
+    context = reward_context(scene.rewards.context, t, tool, next(c for c in candidates if isinstance(c, ObstacleReward)))
     components = scene.rewards.components if components is None else components
     profile = RewardProfile.fit(context, rewards, profile_components(components), seed=seed)
     return DemonstrationRewards(t, tool, links, candidates, rewards, profile)

@@ -44,7 +44,7 @@ class ChunkCheckpoint:
         self.directory.mkdir(parents=True, exist_ok=True)
         if log is not None and progress.iteration > since:
             buffer = io.BytesIO()
-            np.savez(buffer, **log.block(since, progress.iteration))
+            np.savez(buffer, **log.block(since, progress.iteration))  # type: ignore[arg-type]  # (numpy's stub: allow_pickle)
             atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
         atomic_write(self.state_path, pickle.dumps(progress))
 
@@ -80,9 +80,11 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
-        "rule": spec.rule if setup is None else setup.settings.rule.name,
+        "rule": spec.rule if setup is None else setup.settings.rule.label,
         "options": options,
     }
+    if setup is not None:
+        record["update_rule"] = setup.settings.rule.settings()
     if setup is not None:
         record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256)
     return record

@@ -16,6 +16,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from typing import TextIO
 
 from studies.errors import InputError
 
@@ -32,7 +33,7 @@ class OutputDirectory:
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        self._handle = None
+        self._handle: TextIO | None = None
 
     def __enter__(self) -> "OutputDirectory":
         if self.path.exists() and not self.path.is_dir():

@@ -1,18 +1,19 @@
-"""Run one refinement study (tip, one generalisation set, or midpoint) and write its results.
+"""Run a study end to end into its output directory: :func:`run_study`, the one entry point.
 
 The runs are split into chunks (one per job); each chunk checkpoints its progress every
-``CHECKPOINT_EVERY`` iterations (``studies.runner.checkpoint``). SIGINT or SIGTERM stops the study at the
-end of the current iteration (with ``--jobs`` > 1: at the workers' last checkpoint), writes every
-output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=True`` continues.
+``CHECKPOINT_EVERY`` iterations (``studies.runner.checkpoint``). SIGINT or SIGTERM stops the study
+at the end of the current iteration (with ``--jobs`` > 1: at the workers' last checkpoint), writes
+every output with ``"partial": true``, and raises :class:`StudyInterrupted`; ``resume=True``
+continues. A study made of parts (``Study.parts``: the generalisation's via-point sets) runs each
+part in its own sub-directory the same way and then combines their summaries (``Study.combine``).
 """
 
 from __future__ import annotations
 
-import os
 import signal
 import threading
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,18 +22,18 @@ from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from kinematics.compiled import thread_count
-from studies.runner import checkpoint
 from studies.errors import ResumeError
-from studies.runner.outdir import OutputDirectory
+from studies.outputs.results import StudyOutputs, summarize, write_summary
+from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
+from studies.outputs.trial_log import TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
 from studies.pipeline.refinement import Refinement, RefinementResult
-from studies.outputs.results import StudyOutputs, summarize, write_summary
-from studies.outputs.trial_log import TrialLog
-from studies.outputs.schema import Summary
-from studies.pipeline.setup import StudyDefinition, StudySetup, StudySpec
+from studies.pipeline.setup import StudySetup, StudySpec
+from studies.runner import checkpoint
+from studies.runner.outdir import OutputDirectory
+from studies.study import Study
 
 CHECKPOINT_EVERY = 25  # iterations
-_STOP = threading.Event()
 
 
 class StudyInterrupted(Exception):
@@ -52,33 +53,26 @@ class ChunkResult:
     iterations_done: int
 
 
-def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
-              chunk: int, out: Path, keep_trials: bool, resume: bool, advance: bool = True, progress_bar=None,
-              setup: StudySetup | None = None, threads: int | None = None, log: TrialLog | None = None) -> ChunkResult:
+def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int,
+              out: Path, log: TrialLog | None, resume: bool, *, advance: bool = True, setup: StudySetup | None = None,
+              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
 
-    ``log``: where to record the trials (with ``keep_trials``; default: a new :func:`trial_log`).
-
-    ``threads``: in a worker process, the threads its compiled rollouts may use (the machine's CPUs
-    shared among the workers; more made ``--jobs 2`` slower here)."""
-    if threads is not None:
-        os.environ["CTXREWARD_THREADS"] = str(threads)
+    ``log``: where to record the runs' trials, or None. ``setup``: the study's, if built in this
+    process. ``threads``: what the compiled rollouts may use (in a worker: the machine's CPUs shared
+    among the workers). ``stop``: once set, the chunk saves its progress and returns."""
     setup = setup or study.build_setup(spec)
     problem = setup.problem
-    if not keep_trials:
-        log = None
-    elif log is None:
-        log = trial_log(study, setup, runs)
     saved = checkpoint.ChunkCheckpoint(out, chunk)
     progress = saved.load(log) if (resume or not advance) and saved.exists() else None
-    refinement = Refinement(problem, setup.settings, sequences, progress)
+    refinement = Refinement(problem, setup.settings, sequences, progress, threads=threads)
     if progress_bar is not None:
         progress_bar.update(refinement.iteration)
     last_saved = refinement.iteration
-    while advance and not refinement.done and not _STOP.is_set():
+    while advance and not refinement.done and not (stop is not None and stop.is_set()):
         trials = refinement.step()
         if log is not None:
-            log.add(refinement.iteration - 1, trials)
+            log.add(refinement.iteration - 1, trials, problem.body(trials, log.snapshot_steps))
         if progress_bar is not None:
             progress_bar.update(1)
         if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
@@ -89,41 +83,50 @@ def run_chunk(study: StudyDefinition, spec: StudySpec, sequences: list[np.random
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
-def trial_log(study: StudyDefinition, setup: StudySetup, runs: np.ndarray, shared: bool = False) -> TrialLog:
-    """An empty record of the trials of ``runs`` (``shared``: in shared memory, ``TrialLog``)."""
+def _run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
+                         chunk: int, out: Path, record: bool, resume: bool, threads: int) -> ChunkResult:
+    """:func:`run_chunk` in a worker process: the setup and, with ``record``, the trial log made there."""
+    setup = study.build_setup(spec)
+    log = trial_log(study, setup, runs) if record else None
+    return run_chunk(study, spec, sequences, runs, chunk, out, log, resume, setup=setup, threads=threads)
+
+
+def trial_log(study: Study, setup: StudySetup, runs: np.ndarray) -> TrialLog:
+    """An empty record of the trials of ``runs``."""
     problem = setup.problem
     body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
     return TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
-                    snapshots=study.body_snapshots, shared=shared)
+                    snapshots=study.body_snapshots)
 
 
-def _merge(chunks: list[ChunkResult], problem: Problem) -> tuple[RefinementResult, TrialLog | None, int]:
+def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, int]:
+    """One result of the chunks' runs, and the iterations they all finished."""
     done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    scored = [f.name for f in fields(Evaluation) if f.name not in ("drift", "body_of")]  # the per-trial arrays
-    final = Evaluation(**{f: np.concatenate([getattr(c.result.final, f) for c in chunks]) for f in scored}, body_of=problem.body_points)
-    first.initial.body_of = problem.body_points  # lost with the pickling when the chunk ran in a worker
-    drift = None if first.drift is None else {k: np.concatenate([c.result.drift[k] for c in chunks]) for k in first.drift}
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([getattr(c.result.final, name) for c in chunks])
+
+    final = Evaluation(q=joined("q"), tracked=joined("tracked"), rewards=joined("rewards"), returns=joined("returns"),
+                       phase_returns=joined("phase_returns"), terms=joined("terms"), phase_terms=joined("phase_terms"))
+    drifts = [c.result.drift for c in chunks]
+    drift = None if first.drift is None else {k: np.concatenate([d[k] for d in drifts if d is not None]) for k in first.drift}
     merged = RefinementResult(
         first.initial_theta, first.initial, np.concatenate([c.result.final_thetas for c in chunks]), final,
         np.concatenate([c.result.curve[:, :done] for c in chunks]), drift,
     )
-    logs = [c.log for c in chunks]
-    log = None if logs[0] is None else (logs[0] if len(logs) == 1 else TrialLog.merge(logs))
-    if log is not None:
-        log.filled = done
-    return merged, log, done
+    return merged, done
 
 
 class _Signals:
-    """SIGINT/SIGTERM set the stop flag (one process) or interrupt the wait for the workers."""
+    """SIGINT/SIGTERM set ``stop`` (one process) or interrupt the wait for the workers."""
 
     def __init__(self, jobs: int):
         self.jobs, self.received, self.deferred = jobs, None, False
+        self.stop = threading.Event()
 
     def _handle(self, number, frame):
         self.received = number
-        _STOP.set()
+        self.stop.set()
         if self.jobs > 1 and not self.deferred:
             raise KeyboardInterrupt
 
@@ -132,7 +135,6 @@ class _Signals:
         self.deferred = True
 
     def __enter__(self):
-        _STOP.clear()
         # Signals reach the main thread only; a study run in a worker thread (Dask) is stopped by its host.
         in_main = threading.current_thread() is threading.main_thread()
         self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
@@ -141,20 +143,48 @@ class _Signals:
     def __exit__(self, *exc):
         for number, handler in self.previous.items():
             signal.signal(number, handler)
-        _STOP.clear()
 
 
-def run_study(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-              resume: bool = False, overwrite: bool = False) -> Summary:
-    """Run a study end to end and write ``out``; returns the summary (also ``out/summary.json``).
+def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, jobs: int = 1, quiet: bool = False,
+              resume: bool = False, overwrite: bool = False, parallel_outputs: bool = True) -> Summary | GeneralizeSummary:
+    """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
 
-    ``out`` is locked while the study writes; a new study needs it empty (or ``overwrite``)."""
+    ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
+    a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
+    (``trials.rrd``). ``jobs``: worker processes for the runs. ``parallel_outputs``: write the
+    recording and figures in a helper process forked before the refinement (``studies.outputs.io``),
+    so that its start-up overlaps the refinement; False writes them here, one after the other."""
+    out = Path(out)
     with OutputDirectory(out) as directory:
+        if resume:
+            checkpoint.read_spec(out)  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite)
-        return _run_locked(study, spec, Path(out), rrd, jobs, quiet, resume)
+        parts = study.parts(spec)
+        if not parts:
+            return _run_refinement(study, spec, out, rrd, jobs, quiet, resume, parallel_outputs)
+        checkpoint.write_spec(out, checkpoint.spec_record(spec, study.options_record(spec.options)))
+        summaries: list[Summary] = []
+        for name, part in parts.items():
+            where = out / name
+            if resume and (where / "summary.json").is_file() and not (where / checkpoint.DIRECTORY).exists():
+                finished = read_summary(where / "summary.json")
+                assert isinstance(finished, Summary)
+                summaries.append(finished)
+                continue
+            part_resume = resume and checkpoint.resumable(where)
+            with OutputDirectory(where) as sub:
+                sub.prepare(part_resume, overwrite=True)
+                try:
+                    summaries.append(_run_refinement(study, part, where, rrd, jobs, quiet, part_resume, parallel_outputs))
+                except StudyInterrupted as interrupted:  # resume the whole study, not one part
+                    raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
+        combined = study.combine(out, summaries)
+        checkpoint.clear(out)
+        return combined
 
 
-def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool) -> Summary:
+def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool,
+                    parallel_outputs: bool) -> Summary:
     start = time.perf_counter()
     setup = study.build_setup(spec)
     set_up = time.perf_counter()
@@ -166,6 +196,10 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
         for key in ("scene_sha256", "demo_sha256"):
             if saved.get(key) != record[key]:
                 raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
+        if saved.get("update_rule") != record["update_rule"]:
+            raise ResumeError(f"cannot resume {out}: the update rule {record['rule']!r} now means {record['update_rule']}, "
+                              f"but the study started with {saved.get('update_rule')}; finish it with the version of "
+                              f"ctxreward that started it, or start again with --overwrite")
         rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
         chunks = saved.get("chunks", chunks)  # the checkpoints are per chunk of runs: keep the partition, any --jobs
     record.update(rrd=rrd, chunks=chunks)
@@ -173,14 +207,12 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
     workers = max(1, min(jobs, chunks))
-    # one chunk here: its trials are recorded where the output writers, forked now, read them
-    shared_log = trial_log(study, setup, parts[0], shared=True) if rrd and workers == 1 and len(parts) == 1 else None
-    with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, shared_log) as outputs:
-        if workers == 1:
+    log = trial_log(study, setup, np.arange(settings.runs)) if rrd else None  # made before the output helper forks
+    with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel=parallel_outputs) as outputs:
+        if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
-            # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
-            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume,
-                                 progress_bar=bar if len(parts) == 1 else None, setup=setup, log=shared_log)
+            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, None if log is None else log.part(part),
+                                 resume, setup=setup, stop=signals.stop, progress_bar=bar if len(parts) == 1 else None)
                        for k, part in enumerate(parts)]
             if bar is not None:
                 bar.close()
@@ -188,16 +220,23 @@ def _run_locked(study: StudyDefinition, spec: StudySpec, out: Path, rrd: bool, j
             try:
                 threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk)(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, threads=threads)
+                    delayed(_run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, log is not None,
+                                                  resume, threads)
                     for k, part in enumerate(parts)
                 )
+                for chunk in results:  # the trials recorded in the workers, into the study's log
+                    if log is not None and chunk.log is not None:
+                        log.part(chunk.runs).fill(0, chunk.log.block(0, chunk.log.filled))
             except KeyboardInterrupt:
-                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, rrd, resume, advance=False, setup=setup)
+                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out,
+                                     None if log is None else log.part(part), resume, advance=False, setup=setup)
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
-        result, log, done = _merge(results, setup.problem)
+        result, done = _merge(results)
+        if log is not None:
+            log.filled = done
         refined = time.perf_counter()
-        outputs.write(result, log)
+        outputs.write(result)
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
         summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)

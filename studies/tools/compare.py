@@ -1,10 +1,10 @@
-"""Which search refines best? Every update rule, a context-free ablation and CMA-ES, on one scene or a suite.
+"""Which search refines best? Update rules, a context-free ablation and CMA-ES, on one scene or a suite.
 
 On each scene, with the same policy parameters Θ, the same transferred initial policy, the same
 seeds and the same budget of rollouts per run:
 
-- one method per update rule of ``policy.refine.RULES`` (``paper``: eq. 3 exactly; ``exponentiated``;
-  ``phase``: per-phase, context-dependent credit; ...), on the learned, context-dependent return;
+- one method per update rule, ``PRESET[+OPTION=VALUE...]`` (``studies.pipeline.rule``; by default
+  the presets ``paper``, eq. 3 exactly, ``tip`` and ``tip_locked``), on the learned, context-dependent return;
 - ``uniform``: the paper's rule on a uniform, context-free weighting of the same candidates
   (R = Σ_i Σ_j r_ij: every candidate counts everywhere, the irrelevant via-point too);
 - ``cma``: CMA-ES (the ``cma`` package, ask/tell on Θ) on the learned return.
@@ -25,23 +25,27 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from kinematics.cache import atomic_write
-from policy import RULES
 from studies.outputs.figures import pyplot, save_figure
 from studies.pipeline.problem import Problem
-from studies.pipeline.refinement import Refinement, RefinementResult, exploration_units
+from studies.pipeline.exploration import exploration_units
+from studies.pipeline.refinement import Refinement, RefinementResult
+from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
-from studies.pipeline.setup import StudyDefinition, StudySetup, StudySpec
+from studies.pipeline.setup import StudySetup, StudySpec
+from studies.study import Study
 
 BASELINES = ("uniform", "cma")
 STUDY_RULE_COLOUR = "#b00020"  # the rule the study would use, in no colour of the palette
 
 
-def methods() -> list[str]:
-    return list(RULES) + list(BASELINES)
+def default_methods() -> list[str]:
+    """The presets, the context-free ablation and CMA-ES."""
+    return list(PRESETS) + list(BASELINES)
 
 
 class UniformProfile:
@@ -54,12 +58,16 @@ class UniformProfile:
     def weigh(self, rewards: np.ndarray, context=None) -> np.ndarray:
         return np.sum(rewards, axis=(-2, -1))
 
+    def at(self, context: np.ndarray) -> np.ndarray:
+        """The weights at any contexts (..., N, I): 1 for every candidate, (..., N, P)."""
+        return np.ones((*np.shape(context)[:-1], self.profile.shape[1]))
+
 
 def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> tuple[np.ndarray, np.ndarray]:
     """Scores (B, budget) by the learned return, and the best Θ (B, dim) of each run."""
     problem = setup.problem
     search_problem = problem.with_profile(UniformProfile(problem.profile)) if ablated else problem
-    settings = replace(setup.settings, rule=RULES[rule])
+    settings = replace(setup.settings, rule=parse_rule(rule))
     refinement = Refinement(search_problem, settings, seeds)
     scores = np.empty((settings.runs, settings.iterations))
     while not refinement.done:
@@ -110,7 +118,7 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
     return int(reached[0]) + 1 if reached.size else None
 
 
-def compare_scene(study: StudyDefinition, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
+def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
     """Every method of ``names`` on the scene of ``spec``: one table entry (JSON values) per method."""
     setup = study.build_setup(spec)
     problem, settings = setup.problem, setup.settings
@@ -139,7 +147,7 @@ def compare_scene(study: StudyDefinition, spec: StudySpec, names: list[str], qui
         reach = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
         rows[method]["rollouts_to_cma_final"] = reach
         rows[method]["fraction_of_cma_rollouts"] = None if reach is None else reach / settings.iterations
-    return {"scene": str(setup.scene.path), "study": spec.study, "study_rule": settings.rule.name, "seed": spec.seed, "runs": settings.runs,
+    return {"scene": str(setup.scene.path), "study": spec.study, "study_rule": settings.rule.label, "seed": spec.seed, "runs": settings.runs,
             "rollouts_per_run": settings.iterations, "initial_return": initial_return, "cma_final_return": cma_final,
             "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, c in curves.items()}}
 
@@ -152,13 +160,13 @@ def _claims(setup: StudySetup, initial, final, scores) -> dict:
             "runs_contact_free": claims.runs_contact_free}
 
 
-def run_compare(study: StudyDefinition, specs: list[StudySpec], out: Path, names: list[str] | None = None,
+def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str] | None = None,
                 quiet: bool = False) -> dict:
     """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    names = names or methods()
-    table = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
+    names = names or default_methods()
+    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
     table["summary"] = summarize_scenes(table["scenes"])
     atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
     atomic_write(out / "compare.md", compare_markdown(table).encode())

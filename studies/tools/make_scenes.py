@@ -271,7 +271,7 @@ def place_obstacle(path: Path, study, arcs: np.ndarray, radius: float, contact_a
         obstacle = (tuple(np.round(center / setup.scale, 4)), radius)
         in_robot = ObstacleReward(np.array(obstacle[0]) * setup.scale, scaled, body_radius)
         in_demo = ObstacleReward(np.array(obstacle[0]), radius, LINK_RADIUS)
-        contact = np.flatnonzero(in_robot.clearance(evaluation.body[0]) <= 0)
+        contact = np.flatnonzero(in_robot.clearance(setup.problem.body(evaluation)[0]) <= 0)
         if (in_demo.clearance(links).min() > 0 and CONTACT_STEPS[0] <= len(contact) <= CONTACT_STEPS[1]
                 and contact.min() - 5 <= step <= contact.max() + 5):
             return obstacle
@@ -287,7 +287,7 @@ def check_study(study, path: Path, contact_at: int, transferred: tuple | None = 
     obstacle = demo.obstacle
     if obstacle.clearance(demo.link_points).min() <= 0:
         problems.append(f"{study.name}: a WAM link touches the obstacle")
-    clearance = problem.obstacles[0].clearance(evaluation.body[0])
+    clearance = problem.obstacles[0].clearance(problem.body(evaluation)[0])
     contact = np.flatnonzero(clearance <= 0)
     step = _passage_step(setup, contact_at)
     if not CONTACT_STEPS[0] <= len(contact) <= CONTACT_STEPS[1]:

@@ -96,7 +96,7 @@ class ClaimsObjective:
         """Per policy (B,): the worst pass ratio, the penetration (m), contact-free, the drift (or None)."""
         problem = self.problem
         closest = problem.viapoint_distances(trials.tracked)[:, self.relevant]
-        body = trials.body
+        body = problem.body(trials)
         penetration = sum(np.maximum(0.0, -o.clearance(body)).sum(axis=-1) for o in problem.obstacles)
         penetration = np.broadcast_to(np.asarray(penetration, dtype=float), (len(closest),))
         drift = None

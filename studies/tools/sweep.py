@@ -23,6 +23,7 @@ from joblib import Parallel, delayed, parallel_config
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
+from studies.runner.run import run_study
 from studies.runner.outdir import OutputDirectory
 from studies.errors import OptionError
 from studies.outputs.schema import Summary
@@ -64,7 +65,7 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
         if not summary.partial:
             return headline_row(summary, directory)
     resume = checkpoint.resumable(directory)  # an interrupted cell continues
-    result = registry.get(spec.study).run(spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
+    result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
     assert isinstance(result, Summary)
     return headline_row(result, directory)
 
