@@ -117,8 +117,8 @@ class BatchedFunction:
 
     def __init__(self, function: ca.Function, compile: bool = True, threaded: bool = False):
         self.function = compile_function(function) if compile else function
-        # Split a batch over threads: worth it for heavy elements (a whole rollout); measured no
-        # faster for one configuration's kinematics (README, Performance).
+        # Split a batch over threads only where an element is heavy (a whole rollout): for one
+        # configuration's kinematics the threads' overhead outweighs the work.
         self.threaded = threaded
         self._evaluators: dict[tuple[int, int], tuple] = {}
         self.input_sizes = [function.nnz_in(i) for i in range(function.n_in())]

@@ -79,7 +79,7 @@ def _responsibilities(priors: np.ndarray, means: np.ndarray, covariances: np.nda
     log_weight = (
         np.log(priors)[..., None] - 0.5 * (mahalanobis + logdet[..., None] + I * np.log(2 * np.pi))
     )
-    # log-sum-exp over the components, shifted by the largest term (numpy: scipy.special costs 0.2 s of start-up)
+    # log-sum-exp over the components, shifted by the largest term (in numpy: scipy.special would add its start-up to every study)
     largest = log_weight.max(axis=1, keepdims=True)
     h = np.exp(log_weight - largest)
     h /= h.sum(axis=1, keepdims=True)  # (B, K, M)
@@ -153,7 +153,7 @@ class GMM:
                     return cls(saved["priors"], saved["means"], saved["covariances"], n_inputs)
             except (OSError, ValueError, KeyError):
                 pass  # a damaged entry: fit again and replace it
-        from sklearn.mixture import GaussianMixture  # on first use: importing scikit-learn costs ~0.7 s
+        from sklearn.mixture import GaussianMixture  # on first use: scikit-learn is slow to import
 
         mixture = GaussianMixture(**settings).fit(data)  # type: ignore[arg-type]
         order = np.argsort(mixture.means_[:, 0], kind="stable")  # components ordered along x

@@ -14,6 +14,9 @@ from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
+# inside studies, in the same way: the inputs and the method, the outputs, the study base, the run
+# lifecycle, the studies themselves, the registry that finds them, the tools and the command line
+STUDY_LAYERS = ["errors", "pipeline", "outputs", "study", "runner", "builtin", "examples", "registry", "tools", "cli"]
 
 
 def module_name(path: Path) -> str:
@@ -39,9 +42,20 @@ def import_graph() -> dict[str, set[str]]:
     return graph
 
 
+def rank(module: str) -> tuple[int, int]:
+    """A module's layer, and inside studies its folder's (the package ``studies`` itself ranks lowest)."""
+    parts = module.split(".")
+    inner = STUDY_LAYERS.index(parts[1]) + 1 if parts[0] == "studies" and len(parts) > 1 else 0
+    return LAYERS.index(parts[0]), inner
+
+
 def upward_imports(graph: dict[str, set[str]]) -> list[tuple[str, str]]:
-    rank = lambda module: LAYERS.index(module.split(".")[0])  # noqa: E731
     return sorted((m, t) for m, targets in graph.items() for t in targets if rank(t) > rank(m))
+
+
+def test_every_studies_folder_has_a_layer():
+    folders = {p.parent.name for p in (ROOT / "studies").glob("*/__init__.py")} | {p.stem for p in (ROOT / "studies").glob("*.py")}
+    assert folders - {"__init__"} == set(STUDY_LAYERS)
 
 
 def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
@@ -155,3 +169,47 @@ def test_damped_least_squares_against_the_closed_form():
     np.testing.assert_allclose(q2 - np.linalg.pinv(A) @ b, (np.eye(4) - np.linalg.pinv(A) @ A) @ pull, atol=1e-8)
     bounded = DampedLeastSquares(damping=0.0, iterations=5, lower=np.full(4, -0.01), upper=np.full(4, 0.01))
     assert np.all(np.abs(bounded.solve(lambda q: (b - A @ q, A), np.zeros(4))[0]) <= 0.01)
+
+
+def test_a_scene_names_a_lock_of_ones_own_and_a_resume_imports_it_again(tmp_path, monkeypatch):
+    """``lock = "module:factory"`` in [midpoint]: the study holds that task, run.json records the
+    name, and ``--resume`` in a new process finds it where Python can import it (and says how to
+    make it importable where it cannot)."""
+    import subprocess
+    import sys
+
+    from studies.runner import checkpoint
+
+    (tmp_path / "my_tasks.py").write_text(
+        "import numpy as np\nfrom studies.examples.vertical_line import TipOnVerticalLine\n\n"
+        "def line_lock(robot, position, angles):\n    return TipOnVerticalLine(robot, np.asarray(position)[:2])\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    source = ROOT / "studies" / "scenes" / "four_modules.toml"
+    scene = tmp_path / "scene.toml"
+    scene.write_text(source.read_text().replace('lock = "tip_position"', 'lock = "my_tasks:line_lock"')
+                     .replace("../data/", f"{source.parent.parent / 'data'}/"))
+    out = tmp_path / "out"
+    from studies.cli import main
+
+    with monkeypatch.context() as patch:  # keep the checkpoint, as an interrupted study's is
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        assert main(["study", "midpoint", "--scene", str(scene), "--runs", "2", "--iterations", "3", "--out", str(out),
+                     "--no-rrd", "--quiet"]) == 0
+    s = read_summary(out / "summary.json")
+    assert s.study_fields["locked_task"] == "tip_on_vertical_line" and s.tip_drift["position_m"] <= 1e-6
+    assert json.loads((out / ".checkpoint" / "run.json").read_text())["options"]["lock"] is None  # the scene's lock: read again
+    resume = [sys.executable, "-m", "studies.cli", "study", "midpoint", "--resume", str(out), "--quiet"]
+    lost = subprocess.run(resume, capture_output=True, text=True, cwd=ROOT, env={"PATH": "/usr/bin:/bin"})
+    assert lost.returncode == 2 and "cannot import 'line_lock' from 'my_tasks'" in lost.stderr and "PYTHONPATH" in lost.stderr
+    found = subprocess.run(resume, capture_output=True, text=True, cwd=ROOT, env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(tmp_path)})
+    assert found.returncode == 0, found.stderr
+
+
+def test_the_custom_lock_example_records_its_lock_by_import_path(tmp_path, monkeypatch):
+    from studies.examples import custom_lock
+    from studies.runner import checkpoint
+
+    monkeypatch.setattr(checkpoint, "clear", lambda out: None)
+    summary = custom_lock.main(tmp_path, runs=2, iterations=3, rrd=False, quiet=True)
+    assert summary.study_fields["locked_task"] == "tip_on_vertical_line"
+    assert json.loads((tmp_path / ".checkpoint" / "run.json").read_text())["options"]["lock"] == custom_lock.LOCK

@@ -98,6 +98,13 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     np.testing.assert_allclose(trials.returns[0], expected, rtol=1e-12)
     assert not np.isclose(trials.returns[0], problem.profile.weigh(trials.rewards[0]))
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["reward_components"] == 5
+    # the context-free ablation weighs every candidate 1 at every context, so its search's return is Σ r
+    table = run_compare(TIP, [spec.with_(iterations=4)], tmp_path / "compare", ["uniform"], quiet=True)
+    assert list(table["scenes"][0]["methods"]) == ["uniform"]
+    from studies.tools.compare import UniformProfile
+
+    uniform = problem.with_profile(UniformProfile(problem.profile))
+    np.testing.assert_allclose(uniform.evaluate(problem.policy.encode()[None]).returns, trials.rewards.sum(axis=(1, 2)), rtol=1e-12)
 
 
 def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_ratio_is_the_claims():

@@ -46,12 +46,13 @@ def test_changed_expression_gets_its_own_library(cache):
     assert not list(cache.glob(".build-*")), "the build folder is removed"
 
 
-def test_threaded_batches_give_the_serial_numbers(cache, monkeypatch):
+def test_threaded_batches_give_the_serial_numbers(cache):
     x = np.random.default_rng(1).normal(size=(1000, 3))
     serial = BatchedFunction(function(2.0))(x)[0]
-    monkeypatch.setenv("CTXREWARD_THREADS", "2")
-    threaded = BatchedFunction(function(2.0), threaded=True)(x)[0]
-    np.testing.assert_array_equal(serial, threaded)
+    threaded = BatchedFunction(function(2.0), threaded=True)
+    for threads in (1, 2, 3):
+        np.testing.assert_array_equal(serial, threaded(x, threads=threads)[0])
+    assert sorted(threads for _, threads in threaded._evaluators) == [1, 2, 3]  # one mapped function per thread count
 
 
 def test_a_damaged_library_is_built_again(cache):

@@ -16,10 +16,15 @@ def bad_files(tmp_path):
     demo.write_text("\n".join(lines[:5] + ["0.1,0,0,0,nan,0,0,0"] + lines[6:]) + "\n")
     urdf = tmp_path / "robot.urdf"
     urdf.write_text("<robot name='x'><link name='a'></robot>")
+    copied = tmp_path / "copied" / "paper.toml"  # a scene copied elsewhere without its demonstration
+    copied.parent.mkdir()
+    copied.write_text(DEFAULT_SCENE.read_text())
+    locked = tmp_path / "locked.toml"
+    locked.write_text(DEFAULT_SCENE.read_text().replace('lock = "tip_pose"', 'lock = "my_tasks:tilted"').replace("../data/wam_demo.csv", str(DEMO)))
     empty_record = tmp_path / "resumable"
     (empty_record / ".checkpoint").mkdir(parents=True)
     (empty_record / ".checkpoint" / "run.json").write_text("{}")
-    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record}
+    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "copied": copied, "locked": locked}
 
 
 CASES = [
@@ -27,6 +32,12 @@ CASES = [
     (["study", "tip", "--scene", "{tmp}/missing.toml"], "scene file not found"),
     (["study", "tip", "--demo", "{demo}"], "line 6: values must be finite"),
     (["study", "tip", "--demo", "{tmp}/missing.csv"], "demonstration file not found"),
+    (["study", "tip", "--scene", "{copied}"], "[demonstration] file resolves to"),
+    (["study", "tip", "--scene", "{copied}"], "(paths are relative to the scene's folder), which does not exist; fix the path, copy the demonstration there, or give --demo FILE"),
+    (["study", "midpoint", "--scene", "{locked}"], "[midpoint] lock: lock 'my_tasks:tilted': cannot import 'tilted' from 'my_tasks'"),
+    (["study", "midpoint", "--scene", "{locked}"], "add its folder to PYTHONPATH"),
+    (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip': beta must be a positive number, got 0"),
+    (["compare", "--methods", "paper,nope"], "argument --methods: unknown update-rule preset 'nope'"),
     (["study", "generalize", "--viapoints", "1,2,3;4,5"], "--viapoints: point 2"),
     (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),
     (["study", "tip", "--urdf", "{tmp}/missing.urdf"], "URDF file not found"),

@@ -51,9 +51,10 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
 
     other_jobs = "1" if jobs == "2" else "2"  # the numbers do not depend on --jobs, a resume's neither
-    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet", "--jobs", other_jobs],
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--jobs", other_jobs],
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
+    assert resumed.stdout.splitlines()[-1] == f"results in {out}/"  # where the resumed study is, not results/tip/
     reference = tmp_path / "reference"
     straight = start_study(reference, "--no-rrd")
     straight.communicate(timeout=120)
@@ -64,6 +65,36 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
         assert a[key] == b[key]
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * ITERATIONS
     assert not (out / ".checkpoint").exists()
+
+
+@pytest.fixture
+def unfinished(tmp_path, monkeypatch):
+    """A small tip study whose checkpoint was kept, as an interrupted study's is (it resumes at its end)."""
+    from studies import registry
+    from studies.pipeline.setup import StudySpec
+    from studies.runner import checkpoint
+    from studies.runner.run import run_study
+
+    out = tmp_path / "unfinished"
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        run_study(registry.get("tip"), StudySpec("tip", runs=2, iterations=4, seed=1), out, rrd=False, quiet=True)
+    return out
+
+
+def test_a_resume_refuses_when_the_rule_would_now_mean_other_settings(unfinished, capsys):
+    """run.json keeps the rule's text and every setting; a rule whose meaning changed since (here:
+    the tip preset's γ recorded as 3) is refused, naming both."""
+    from studies.cli import main
+
+    path = unfinished / ".checkpoint" / "run.json"
+    record = json.loads(path.read_text())
+    assert record["rule"] == "tip" and record["update_rule"]["nullspace_exploration"] == 10.0
+    record["update_rule"]["nullspace_exploration"] = 3.0
+    path.write_text(json.dumps(record))
+    assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the update rule 'tip' now means" in err and "'nullspace_exploration': 3.0" in err and "Traceback" not in err
 
 
 def test_resume_without_a_study_is_a_clear_error(tmp_path):

@@ -14,7 +14,7 @@ from kinematics.cache import atomic_write
 
 @lru_cache(maxsize=1)
 def pyplot():
-    """matplotlib.pyplot on the Agg backend (no display), imported on first use: it costs ~0.3 s at start-up."""
+    """matplotlib.pyplot on the Agg backend (no display), imported on first use: its start-up is slow."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -48,8 +48,7 @@ def warm_up() -> None:
 def margins(figure, left: float = 0.75, right: float = 0.2, bottom: float = 0.5, top: float = 0.35,
             between_x: float = 0.0, between_y: float = 0.0) -> None:
     """Place the axes with fixed margins in inches (around the grid and between its cells). A fixed
-    layout instead of ``tight_layout``, which draws the whole figure once more to measure it and
-    doubled the time of every figure here (measured: README, Performance)."""
+    layout instead of ``tight_layout``, which draws the whole figure once more to measure it."""
     width, height = figure.get_size_inches()
     grid = figure.axes[0].get_subplotspec().get_gridspec() if figure.axes and figure.axes[0].get_subplotspec() else None
     rows, columns = grid.get_geometry() if grid is not None else (1, 1)
@@ -63,7 +62,7 @@ def save_figure(figure, path: Path) -> None:
     """Write ``figure`` as a PNG at ``path`` (atomically) and close it."""
     plt = pyplot()
     buffer = io.BytesIO()
-    # zlib level 1 instead of 6: the same pixels, ~20% larger files, ~40 ms less per figure (measured)
+    # zlib level 1 instead of 6: the same pixels in somewhat larger files, written in less time
     figure.savefig(buffer, format="png", dpi=110, pil_kwargs={"compress_level": 1})
     plt.close(figure)
     atomic_write(path, buffer.getvalue())

@@ -130,7 +130,7 @@ class StudyOutputs:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
         if self.rrd:
-            from studies.outputs.recording import write_recording  # rerun costs ~0.3 s of start-up: only when recording
+            from studies.outputs.recording import write_recording  # rerun's start-up, only when recording
 
             write_recording(out / "trials.rrd", setup, result, log)
         plot_policy(setup, result, out / "policy.png")

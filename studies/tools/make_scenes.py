@@ -20,11 +20,9 @@ fixed order, and taking the first that passes every check (:func:`check_scene`):
 (grown by the link radius) touches either obstacle; the transferred body touches each obstacle
 for 4–20 steps around the passage of the named via-point; the transferred path of each study passes
 each relevant via-point at no less than a third of the (scaled) demonstration's distance, so that
-"closer than the initial policy" is a claim with room to be tested. (A transferred path is the GMR
-of a 3-component fit, which cuts the demonstration's corners: in an earlier suite_c it passed
-via-point 2 at 0.5 mm, a tenth of the demonstration's 4.9 mm, in the midpoint study; that recipe's
-offset of via-point 2 was turned from (0.5, 0, 1) to (1, 0, 0.5), the first of four directions
-tried that passes the check.) Run
+"closer than the initial policy" is a claim with room to be tested (a transferred path is the GMR
+of a 3-component fit, which cuts the demonstration's corners and can pass a via-point far closer
+than the demonstration). Run
 
     python -m studies.tools.make_scenes
 
@@ -36,9 +34,7 @@ to regenerate the suite (a test checks every shipped suite scene against the sam
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
 holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
 take a witness policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
-aimed at the claims themselves, is the practical test: it met every tip claim on a scene where the
-previous default met none, and no midpoint claim on two scenes where every rule misses, in 20,000
-rollouts.
+aimed at the claims themselves, is the practical test (docs/record/ has what it found).
 """
 
 from __future__ import annotations
