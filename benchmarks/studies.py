@@ -10,6 +10,8 @@ For the tip and midpoint studies at their shipped settings (rerun recording and 
 - the same rollouts done by ``benchmarks.numpy_reference`` (plain vectorised numpy written from the
   paper, batches of the study's runs) and by a per-time-step Python loop over the project's own
   functions, each timed here and scaled to the study's number of rollouts;
+- the same command with ``--serial-outputs`` (the recording and figures written after the
+  refinement, in the study's own process, instead of by the helper forked at its start);
 - ``ctxreward --help``.
 
 Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project root).
@@ -125,16 +127,19 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as scratch:
         cold_cache, warm_cache = f"{scratch}/cold", f"{scratch}/warm"
         help_seconds = min(help_time() for _ in range(5))
+        serial_rows = []
         for study, (batch, repeats, naive, count) in references.items():
             out = f"{scratch}/{study}"
             arguments = ["study", study, "--out", out, "--quiet", "--overwrite"]
             cold, _ = command(arguments, cold_cache)
             command(arguments, warm_cache)  # fills the warm cache
-            runs, summaries = [], []
-            for _ in range(5):  # the fastest of five: this machine is shared, and slower runs are noise
+            runs, summaries, serial = [], [], []
+            for _ in range(5):  # the fastest of five, alternating with and without the helper: slower runs are noise
                 runs.append(command(arguments, warm_cache))
                 with open(f"{out}/summary.json") as handle:
                     summaries.append(json.load(handle))
+                serial.append(command(arguments + ["--serial-outputs"], warm_cache)[0])
+            serial_rows.append((study, min(runs)[0], min(serial)))
             warm, peak = min(runs)
             summary = min(summaries, key=lambda s: s["wall_time_s"])
             study_time = summary["wall_time_s"]
@@ -146,6 +151,11 @@ def main() -> None:
             rows.append((study, summary["runs"], summary["iterations"], cold, warm, study_time, parts, 1e3 * study_time / rollouts,
                          peak, numpy_seconds, loop_seconds))
     print(f"`ctxreward --help`: {help_seconds:.2f} s")
+    print()
+    print("| study | command, outputs by the forked helper (s) | command, --serial-outputs (s) | serial vs helper |")
+    print("|---|---|---|---|")
+    for study, helper, serial_seconds in serial_rows:
+        print(f"| {study} | {helper:.2f} | {serial_seconds:.2f} | {serial_seconds / helper:.2f}× |")
     print()
     print("| study | runs × iterations | command, cold cache (s) | command (s) | study wall time (s) | setup + refinement (s) "
           "| outputs (s) | ms per rollout | peak RSS (MiB) | numpy reference, same rollouts (s) | study vs numpy "

@@ -131,6 +131,9 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
+    sub.add_argument("--serial-outputs", action="store_true",
+                     help="write the recording and figures here, after the refinement (default: in a helper process "
+                          "forked at the start, whose start-up overlaps the refinement)")
     sub.add_argument("--rule", type=_rule, metavar="PRESET[+OPTION=VALUE...]",
                      help=f"the refinement's update rule: a preset of {list(PRESETS)} with options of {list(OPTIONS)} set on it, "
                           f"e.g. tip_locked+pass_guard=0 (default: the scene's, else 'tip', 'tip_locked' for tip-locked studies)")
@@ -200,7 +203,7 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
     """Run (or resume) the study the arguments name; its summary and output directory."""
     study = registry.get(args.study)
     if args.resume is not None:
-        given = [f"--{name.replace('_', '-')}" for name in RESUME_CONFLICTS if getattr(args, name) not in (None, False)]
+        given = [f"--{name.replace('_', '-')}" for name in RESUME_CONFLICTS if getattr(args, name) is not None and getattr(args, name) is not False]
         if study.options_from_arguments(args) != study.Options():
             given.append("the study's own options")
         if given:
@@ -217,7 +220,7 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
     summary = run_study(study, spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
-                        overwrite=args.overwrite)
+                        overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
     return summary, out
 
 

@@ -52,6 +52,7 @@ CASES = [
     (["study", "midpoint", "--point", "3"], "strictly inside the body"),
     (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
+    (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
@@ -124,3 +125,25 @@ def test_a_tool_frame_at_the_root_is_refused(tmp_path, capsys):
     urdf.write_text(re.sub(r'xyz="[^"]*"', 'xyz="0 0 0"', URDF_PATH.read_text()))
     assert main(["study", "tip", "--urdf", str(urdf), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     assert "at the root (reach 0" in capsys.readouterr().err
+
+
+def test_every_option_of_every_command_says_what_it_is():
+    """`--help` of each command lists every option with a line of help (none left blank)."""
+    import argparse
+
+    from studies.cli import build_parser
+
+    def commands(parser: argparse.ArgumentParser):
+        yield parser
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for sub in action.choices.values():
+                    yield from commands(sub)
+
+    found = 0
+    for parser in commands(build_parser()):
+        for action in parser._actions:
+            if action.option_strings and not isinstance(action, argparse._HelpAction):
+                found += 1
+                assert action.help, f"{parser.prog} {action.option_strings[0]} has no help text"
+    assert found > 60  # study (for each study), compare, probe and sweep options were all looked at

@@ -33,6 +33,7 @@ def test_study_writes_every_output(small_tip):
     out, summary = small_tip
     for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "motion.png", "policy.png", "trials.rrd"):
         assert (out / name).stat().st_size > 0
+    assert "`trials.rrd` (rerun)" in (out / "report.md").read_text()
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["return"]["final"] == summary.returns.final
     assert on_disk["partial"] is False and len(on_disk["return"]["curve_mean"]) == 12
@@ -102,7 +103,7 @@ def test_recording_blueprint_shows_every_trial(small_tip):
     assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
 
 
-@pytest.mark.parametrize("rule", ["paper", "paper+weighting=rank+per_phase=true+mean_every=10+relative=true", "paper+weighting=exponential+relative=true", "tip_locked", "tip"])  # whole-return elites; per-phase elites with mean trials; relative credit; its power with mirrored trials, the pass guard and shaped exploration, whole and per phase (with the adaptive floor)
+@pytest.mark.parametrize("rule", ["paper", "tip_locked", "tip"])  # eq. 3; relative credit of whole trials with mirrored trials, the pass guard and shaped exploration; per phase with mean trials and the adaptive floor
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
     one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
@@ -137,6 +138,8 @@ def test_generalize_shows_the_papers_claims(tmp_path):
         assert (tmp_path / "set_1" / "summary.json").exists()
     report = (tmp_path / "report.md").read_text()
     assert (tmp_path / "returns.png").stat().st_size > 0 and report.count("](set_") == 3
+    set_report = (tmp_path / "set_1" / "report.md").read_text()
+    assert "trials.rrd" not in set_report and "--no-rrd" in set_report  # no link to a recording that was not written
     assert f"{np.mean(top['sets'][1]['return']['final']):.2f} ±" in report
 
 

@@ -146,7 +146,7 @@ class StudyOutputs:
 
 def write_summary(out: Path, summary: Summary) -> None:
     """report.md, then summary.json: the last file a finished study writes."""
-    atomic_write(Path(out) / "report.md", report_markdown(summary).encode())
+    atomic_write(Path(out) / "report.md", report_markdown(summary, recorded=(Path(out) / "trials.rrd").is_file()).encode())
     atomic_write(Path(out) / "summary.json", summary.write_text().encode())
 
 
@@ -180,7 +180,8 @@ def drift_text(drift: dict) -> str:
     return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
 
 
-def report_markdown(summary: Summary) -> str:
+def report_markdown(summary: Summary, recorded: bool = True) -> str:
+    """report.md of a study; ``recorded``: whether it wrote trials.rrd (not with --no-rrd)."""
     c = summary.claims
     distance = summary.viapoint_distance
     final = np.array(distance.final)
@@ -214,7 +215,8 @@ def report_markdown(summary: Summary) -> str:
     if summary.tip_drift is not None:
         lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
     lines += ["", "Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), "
-              "[motion](motion.png) (like Figs. 5, 6), [policy](policy.png) (Ω^q before and after); every trial: `trials.rrd` (rerun)."]
+              "[motion](motion.png) (like Figs. 5, 6), [policy](policy.png) (Ω^q before and after)"
+              + ("; every trial: `trials.rrd` (rerun)." if recorded else "; no recording of the trials (--no-rrd).")]
     return "\n".join(lines) + "\n"
 
 

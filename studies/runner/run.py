@@ -193,15 +193,19 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
     chunks = max(1, min(jobs, settings.runs))
     if resume:
         saved = checkpoint.read_spec(out)
+        missing = [key for key in ("scene_sha256", "demo_sha256", "update_rule", "rrd", "chunks") if key not in saved]
+        if missing:
+            raise ResumeError(f"cannot resume {out}: {checkpoint.spec_path(out)} lacks {missing}; it was not written by "
+                              f"this version of ctxreward")
         for key in ("scene_sha256", "demo_sha256"):
-            if saved.get(key) != record[key]:
+            if saved[key] != record[key]:
                 raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
-        if saved.get("update_rule") != record["update_rule"]:
+        if saved["update_rule"] != record["update_rule"]:
             raise ResumeError(f"cannot resume {out}: the update rule {record['rule']!r} now means {record['update_rule']}, "
-                              f"but the study started with {saved.get('update_rule')}; finish it with the version of "
+                              f"but the study started with {saved['update_rule']}; finish it with the version of "
                               f"ctxreward that started it, or start again with --overwrite")
-        rrd = saved.get("rrd", rrd)  # the recording needs the trials of every iteration, saved or not from the start
-        chunks = saved.get("chunks", chunks)  # the checkpoints are per chunk of runs: keep the partition, any --jobs
+        rrd = saved["rrd"]  # the recording needs the trials of every iteration, saved or not from the start
+        chunks = saved["chunks"]  # the checkpoints are per chunk of runs: keep the partition, any --jobs
     record.update(rrd=rrd, chunks=chunks)
     checkpoint.write_spec(out, record)
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
