@@ -24,7 +24,7 @@ from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement import LockedRefinementKeys
-from studies.pipeline.scene import Scene, angles, indices, non_negative, positive, scene_field, xyz
+from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, xyz
 from studies.pipeline.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
@@ -127,15 +127,7 @@ def lock_factory(lock: str) -> LockFactory:
     return factory
 
 
-def lock_name(value, where: str, path) -> str:
-    """A scene's lock: a name :func:`lock_factory` knows (imported now, so a bad one fails early)."""
-    if not isinstance(value, str):
-        raise SceneError(f"{where} must be a string, got {value!r}")
-    try:
-        lock_factory(value)
-    except OptionError as error:
-        raise SceneError(f"{where}: {error}") from None
-    return value
+LOCK = checked_string(lock_factory, f"one of {sorted(LOCKS)} or 'package.module:factory'")  # a scene's lock
 
 
 @dataclass(frozen=True)
@@ -144,7 +136,7 @@ class MidpointSection(LockedRefinementKeys):
     keys (``studies.pipeline.refinement.RefinementKeys``)."""
 
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
-    lock: str = scene_field(lock_name)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
+    lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
     viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
     tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
     tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis

@@ -8,22 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from policy import RewardWeightedEM
-from studies.errors import OptionError, SceneError
 from studies.pipeline.exploration import exploration_units
 from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
-from studies.pipeline.scene import StudySection, count, positive, scene_field
+from studies.pipeline.scene import StudySection, checked_string, count, positive, scene_field
 
-
-def rule_text(value, where: str, path) -> str:
-    """An update rule, ``PRESET[+OPTION=VALUE...]`` (``studies.pipeline.rule``)."""
-    if not isinstance(value, str):
-        raise SceneError(f"{where} must be a string PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}, got {value!r}")
-    try:
-        parse_rule(value)
-    except OptionError as error:
-        raise SceneError(f"{where}: {error}") from None
-    return value
+RULE = checked_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -36,14 +26,14 @@ class RefinementKeys(StudySection):
     iterations: int = scene_field(count)
     initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
     min_exploration: float = scene_field(positive)  # std of Σ0, same units
-    rule: str = scene_field(rule_text, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
+    rule: str = scene_field(RULE, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
 
 
 @dataclass(frozen=True, kw_only=True)
 class LockedRefinementKeys(RefinementKeys):
     """The same keys for a tip-locked study, whose default rule is the ``tip_locked`` preset."""
 
-    rule: str = scene_field(rule_text, "tip_locked")
+    rule: str = scene_field(RULE, "tip_locked")
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from studies.errors import SceneError
+from studies.errors import InputError, SceneError
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  # studies/
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
@@ -126,6 +126,19 @@ def one_of(choices) -> Reader:
     def read(value, where: str, path: Path) -> str:
         if value not in choices:
             raise SceneError(f"{where} must be one of {sorted(choices)}, got {value!r}")
+        return value
+    return read
+
+
+def checked_string(check: Callable[[str], Any], expected: str) -> Reader:
+    """A string that ``check`` accepts (``check`` raises an :class:`InputError` saying why not)."""
+    def read(value, where: str, path: Path) -> str:
+        if not isinstance(value, str):
+            raise SceneError(f"{where} must be a string, {expected}, got {value!r}")
+        try:
+            check(value)
+        except InputError as error:
+            raise SceneError(f"{where}: {error}") from None
         return value
     return read
 
