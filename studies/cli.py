@@ -84,6 +84,14 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _directory(text: str) -> Path:
+    """A directory path; an empty one (an unset variable in a script, say) is an error, not the current directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a directory, got an empty path (an unset variable?); "
+                                         "give '.' to mean the current directory")
+    return Path(text)
+
+
 def _reward_components(text: str) -> int | str:
     if text in ("auto", "dirichlet"):
         return text
@@ -127,7 +135,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
                      help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
     sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
     sub.add_argument("--tool-frame", help="its end-effector frame (default: tool)")
-    sub.add_argument("--out", type=Path, help=f"output directory (default: results/{name})")
+    sub.add_argument("--out", type=_directory, help=f"output directory (default: results/{name})")
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -137,7 +145,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--rule", type=_rule, metavar="PRESET[+OPTION=VALUE...]",
                      help=f"the refinement's update rule: a preset of {list(PRESETS)} with options of {list(OPTIONS)} set on it, "
                           f"e.g. tip_locked+pass_guard=0 (default: the scene's, else 'tip', 'tip_locked' for tip-locked studies)")
-    sub.add_argument("--resume", type=Path, metavar="OUT",
+    sub.add_argument("--resume", type=_directory, metavar="OUT",
                      help="continue the interrupted study in OUT (its settings are read from OUT)")
     sub.add_argument("--overwrite", action="store_true", help="replace what the output directory holds (default: refuse)")
 
@@ -163,7 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--iterations", type=_positive_int, help="rollouts per run, the same budget for every method (default: the scene's)")
     compare.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the runs' random streams, the same for every method (default: 0)")
     compare.add_argument("--reward-components", type=_reward_components, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
-    compare.add_argument("--out", type=Path, default=Path("results") / "compare", help="output directory (default: results/compare)")
+    compare.add_argument("--out", type=_directory, default=Path("results") / "compare", help="output directory (default: results/compare)")
     compare.add_argument("--quiet", action="store_true", help="no line per method")
     probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.tools.probe)")
     probe.add_argument("--study", choices=sweepable, default="tip", help="the study whose claims are probed (default: tip)")
@@ -176,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--against", choices=AGAINST,
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
                             "(default: the study's claims: both for tip, initial for tip-locked)")
-    probe.add_argument("--out", type=Path, default=Path("results") / "probe", help="output directory (default: results/probe)")
+    probe.add_argument("--out", type=_directory, default=Path("results") / "probe", help="output directory (default: results/probe)")
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
     sweep.add_argument("--study", choices=sweepable, default="tip", help="the study of every cell (default: tip)")
     sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
@@ -185,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
     sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     sweep.add_argument("--scheduler", help="address of a Dask distributed scheduler (tcp://host:8786)")
-    sweep.add_argument("--out", type=Path, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
+    sweep.add_argument("--out", type=_directory, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
     sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser

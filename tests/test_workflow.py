@@ -182,6 +182,26 @@ def test_a_directory_holding_a_study_is_refused_unless_overwritten(tmp_path, cap
     assert not (out / "stray.txt").exists() and json.loads((out / "summary.json").read_text())["seed"] == 1
 
 
+def test_overwrite_never_clears_a_directory_ctxreward_did_not_make(tmp_path, capsys, monkeypatch):
+    """An empty --out (an unset variable) is an error, not the current directory; a directory that
+    holds files of someone else's is refused even with --overwrite, and keeps them."""
+    from studies.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "thesis.tex").write_text("years of work")
+    for command in (["study", "tip", "--overwrite"], ["compare"], ["probe"], ["sweep"]):
+        with pytest.raises(SystemExit) as exit:
+            main([*command, "--out", "", "--quiet"] if command[0] != "probe" else [*command, "--out", ""])
+        assert exit.value.code == 2 and "got an empty path" in capsys.readouterr().err
+    for out in (tmp_path, tmp_path / "data"):
+        (out / "data").mkdir(exist_ok=True)
+        (out / "notes.txt").write_text("mine")
+        assert small(out, "--overwrite") == 2
+        assert "was not made by ctxreward" in capsys.readouterr().err
+        assert (out / "notes.txt").read_text() == "mine" and (tmp_path / "thesis.tex").exists()
+    assert small(tmp_path / "fresh") == 0 and small(tmp_path / "fresh", "--overwrite") == 0  # made by ctxreward: cleared, run again
+
+
 def test_an_interrupted_study_is_kept_and_a_damaged_checkpoint_is_a_clear_error(tmp_path, capsys):
     out = tmp_path / "interrupted"
     process = start_study(out, "--no-rrd")

@@ -7,6 +7,8 @@
   interrupted study's ``.checkpoint``, or other files) unless asked to overwrite it; then the
   directory is cleared completely first. A checkpoint is only ever removed by the resume that
   finishes it or by an explicit overwrite.
+- Overwriting clears only a directory that ctxreward made: one it found empty (or missing) marks
+  with ``OUT/.ctxreward``; a directory without that mark that holds anything is never cleared.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import TextIO
 from studies.errors import InputError
 
 LOCK = ".lock"
+MARKER = ".ctxreward"  # in a directory ctxreward made: only such a directory may be cleared
 CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 
 
@@ -55,6 +58,8 @@ class OutputDirectory:
         handle.write(f"process {os.getpid()} ({' '.join(Path(sys.argv[0]).name.split() + sys.argv[1:])})\n")
         handle.flush()
         self._handle = handle
+        if self.contents() is None and not self.made_here():  # empty: from now on ctxreward's
+            (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
         return self
 
     def __exit__(self, *exc) -> None:
@@ -62,13 +67,17 @@ class OutputDirectory:
             self._handle.close()  # closing releases the lock
             self._handle = None
 
+    def made_here(self) -> bool:
+        """Whether ctxreward made this directory (its :data:`MARKER`)."""
+        return (self.path / MARKER).is_file()
+
     def contents(self) -> str | None:
-        """What the directory holds besides its lock, in words, or None when it is empty."""
+        """What the directory holds besides its lock and marker, in words, or None when it is empty."""
         if (self.path / CHECKPOINT).exists():
             return "an interrupted study (.checkpoint)"
         if (self.path / "summary.json").exists():
             return "a finished study (summary.json)"
-        others = sorted(p.name for p in self.path.iterdir() if p.name != LOCK)
+        others = sorted(p.name for p in self.path.iterdir() if p.name not in (LOCK, MARKER))
         return f"other files ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''})" if others else None
 
     def prepare(self, resume: bool, overwrite: bool) -> None:
@@ -79,15 +88,20 @@ class OutputDirectory:
         held = self.contents()
         if held is None:
             return
+        if not self.made_here():
+            raise OutputError(f"{self.path} holds {held} but was not made by ctxreward (no {MARKER} file), so --overwrite "
+                              f"does not clear it; empty it yourself or choose another --out")
         if not overwrite:
             hint = f"continue it with --resume {self.path}, " if held.startswith("an interrupted") else ""
             raise OutputError(f"{self.path} holds {held}; {hint}give --overwrite to replace it, or choose another --out")
         self.clear()
 
     def clear(self) -> None:
-        """Remove everything but the lock."""
+        """Remove everything but the lock and the marker (of a directory ctxreward made)."""
+        if not self.made_here():
+            raise OutputError(f"{self.path} was not made by ctxreward (no {MARKER} file): it is not cleared")
         for entry in self.path.iterdir():
-            if entry.name == LOCK:
+            if entry.name in (LOCK, MARKER):
                 continue
             if entry.is_dir() and not entry.is_symlink():
                 shutil.rmtree(entry)
