@@ -9,6 +9,7 @@ from kinematics import ContinuumRobot
 from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
 from nullspace.tasks import axis_angle_between
 from studies.runner.run import run_study
+from recount import recount
 from studies.outputs.recording import count_trials
 from studies.builtin.midpoint import STUDY as MIDPOINT
 from studies.pipeline.scene import DEFAULT_SCENE
@@ -119,8 +120,10 @@ def test_midpoint_study_shows_the_papers_claims(tmp_path):
     c = s.claims
     assert s.candidates == ["viapoint_2", "viapoint_3", "obstacle"] and s.tracked_point == 1.5
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
-    assert c.initial_contact_steps > 0 and c.runs_contact_free == 20
-    assert c.runs_closer_than_initial >= 18 and c.runs_improved == 20
+    assert c.initial_contact_steps > 0
+    counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
+    assert counted == {key: getattr(c, key) for key in counted}
+    assert counted["runs_contact_free"] == 20 and counted["runs_closer_than_initial"] >= 18 and counted["runs_improved"] == 20
     assert sum(count_trials(tmp_path / "trials.rrd").values()) == 20 * 100
 
 

@@ -16,6 +16,7 @@ from studies.errors import SceneError
 from studies.pipeline.rule import parse_rule
 from studies.pipeline.setup import StudySpec
 from studies.runner import run as runner
+from recount import recount
 
 
 def run_study(spec, out, **options):
@@ -123,8 +124,10 @@ def test_tip_study_shows_the_papers_claims(tmp_path):
     assert min(s.reward_profile_max[names.index(v)] for v in ("viapoint_2", "viapoint_3")) > 0.2
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"]
     assert s.contact_free.demo and c.initial_contact_steps > 0  # as in Fig. 3
-    assert c.runs_improved == 30
-    assert c.runs_closer_than_demo >= 27 and c.runs_contact_free == 30
+    counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
+    assert counted == {key: getattr(c, key) for key in counted}
+    assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30
+    assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
 
 
 def test_generalize_shows_the_papers_claims(tmp_path):
@@ -132,10 +135,11 @@ def test_generalize_shows_the_papers_claims(tmp_path):
     assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet", "--jobs", "2"]) == 0
     top = json.loads((tmp_path / "summary.json").read_text())
     assert len(top["sets"]) == 3
-    for s in top["sets"]:
-        c = s["claims"]
-        assert c["runs_improved"] == 30 and c["runs_closer_than_demo"] >= 27 and c["runs_contact_free"] == 30
-        assert (tmp_path / "set_1" / "summary.json").exists()
+    for k, s in enumerate(top["sets"], start=1):
+        counted = recount(tmp_path / f"set_{k}")  # from results.npz with plain numpy, not the project's counting
+        assert counted == {key: s["claims"][key] for key in counted}
+        assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30
+        assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
     report = (tmp_path / "report.md").read_text()
     assert (tmp_path / "returns.png").stat().st_size > 0 and report.count("](set_") == 3
     set_report = (tmp_path / "set_1" / "report.md").read_text()

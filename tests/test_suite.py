@@ -8,6 +8,7 @@ import pytest
 
 from kinematics import WamArm
 from studies.runner.run import run_study
+from recount import recount
 from studies import registry
 from studies.pipeline.demo import load_demonstration
 from studies.tools.make_demo import make_demonstration
@@ -46,7 +47,9 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
     assert s.update_rule == PRESETS["tip"].settings()  # the tip studies' default
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
-    assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
+    counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
+    assert counted == {key: getattr(c, key) for key in counted}
+    assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27 and counted["runs_contact_free"] == 30
 
 
 def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_path):
@@ -104,7 +107,9 @@ def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, 
                                      jobs=1)
     c = s.claims
     assert c.initial_contact_steps > 0
-    assert c.runs_closer_than_initial >= 18 and c.runs_contact_free == 20
+    counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
+    assert counted == {key: getattr(c, key) for key in counted}
+    assert counted["runs_closer_than_initial"] >= 18 and counted["runs_contact_free"] == 20
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
 
 

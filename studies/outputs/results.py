@@ -36,6 +36,15 @@ def _list(array) -> list:
     return np.asarray(array).tolist()
 
 
+def runs_closer(final: np.ndarray, reference: np.ndarray, relevant: np.ndarray) -> int:
+    """How many runs pass every relevant via-point closer than ``reference``: final (B, V) and
+    reference (V,) closest approaches in metres, relevant (V,) bool; 0 when no via-point is relevant."""
+    relevant = np.asarray(relevant, dtype=bool)
+    if not relevant.any():
+        return 0
+    return int(np.sum(np.all(np.asarray(final)[:, relevant] < np.asarray(reference)[relevant], axis=1)))
+
+
 def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, iterations_done: int,
               study_fields: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> Summary:
     """The machine-readable record of a study (``docs/results.md``)."""
@@ -55,14 +64,13 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     viapoint_profile_max = problem.viapoint_profile_max()
     relevant_mask = problem.relevant_viapoints()
     relevant = list(np.flatnonzero(relevant_mask))
-    closer = np.all(final_distance[:, relevant] < demo_distance[relevant], axis=1) if relevant else np.zeros(len(final_distance), bool)
     claims = Claims(
         relevant_viapoints=[viapoint_names[i] for i in relevant],
         irrelevant_profile_max=float(max(viapoint_profile_max[~relevant_mask], default=0.0)),
         initial_contact_steps=int(np.sum(result.initial.rewards[0][:, obstacle_columns] == 0)) if obstacle_columns else 0,
         runs_improved=int(np.sum(result.final.returns > result.initial.returns[0])),
-        runs_closer_than_demo=int(np.sum(closer)),
-        runs_closer_than_initial=int(np.sum(np.all(final_distance[:, relevant] < initial_distance[0, relevant], axis=1))) if relevant else 0,
+        runs_closer_than_demo=runs_closer(final_distance, demo_distance, relevant_mask),
+        runs_closer_than_initial=runs_closer(final_distance, initial_distance[0], relevant_mask),
         runs_contact_free=int(np.sum(final_free)),
     )
     drift = result.drift
