@@ -116,7 +116,10 @@ def _methods(text: str) -> list[str]:
     names = [name.strip() for name in text.split(",") if name.strip()]
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated methods: update rules PRESET[+OPTION=VALUE...] or {list(BASELINES)}")
-    return [name if name in BASELINES else _rule(name) for name in names]
+    try:
+        return [name if name in BASELINES else parse_rule(name).label for name in names]
+    except InputError as error:
+        raise argparse.ArgumentTypeError(f"{error}; or a baseline of {list(BASELINES)}") from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -238,7 +241,12 @@ RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_compo
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        parser = build_parser()  # finds every study, installed plug-ins too
+    except InputError as error:
+        sys.stderr.write(f"ctxreward: error: {error}\n")
+        return 2
+    args = parser.parse_args(argv)
     try:
         if args.command == "compare":
             scenes = (args.scene or []) + (suite_scenes() if args.suite else [])

@@ -17,7 +17,11 @@ import studies.examples
 from studies.builtin import generalize
 from studies.builtin import midpoint
 from studies.builtin import tip
-from studies.errors import OptionError
+from studies.errors import InputError, OptionError
+
+
+class PluginError(InputError):
+    """An installed study that cannot be used (a broken entry point, a clash of names)."""
 from studies.pipeline.scene import DEFAULT_SCENE, Scene, load_scene as load_scene_sections
 from studies.study import Study
 
@@ -32,11 +36,19 @@ def studies_by_name() -> dict[str, Study]:
         if isinstance(study, Study):
             found.append(study)
     for entry in entry_points(group="ctxreward.studies"):
-        found.append(entry.load())
+        where = f"the entry point {entry.name} = {entry.value!r} (group ctxreward.studies, package {entry.dist.name if entry.dist else '?'})"
+        try:
+            study = entry.load()
+        except Exception as error:  # a broken plug-in must not break every command: say which one
+            raise PluginError(f"{where} cannot be loaded: {type(error).__name__}: {error}") from None
+        if not isinstance(study, Study):
+            raise PluginError(f"{where} gives {study!r}, not a Study instance (name the instance, e.g. STUDY = MyStudy())")
+        found.append(study)
     by_name: dict[str, Study] = {}
     for study in found:
         if study.name in by_name:
-            raise RuntimeError(f"two studies are named {study.name!r}")
+            raise PluginError(f"two studies are named {study.name!r} ({type(by_name[study.name]).__module__} and "
+                              f"{type(study).__module__}); rename one")
         by_name[study.name] = study
     return by_name
 

@@ -21,10 +21,18 @@ def bad_files(tmp_path):
     copied.write_text(DEFAULT_SCENE.read_text())
     locked = tmp_path / "locked.toml"
     locked.write_text(DEFAULT_SCENE.read_text().replace('lock = "tip_pose"', 'lock = "my_tasks:tilted"').replace("../data/wam_demo.csv", str(DEMO)))
+    four = DEFAULT_SCENE.parent / "four_modules.toml"
+    four_text = four.read_text().replace("../data/", str(DEMO.parent) + "/")
+    assert "viapoints = [2, 3]" in four_text
+    repeated, zero = tmp_path / "repeated.toml", tmp_path / "zero.toml"
+    last = four_text.rindex("viapoints = [2, 3]")  # [vertical_line]'s, after [midpoint]'s
+    repeated.write_text(four_text[:last] + four_text[last:].replace("[2, 3]", "[2, 2]", 1))
+    zero.write_text(four_text[:last] + four_text[last:].replace("[2, 3]", "[0, 3]", 1))
     empty_record = tmp_path / "resumable"
     (empty_record / ".checkpoint").mkdir(parents=True)
     (empty_record / ".checkpoint" / "run.json").write_text("{}")
-    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "copied": copied, "locked": locked}
+    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "copied": copied, "locked": locked,
+            "repeated": repeated, "zero": zero}
 
 
 CASES = [
@@ -36,7 +44,7 @@ CASES = [
     (["study", "tip", "--scene", "{copied}"], "(paths are relative to the scene's folder), which does not exist; fix the path, copy the demonstration there, or give --demo FILE"),
     (["study", "midpoint", "--scene", "{locked}"], "[midpoint] lock: lock 'my_tasks:tilted': cannot import 'tilted' from 'my_tasks'"),
     (["study", "midpoint", "--scene", "{locked}"], "add its folder to PYTHONPATH"),
-    (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip': beta must be a positive number, got 0"),
+    (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip+beta=0': beta must be a positive number, got 0"),
     (["compare", "--methods", "paper,nope"], "argument --methods: unknown update-rule preset 'nope'"),
     (["study", "generalize", "--viapoints", "1,2,3;4,5"], "--viapoints: point 2"),
     (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),
@@ -48,8 +56,10 @@ CASES = [
     (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got '0'"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
-    (["study", "midpoint", "--point", "9"], "--point must be an arc parameter strictly inside the body, in (0, 3)"),
+    (["study", "midpoint", "--point", "9"], "the tracked point (--point, or [midpoint] point) must be an arc parameter strictly inside the body, in (0, 3)"),
     (["study", "midpoint", "--point", "3"], "strictly inside the body"),
+    (["study", "vertical_line", "--scene", "{repeated}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [2, 2]"),
+    (["study", "vertical_line", "--scene", "{zero}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [0, 3]"),
     (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
@@ -147,3 +157,27 @@ def test_every_option_of_every_command_says_what_it_is():
                 found += 1
                 assert action.help, f"{parser.prog} {action.option_strings[0]} has no help text"
     assert found > 60  # study (for each study), compare, probe and sweep options were all looked at
+
+
+def test_a_broken_plugin_is_one_line_naming_its_entry_point(monkeypatch, capsys):
+    """An installed study whose entry point fails to load, or gives a class instead of a Study, is
+    named in one line (exit 2), not a traceback from every command."""
+    from studies import registry
+
+    class Entry:
+        def __init__(self, value, load):
+            self.name, self.value, self.dist, self.load = "mine", value, None, load
+
+    def no_module():
+        raise ModuleNotFoundError("No module named 'nosuchpkg'")
+
+    for entry, message in ((Entry("nosuchpkg.study:STUDY", no_module), "cannot be loaded: ModuleNotFoundError"),
+                           (Entry("pkg:MyStudy", lambda: type("MyStudy", (), {})), "not a Study instance")):
+        monkeypatch.setattr(registry, "entry_points", lambda group, e=entry: [e])
+        registry.studies_by_name.cache_clear()
+        try:
+            assert main(["study", "--help"]) == 2
+        finally:
+            registry.studies_by_name.cache_clear()
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"the entry point mine = {entry.value!r}" in err and message in err

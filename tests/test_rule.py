@@ -94,25 +94,26 @@ def test_nullspace_exploration_must_be_at_least_one(gamma):
 def test_the_presets_are_eq3_and_the_two_documented_defaults():
     """Every setting of each preset, spelled out as summary.json records it (docs/method.md)."""
     common = {"beta": 10.0, "pass_credit": 0.0}
-    assert PRESETS["paper"].settings() == {"name": "paper", **common, "weighting": "proportional", "per_phase": False, "mean_every": 0,
+    assert PRESETS["paper"].settings() == {"name": "paper", "label": "paper", **common, "weighting": "proportional", "per_phase": False, "mean_every": 0,
                                            "mirror": False, "adapt_floor": False, "relative": False, "credit_power": 0.0,
                                            "pass_guard": 0.0, "nullspace_exploration": 1.0}
-    assert PRESETS["tip"].settings() == {"name": "tip", **common, "weighting": "rank", "per_phase": True, "mean_every": 10,
+    assert PRESETS["tip"].settings() == {"name": "tip", "label": "tip", **common, "weighting": "rank", "per_phase": True, "mean_every": 10,
                                          "mirror": True, "adapt_floor": True, "relative": True, "credit_power": -1.0,
                                          "pass_guard": 0.0, "nullspace_exploration": 10.0}
-    assert PRESETS["tip_locked"].settings() == {"name": "tip_locked", **common, "weighting": "exponential", "per_phase": False,
+    assert PRESETS["tip_locked"].settings() == {"name": "tip_locked", "label": "tip_locked", **common, "weighting": "exponential", "per_phase": False,
                                                 "mean_every": 0, "mirror": True, "adapt_floor": False, "relative": True,
                                                 "credit_power": -3.0, "pass_guard": 1.0, "nullspace_exploration": 6.0}
     assert PRESETS["paper"].search == SearchOptions() and PRESETS["paper"].ranking == Ranking()  # eq. 3: every default
-    assert set(PRESETS["paper"].settings()) == {"name", *OPTIONS}
+    assert set(PRESETS["paper"].settings()) == {"name", "label", *OPTIONS}
 
 
 def test_a_rule_is_a_preset_plus_options_and_its_label_gives_it_back():
     rule = parse_rule("tip_locked + pass_guard=0 + nullspace_exploration=3 + mirror=false")
     assert rule.ranking == Ranking(relative=True, credit_power=-3.0)
     assert rule.exploration.nullspace == 3 and rule.search.mirror is False and rule.search.weighting == "exponential"
-    assert rule.overrides() == {"mirror": False, "pass_guard": 0, "nullspace_exploration": 3}
-    assert rule.label == "tip_locked+mirror=false+pass_guard=0+nullspace_exploration=3"
+    assert rule.overrides() == {"mirror": False, "pass_guard": 0.0, "nullspace_exploration": 3.0}
+    assert all(type(rule.value(k)) is type(PRESETS["tip_locked"].value(k)) for k in OPTIONS)  # 0 for a weight is 0.0
+    assert rule.label == "tip_locked+mirror=false+pass_guard=0.0+nullspace_exploration=3.0"
     assert parse_rule(rule.label) == rule
     assert parse_rule("tip").label == "tip" and parse_rule("tip") == PRESETS["tip"]
     back = rule_from_settings(json.loads(json.dumps(rule.settings())))  # run.json round trip
@@ -122,7 +123,9 @@ def test_a_rule_is_a_preset_plus_options_and_its_label_gives_it_back():
 
 @pytest.mark.parametrize("text, message", [
     ("nope", "unknown update-rule preset 'nope'"), ("", "PRESET"), ("tip+nope=1", r"unknown update-rule option\(s\) \['nope'\]"),
-    ("tip+mirror", "is not OPTION=VALUE"), ("tip+beta=2+beta=3", "beta is set twice"), ("tip+beta=-1", "beta must be a positive"),
+    ("tip+mirror", "is not OPTION=VALUE"), ("tip++beta=2", "an empty option"),
+    ("tip_locked+relative=false", r"'tip_locked\+relative=false': credit_power is .* keeps its other settings"),
+    ("tip+beta=2+beta=3", "beta is set twice"), ("tip+beta=-1", "beta must be a positive"),
     ("tip+weighting=proportional", "relative credit can be negative"), ("tip+mean_every=2.5", "mean_every"),
     ("paper+pass_guard=1", "needs relative = true"), ("tip+mirror=yes", "mirror must be true or false"),
 ])
@@ -146,7 +149,7 @@ def test_a_scene_sets_the_rule_and_a_bad_one_names_its_key(tmp_path):
     tuned.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "tip+nullspace_exploration=1+beta=2"\n'))
     tip = registry.get("tip")
     rule = tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule
-    assert rule.label == "tip+beta=2+nullspace_exploration=1"
+    assert rule.label == "tip+beta=2.0+nullspace_exploration=1.0"
     assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == PRESETS["paper"]  # the command line wins
     assert registry.get("midpoint").build_setup(StudySpec("midpoint", scene_path=tuned)).settings.rule == PRESETS["tip_locked"]
     bad = tmp_path / "bad.toml"

@@ -49,6 +49,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     assert partial["partial"] is True and 25 <= done < ITERATIONS
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
+    assert f"partial, interrupted after {done} iterations" in (out / "report.md").read_text().splitlines()[0]
 
     other_jobs = "1" if jobs == "2" else "2"  # the numbers do not depend on --jobs, a resume's neither
     resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--jobs", other_jobs],
@@ -200,6 +201,8 @@ def test_overwrite_never_clears_a_directory_ctxreward_did_not_make(tmp_path, cap
         assert "was not made by ctxreward" in capsys.readouterr().err
         assert (out / "notes.txt").read_text() == "mine" and (tmp_path / "thesis.tex").exists()
     assert small(tmp_path / "fresh") == 0 and small(tmp_path / "fresh", "--overwrite") == 0  # made by ctxreward: cleared, run again
+    (tmp_path / "fresh" / ".ctxreward").unlink()  # a study written before the marker existed: its summary names ctxreward
+    assert small(tmp_path / "fresh", "--overwrite") == 0 and (tmp_path / "fresh" / ".ctxreward").is_file()
 
 
 def test_an_interrupted_study_is_kept_and_a_damaged_checkpoint_is_a_clear_error(tmp_path, capsys):

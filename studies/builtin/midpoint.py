@@ -131,26 +131,33 @@ LOCK = checked_string(lock_factory, f"one of {sorted(LOCKS)} or 'package.module:
 
 
 @dataclass(frozen=True)
-class MidpointSection(LockedRefinementKeys):
-    """``[midpoint]``: the locked tip, the tracked point, the study's obstacle, and the refinement's
-    keys (``studies.pipeline.refinement.RefinementKeys``)."""
+class LockedSection(LockedRefinementKeys):
+    """The keys of every tip-locked study's section: the tracked point, its via-points, the pull of
+    the nullspace motion, the study's obstacle, and the refinement's (``RefinementKeys``)."""
 
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
-    lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
     viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
-    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
-    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
     tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
     obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
     obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
 
     def check(self, scene: Scene) -> None:
+        name = next(n for n, section in scene.sections.items() if section is self)
         n_via = len(scene.rewards.viapoints)
-        if not all(1 <= i <= n_via for i in self.viapoints):
-            raise SceneError(f"scene {scene.path}: [midpoint] viapoints must be indices in 1..{n_via}, got {list(self.viapoints)}")
+        if not all(1 <= i <= n_via for i in self.viapoints) or len(set(self.viapoints)) != len(self.viapoints):
+            raise SceneError(f"scene {scene.path}: [{name}] viapoints must be distinct indices in 1..{n_via}, got {list(self.viapoints)}")
         if not 0 < self.point < scene.robot.modules:
-            raise SceneError(f"scene {scene.path}: [midpoint] point must be an arc parameter strictly inside the body, "
-                             f"in (0, {scene.robot.modules})")
+            raise SceneError(f"scene {scene.path}: [{name}] point must be an arc parameter strictly inside the body, "
+                             f"in (0, {scene.robot.modules}), got {self.point}")
+
+
+@dataclass(frozen=True)
+class MidpointSection(LockedSection):
+    """``[midpoint]``: the locked tip and the keys of every tip-locked study (:class:`LockedSection`)."""
+
+    lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
+    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
+    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
 
 
 def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
@@ -164,8 +171,8 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     s = m.point if point_s is None else point_s
     robot = make_robot(scene)
     if not 0 < s < robot.n_modules:
-        raise OptionError(f"--point must be an arc parameter strictly inside the body, in (0, {robot.n_modules}) "
-                          f"(the tip is locked), got {s}")
+        raise OptionError(f"the tracked point (--point, or [{section_name}] point) must be an arc parameter strictly inside "
+                          f"the body, in (0, {robot.n_modules}) (the tip is locked), got {s}")
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
                                    obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
     scale = s * robot.rest_length / inputs.arm.reach()  # rest arc length to the tracked point / WAM reach

@@ -21,9 +21,8 @@ import numpy as np
 
 from kinematics import ContinuumRobot
 from nullspace.tasks import Task
-from studies.pipeline.refinement import LockedRefinementKeys
-from studies.builtin.midpoint import build_locked_setup
-from studies.pipeline.scene import indices, non_negative, plane_point, positive, scene_field, xyz
+from studies.builtin.midpoint import LockedSection, build_locked_setup
+from studies.pipeline.scene import plane_point, scene_field
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
 
@@ -43,13 +42,8 @@ class TipOnVerticalLine(Task):
 
 
 @dataclass(frozen=True)
-class VerticalLineSection(LockedRefinementKeys):  # best, runs, iterations, exploration and rule come with the base
-    point: float = scene_field(positive)  # arc parameter s of the tracked body point
+class VerticalLineSection(LockedSection):  # point, viapoints, tracking_gain, obstacle and the refinement's keys come with the base
     line_xy: tuple = scene_field(plane_point)  # (x, y) m, robot frame: where the vertical line of the tip is
-    viapoints: tuple = scene_field(indices)  # 1-based via-point indices
-    tracking_gain: float = scene_field(non_negative)  # 1/s
-    obstacle_center: tuple = scene_field(xyz)  # demonstration coordinates
-    obstacle_radius: float = scene_field(positive)
 
 
 class VerticalLineStudy(Study):

@@ -194,7 +194,8 @@ def report_markdown(summary: Summary, recorded: bool = True) -> str:
     distance = summary.viapoint_distance
     final = np.array(distance.final)
     lines = [
-        f"# {summary.study} study (seed {summary.seed}, {summary.runs} runs × {summary.iterations} iterations)",
+        f"# {summary.study} study (seed {summary.seed}, {summary.runs} runs × {summary.iterations} iterations)"
+        + (f": partial, interrupted after {summary.iterations_done} iterations (continue with --resume)" if summary.partial else ""),
         "",
         f"Scene `{summary.scene}`, demonstration `{summary.demo}`; wall time {summary.wall_time_s:.1f} s.",
         "",

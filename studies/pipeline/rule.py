@@ -48,8 +48,9 @@ class UpdateRule:
         return getattr(getattr(self, part), name)
 
     def settings(self) -> dict[str, Any]:
-        """Every setting spelled out, as JSON values (summary.json's and run.json's ``update_rule``)."""
-        return {"name": self.preset, **{option: self.value(option) for option in OPTIONS}}
+        """Every setting spelled out, as JSON values (summary.json's and run.json's ``update_rule``):
+        ``name`` the preset, ``label`` the text that gives the rule back, then every option."""
+        return {"name": self.preset, "label": self.label, **{option: self.value(option) for option in OPTIONS}}
 
     def overrides(self) -> dict[str, Any]:
         """The options that differ from the preset's."""
@@ -69,11 +70,13 @@ class UpdateRule:
         parts: dict[str, dict[str, Any]] = {}
         for option, value in options.items():
             part, name = OPTIONS[option]
+            if isinstance(self.value(option), float) and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)  # 1 for a weight is 1.0: the same setting, recorded the same way
             parts.setdefault(part, {})[name] = value
         try:
             return replace(self, **{part: replace(getattr(self, part), **changes) for part, changes in parts.items()})
         except (ValueError, TypeError) as error:
-            raise OptionError(f"update rule {self.preset!r}: {error}") from None
+            raise OptionError(str(error)) from None
 
 
 def _text(value: Any) -> str:
@@ -113,6 +116,8 @@ def parse_rule(text: str) -> UpdateRule:
     preset, *assignments = [part.strip() for part in text.split("+")]
     if preset not in PRESETS:
         raise OptionError(f"unknown update-rule preset {preset!r} in {text!r}; expected one of {list(PRESETS)}")
+    if any(not part for part in assignments):
+        raise OptionError(f"update rule {text!r}: an empty option between '+' signs")
     options: dict[str, Any] = {}
     for assignment in assignments:
         name, equals, value = assignment.partition("=")
@@ -121,11 +126,19 @@ def parse_rule(text: str) -> UpdateRule:
         if name.strip() in options:
             raise OptionError(f"update rule {text!r}: {name.strip()} is set twice")
         options[name.strip()] = _value(value)
-    return PRESETS[preset].with_options(**options)
+    try:
+        return PRESETS[preset].with_options(**options)
+    except OptionError as error:
+        hint = (f" (the preset {preset!r} keeps its other settings: set those that depend on the one you change too; "
+                f"every preset's settings: docs/method.md)") if "needs" in str(error) else ""
+        raise OptionError(f"update rule {text!r}: {error}{hint}") from None
 
 
 def rule_from_settings(settings: dict[str, Any]) -> UpdateRule:
     """The rule of a ``settings()`` record (run.json)."""
     if not isinstance(settings, dict) or settings.get("name") not in PRESETS:
         raise OptionError(f"an update rule's settings need 'name', one of {list(PRESETS)}, got {settings!r}")
-    return PRESETS[settings["name"]].with_options(**{k: v for k, v in settings.items() if k != "name"})
+    try:
+        return PRESETS[settings["name"]].with_options(**{k: v for k, v in settings.items() if k not in ("name", "label")})
+    except OptionError as error:
+        raise OptionError(f"the recorded update rule {settings!r}: {error}") from None

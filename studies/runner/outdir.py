@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import shutil
 import sys
@@ -58,9 +59,13 @@ class OutputDirectory:
         handle.write(f"process {os.getpid()} ({' '.join(Path(sys.argv[0]).name.split() + sys.argv[1:])})\n")
         handle.flush()
         self._handle = handle
-        if self.contents() is None and not self.made_here():  # empty: from now on ctxreward's
-            (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
+        if self.contents() is None:  # empty: from now on ctxreward's
+            self._mark()
         return self
+
+    def _mark(self) -> None:
+        if not (self.path / MARKER).is_file():
+            (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
 
     def __exit__(self, *exc) -> None:
         if self._handle is not None:
@@ -68,8 +73,16 @@ class OutputDirectory:
             self._handle = None
 
     def made_here(self) -> bool:
-        """Whether ctxreward made this directory (its :data:`MARKER`)."""
-        return (self.path / MARKER).is_file()
+        """Whether ctxreward made this directory: its :data:`MARKER`, or (written before the marker
+        existed) a study's checkpoint record or a summary that names ctxreward's version."""
+        if (self.path / MARKER).is_file() or (self.path / CHECKPOINT / "run.json").is_file():
+            return True
+        try:
+            summary = json.loads((self.path / "summary.json").read_text())
+        except (OSError, ValueError):
+            return False
+        versions = summary.get("versions") or (summary.get("sets") or [{}])[0].get("versions") if isinstance(summary, dict) else None
+        return isinstance(versions, dict) and "ctxreward" in versions
 
     def contents(self) -> str | None:
         """What the directory holds besides its lock and marker, in words, or None when it is empty."""
@@ -107,3 +120,4 @@ class OutputDirectory:
                 shutil.rmtree(entry)
             else:
                 entry.unlink()
+        self._mark()
