@@ -31,7 +31,7 @@ def test_default_scene_loads():
         ("modules = 3", "modules = 2.5", r"\[robot\] modules must be an integer"),
         ("rest_length = 0.1", "rest_length = -0.1", "positive"),
         ("center = [0.38, -0.04, 0.45]", "center = [0.38, -0.04]", r"\[obstacle\] center must be \[x, y, z\]"),
-        ("viapoints = [2, 3]", "viapoints = [2, 7]", r"\[midpoint\] viapoints must be indices in 1..3"),
+        ("viapoints = [2, 3]", "viapoints = [2, 7]", r"\[midpoint\] viapoints must be distinct indices in 1..3"),
         ("name = \"paper\"", "name = \"paper", "not valid TOML"),
     ],
 )
