@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -48,11 +49,17 @@ def thread_count() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
+def function_name(text: str) -> str:
+    """``text`` as a CasADi function name: every character but letters, digits and ``_`` becomes ``_``
+    (a name made from a number such as an arc parameter 6.2 or 4e-300 would be refused)."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", text)
+
+
 def build_function(
     name: str, inputs: list[ca.SX], outputs: list[ca.SX], input_names: list[str], output_names: list[str]
 ) -> ca.Function:
     """A symbolic CasADi ``Function`` with dense outputs (compiled when wrapped in :class:`BatchedFunction`)."""
-    return ca.Function(name, inputs, [ca.densify(output) for output in outputs], input_names, output_names)
+    return ca.Function(function_name(name), inputs, [ca.densify(output) for output in outputs], input_names, output_names)
 
 
 def _library_name(function: ca.Function) -> tuple[str, str]:

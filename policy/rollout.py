@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from kinematics import ContinuumRobot
-from kinematics.compiled import BatchedFunction, build_function
+from kinematics.compiled import BatchedFunction, build_function, function_name
 
 
 class CompiledTipRollout:
@@ -50,7 +50,7 @@ class CompiledTipRollout:
         module, fraction, index = robot.locate(self.tracked_point, self.per_module)
         tracked, body_distances = robot.symbolic_probe(q, module, fraction, index, self.per_module, obstacles)
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
-        self.name = (f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
+        self.name = function_name(f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
                      f"{self.tracked_point * self.per_module:g}")
         self._step = build_function(  # one time step of one policy
             self.name, [params, t, obstacles, viapoints],

@@ -82,3 +82,16 @@ def test_a_compiler_that_fails_leaves_the_virtual_machine(cache, monkeypatch):
     x = np.ones((3, 3))
     np.testing.assert_allclose(f(x)[0], 2.0 * np.sin(x) * 3.0)
     assert not list(cache.glob("probe_test-*.so"))
+
+
+def test_a_function_named_after_any_number_is_built():
+    """Names made from an arc parameter (s = 1.55 → 6.2 points, or 4e-300) are valid CasADi names,
+    distinct for distinct numbers, and unchanged where they were valid already."""
+    import casadi as ca
+
+    from kinematics.compiled import build_function, function_name
+
+    x = ca.SX.sym("x")
+    names = [build_function(f"probe_{value:g}", [x], [2 * x], ["x"], ["y"]).name() for value in (6.2, 4e-300, 6, 62)]
+    assert names == ["probe_6_2", "probe_4e_300", "probe_6", "probe_62"] and len(set(names)) == 4
+    assert function_name("tip_rollout_3_3_4_1_2_12") == "tip_rollout_3_3_4_1_2_12"
