@@ -20,23 +20,22 @@ class TrialLog:
     tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
     (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
 
-    ``shared``: the arrays live in shared memory, so a process forked after this log was made
-    (``studies.outputs.io.Helpers``) reads what this one fills without a copy being sent.
+    The arrays live in shared memory: a process forked after this log was made (the output helper,
+    ``studies.outputs.io.Helpers``) reads what this one fills, without a copy being sent.
     """
 
     def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
-                 snapshots: int = BODY_SNAPSHOTS, shared: bool = False):
+                 snapshots: int = BODY_SNAPSHOTS):
         N = len(t)
         self.runs = np.asarray(runs)
         self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
         R = len(self.runs)
-        zeros = _shared_zeros
-        self.tracked = zeros((R, iterations, N, 3), np.float32)
-        self.body = zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
-        self.rewards = zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
-        self.returns = zeros((R, iterations), np.float64)
+        self.tracked = _shared_zeros((R, iterations, N, 3), np.float32)
+        self.body = _shared_zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
+        self.rewards = _shared_zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
+        self.returns = _shared_zeros((R, iterations), np.float64)
         self.filled = 0
 
     def add(self, iteration: int, trials: Evaluation, body: np.ndarray) -> None:

@@ -137,7 +137,7 @@ class Problem:
                 v += 1
             else:
                 if body is None:
-                    body = self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
+                    body = self._body_of(q)
                 columns.append(c(tracked, body))
         rewards = np.stack(columns, axis=-1)
         returns = self.weigh(tracked, rewards)
@@ -152,7 +152,10 @@ class Problem:
     def body(self, evaluation: Evaluation, steps: np.ndarray | None = None) -> np.ndarray:
         """Body points of an evaluation's rollouts at the given time steps (default: every step):
         (B, len(steps), P_body, 3) m."""
-        q = evaluation.q if steps is None else evaluation.q[:, steps]
+        return self._body_of(evaluation.q if steps is None else evaluation.q[:, steps])
+
+    def _body_of(self, q: np.ndarray) -> np.ndarray:
+        """Body points of configurations (B, S, 3n): (B, S, P_body, 3) m."""
         return self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
 
     def _profile_along(self, tracked: np.ndarray) -> np.ndarray:
@@ -185,7 +188,7 @@ class Problem:
         return np.cumsum(self.phase_weights, axis=1) if self.time_coupled else self.phase_weights
 
     def pass_terms(self, tracked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each via-point's closest pass as a term of the relative credit (``UpdateRule.pass_credit``):
+        """Each via-point's closest pass as a term of the relative credit (``Ranking.pass_credit``, ``Ranking.pass_guard``):
         P_j = m_j exp(−α d*_j) (B, V), with m_j = Σ_t μ̂^r_tj its profile mass and d*_j the tracked
         point's closest approach, and per policy component P_ij = m_ij exp(−α d*_ij) (B, K, V),
         with m_ij = Σ_t w_i(t) μ̂^r_tj and d*_ij the closest approach over the steps where the
@@ -222,7 +225,8 @@ class Problem:
         return self.score(self.rollout(np.atleast_2d(thetas), threads))
 
     def with_profile(self, profile) -> "Problem":
-        """The same problem weighing the rewards with another profile (an object with ``weigh``)."""
+        """The same problem weighing the rewards with another profile (an object with ``profile``,
+        ``weigh`` and, for a context other than time, ``at``)."""
         other = copy.copy(self)
         other.profile = profile
         return other

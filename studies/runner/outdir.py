@@ -81,7 +81,9 @@ class OutputDirectory:
             summary = json.loads((self.path / "summary.json").read_text())
         except (OSError, ValueError):
             return False
-        versions = summary.get("versions") or (summary.get("sets") or [{}])[0].get("versions") if isinstance(summary, dict) else None
+        if isinstance(summary, dict) and isinstance(summary.get("sets"), list) and summary["sets"]:
+            summary = summary["sets"][0]  # a generalisation's: its first set's
+        versions = summary.get("versions") if isinstance(summary, dict) else None
         return isinstance(versions, dict) and "ctxreward" in versions
 
     def contents(self) -> str | None:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import signal
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ from studies.errors import ResumeError
 from studies.outputs.results import StudyOutputs, summarize, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
 from studies.outputs.trial_log import TrialLog
-from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation, Problem
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
@@ -103,11 +103,8 @@ def _merge(chunks: list[ChunkResult]) -> tuple[RefinementResult, int]:
     """One result of the chunks' runs, and the iterations they all finished."""
     done = min(c.iterations_done for c in chunks)
     first = chunks[0].result
-    def joined(name: str) -> np.ndarray:
-        return np.concatenate([getattr(c.result.final, name) for c in chunks])
-
-    final = Evaluation(q=joined("q"), tracked=joined("tracked"), rewards=joined("rewards"), returns=joined("returns"),
-                       phase_returns=joined("phase_returns"), terms=joined("terms"), phase_terms=joined("phase_terms"))
+    arrays = {f.name: np.concatenate([getattr(c.result.final, f.name) for c in chunks]) for f in fields(Evaluation) if f.name != "drift"}
+    final = replace(first.final, drift=None, **arrays)  # the runs' drift is the refinement's (RefinementResult.drift)
     drifts = [c.result.drift for c in chunks]
     drift = None if first.drift is None else {k: np.concatenate([d[k] for d in drifts if d is not None]) for k in first.drift}
     merged = RefinementResult(
