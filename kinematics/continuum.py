@@ -65,6 +65,18 @@ def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
     return k * ca.vertcat(k * Q[0], k * Q[1], norm * cos_f)
 
 
+def module_arc_length(Q: ca.SX) -> ca.SX:
+    """Arc length L = |Q| α / sin α of a module with tip ``Q (3,)``, α = atan2(ρ, Q3) as in
+    :func:`module_point`; smooth at ρ = 0 (series α/sin α = 1 + α²/6 + 7α⁴/360 there)."""
+    rho2 = Q[0] ** 2 + Q[1] ** 2
+    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
+    alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
+    x2 = rho2 / Q[2] ** 2
+    alpha2 = x2 - 2.0 * x2**2 / 3.0
+    ratio = ca.if_else(straight, 1 + alpha2 / 6 + 7 * alpha2**2 / 360, alpha / ca.sin(alpha))
+    return ca.sqrt(ca.dot(Q, Q)) * ratio
+
+
 def module_points_uniform(Q: ca.SX, count: int) -> list[ca.SX]:
     """The points at fractions j/count, j = 1..count, of the module's arc (base frame), without trig
     where ``count`` is a power of two.
@@ -122,9 +134,12 @@ class ContinuumRobot:
     n_modules : number of modules n (the STIFF-FLOP prototype has 3).
     rest_length : length L0 of one module at rest (metres); the straight pose is Q_i = (0, 0, L0).
     body_radius : radius of the soft body around the backbone (metres), for contact checks.
+    stretch_limits : (shortest, longest) arc length a module can take, in rest lengths: a
+        configuration with a module outside them is beyond the robot (:meth:`within_limits`).
     """
 
-    def __init__(self, n_modules: int = 3, rest_length: float = 0.1, body_radius: float = 0.0125):
+    def __init__(self, n_modules: int = 3, rest_length: float = 0.1, body_radius: float = 0.0125,
+                 stretch_limits: tuple[float, float] = (0.25, 2.5)):
         if not (isinstance(n_modules, (int, np.integer)) and n_modules >= 1):
             raise ValueError(f"n_modules must be a positive integer, got {n_modules!r}")
         for name, value in (("rest_length", rest_length), ("body_radius", body_radius)):
@@ -133,6 +148,11 @@ class ContinuumRobot:
         self.n_modules = int(n_modules)
         self.rest_length = float(rest_length)
         self.body_radius = float(body_radius)
+        low, high = (float(v) for v in stretch_limits)
+        if not (np.isfinite(high) and 0 < low < 1 < high):
+            raise ValueError(f"stretch_limits must be (shortest, longest) with 0 < shortest < 1 < longest rest lengths, "
+                             f"got {tuple(stretch_limits)!r}")
+        self.stretch_limits = (low, high)
         self.n_q = 3 * self.n_modules
         self._q = ca.SX.sym("q", self.n_q)
         self._functions: dict[tuple, BatchedFunction] = {}
@@ -160,6 +180,10 @@ class ContinuumRobot:
         """Backbone point at ``fraction`` of module ``module`` (0-based), in the base frame."""
         positions, rotations = self.frames(q)
         return positions[module] + rotations[module] @ module_point(self.module_tip(q, module), fraction)
+
+    def symbolic_module_lengths(self, q: ca.SX) -> ca.SX:
+        """Arc length of every module (n,) m as a CasADi expression (:meth:`module_lengths`)."""
+        return ca.vertcat(*[module_arc_length(self.module_tip(q, i)) for i in range(self.n_modules)])
 
     # ------------------------------------------------------------------ compiled functions
     def _function(self, key: tuple) -> BatchedFunction:
@@ -310,6 +334,15 @@ class ContinuumRobot:
         modules = np.asarray(q, dtype=float).reshape(*np.shape(q)[:-1], self.n_modules, 3)
         alpha = np.arctan2(np.hypot(modules[..., 0], modules[..., 1]), modules[..., 2])
         return np.linalg.norm(modules, axis=-1) / np.sinc(alpha / np.pi)
+
+    def stretch(self, q: np.ndarray) -> np.ndarray:
+        """Every module's arc length in rest lengths, (..., n), for configurations (..., 3n)."""
+        return self.module_lengths(q) / self.rest_length
+
+    def within_limits(self, q: np.ndarray) -> np.ndarray:
+        """Whether every module is within :attr:`stretch_limits`: (..., 3n) → (...) bool."""
+        stretch = self.stretch(q)
+        return np.all((stretch >= self.stretch_limits[0]) & (stretch <= self.stretch_limits[1]), axis=-1)
 
     def straight(self) -> np.ndarray:
         """The rest pose: every module straight at its rest length, (3n,)."""

@@ -4,10 +4,14 @@
 - :func:`track_in_nullspace`: hold the locked task exactly and bring a body point to a sequence of
   targets as closely as its nullspace allows,
   Δq = J1⁺e1 + (J2 N1)⁺ (e2 − J2 J1⁺ e1),  N1 = I − J1⁺J1  (J1: locked task, J2: the point).
+- :func:`track_within_limits`: the same tracking, from a start that keeps every module within its
+  stretch limits: the straight pose's branch if it stays within them, else poses found by a
+  constrained IK (IPOPT on the symbolic chain) from several starts.
 """
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from kinematics import ContinuumRobot
@@ -48,3 +52,71 @@ def track_in_nullspace(robot: ContinuumRobot, locked: Task, s: float, targets: n
         return motion
 
     return solver.track(lambda target: locked_residual, targets, q0, point_in_nullspace)
+
+
+START_ATTEMPTS = 8  # constrained IK starts: the straight pose and bent poses drawn around it (a fixed seed)
+
+
+def _constrained_start(robot: ContinuumRobot, locked: Task, s: float) -> tuple[ca.Function, tuple[np.ndarray, np.ndarray]]:
+    """IPOPT: min ‖p_s(q) − target‖² subject to the locked task (e = 0) and every module's arc length
+    within the robot's ``stretch_limits``; parameter: the target (3,) m. Returns it and the constraints'
+    bounds (lbg, ubg)."""
+    q = ca.SX.sym("q", robot.n_q)
+    target = ca.SX.sym("target", 3)
+    module, fraction = robot.locate(s, 1)[:2]
+    point = robot.symbolic_point(q, module, fraction)
+    error = locked.symbolic_error(q)
+    constraints = ca.vertcat(error, robot.symbolic_module_lengths(q) / robot.rest_length)
+    solver = ca.nlpsol("locked_start", "ipopt", {"x": q, "p": target, "f": ca.sumsqr(point - target) / robot.rest_length**2,
+                                                 "g": constraints},
+                       {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"})
+    k = error.shape[0]
+    low, high = robot.stretch_limits
+    bounds = (np.r_[np.zeros(k), np.full(robot.n_modules, low)], np.r_[np.zeros(k), np.full(robot.n_modules, high)])
+    return solver, bounds
+
+
+def _starts(robot: ContinuumRobot, locked: Task, s: float, target: np.ndarray):
+    """Configurations on the locked task to track from, lazily: the straight pose's (:func:`reach_task`),
+    then the constrained IK's for the first ``target`` from the straight pose and from bent poses."""
+    try:
+        yield reach_task(robot, locked)
+    except NoSolutionError:
+        pass
+    solver, (lbg, ubg) = _constrained_start(robot, locked, s)
+    rng = np.random.default_rng(0)
+    for attempt in range(START_ATTEMPTS):
+        bend = 0.0 if attempt == 0 else 0.5 * robot.rest_length
+        solution = solver(x0=robot.straight() + bend * rng.normal(size=robot.n_q), p=target, lbg=lbg, ubg=ubg)
+        if solver.stats()["success"]:
+            yield np.array(solution["x"]).ravel()
+
+
+def track_within_limits(robot: ContinuumRobot, locked: Task, s: float, targets: np.ndarray) -> np.ndarray:
+    """:func:`track_in_nullspace` (N, 3n) of the point at arc parameter s along targets (N, 3) m, with
+    every module within the robot's ``stretch_limits`` at every step.
+
+    Tried in order: from the straight pose's configuration on the task (:func:`reach_task`); then
+    from the poses that a constrained IK finds for the first target, holding the task and the
+    limits, from :data:`START_ATTEMPTS` starts. Raises :class:`NoSolutionError` naming the target
+    that no start could follow within the limits (or the task, if no pose holds it within them)."""
+    low, high = robot.stretch_limits
+
+    def outside(q: np.ndarray) -> np.ndarray:  # (N, 3n) → the steps (indices) where a module leaves the limits
+        return np.flatnonzero(~robot.within_limits(np.atleast_2d(q)))
+
+    furthest = -1  # the most steps any start followed within the limits
+    for start in _starts(robot, locked, s, targets[0]):
+        if len(outside(start)) or np.max(np.abs(locked.error(start))) > 1e-8:
+            continue
+        q = track_in_nullspace(robot, locked, s, targets, start)
+        steps = outside(q)
+        if len(steps) == 0:
+            return q
+        furthest = max(furthest, int(steps[0]))
+    if furthest < 0:
+        raise NoSolutionError(f"no configuration holds the locked {locked.name} target {np.round(locked.target, 4).tolist()} "
+                              f"with every module within {low:g}–{high:g}× its rest length")
+    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets within the "
+                          f"module limits {low:g}–{high:g}× the rest length: from every start found, it leaves them at "
+                          f"step {furthest} (target {np.round(targets[furthest], 4).tolist()} m)")

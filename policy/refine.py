@@ -240,8 +240,10 @@ class RewardWeightedEM:
         self._factor: np.ndarray | None = None  # Cholesky factors of the covariances, kept where they did not change
         self.elite_thetas = np.zeros((runs, blocks, self.n_best, self.block_dim))
         self.elite_returns = np.full((runs, blocks, self.n_best), -np.inf)
+        self.elite_feasible = np.zeros((runs, blocks, self.n_best), dtype=bool)
         self.best_theta = self.mean.copy()
         self.best_return = np.full(runs, -np.inf)
+        self.best_feasible = np.zeros(runs, dtype=bool)
         self.rngs = _spawn(seeds, runs)
         self.iterations = 0
         # mirrored sampling: each run's last exploration step per phase, and whether the next trial mirrors it
@@ -291,10 +293,14 @@ class RewardWeightedEM:
             self.last_step, self.asked_mirror = step, self.mirror_next.copy()
         return self.mean + step.reshape(self.runs, self.dim)
 
-    def tell(self, thetas: np.ndarray, returns: np.ndarray, phase_returns: np.ndarray | None = None) -> None:
+    def tell(self, thetas: np.ndarray, returns: np.ndarray, phase_returns: np.ndarray | None = None,
+             feasible: np.ndarray | None = None) -> None:
         """Report the returns (B,) of the policies (B, dim) and update every run (eq. 3).
 
-        A per-phase search also needs ``phase_returns`` (B, K): each phase's share of the return."""
+        A per-phase search also needs ``phase_returns`` (B, K): each phase's share of the return.
+        ``feasible`` (B,) bool, default all: an infeasible policy ranks below every feasible one,
+        whatever its return (among the elites and as a run's best), so it is kept only while fewer
+        feasible policies are known; with every policy feasible, this is eq. 3 exactly."""
         thetas = np.asarray(thetas, dtype=float)
         returns = np.asarray(returns, dtype=float)
         if thetas.shape != (self.runs, self.dim) or returns.shape != (self.runs,):
@@ -315,14 +321,21 @@ class RewardWeightedEM:
                 f"returns must be finite{' and non-negative (eq. 3 weighs by them)' if self.options.weighting == 'proportional' else ''}; "
                 f"run {run} got {returns[run]} ({ranking[run].tolist()} per phase)"
             )
-        improved = returns > self.best_return
+        feasible = np.ones(self.runs, dtype=bool) if feasible is None else np.asarray(feasible, dtype=bool)
+        if feasible.shape != (self.runs,):
+            raise ValueError(f"feasible must be ({self.runs},) booleans, got shape {feasible.shape}")
+        improved = (feasible > self.best_feasible) | ((feasible == self.best_feasible) & (returns > self.best_return))
         self.best_theta[improved], self.best_return[improved] = thetas[improved], returns[improved]
+        self.best_feasible |= feasible
         blocks = thetas.reshape(self.runs, self.blocks, 1, self.block_dim)
         all_thetas = np.concatenate([self.elite_thetas, blocks], axis=2)
         all_returns = np.concatenate([self.elite_returns, ranking[:, :, None]], axis=2)
-        order = np.argsort(-all_returns, axis=2, kind="stable")[:, :, : self.n_best]
+        all_feasible = np.concatenate([self.elite_feasible, np.broadcast_to(feasible[:, None, None], (self.runs, self.blocks, 1))], axis=2)
+        # feasible first, then by return; a stable sort, so with every trial feasible it is eq. 3's order
+        order = np.lexsort((-all_returns, ~all_feasible), axis=2)[:, :, : self.n_best]
         self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
         self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
+        self.elite_feasible = np.take_along_axis(all_feasible, order, axis=2)
         entered = np.any(order == self.n_best, axis=2)  # (B, blocks): the new trial (last in all_*) is among the elites
         if self.options.mirror:
             sampled = np.zeros_like(entered) if self.asked_mirror is None else ~self.asked_mirror  # new samples, not mirrors
@@ -372,8 +385,10 @@ class RewardWeightedEM:
             "covariance": self.covariance.copy(),
             "elite_thetas": self.elite_thetas.copy(),
             "elite_returns": self.elite_returns.copy(),
+            "elite_feasible": self.elite_feasible.copy(),
             "best_theta": self.best_theta.copy(),
             "best_return": self.best_return.copy(),
+            "best_feasible": self.best_feasible.copy(),
             "iterations": self.iterations,
             "rngs": [rng.bit_generator.state for rng in self.rngs],
             "last_step": self.last_step.copy(),
@@ -391,6 +406,7 @@ class RewardWeightedEM:
         self.asked_sample, self.asked_mirror = False, None  # a state is taken between a tell and the next ask
         self.elite_thetas, self.elite_returns = state["elite_thetas"].copy(), state["elite_returns"].copy()
         self.best_theta, self.best_return = state["best_theta"].copy(), state["best_return"].copy()
+        self.elite_feasible, self.best_feasible = state["elite_feasible"].copy(), state["best_feasible"].copy()
         self.iterations = state["iterations"]
         self.last_step, self.mirror_next = state["last_step"].copy(), state["mirror_next"].copy()
         self.floor_scale = state["floor_scale"].copy()

@@ -100,6 +100,7 @@ def test_registry_finds_the_built_in_studies_and_the_example():
     assert {"refinement", "generalize", "midpoint", "vertical_line"} <= set(sections)
 
 
+@pytest.mark.slow
 def test_a_new_study_runs_from_its_one_module(tmp_path):
     """``studies/examples/vertical_line.py`` is picked up by the CLI; its lock holds."""
     from kinematics import ContinuumRobot
@@ -134,8 +135,12 @@ def test_summary_round_trips_through_json(tmp_path):
         "viapoint_distance": {"names": ["viapoint_2"], "demo": [0.03], "initial": [[0.02], [0.02]], "final": [[0.01], [0.01]]},
         "contact_free": {"demo": True, "initial": [False, False], "final": [True, True]},
         "claims": {"relevant_viapoints": ["viapoint_2"], "irrelevant_profile_max": 0.0, "initial_contact_steps": 4,
-                   "runs_improved": 2, "runs_closer_than_demo": 2, "runs_closer_than_initial": 2, "runs_contact_free": 2},
-        "iterations_done": 3, "update_rule": {"name": "paper"},
+                   "runs_improved": 2, "runs_closer_than_demo": 2, "runs_closer_than_initial": 2, "runs_contact_free": 2,
+                   "runs_within_limits": 1},
+        "iterations_done": 3,
+        "module_stretch": {"limits": [0.25, 2.5], "initial": [[0.9, 1.2], [0.9, 1.2]], "final": [[0.3, 1.4], [0.2, 1.1]],
+                           "final_within_limits": [True, False]},
+        "update_rule": {"name": "paper"},
         "timings_s": {"setup": 0.5, "refinement": 0.75, "outputs": 0.25}, "tip_drift": {"position_m": 1e-9},
         "tip_drift_per_run": {"position_m": [1e-9, 1e-10]}, "schema_version": 1, "locked_task": "tip_pose",
     }
@@ -146,6 +151,9 @@ def test_summary_round_trips_through_json(tmp_path):
     path.write_text(json.dumps(GeneralizeSummary([summary, summary]).to_json()))
     back = read_summary(path)
     assert isinstance(back, GeneralizeSummary) and back.sets[1].to_json() == record
+    older = {k: v for k, v in record.items() if k != "module_stretch"}  # a summary written before the limits were recorded
+    older["claims"] = {k: v for k, v in record["claims"].items() if k != "runs_within_limits"}
+    assert Summary.from_json(older).module_stretch is None and Summary.from_json(older).claims.runs_within_limits is None
     summary.study_fields["claims"] = 1
     with pytest.raises(ValueError, match="overwrite"):
         summary.to_json()
@@ -171,6 +179,7 @@ def test_damped_least_squares_against_the_closed_form():
     assert np.all(np.abs(bounded.solve(lambda q: (b - A @ q, A), np.zeros(4))[0]) <= 0.01)
 
 
+@pytest.mark.slow
 def test_a_scene_names_a_lock_of_ones_own_and_a_resume_imports_it_again(tmp_path, monkeypatch):
     """``lock = "module:factory"`` in [midpoint]: the study holds that task, run.json records the
     name, and ``--resume`` in a new process finds it where Python can import it (and says how to
@@ -205,6 +214,7 @@ def test_a_scene_names_a_lock_of_ones_own_and_a_resume_imports_it_again(tmp_path
     assert found.returncode == 0, found.stderr
 
 
+@pytest.mark.slow
 def test_the_custom_lock_example_records_its_lock_by_import_path(tmp_path, monkeypatch):
     from studies.examples import custom_lock
     from studies.runner import checkpoint

@@ -107,7 +107,7 @@ def test_a_bug_is_not_reported_as_bad_input(tmp_path, monkeypatch, bug):
 
 
 PHYSICAL = [
-    ("midpoint", "tip_position = [0.0, 0.0, 0.3]", "tip_position = [0.0, 0.0, 5.0]", "needs module lengths of"),
+    ("midpoint", "tip_position = [0.0, 0.0, 0.3]", "tip_position = [0.0, 0.0, 5.0]", "no configuration holds the locked tip_pose"),
     ("tip", "center = [0.38, -0.04, 0.45]\nradius = 0.04", "center = [0.30, 0.0, 0.70]\nradius = 0.5", "encloses the demonstration"),
     ("tip", "time_steps = 200", "time_steps = 3", "time_steps must be at least 50"),
     ("tip", "body_radius = 0.012", "body_radius = 0.012\nmax_stretch = 0.9", "min_stretch < 1 < max_stretch"),

@@ -4,8 +4,11 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from studies.cli import main
+
+pytestmark = pytest.mark.slow  # a whole --rule paper study through the command line
 
 GOLDEN = Path(__file__).parent / "data" / "golden" / "paper_tip.json"
 
@@ -24,7 +27,7 @@ def assert_close(actual, expected, where=""):
 
 
 def test_the_paper_rule_gives_its_golden_summary(tmp_path):
-    assert main(["study", "tip", "--rule", "paper", "--seed", "3", "--runs", "4", "--iterations", "40", "--no-rrd", "--quiet",
+    assert main(["study", "tip", "--rule", "paper+limits=false", "--seed", "3", "--runs", "4", "--iterations", "40", "--no-rrd", "--quiet",
                  "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     golden = json.loads(GOLDEN.read_text())

@@ -93,7 +93,7 @@ def test_nullspace_exploration_must_be_at_least_one(gamma):
 
 def test_the_presets_are_eq3_and_the_two_documented_defaults():
     """Every setting of each preset, spelled out as summary.json records it (docs/method.md)."""
-    common = {"beta": 10.0, "pass_credit": 0.0}
+    common = {"beta": 10.0, "pass_credit": 0.0, "limits": True}  # every preset keeps the robot's limits
     assert PRESETS["paper"].settings() == {"name": "paper", "label": "paper", **common, "weighting": "proportional", "per_phase": False, "mean_every": 0,
                                            "mirror": False, "adapt_floor": False, "relative": False, "credit_power": 0.0,
                                            "pass_guard": 0.0, "nullspace_exploration": 1.0}
@@ -104,6 +104,7 @@ def test_the_presets_are_eq3_and_the_two_documented_defaults():
                                                 "mean_every": 0, "mirror": True, "adapt_floor": False, "relative": True,
                                                 "credit_power": -3.0, "pass_guard": 1.0, "nullspace_exploration": 6.0}
     assert PRESETS["paper"].search == SearchOptions() and PRESETS["paper"].ranking == Ranking()  # eq. 3: every default
+    assert parse_rule("paper+limits=false").ranking == Ranking(limits=False)  # the paper's own, which ignores the limits
     assert set(PRESETS["paper"].settings()) == {"name", "label", *OPTIONS}
 
 
@@ -161,6 +162,7 @@ def test_a_scene_sets_the_rule_and_a_bad_one_names_its_key(tmp_path):
         registry.load_scene(bad)
 
 
+@pytest.mark.slow
 def test_the_command_line_takes_a_rule_with_options_and_refuses_a_bad_one(tmp_path, capsys):
     from studies.cli import main
 

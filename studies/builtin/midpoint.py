@@ -17,7 +17,7 @@ import numpy as np
 from kinematics import ContinuumRobot
 from kinematics.compiled import build_function
 from kinematics.least_squares import NoSolutionError
-from nullspace.ik import reach_task, track_in_nullspace
+from nullspace.ik import track_within_limits
 from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
 from policy import GMMPolicy, RewardProfile
@@ -25,7 +25,7 @@ from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement import LockedRefinementKeys
 from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, xyz
-from studies.pipeline.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
+from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
 
@@ -179,12 +179,10 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
     locked = make_lock(robot)
     try:
-        start = reach_task(robot, locked)
+        q_init = track_within_limits(robot, locked, s, scale * demo_rewards.tool)
     except NoSolutionError as error:
-        raise SceneError(f"scene {scene.path}: [{section_name}]: {error}") from None
-    check_module_lengths(scene, robot, start[None], f"[{section_name}] the locked task (tip_position, tip_angles)")
-    q_init = track_in_nullspace(robot, locked, s, scale * demo_rewards.tool, start)
-    check_module_lengths(scene, robot, q_init, f"[{section_name}] the tracked point's transfer (point, viapoints)")
+        raise SceneError(f"scene {scene.path}: [{section_name}] (the locked task and the tracked point, with [robot] "
+                         f"min_stretch/max_stretch): {error}") from None
     policy = fit_policy(demo_rewards.t, q_init, scene.policy.components)
     candidates = scaled_candidates(demo_rewards.candidates, scale, robot.body_radius)
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)

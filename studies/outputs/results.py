@@ -17,7 +17,7 @@ from studies.outputs.io import Helpers
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import RefinementResult
-from studies.outputs.schema import Claims, ContactFree, Returns, Summary, ViapointDistance
+from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
 from studies.pipeline.setup import StudySetup
 
 
@@ -60,6 +60,8 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     demo_distance = problem.viapoint_distances(setup.demo_tracked)
     initial_free = problem.contact_free(problem.body(result.initial))
     final_free = problem.contact_free(problem.body(result.final))
+    final_within = problem.within_limits(result.final)
+    valid = final_free & final_within  # what may count as a success
     viapoint_names = [v.name for v in problem.viapoints]
     viapoint_profile_max = problem.viapoint_profile_max()
     relevant_mask = problem.relevant_viapoints()
@@ -69,9 +71,10 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         irrelevant_profile_max=float(max(viapoint_profile_max[~relevant_mask], default=0.0)),
         initial_contact_steps=int(np.sum(result.initial.rewards[0][:, obstacle_columns] == 0)) if obstacle_columns else 0,
         runs_improved=int(np.sum(result.final.returns > result.initial.returns[0])),
-        runs_closer_than_demo=runs_closer(final_distance, demo_distance, relevant_mask),
-        runs_closer_than_initial=runs_closer(final_distance, initial_distance[0], relevant_mask),
+        runs_closer_than_demo=runs_closer(final_distance[valid], demo_distance, relevant_mask),
+        runs_closer_than_initial=runs_closer(final_distance[valid], initial_distance[0], relevant_mask),
         runs_contact_free=int(np.sum(final_free)),
+        runs_within_limits=int(np.sum(final_within)),
     )
     drift = result.drift
     return Summary(
@@ -90,6 +93,8 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         contact_free=ContactFree(demo_contact_free, _list(np.repeat(initial_free, runs)), _list(final_free)),
         claims=claims,
         iterations_done=iterations_done,
+        module_stretch=ModuleStretch(list(problem.robot.stretch_limits), _list(np.repeat(result.initial.stretch, runs, axis=0)),
+                                     _list(result.final.stretch), _list(final_within)),
         update_rule=setup.settings.rule.settings(),
         tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in drift.items()},
         tip_drift_per_run=None if drift is None else {k: _list(v) for k, v in drift.items()},
@@ -176,6 +181,7 @@ def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> Non
             final_tracked=result.final.tracked,
             final_rewards=result.final.rewards,
             curve=result.curve,
+            stretch_limits=np.array(problem.robot.stretch_limits),
         )
         buffer.seek(0)
         atomic_write(out / "results.npz", buffer.read())
@@ -213,6 +219,12 @@ def report_markdown(summary: Summary, recorded: bool = True) -> str:
         f"- runs passing closer than the demonstration to every relevant via-point: {c.runs_closer_than_demo} / {summary.runs}",
         f"- runs passing closer than the initial policy to every relevant via-point: {c.runs_closer_than_initial} / {summary.runs}",
         f"- contact-free final runs: {c.runs_contact_free} / {summary.runs}",
+        *([] if summary.module_stretch is None else [
+            f"- final runs within the robot's limits ({summary.module_stretch.limits[0]:g}–{summary.module_stretch.limits[1]:g} "
+            f"rest lengths per module): {c.runs_within_limits} / {summary.runs}; shortest module "
+            f"{min(m[0] for m in summary.module_stretch.final):.2f}, longest {max(m[1] for m in summary.module_stretch.final):.2f} "
+            f"rest lengths over every final motion"]),
+        "- a run counts as closer only if its final motion is contact-free and within the limits",
         "",
         "| via-point | demonstration (m) | initial (m) | final, median over runs (m) |",
         "|---|---|---|---|",
@@ -236,6 +248,7 @@ def headline(summary: Summary) -> str:
         f"{summary.study}: {runs} runs × {summary.iterations} iterations in {summary.wall_time_s:.1f} s; "
         f"improved {c.runs_improved}/{runs}, closer than demo {c.runs_closer_than_demo}/{runs}, "
         f"closer than initial {c.runs_closer_than_initial}/{runs}, contact-free {c.runs_contact_free}/{runs}"
+        + ("" if c.runs_within_limits is None else f", within limits {c.runs_within_limits}/{runs}")
     )
     if summary.tip_drift is not None:
         text += f"; drift of the locked task {drift_text(summary.tip_drift)}"

@@ -44,19 +44,32 @@ class ContactFree:
 
 
 @dataclass
+class ModuleStretch:
+    """The shortest and longest module arc length over a motion, in rest lengths."""
+
+    limits: list[float]  # [min_stretch, max_stretch] of the scene's [robot]
+    initial: list[list[float]]  # per run: [shortest, longest] over the transferred policy's motion
+    final: list[list[float]]  # per run: the same over its final motion
+    final_within_limits: list[bool]  # per run: every module within the limits at every step
+
+
+@dataclass
 class Claims:
-    """The paper's claims, counted over the runs."""
+    """The paper's claims, counted over the runs. A run counts as closer (than the demonstration,
+    than the initial policy) only if its final motion is also contact-free and within the limits."""
 
     relevant_viapoints: list[str]  # profile max ≥ the relevance threshold
     irrelevant_profile_max: float  # largest profile of an irrelevant via-point
     initial_contact_steps: int  # time steps the transferred policy touches an obstacle
     runs_improved: int  # final return > initial
-    runs_closer_than_demo: int  # closer than the demonstration to every relevant via-point
-    runs_closer_than_initial: int  # closer than the initial policy to every relevant via-point
+    runs_closer_than_demo: int  # valid, and closer than the demonstration to every relevant via-point
+    runs_closer_than_initial: int  # valid, and closer than the initial policy to every relevant via-point
     runs_contact_free: int
+    runs_within_limits: int | None = None  # every module within the robot's limits at every step (None: not recorded)
 
 
 _NESTED = {"return": Returns, "viapoint_distance": ViapointDistance, "contact_free": ContactFree, "claims": Claims}
+_OPTIONAL_NESTED = {"module_stretch": ModuleStretch}  # added later: a summary without it still reads
 
 
 @dataclass
@@ -85,6 +98,7 @@ class Summary:
     contact_free: ContactFree
     claims: Claims
     iterations_done: int
+    module_stretch: ModuleStretch | None = None
     update_rule: dict[str, Any] = field(default_factory=dict)  # the refinement's rule and its settings
     timings_s: dict[str, float] = field(default_factory=dict)  # wall_time_s split: setup, refinement, outputs
     tip_drift: dict[str, float] | None = None  # locked-task drift over every step of every trial
@@ -114,6 +128,9 @@ class Summary:
         values: dict[str, Any] = {}
         for key, nested in _NESTED.items():
             values["returns" if key == "return" else key] = nested(**record.pop(key))
+        for key, nested in _OPTIONAL_NESTED.items():
+            if key in record:
+                values[key] = nested(**record.pop(key))
         for name in names - set(values):
             if name in record:
                 values[name] = record.pop(name)
@@ -124,7 +141,7 @@ class Summary:
         return json.dumps(self.to_json(), indent=2)
 
 
-_FIELD_OF = {"returns", "viapoint_distance", "contact_free", "claims"}
+_FIELD_OF = {"returns", "viapoint_distance", "contact_free", "claims", "module_stretch"}
 
 
 @dataclass

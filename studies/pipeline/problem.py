@@ -51,6 +51,7 @@ class Evaluation:
     phase_returns: np.ndarray  # (B, K) each policy component's credit, Σ_t h_i(t) Σ_j μ̂^r_tj r_tj
     terms: np.ndarray  # (B, P) each candidate's share of the return, Σ_t μ̂^r_tj r_tj
     phase_terms: np.ndarray  # (B, K, P) the same per policy component (its credit split by candidate)
+    stretch: np.ndarray  # (B, 2) the shortest and longest module arc length over the N steps, rest lengths
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
 
 
@@ -143,7 +144,9 @@ class Problem:
         returns = self.weigh(tracked, rewards)
         weighted = self._weighted_rewards(tracked, rewards)  # once: with a 2-D context it is a GMR per trial
         terms, phase_terms = self._terms(weighted)
-        return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms, drift)
+        stretch = self.robot.stretch(q).reshape(len(q), -1)
+        return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms,
+                          np.stack([stretch.min(axis=1), stretch.max(axis=1)], axis=1), drift)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
         """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
@@ -239,6 +242,11 @@ class Problem:
     def viapoint_distances(self, tracked: np.ndarray) -> np.ndarray:
         """Closest approach of the tracked point to each via-point: (..., N, 3) → (..., V) metres."""
         return np.stack([np.linalg.norm(tracked - v.point, axis=-1).min(axis=-1) for v in self.viapoints], axis=-1)
+
+    def within_limits(self, evaluation: Evaluation) -> np.ndarray:
+        """True where every module stays within the robot's stretch limits at every step: (B,) bool."""
+        low, high = self.robot.stretch_limits
+        return (evaluation.stretch[:, 0] >= low) & (evaluation.stretch[:, 1] <= high)
 
     def contact_free(self, body: np.ndarray) -> np.ndarray:
         """True where no body point touches any obstacle at any step: (..., N, P, 3) → (...)."""

@@ -62,16 +62,22 @@ class Ranking:
         closest pass capped at the initial policy's d⁰_j: a trial passing a via-point farther than the
         transferred policy loses credit, one passing closer gains none. It keeps a search from trading
         a pass for lingering near the via-point, where eq. 4 is flat and the return still grows.
+    limits : True: a trial whose motion takes a module outside the robot's stretch limits at any step
+        is infeasible: it ranks below every trial within them, whatever its value, and is a run's
+        final policy only if the run found no feasible one (``RewardWeightedEM.tell``'s
+        ``feasible``). False: the limits are ignored, as in the paper.
     """
 
     relative: bool = False
     credit_power: float = 0.0
     pass_credit: float = 0.0
     pass_guard: float = 0.0
+    limits: bool = True
 
     def __post_init__(self) -> None:
-        if not isinstance(self.relative, (bool, np.bool_)):
-            raise ValueError(f"relative must be true or false, got {self.relative!r}")
+        for name in ("relative", "limits"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not _is_credit_power(self.credit_power):
             raise ValueError(f"credit_power must be a number ≤ 1, got {self.credit_power!r}")
         if self.credit_power != 0 and not self.relative:
@@ -82,6 +88,10 @@ class Ranking:
                 raise ValueError(f"{name} must be a weight ≥ 0 (0: off), got {value!r}")
             if value and not self.relative:
                 raise ValueError(f"{name} adds terms to the relative credit: it needs relative = true")
+
+    def feasible(self, problem: Problem, trials: Evaluation) -> np.ndarray | None:
+        """Which trials (B,) the search may prefer: those within the robot's limits, or None (all)."""
+        return problem.within_limits(trials) if self.limits else None
 
     @property
     def counts_passes(self) -> bool:

@@ -98,7 +98,9 @@ class Refinement:
         self.initial_passes = problem.pass_terms(self.initial.tracked) if self.ranking_of.counts_passes else None
         if progress is None:
             returns, phase_returns = self.ranking(self.initial)
-            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0))
+            feasible = self.ranking_of.feasible(problem, self.initial)
+            self.search.tell(np.tile(self.theta0, (runs, 1)), np.repeat(returns, runs), np.repeat(phase_returns, runs, axis=0),
+                             None if feasible is None else np.repeat(feasible, runs))
             self.iteration = 0
             self.curve = np.zeros((runs, settings.iterations))
             self.drift = None if self.initial.drift is None else {k: np.repeat(v, runs) for k, v in self.initial.drift.items()}
@@ -122,7 +124,7 @@ class Refinement:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()
         trials = self.problem.evaluate(thetas, self.threads)
-        self.search.tell(thetas, *self.ranking(trials))
+        self.search.tell(thetas, *self.ranking(trials), self.ranking_of.feasible(self.problem, trials))
         self.curve[:, self.iteration] = trials.returns
         if self.drift is not None and trials.drift is not None:
             drift = trials.drift

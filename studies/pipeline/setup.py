@@ -78,9 +78,9 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
 def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:
     """Refuse configurations (N, 3n) whose modules leave [min_stretch, max_stretch] rest lengths:
     ``where`` names the scene key that asked for them."""
-    stretch = robot.module_lengths(q) / robot.rest_length
+    stretch = robot.stretch(q)
     low, high = float(stretch.min()), float(stretch.max())
-    if low < scene.robot.min_stretch or high > scene.robot.max_stretch:
+    if not np.all(robot.within_limits(q)):
         raise SceneError(f"scene {scene.path}: {where} needs module lengths of {low:.2g}–{high:.2g}× the rest length; "
                          f"[robot] allows {scene.robot.min_stretch:g}–{scene.robot.max_stretch:g}×")
 

@@ -22,7 +22,8 @@ MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has
 
 
 def make_robot(scene: Scene) -> ContinuumRobot:
-    return ContinuumRobot(scene.robot.modules, scene.robot.rest_length, scene.robot.body_radius)
+    return ContinuumRobot(scene.robot.modules, scene.robot.rest_length, scene.robot.body_radius,
+                          (scene.robot.min_stretch, scene.robot.max_stretch))
 
 
 def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None, obstacle: tuple | None = None) -> list:

@@ -63,8 +63,15 @@ class UniformProfile:
         return np.ones((*np.shape(context)[:-1], self.profile.shape[1]))
 
 
+def _scores(problem: Problem, trials, limits: bool = True) -> np.ndarray:
+    """What a trial scores in the comparison, (B,): its learned return, or −inf for a motion beyond the
+    robot's limits (with ``limits``, as in a study: such a trial is no result)."""
+    returns = problem.weigh(trials.tracked, trials.rewards)
+    return np.where(problem.within_limits(trials), returns, -np.inf) if limits else returns
+
+
 def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Scores (B, budget) by the learned return, and the best Θ (B, dim) of each run."""
+    """Scores (B, budget) (:func:`_scores`), and the best Θ (B, dim) of each run."""
     problem = setup.problem
     search_problem = problem.with_profile(UniformProfile(problem.profile)) if ablated else problem
     settings = replace(setup.settings, rule=parse_rule(rule))
@@ -72,7 +79,7 @@ def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> t
     scores = np.empty((settings.runs, settings.iterations))
     while not refinement.done:
         trials = refinement.step()
-        scores[:, refinement.iteration - 1] = problem.weigh(trials.tracked, trials.rewards)
+        scores[:, refinement.iteration - 1] = _scores(problem, trials, settings.rule.ranking.limits)
     return scores, refinement.search.best[0]
 
 
@@ -81,7 +88,12 @@ def cma_seed(sequence: np.random.SeedSequence) -> int:
     return int(sequence.generate_state(1)[0]) % (2**31 - 1) + 1
 
 
+LIMIT_PENALTY = 1e9  # CMA-ES's f of a motion beyond the limits: above every feasible −return
+
+
 def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
+    """CMA-ES minimising −return; a motion beyond the robot's limits is ranked below every motion within
+    them, by how far it goes beyond (f = LIMIT_PENALTY · (1 + excess in rest lengths))."""
     import cma  # on first use (start-up time)
 
     theta0 = problem.policy.encode()
@@ -99,9 +111,12 @@ def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
         population = [np.array(es.ask()) for es in strategies]  # (λ, dim) per run
         size = len(population[0])
         trials = problem.evaluate(np.concatenate(population))
-        returns = problem.weigh(trials.tracked, trials.rewards).reshape(settings.runs, size)
-        for es, candidates, values in zip(strategies, population, returns):
-            es.tell(list(candidates), list(-values))
+        returns = _scores(problem, trials).reshape(settings.runs, size)
+        low, high = problem.robot.stretch_limits
+        excess = (np.maximum(low - trials.stretch[:, 0], 0) + np.maximum(trials.stretch[:, 1] - high, 0)).reshape(settings.runs, size)
+        f = np.where(np.isfinite(returns), -returns, LIMIT_PENALTY * (1 + excess))
+        for es, candidates, values in zip(strategies, population, f):
+            es.tell(list(candidates), list(values))
         take = min(size, settings.iterations - used)
         scores[:, used : used + take] = returns[:, :take]
         improved = returns[:, :take].max(axis=1) > best_score
