@@ -54,6 +54,7 @@ def track_in_nullspace(robot: ContinuumRobot, locked: Task, s: float, targets: n
     return solver.track(lambda target: locked_residual, targets, q0, point_in_nullspace)
 
 
+REACHED = 1e-6  # m: a start this close to the first target reaches it
 START_ATTEMPTS = 8  # constrained IK starts: the straight pose and bent poses drawn around it (a fixed seed)
 
 
@@ -105,10 +106,11 @@ def track_within_limits(robot: ContinuumRobot, locked: Task, s: float, targets: 
     def outside(q: np.ndarray) -> np.ndarray:  # (N, 3n) → the steps (indices) where a module leaves the limits
         return np.flatnonzero(~robot.within_limits(np.atleast_2d(q)))
 
-    furthest = -1  # the most steps any start followed within the limits
+    furthest, closest = -1, np.inf  # the most steps any start followed within the limits; its nearest to the first target
     for start in _starts(robot, locked, s, targets[0]):
         if len(outside(start)) or np.max(np.abs(locked.error(start))) > 1e-8:
             continue
+        closest = min(closest, float(np.linalg.norm(robot.point(start, s) - targets[0])))
         q = track_in_nullspace(robot, locked, s, targets, start)
         steps = outside(q)
         if len(steps) == 0:
@@ -117,6 +119,10 @@ def track_within_limits(robot: ContinuumRobot, locked: Task, s: float, targets: 
     if furthest < 0:
         raise NoSolutionError(f"no configuration holds the locked {locked.name} target {np.round(locked.target, 4).tolist()} "
                               f"with every module within {low:g}–{high:g}× its rest length")
-    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets within the "
-                          f"module limits {low:g}–{high:g}× the rest length: from every start found, it leaves them at "
-                          f"step {furthest} (target {np.round(targets[furthest], 4).tolist()} m)")
+    if furthest == 0 and closest > REACHED:
+        where = (f"its first target {np.round(targets[0], 4).tolist()} m is out of reach: the nearest pose within the "
+                 f"limits leaves the point {closest * 1e3:.3g} mm from it")
+    else:
+        where = f"from every start found, it leaves them at step {furthest} (target {np.round(targets[furthest], 4).tolist()} m)"
+    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets with every "
+                          f"module within {low:g}–{high:g}× its rest length: {where}")

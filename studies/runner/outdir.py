@@ -38,10 +38,12 @@ class OutputDirectory:
     def __init__(self, path: Path):
         self.path = Path(path)
         self._handle: TextIO | None = None
+        self._made: list[Path] = []  # what this block created: removed again if its input is refused
 
     def __enter__(self) -> "OutputDirectory":
         if self.path.exists() and not self.path.is_dir():
             raise OutputError(f"--out {self.path} is a file, not a directory")
+        made = [p for p in (self.path, self.path / LOCK) if not p.exists()]
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             handle = open(self.path / LOCK, "a+")
@@ -60,14 +62,24 @@ class OutputDirectory:
         handle.flush()
         self._handle = handle
         if self.contents() is None:  # empty: from now on ctxreward's
+            if not (self.path / MARKER).exists():
+                made.append(self.path / MARKER)
             self._mark()
+        self._made = made
         return self
 
     def _mark(self) -> None:
         if not (self.path / MARKER).is_file():
             (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, kind, error, traceback) -> None:
+        refused = kind is not None and issubclass(kind, InputError) and self.contents() is None
+        if refused:  # bad input, nothing written: leave the directory as it was
+            for path in reversed(self._made):
+                if path.is_dir():
+                    path.rmdir()
+                else:
+                    path.unlink(missing_ok=True)
         if self._handle is not None:
             self._handle.close()  # closing releases the lock
             self._handle = None
