@@ -21,6 +21,8 @@ class Task:
     """Base class: subclasses set ``self.target`` and implement :meth:`expression`."""
 
     name = "task"
+    holds_tip_position = False  # what the figures and the recording draw as locked
+    holds_tip_axis = False
 
     def __init__(self, robot: ContinuumRobot, target: np.ndarray):
         self.robot = robot
@@ -82,6 +84,7 @@ class TipPoseTask(Task):
 
     name = "tip_pose"
     dim = 5
+    holds_tip_position = holds_tip_axis = True
 
     def __init__(self, robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray | tuple[float, float] = (0.0, 0.0)):
         super().__init__(robot, np.concatenate([np.asarray(position, float), np.asarray(angles, float)]))
@@ -116,6 +119,7 @@ class TipPositionTask(PositionTask):
 
     name = "tip_position"
     dim = 3
+    holds_tip_position = True
 
     def expression(self, q: ca.SX) -> ca.SX:
         positions, _ = self.robot.frames(q)

@@ -30,6 +30,7 @@ def small_tip(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_study_writes_every_output(small_tip):
     out, summary = small_tip
     for name in ("summary.json", "results.npz", "report.md", "returns.png", "rewards.png", "motion.png", "policy.png", "trials.rrd"):
@@ -46,64 +47,141 @@ def test_study_writes_every_output(small_tip):
         assert results["final_q"].shape == (3, 200, 9) and results["curve"].shape == (3, 12)
 
 
+@pytest.mark.slow
 def test_recording_holds_every_trial(small_tip):
     out, _ = small_tip
     counts = count_trials(out / "trials.rrd")
-    assert sorted(counts) == [f"/trials/return/{b:02d}" for b in range(3)]
+    assert sorted(counts) == [f"/runs/{b:02d}/return" for b in range(3)]
     assert sum(counts.values()) == 3 * 12
 
 
+@pytest.mark.slow
 def test_recorded_returns_are_the_study_returns(small_tip):
     from rerun.chunk import RrdReader
 
     out, summary = small_tip
     curve = np.load(out / "results.npz")["curve"]
+    assert curve.shape == (3, 12)
+    rows: dict[str, list] = {}
     for chunk in RrdReader(out / "trials.rrd").stream():
-        if chunk.entity_path == "/trials/return/01":
+        if chunk.entity_path.startswith("/runs/") and chunk.entity_path.endswith("/return") and chunk.timeline_names:
             table = chunk.to_record_batch().to_pydict()
             column = next(k for k in table if k.endswith("scalars"))
-            np.testing.assert_allclose(np.ravel(table[column]), curve[1])
+            rows.setdefault(chunk.entity_path, []).extend(zip(table["iteration"], np.ravel(table[column]), strict=True))
+    assert sorted(rows) == [f"/runs/{run:02d}/return" for run in range(3)]  # every run found, none other
+    for run in range(3):
+        iterations, returns = zip(*sorted(rows[f"/runs/{run:02d}/return"]), strict=True)
+        assert list(iterations) == list(range(12))  # one row per iteration, none twice
+        np.testing.assert_allclose(returns, curve[run])
 
 
-def blueprint_views(path) -> list[tuple[str, list[str]]]:
-    """(origin, queries) of every view of the blueprint stored in an rrd file."""
+def read_blueprint(path) -> dict:
+    """The default blueprint stored in an rrd file, as plain values: ``views`` (each with its kind,
+    name, origin, queries, eye and the name of the tab it is in), ``tabs`` (names, in order),
+    ``active_tab``, ``time_panel`` (its timeline) and ``blueprint_panel`` (its state)."""
     reader = RrdReader(path)
-    origins, queries = {}, {}
+    values: dict[str, dict] = {}
     for chunk in reader.stream(store=reader.blueprints()[0]):
         batch = chunk.to_record_batch()
-        view = "/".join(chunk.entity_path.split("/")[:3])
-        if "ViewBlueprint:space_origin" in batch.schema.names:
-            origins[view] = batch.column("ViewBlueprint:space_origin").to_pylist()[-1][0]
-        if "ViewContents:query" in batch.schema.names:
-            queries[view] = batch.column("ViewContents:query").to_pylist()[-1]
-    return [(origins[view], queries[view]) for view in queries]
+        record = values.setdefault(chunk.entity_path.lstrip("/"), {})
+        for name in batch.schema.names:
+            if ":" in name and not name.startswith("rerun."):
+                record[name.split(":")[-1]] = batch.column(name).to_pylist()[-1]
+
+    def view(key: str, tab: str) -> dict:
+        own = values[key]
+        return {"kind": own["class_identifier"][0], "name": own["display_name"][0], "origin": own["space_origin"][0],
+                "queries": values[key + "/ViewContents"]["query"], "eye": values.get(key + "/EyeControls3D"), "tab": tab}
+
+    def views_in(key: str, tab: str) -> list[dict]:
+        if key.startswith("view/"):
+            return [view(key, tab)]
+        return [v for child in values[key]["contents"] for v in views_in(child, tab)]
+
+    root = values["viewport"]["root_container"]
+    tabs_key = next(k for k, v in values.items() if v.get("container_kind") == [1])  # the Tabs container
+    assert root is not None and values[tabs_key].get("contents")
+    tabs = [values[child]["display_name"][0] for child in values[tabs_key]["contents"]]
+    return {"views": [v for child, name in zip(values[tabs_key]["contents"], tabs) for v in views_in(child, name)],
+            "tabs": tabs, "active_tab": values[values[tabs_key]["active_tab"][0]]["display_name"][0],
+            "time_panel": values["time_panel"]["timeline"][0], "blueprint_panel": values["blueprint_panel"]["state"][0]}
 
 
 def query_matches(query: str, entity: str, origin: str) -> bool:
     """rerun 0.41's matching: an exact path or a trailing /** (paths from the root, $origin substituted)."""
-    path = "/" + query.replace("$origin", origin).strip("/ ")
+    path = "/" + query.lstrip("+- ").replace("$origin", origin).strip("/ ")
     if path.endswith("/**"):
         prefix = path[:-3].rstrip("/")
         return entity == prefix or entity.startswith(prefix + "/")
     return entity == path
 
 
-def test_recording_blueprint_shows_every_trial(small_tip):
-    """Every query is one rerun 0.41 matches, and every entity logged on a timeline is in a view."""
+def in_view(view: dict, entity: str) -> bool:
+    """Selected by an inclusion and by no exclusion (a query that starts with "-")."""
+    queries = view["queries"]
+    return (any(query_matches(q, entity, view["origin"]) for q in queries if not q.startswith("-"))
+            and not any(query_matches(q, entity, view["origin"]) for q in queries if q.startswith("-")))
+
+
+def test_view_membership_honours_exclusions():
+    view = {"origin": "/", "queries": ["runs/**", "- runs/01/**"]}
+    assert in_view(view, "/runs/00/tracked") and not in_view(view, "/runs/01/tracked") and not in_view(view, "/scene/obstacle")
+    assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # rerun 0.41 matches no wildcard inside a path
+
+
+@pytest.mark.slow
+def test_recording_blueprint_shows_every_entity_in_a_view_of_its_timeline(small_tip):
+    """Every query is one rerun 0.41 matches; the timelines are in tabs named after them; every entity
+    logged on a timeline is in a view of that timeline's tab, and in no view of another's; every static
+    entity (the scene, the demonstration) is in every 3-D view; a 3-D view shows 3-D entities, a time
+    series view scalars; the 3-D views are framed on the robot's workspace."""
     out, _ = small_tip
-    views = blueprint_views(out / "trials.rrd")
-    assert len(views) >= 4
-    for origin, queries in views:
-        for query in queries:
+    blueprint = read_blueprint(out / "trials.rrd")
+    views = blueprint["views"]
+    timelines: dict[str, set] = {}  # entity → the timelines it is logged on (empty: static)
+    kinds: dict[str, set] = {}  # entity → its archetypes
+    positions = []
+    for chunk in RrdReader(out / "trials.rrd").stream():
+        if chunk.entity_path.startswith("/__"):
+            continue
+        timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
+        names = chunk.to_record_batch().schema.names
+        kinds.setdefault(chunk.entity_path, set()).update(n.split(":")[0] for n in names if ":" in n)
+        if chunk.entity_path.startswith("/motion/") and any(n.endswith("strips") for n in names):
+            table = chunk.to_record_batch().to_pydict()
+            positions += [p for row in table[next(n for n in names if n.endswith("strips"))] for strip in row for p in strip]
+    for view in views:
+        for query in view["queries"]:
             body = query.lstrip("+- ")
             assert "*" not in body.replace("/**", "") and body.count("**") <= 1 and (body.endswith("/**") or "**" not in body), query
-    timeline_entities = {chunk.entity_path for chunk in RrdReader(out / "trials.rrd").stream() if chunk.timeline_names}
-    assert {f"/trials/tracked/{b:02d}" for b in range(3)} <= timeline_entities
-    unseen = [e for e in timeline_entities if not any(query_matches(q, e, o) for o, qs in views for q in qs if not q.startswith("-"))]
-    assert unseen == []
-    assert not query_matches("runs/*/tracked", "/runs/00/tracked", "/")  # the old blueprint's form matches nothing
+    assert {f"/runs/{b:02d}/tracked" for b in range(3)} | {f"/runs/{b:02d}/return" for b in range(3)} <= set(timelines)
+    # two tabs, one per timeline, named after it; the viewer opens on the trials, with the time panel on their timeline
+    assert [tab.split()[0] for tab in blueprint["tabs"]] == ["iteration", "step"]
+    assert all(tab.split()[1] == "timeline:" for tab in blueprint["tabs"])
+    assert blueprint["active_tab"] == blueprint["tabs"][0] and blueprint["time_panel"] == "iteration"
+    assert blueprint["blueprint_panel"] == 3  # expanded: a run can be picked there
+    for view in views:
+        timeline = view["tab"].split()[0]
+        shown = [e for e in timelines if in_view(view, e)]
+        assert shown, view["name"]
+        assert all(timelines[e] <= {timeline} for e in shown), (view["name"], [e for e in shown if not timelines[e] <= {timeline}])
+        drawable = [e for e in shown if kinds[e] & ({"Scalars"} if view["kind"] == "TimeSeries" else
+                                                    {"LineStrips3D", "Points3D", "Ellipsoids3D", "Transform3D"})]
+        assert any(timelines[e] for e in drawable), view["name"]  # something of its own timeline to draw
+        if view["kind"] == "3D":
+            assert all(in_view(view, e) for e in timelines if not timelines[e]), view["name"]  # the whole scene
+            eye = view["eye"]
+            positions_ = np.array(positions)
+            assert eye is not None and np.all(np.array(eye["look_target"][0]) >= positions_.min(axis=0) - 0.05)
+            assert np.all(np.array(eye["look_target"][0]) <= positions_.max(axis=0) + 0.05)
+    for entity, on in timelines.items():
+        for timeline in on:
+            assert any(in_view(v, entity) for v in views if v["tab"].split()[0] == timeline), entity
+    assert {v["kind"] for v in views} == {"3D", "TimeSeries"}
+    assert not any(e.startswith("/scene") for e in timelines if timelines[e])  # the scene is static
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rule", ["paper", "tip_locked", "tip"])  # eq. 3; relative credit of whole trials with mirrored trials, the pass guard and shaped exploration; per phase with mean trials and the adaptive floor
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
@@ -115,6 +193,7 @@ def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     assert one.update_rule == parse_rule(rule).settings()
 
 
+@pytest.mark.slow
 def test_tip_study_shows_the_papers_claims(tmp_path):
     """Default scene, 30 runs × 300 iterations (Sections IV-A, IV-B)."""
     s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True, jobs=2)  # the same numbers for any --jobs
@@ -130,6 +209,7 @@ def test_tip_study_shows_the_papers_claims(tmp_path):
     assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
 
 
+@pytest.mark.slow
 def test_generalize_shows_the_papers_claims(tmp_path):
     """The three displaced via-point sets of the scene (Section IV-C)."""
     assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet", "--jobs", "2"]) == 0

@@ -53,9 +53,11 @@ class NullspaceProblem(Problem):
         self.start = start  # (3n,) configuration on the locked task where every trial starts
         self.dt = float(t[1] - t[0])
 
-    def locked_tip(self) -> tuple[np.ndarray, np.ndarray]:
-        """The tip pose at the start configuration, which the locked task holds."""
-        return self.robot.tip_position(self.start), self.robot.tip_rotation(self.start)[:, 2]
+    def locked_tip(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """What the locked task holds of the tip at the start configuration: its position (3,) m and
+        unit axis (3,), each None where the task leaves it free (``Task.holds_tip_position``, ``holds_tip_axis``)."""
+        return (self.robot.tip_position(self.start) if self.locked.holds_tip_position else None,
+                self.robot.tip_rotation(self.start)[:, 2] if self.locked.holds_tip_axis else None)
 
     def held_jacobian(self, q: np.ndarray) -> np.ndarray:
         """The locked task's Jacobian stacked on the tracked point's: (dim + 3, 3n)."""

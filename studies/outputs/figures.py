@@ -32,6 +32,14 @@ def collections():
     return matplotlib.collections
 
 
+def pyplot_lines():
+    """``matplotlib.lines`` (imported with pyplot, on first use): the legend's proxy lines."""
+    pyplot()
+    import matplotlib.lines
+
+    return matplotlib.lines
+
+
 def warm_up() -> None:
     """Import pyplot and draw one small figure (a 3D axis, text, a PNG), so that fonts, renderer
     and encoder are loaded before a study's figures are due (``studies.outputs.results.StudyOutputs``)."""
@@ -83,12 +91,13 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
     axis.axhline(initial, color="tab:orange", ls="--", lw=1, label=f"initial (transferred) policy {initial:.2f}")
     axis.axhline(demo, color="tab:blue", ls=":", lw=1, label=f"demonstration {demo:.2f}")
-    low = min(initial, demo, float(np.percentile(curve, 5)))
-    axis.set_ylim(low - 0.5, float(best.max()) + 0.5)
+    low = min(initial, demo, float(np.percentile(curve, 5)), float((mean - std).min()))  # the whole band in view
+    high = float(max(best.max(), (mean + std).max()))
+    axis.set_ylim(low - 0.05 * (high - low), high + 0.45 * (high - low))  # room above the curves for the legend
     axis.set_xlabel("iteration (one trial per run)")
     axis.set_ylabel("return R (eq. 3)")
     axis.set_title(title, fontsize=10)
-    axis.legend(fontsize=7, loc="lower right")
+    axis.legend(fontsize=7, loc="upper left", ncol=2)
     margins(figure)
     save_figure(figure, path)
 
@@ -120,43 +129,79 @@ def _sphere(axis, center: np.ndarray, radius: float) -> None:
                       center[2] + radius * np.cos(v), color="0.5", alpha=0.35, linewidth=0)
 
 
+def _discs(axis, body: np.ndarray, per_module: int, radius: float, color, alpha: float) -> None:
+    """The body's cross-section (a circle of ``radius`` m, perpendicular to the backbone) at each
+    module end: body (P, 3) backbone points, every ``per_module``-th a module end."""
+    angle = np.linspace(0, 2 * np.pi, 25)
+    circles = []
+    for k in range(0, len(body), per_module):
+        tangent = body[min(k + 1, len(body) - 1)] - body[max(k - 1, 0)]
+        tangent /= np.linalg.norm(tangent)
+        u = np.cross(tangent, [1.0, 0.0, 0.0] if abs(tangent[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(tangent, u)
+        circles += [body[k] + radius * (np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * v), np.full((1, 3), np.nan)]
+    axis.plot(*np.concatenate(circles).T, color=color, lw=0.9, alpha=alpha)  # one artist: NaN rows separate the circles
+
+
 def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int, snapshots: int = 5) -> None:
-    """Like Figs. 5 and 6: the robot's body (module ends as discs) at a few steps of the transferred
-    and the best refined motion, their tracked paths, the scaled demonstration, the via-points
-    (relevant red, irrelevant grey), the obstacle, and a locked tip's axis."""
+    """Like Figs. 5 and 6, in the paper's colours (demonstration and transferred motion blue, refined
+    black): the robot's body with its cross-section at each module end, drawn to scale, at a few
+    steps of the transferred and the best refined motion, their tracked paths, the scaled
+    demonstration, the via-points (relevant red, irrelevant grey), the obstacle, and what a lock
+    holds of the tip. The view is a cube around the robot and the relevant via-points."""
     plt = pyplot()
+    lines = pyplot_lines()
     problem = setup.problem
     best = int(np.argmax(result.final.returns))
     figure = plt.figure(figsize=(6.4, 5.6))
     axis = figure.add_subplot(projection="3d")
     steps = np.linspace(0, len(problem.t) - 1, snapshots).round().astype(int)
-    for label, evaluation, b, color in (("initial", result.initial, 0, "tab:orange"), ("refined (best run)", result.final, best, "tab:green")):
-        axis.plot(*evaluation.tracked[b].T, color=color, lw=1.6, label=f"{label}: tracked point")
-        bodies = problem.body(evaluation, steps)[b]
-        for k, body in enumerate(bodies):
-            axis.plot(*body.T, color=color, lw=1.0, alpha=0.8, label=f"{label}: body" if k == 0 else None)
-            axis.scatter(*body[::per_module].T, color=color, s=18, depthshade=False)
-    axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)")
-    points = np.array([v.point for v in problem.viapoints])
-    for keep, color, name in ((True, "red", "relevant via-points"), (False, "0.5", "irrelevant via-point")):
-        chosen = [i for i, r in enumerate(relevant) if r == keep]
-        if chosen:
-            axis.scatter(*points[chosen].T, color=color, s=40, marker="X", depthshade=False, label=name)
+    handles = []
+    motions = (("transferred", result.initial, 0, "tab:blue"), ("refined (best run)", result.final, best, "k"))
+    for label, evaluation, b, color in motions:
+        axis.plot(*evaluation.tracked[b].T, color=color, lw=2.0)
+        for body in problem.body(evaluation, steps)[b]:
+            axis.plot(*body.T, color=color, lw=0.8, alpha=0.45)
+            _discs(axis, body, per_module, problem.robot.body_radius, color, 0.6)
+        handles += [lines.Line2D([], [], color=color, lw=2.0, label=f"{label}: tracked point"),
+                    lines.Line2D([], [], color=color, lw=0.8, alpha=0.45, marker="o", markerfacecolor="none",
+                                 label=f"{label}: body, module ends")]
+    axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2)
+    handles.append(lines.Line2D([], [], color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)"))
+    points = np.array([v.point for v in problem.viapoints]).reshape(-1, 3)
+    is_relevant = np.asarray(relevant, dtype=bool)
+    view = np.concatenate([problem.body(result.initial)[0].reshape(-1, 3), problem.body(result.final)[best].reshape(-1, 3),
+                           points[is_relevant], *[o.center[None] for o in problem.obstacles]])
+    center, half = (view.min(axis=0) + view.max(axis=0)) / 2, 0.55 * np.ptp(view, axis=0).max()
+    inside = np.all(np.abs(points - center) <= half, axis=1)
+    for keep, color, name in ((True, "red", "relevant via-point"), (False, "0.5", "irrelevant via-point")):
+        chosen = (is_relevant == keep) & inside
+        if chosen.any():
+            axis.scatter(*points[chosen].T, color=color, s=40, marker="X", depthshade=False)
+        if (is_relevant == keep).any():
+            outside = "" if chosen.all() or keep else " (outside the view)"
+            handles.append(lines.Line2D([], [], color=color, marker="X", ls="none", label=name + outside))
     for obstacle in problem.obstacles:
         _sphere(axis, obstacle.center, obstacle.radius)
+        handles.append(lines.Line2D([], [], color="0.5", marker="o", ls="none", markersize=9, alpha=0.5,
+                                    label=f"obstacle, radius {obstacle.radius * 1e3:.0f} mm (to scale)"))
     locked = problem.locked_tip()
-    if locked is not None:
-        position, tip_axis = locked
-        axis.quiver(*position, *(0.04 * tip_axis), color="k", lw=2, label="locked tip axis")
-    everything = np.concatenate([problem.body(result.initial)[0].reshape(-1, 3), setup.demo_tracked, points])
-    center, half = everything.mean(axis=0), np.ptp(everything, axis=0).max() / 2
+    position, tip_axis = locked if locked is not None else (None, None)
+    if position is not None:
+        if tip_axis is not None:
+            axis.quiver(*position, *(0.04 * tip_axis), color="tab:purple", lw=2)
+        axis.scatter(*position, color="tab:purple", s=30, depthshade=False)
+        handles.append(lines.Line2D([], [], color="tab:purple", marker="o", lw=2 if tip_axis is not None else 0,
+                                    label="locked tip pose" if tip_axis is not None else "locked tip position"))
     for setter, c in zip((axis.set_xlim, axis.set_ylim, axis.set_zlim), center):
         setter(c - half, c + half)
+    axis.set_box_aspect((1, 1, 1))  # equal scales: the discs and the obstacle are drawn to scale
     axis.set_xlabel("x (m)")
     axis.set_ylabel("y (m)")
     axis.set_zlabel("z (m)")
-    axis.set_title(f"{setup.spec.study}: body at {snapshots} steps, module ends as discs", fontsize=10)
-    axis.legend(fontsize=6, loc="upper left")
+    axis.set_title(f"{setup.spec.study}: body at {snapshots} steps", fontsize=10)
+    axis.legend(handles=handles, fontsize=6, loc="upper left")
     margins(figure, left=0.1, right=0.1, bottom=0.1, top=0.35)
     save_figure(figure, path)
 
@@ -210,6 +255,9 @@ def plot_policy(setup, result, path: Path) -> None:
     save_figure(figure, path)
 
 
+INTERMEDIATE_TRIALS = 8  # rewards.png: the best run's trials drawn, evenly spread over the iterations
+
+
 def plot_rewards(setup, result, path: Path, log=None) -> None:
     """Like Fig. 3: left, the demonstrated candidates, the learned profile and the Ω^r Gaussians;
     right, the rewards before and after refinement and, with the study's ``TrialLog``, the best
@@ -226,26 +274,26 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
         demo_index = [c.name for c in demo.candidates].index(name) if name in [c.name for c in demo.candidates] else None
         if demo_index is not None:
             left.plot(demo.t, demo.rewards[:, demo_index], color="tab:blue", label="demonstration")
-        left.plot(t, problem.profile.profile[:, j], "-.", color="tab:green", label="profile μ̂ʳ")
+        left.plot(t, problem.profile.profile[:, j], "-.", color="k", label="profile μ̂ʳ")
         if problem.profile.gmm.n_inputs == 1:
             _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
-        trials = result.final.rewards[:, :, j]  # every run's best trial, as one collection of lines
-        right.add_collection(collections().LineCollection(np.stack(np.broadcast_arrays(t[None], trials), axis=-1), colors="0.75", linewidths=0.6))
-        if log is not None and log.filled > 1 and best in log.runs:
+        if log is not None and log.filled > 1 and best in log.runs:  # as the paper: the trials, darker as they come later
             row = int(np.flatnonzero(log.runs == best)[0])
-            for iteration in np.linspace(0, log.filled - 1, 4).round().astype(int)[1:]:
-                share = iteration / (log.filled - 1)
-                right.plot(log.reward_times, log.rewards[row, iteration, j], color=plt.cm.viridis(0.2 + 0.6 * share),
-                           lw=0.9, label=f"best run, trial {iteration + 1}")
+            shown = np.linspace(0, log.filled - 1, INTERMEDIATE_TRIALS).round().astype(int)
+            segments = np.stack(np.broadcast_arrays(log.reward_times[None], log.rewards[row, shown, j]), axis=-1)
+            grey = [str(0.85 - 0.6 * k / max(len(shown) - 1, 1)) for k in range(len(shown))]
+            right.add_collection(collections().LineCollection(segments, colors=grey, linewidths=0.7))
+            if j == 0:
+                right.plot([], [], color="0.5", lw=0.7, label=f"best run's trials {shown[0] + 1}–{shown[-1] + 1} (later: darker)")
         right.plot(t, result.initial.rewards[0, :, j], color="tab:blue", label="before")
         right.plot(t, result.final.rewards[best, :, j], color="k", label="after (best run)")
         right.set_ylim(-0.05, 1.05)
         for axis in (left, right):
             axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
     axes[0, 0].set_title("demonstration (WAM) and learned profile")
-    axes[0, 1].set_title("STIFF-FLOP: before, after (grey: all runs)")
+    axes[0, 1].set_title("STIFF-FLOP: before, during and after refinement")
     axes[0, 0].legend(fontsize=7, loc="upper right")
     axes[0, 1].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t (s)")

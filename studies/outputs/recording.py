@@ -1,28 +1,35 @@
-"""rerun recording of a study: every exploration trial of every run on an ``iteration`` timeline.
+"""rerun recording of a study: every exploration trial of every run on an ``iteration`` timeline,
+and the transferred and best motions on a ``step`` timeline.
 
 Entity layout (every view of the default blueprint selects its entities by an exact path or a
-trailing ``/**``, the only forms rerun 0.41 matches; trials are logged under fixed per-run paths,
-never one entity per trial):
+trailing ``/**``, the only forms rerun 0.41 matches; a view shows the entities it can draw among
+those it selects, so a 3-D view and a plot may select the same ``runs/**``):
 
-    scene/viapoints/relevant, .../irrelevant   static: the scaled via-points, labelled, two colours
+    scene/viapoints/relevant, .../irrelevant   static: the scaled via-points, labelled v1, v2, ...
     scene/obstacle                             static: the obstacle (3-D)
-    scene/locked_tip                           static, tip-locked studies: the locked tip pose (axes)
+    scene/locked_tip                           static, tip-locked studies: what the lock holds of the tip
+                                               (the pose: axes; the position only: a point)
     demo/tracked                               static: the scaled demonstration (3-D)
-    trials/tracked/<b>     iteration           tracked-point path of run b's trial (3-D)
-    trials/body/<b>        iteration           its backbone at a few time steps (3-D)
-    trials/return/<b>      iteration           the trial's return R (eq. 3)
+    runs/<b>/tracked       iteration           run b's trial: its tracked-point path (3-D), every trial
+    runs/<b>/body          iteration           its backbone at a few time steps, every BODY_EVERY-th trial
+    runs/<b>/return        iteration           the trial's return R (eq. 3)
     trials/return_mean     iteration           the mean over runs of the trials' returns
-    trials/terms/viapoints/<c>, .../obstacle/<c>   iteration   mean over runs of candidate c's share
-                                               of R, Σ_t μ̂_tc r_tc
-    motion/initial/..., motion/best/...  step  the body (with its module ends as discs) and tracked
-                                               point at every time step of the transferred policy
-                                               and of the best refined one
+    trials/terms/<c>       iteration           mean over runs of candidate c's share of R, Σ_t μ̂_tc r_tc
+    motion/initial/..., motion/best/...  step  the body (module ends as discs) and the tracked point at
+                                               every time step of the transferred policy and of the
+                                               best refined one
     series/profile/<c>, series/<motion>/rewards/<c>, series/<motion>/q/<k>   step
                                                reward profile μ̂^r(t), rewards r(t) and configuration
                                                q(t) of the initial and best motions, plotted against t
 
-Trials are collected in a :class:`studies.outputs.trial_log.TrialLog` (decimated, float32) while a study runs, and sent with
-``send_columns``: one call per entity and run.
+One run's trials are everything under ``runs/<b>/``: hide the others in the blueprint panel, or set
+a view's query to ``runs/<b>/**``. The blueprint keeps the two timelines in two tabs named after
+them (the time cursor is global: a view on the other timeline would be empty).
+
+Trials are collected in a :class:`studies.outputs.trial_log.TrialLog` (decimated, float32) while a
+study runs, and sent with ``send_columns``: one call per entity and run. Size: about 0.7 kB per
+trial (its path at :data:`TRACKED_POINTS` points; a body every :data:`BODY_EVERY` trials), plus
+about 0.3 MB for the scene and motions.
 """
 
 from __future__ import annotations
@@ -40,80 +47,107 @@ from studies.pipeline.refinement import RefinementResult
 from studies.pipeline.setup import StudySetup
 from studies.outputs.trial_log import TrialLog
 
-
-
+TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
+BODY_EVERY = 10  # the body of every run's trial at every BODY_EVERY-th iteration (and the last)
 
 RELEVANT_COLOR, IRRELEVANT_COLOR = [220, 40, 40], [150, 150, 150]
 INITIAL_COLOR, BEST_COLOR, DEMO_COLOR = [240, 150, 30], [30, 170, 80], [40, 90, 220]
+RUN_RETURN_COLOR = [170, 170, 170]
+CANDIDATE_COLORS = [[31, 119, 180], [214, 39, 40], [148, 103, 189], [44, 160, 44], [255, 127, 14], [23, 190, 207]]
+
+
+def run_color(b: int, runs: int) -> list[int]:
+    """A hue per run, spread around the colour wheel."""
+    import colorsys
+
+    return [int(255 * c) for c in colorsys.hsv_to_rgb((b / max(runs, 1)) % 1.0, 0.75, 0.85)]
+
+
+def camera(points: np.ndarray) -> rrb.EyeControls3D:
+    """An orbital eye looking at the workspace of ``points`` (M, 3) m from the front, above it."""
+    low, high = points.min(axis=0), points.max(axis=0)
+    center, size = (low + high) / 2, float(np.linalg.norm(high - low))
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=center + size * np.array([0.6, -0.7, 0.4]),
+                             look_target=center, eye_up=[0.0, 0.0, 1.0])
 
 
 class StudyRecording:
-    """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``."""
+    """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``.
 
-    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray):
+    ``workspace`` (M, 3) m: points the 3-D views are framed on (the robot, the scene); ``runs``: the
+    study's runs (each has its colour)."""
+
+    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int):
         self.path = Path(path)
         self.t = t
         # Written beside the target and renamed on close: an interrupted write never leaves a broken trials.rrd.
         self._writing = self.path.with_name(f".{self.path.name}.partial")
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
-        self.stream.save(str(self._writing), default_blueprint=self.blueprint())
+        self.stream.save(str(self._writing), default_blueprint=self.blueprint(camera(np.asarray(workspace, float))))
         self._steps = [rr.TimeColumn("step", sequence=np.arange(len(t)))]
+        self.runs = runs
 
     @staticmethod
-    def blueprint() -> rrb.Blueprint:
+    def blueprint(eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
         scene = ["scene/**", "demo/**"]
-        hidden = rrb.PlotLegend(visible=False)
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(
-                    rrb.Spatial3DView(name="trials (iteration timeline)", origin="/",
-                                      contents=scene + ["trials/tracked/**", "trials/body/**"]),
-                    rrb.Spatial3DView(name="initial and best motion (step timeline)", origin="/", contents=scene + ["motion/**"]),
-                    row_shares=[3, 2],
-                ),
-                rrb.Vertical(
-                    rrb.TimeSeriesView(name="return of every run's trials (iteration)", origin="/trials/return", plot_legend=hidden),
-                    rrb.TimeSeriesView(name="mean return and the obstacle term (iteration)", origin="/",
-                                       contents=["trials/return_mean", "trials/terms/obstacle/**"]),
-                    rrb.TimeSeriesView(name="via-point terms of the return (iteration)", origin="/trials/terms/viapoints"),
-                    rrb.TimeSeriesView(name="profile and rewards r(t) (step = time)", origin="/series",
-                                       contents=["series/profile/**", "series/initial/rewards/**", "series/best/rewards/**"]),
-                    rrb.TimeSeriesView(name="q(t), initial and best (step = time)", origin="/series",
-                                       contents=["series/initial/q/**", "series/best/q/**"], plot_legend=hidden),
-                ),
-                column_shares=[3, 2],
+        grey = rrb.PlotLegend(visible=False)
+        trials = rrb.Horizontal(
+            rrb.Spatial3DView(name="every trial's tracked path, a colour per run", origin="/", contents=scene + ["runs/**"],
+                              eye_controls=eye),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="return per trial: each run (grey), mean (black)", origin="/",
+                                   contents=["runs/**", "trials/return_mean"], plot_legend=grey),
+                rrb.TimeSeriesView(name="share of the return per candidate, mean over runs", origin="/trials/terms"),
             ),
+            column_shares=[3, 2], name="iteration timeline: every trial",
+        )
+        motions = rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="initial (transferred) motion", origin="/", contents=scene + ["motion/initial/**"], eye_controls=eye),
+                rrb.Spatial3DView(name="best refined motion", origin="/", contents=scene + ["motion/best/**"], eye_controls=eye),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="reward profile μ̂(t)", origin="/series/profile"),
+                rrb.TimeSeriesView(name="rewards r(t), initial and best", origin="/series",
+                                   contents=["series/initial/rewards/**", "series/best/rewards/**"]),
+                rrb.TimeSeriesView(name="q(t), initial and best", origin="/series", contents=["series/initial/q/**", "series/best/q/**"]),
+            ),
+            column_shares=[3, 2], name="step timeline: initial and best motion",
+        )
+        return rrb.Blueprint(
+            rrb.Tabs(trials, motions, active_tab=0),
             rrb.TimePanel(timeline="iteration", state="collapsed"),  # opens on the last iteration's trials
-            rrb.BlueprintPanel(state="hidden"),
+            rrb.BlueprintPanel(state="expanded"),
             rrb.SelectionPanel(state="hidden"),
         )
 
     def log_scene(self, viapoints: np.ndarray, names: list[str], relevant: list[bool], obstacles: list[tuple[np.ndarray, float]],
-                  demo: np.ndarray, locked_tip: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                  demo: np.ndarray, locked_tip: tuple[np.ndarray | None, np.ndarray | None] | None = None) -> None:
         """Static scene: via-points (V, 3) by relevance, obstacles, the demonstration (N, 3), the locked tip (position, axis)."""
         s = self.stream
         for kind, keep, color in (("relevant", True, RELEVANT_COLOR), ("irrelevant", False, IRRELEVANT_COLOR)):
             chosen = [i for i, r in enumerate(relevant) if r == keep]
             if chosen:
                 s.log(f"scene/viapoints/{kind}", rr.Points3D(viapoints[chosen], radii=0.003, colors=color,
-                                                              labels=[f"{names[i]} ({kind})" for i in chosen]), static=True)
+                                                              labels=[short_name(names[i]) for i in chosen]), static=True)
         if obstacles:
             s.log("scene/obstacle", rr.Ellipsoids3D(centers=[c for c, _ in obstacles], half_sizes=[[r] * 3 for _, r in obstacles],
                                                     colors=[128, 128, 128, 160], fill_mode="solid"), static=True)
-        s.log("demo/tracked", rr.LineStrips3D([demo], colors=DEMO_COLOR, radii=0.001, labels=["demonstration"]), static=True)
-        if locked_tip is not None:
-            position, axis = locked_tip
+        s.log("demo/tracked", rr.LineStrips3D([demo], colors=DEMO_COLOR, radii=0.001), static=True)  # unlabelled: labels overlap
+        position, axis = locked_tip if locked_tip is not None else (None, None)
+        if position is not None and axis is not None:  # the pose: axes at the tip
             z = np.asarray(axis, float) / np.linalg.norm(axis)
             x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
             x /= np.linalg.norm(x)
             s.log("scene/locked_tip", rr.Transform3D(translation=position, mat3x3=np.column_stack([x, np.cross(z, x), z])),
                   rr.TransformAxes3D(axis_length=0.03), static=True)
+        elif position is not None:  # the position only: a point
+            s.log("scene/locked_tip", rr.Points3D([position], radii=0.004, colors=[0, 0, 0], labels=["locked tip"]), static=True)
 
-    def log_series(self, path: str, values: np.ndarray, color=None) -> None:
-        """A quantity against time (N,), on the ``step`` timeline under ``series/``."""
+    def log_series(self, path: str, values: np.ndarray, color, name: str) -> None:
+        """A quantity against time (N,), on the ``step`` timeline under ``series/``, named in the legend."""
         self.stream.send_columns(f"series/{path}", indexes=self._steps, columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
-        if color is not None:
-            self.stream.log(f"series/{path}", rr.SeriesLines(colors=color, names=path.rsplit("/", 1)[-1]), static=True)
+        self.stream.log(f"series/{path}", rr.SeriesLines(colors=color, names=name), static=True)
 
     def log_motion(self, label: str, body: np.ndarray, tracked: np.ndarray, per_module: int, color) -> None:
         """The body (N, P, 3) and tracked point (N, 3) of one rollout at every step (``step`` timeline);
@@ -130,29 +164,37 @@ class StudyRecording:
         self.stream.log(f"motion/{label}/module_ends", rr.Points3D.from_fields(colors=color, radii=0.008), static=True)
         self.stream.log(f"motion/{label}/point", rr.Points3D.from_fields(colors=color, radii=0.004), static=True)
 
-    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
+    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str]) -> None:
         """Send every trial of ``log`` (one ``send_columns`` call per entity and run; strips go as one
-        (S, P, 3) array, rerun's fast path); ``profile``
-        (N, P_c) gives each candidate's share of the returns; ``kinds``: "viapoints" or "obstacle" per candidate."""
+        (S, P, 3) array, rerun's fast path); ``profile`` (N, P_c) gives each candidate's share of the returns."""
         s = self.stream
         count = log.filled
         if count == 0:
             return
         index = [rr.TimeColumn("iteration", sequence=np.arange(count))]
+        samples = np.unique(np.linspace(0, log.tracked.shape[2] - 1, TRACKED_POINTS).round().astype(int))
+        with_body = np.unique(np.r_[np.arange(0, count, BODY_EVERY), count - 1])
+        body_index = [rr.TimeColumn("iteration", sequence=with_body)]
+        snapshots = log.body.shape[2]
         for i, b in enumerate(log.runs):
-            run = f"{int(b):02d}"
-            s.send_columns(f"trials/tracked/{run}", indexes=index, columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(log.tracked[i, :count])))
-            snapshots = log.body.shape[2]
-            s.send_columns(f"trials/body/{run}", indexes=index, columns=rr.LineStrips3D.columns(
-                strips=np.ascontiguousarray(log.body[i, :count].reshape(count * snapshots, -1, 3))).partition(np.full(count, snapshots)))
-            s.send_columns(f"trials/return/{run}", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
+            run, color = f"runs/{int(b):02d}", run_color(int(b), self.runs)
+            s.send_columns(f"{run}/tracked", indexes=index,
+                           columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(log.tracked[i, :count][:, samples])))
+            s.log(f"{run}/tracked", rr.LineStrips3D.from_fields(colors=color, radii=0.0008), static=True)
+            s.send_columns(f"{run}/body", indexes=body_index, columns=rr.LineStrips3D.columns(
+                strips=np.ascontiguousarray(log.body[i, with_body].reshape(len(with_body) * snapshots, -1, 3))
+            ).partition(np.full(len(with_body), snapshots)))
+            s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=[*color, 70], radii=0.0005), static=True)
+            s.send_columns(f"{run}/return", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
+            s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {int(b)}", widths=0.5), static=True)
         s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
-        s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.0), static=True)
+        s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.5), static=True)
         # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
         weights = profile[log.reward_steps].T * (len(self.t) / len(log.reward_steps))  # (P_c, samples)
         terms = np.einsum("ricn,cn->ric", log.rewards[:, :count], weights).mean(axis=0)  # (count, P_c)
-        for c, (name, kind) in enumerate(zip(names, kinds)):
-            s.send_columns(f"trials/terms/{kind}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
+        for c, name in enumerate(names):
+            s.send_columns(f"trials/terms/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
+            s.log(f"trials/terms/{name}", rr.SeriesLines(colors=candidate_color(c), names=short_name(name)), static=True)
 
     def close(self) -> None:
         self.stream.flush()
@@ -167,10 +209,10 @@ class StudyRecording:
 
 
 def count_trials(path: Path) -> dict[str, int]:
-    """Rows logged on the ``iteration`` timeline per ``trials/return/<b>`` entity of an rrd file."""
+    """Rows logged on the ``iteration`` timeline per ``runs/<b>/return`` entity of an rrd file."""
     counts: dict[str, int] = {}
     for chunk in RrdReader(path).stream():
-        if chunk.entity_path.startswith("/trials/return/") and "iteration" in chunk.timeline_names:
+        if chunk.entity_path.startswith("/runs/") and chunk.entity_path.endswith("/return") and "iteration" in chunk.timeline_names:
             counts[chunk.entity_path] = counts.get(chunk.entity_path, 0) + chunk.num_rows
     return counts
 
@@ -179,12 +221,31 @@ def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log
     """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with a
     log, every trial of every run."""
     spec, problem = setup.spec, setup.problem
-    with StudyRecording(path, spec.study, spec.seed, problem.t) as recording:
+    with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs) as recording:
         _log_static(recording, setup, result)
         if log is not None:
-            candidates = problem.candidates
-            recording.log_trials(log, problem.profile.profile, [c.name for c in candidates],
-                                 ["obstacle" if c in problem.obstacles else "viapoints" for c in candidates])
+            recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates])
+
+
+def workspace(setup: StudySetup, result: RefinementResult) -> np.ndarray:
+    """What the 3-D views frame (M, 3) m: the robot's base and its initial and final bodies, the
+    demonstration, the via-points and the obstacles' extremes."""
+    problem = setup.problem
+    bodies = [problem.body(result.initial).reshape(-1, 3), problem.body(result.final, np.array([0, len(problem.t) - 1])).reshape(-1, 3)]
+    obstacles = [o.center + sign * o.radius for o in problem.obstacles for sign in (-1, 1)]
+    return np.vstack([np.zeros((1, 3)), *bodies, setup.demo_tracked, *[v.point[None] for v in problem.viapoints],
+                      np.reshape(obstacles, (-1, 3))])
+
+
+def short_name(candidate: str) -> str:
+    """'viapoint_2' → 'v2' (the legend and the 3-D labels); other names as they are."""
+    return "v" + candidate.removeprefix("viapoint_") if candidate.startswith("viapoint_") else candidate
+
+
+def candidate_color(c: int, lighter: bool = False) -> list[int]:
+    """Candidate c's colour in every plot; ``lighter``: the same blended halfway to white."""
+    color = np.array(CANDIDATE_COLORS[c % len(CANDIDATE_COLORS)])
+    return ((color + 255) // 2 if lighter else color).tolist()
 
 
 def _log_static(recording: StudyRecording, setup: StudySetup, result: RefinementResult) -> None:
@@ -196,10 +257,13 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
                         [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
     best = int(np.argmax(result.final.returns))
     for j, name in enumerate(names):
-        recording.log_series(f"profile/{name}", profile[:, j])
+        recording.log_series(f"profile/{name}", profile[:, j], candidate_color(j), short_name(name))
     for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
         recording.log_motion(label, problem.body(evaluation)[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
-        for j, name in enumerate(names):
-            recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], color)
+        for j, name in enumerate(names):  # a colour per candidate, lighter for the initial motion
+            recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], candidate_color(j, label == "initial"),
+                                 f"{label}/{short_name(name)}")
+        shades = np.linspace(0.45, 1.0, evaluation.q.shape[-1])
         for k in range(evaluation.q.shape[-1]):
-            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], color)
+            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], (np.array(color) * shades[k]).astype(int).tolist(),
+                                 f"{label}/q{k + 1}")

@@ -219,8 +219,9 @@ class Problem:
         context = None if self.context_of is None else self.context_of(tracked)
         return self.profile.weigh(rewards, context)
 
-    def locked_tip(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The tip pose a rollout holds, position (3,) m and unit axis (3,), or None (a free tip)."""
+    def locked_tip(self) -> tuple[np.ndarray | None, np.ndarray | None] | None:
+        """What a rollout holds of the tip, its position (3,) m and unit axis (3,) (each None where the
+        lock leaves it free), or None (a free tip: no lock)."""
         return None
 
     def evaluate(self, thetas: np.ndarray, threads: int | None = None) -> Evaluation:
