@@ -268,8 +268,11 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "sweep":
             rows = run_sweep_command(args)
+            failed = [row for row in rows if row["error"]]
             print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")
-            return 0
+            for row in failed:
+                print(f"ctxreward: error: sweep cell {row['directory']} failed: {row['error']}", file=sys.stderr)
+            return 1 if failed else 0
         summary, out = run_command(args)
     except StudyInterrupted as interrupted:
         sys.stderr.write(f"ctxreward: {interrupted}\n")

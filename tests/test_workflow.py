@@ -2,16 +2,20 @@
 
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from studies.outputs.recording import count_trials
 from studies.pipeline.scene import DEFAULT_SCENE
+from studies.runner.run import CHECKPOINT_EVERY
 
+pytestmark = pytest.mark.slow  # every test here runs studies (most in a new process) or a Dask cluster
 
 ITERATIONS = 2500  # long enough to be interrupted after its first checkpoints (700 could finish first)
 
@@ -24,21 +28,64 @@ def start_study(out, *options):
     )
 
 
-def wait_for_checkpoint(out, process, chunks, seconds=60):
-    """Until every chunk (one per job) has saved its first checkpoint."""
+def checkpointed(out, chunk):
+    """The iterations a chunk's checkpoint holds (0 before its first); its file is replaced atomically."""
+    path = out / ".checkpoint" / f"chunk_{chunk}.pkl"
+    return pickle.loads(path.read_bytes())["progress"].iteration if path.exists() else 0
+
+
+def wait_for_checkpoint(out, process, chunks, iterations=CHECKPOINT_EVERY, seconds=60):
+    """Until every chunk (one per job) has saved a checkpoint of at least ``iterations`` (default: its first)."""
     deadline = time.monotonic() + seconds
-    while not all((out / ".checkpoint" / f"chunk_{k}.pkl").exists() for k in range(chunks)):
+    while not all(checkpointed(out, k) >= iterations for k in range(chunks)):
         assert process.poll() is None, process.stderr.read()
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+        assert time.monotonic() < deadline, f"no checkpoint of {iterations} iterations from every chunk in {seconds} s"
+        time.sleep(0.05)  # the polling interval, not a wait for anything
+
+
+def children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
+    """After kill -9 of a --jobs 2 study its workers stop within a second or two, nothing more is
+    written to its checkpoints, and its lock is free at once (the output helper does not keep it)."""
+    import fcntl
+
+    out = tmp_path / "killed"
+    process = start_study(out, "--jobs", "2", "--no-rrd")
+    wait_for_checkpoint(out, process, 2)
+    workers = children(process.pid)
+    assert len(workers) >= 2
+    process.kill()
+    process.wait(timeout=10)
+    with open(out / ".lock") as lock:  # free at once: taken without waiting
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text() for pid in workers):
+        assert time.monotonic() < deadline, "a worker outlived its study by 10 s"
+        time.sleep(0.05)  # the polling interval
+    written = {p: p.stat().st_mtime_ns for p in (out / ".checkpoint").iterdir()}
+    time.sleep(1.0)  # nothing may change from here on: no worker is left to write
+    assert {p: p.stat().st_mtime_ns for p in (out / ".checkpoint").iterdir()} == written
 
 
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
 def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, sig, jobs):
     out = tmp_path / "interrupted"
     process = start_study(out, "--jobs", jobs)
-    wait_for_checkpoint(out, process, int(jobs))
-    time.sleep(0.5)
+    # well past the first checkpoint (what a fixed sleep used to hope for): the resume then reads more than
+    # one saved block of trials per chunk
+    wait_for_checkpoint(out, process, int(jobs), iterations=2 * CHECKPOINT_EVERY)
     process.send_signal(sig)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 128 + sig, stderr
@@ -46,7 +93,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
 
     partial = json.loads((out / "summary.json").read_text())
     done = partial["iterations_done"]
-    assert partial["partial"] is True and 25 <= done < ITERATIONS
+    assert partial["partial"] is True and 2 * CHECKPOINT_EVERY <= done < ITERATIONS
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
     assert f"partial, interrupted after {done} iterations" in (out / "report.md").read_text().splitlines()[0]
@@ -83,19 +130,46 @@ def unfinished(tmp_path, monkeypatch):
     return out
 
 
-def test_a_resume_refuses_when_the_rule_would_now_mean_other_settings(unfinished, capsys):
+def test_a_resume_refuses_when_the_rule_would_now_mean_other_settings(unfinished, capsys, monkeypatch):
     """run.json keeps the rule's text and every setting; a rule whose meaning changed since (here:
-    the tip preset's γ recorded as 3) is refused, naming both."""
+    the tip preset's γ made 3) is refused, naming both."""
+    from dataclasses import replace
+
+    from studies.cli import main
+    from studies.pipeline import rule
+
+    record = json.loads((unfinished / ".checkpoint" / "run.json").read_text())
+    assert record["rule"] == "tip" and record["update_rule"]["nullspace_exploration"] == 10.0
+    tip = rule.PRESETS["tip"]
+    monkeypatch.setitem(rule.PRESETS, "tip", replace(tip, exploration=replace(tip.exploration, nullspace=3.0)))
+    assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "the update rule 'tip' now means" in err and "'nullspace_exploration': 3.0" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("key, value", [("seed", 7), ("rule", "paper"), ("runs", "2"), ("chunks", 0)])
+def test_a_resume_refuses_an_edited_run_json(unfinished, capsys, key, value):
+    """Any edit of run.json unbinds it from its checkpoints: one line, the directory as it was."""
     from studies.cli import main
 
     path = unfinished / ".checkpoint" / "run.json"
     record = json.loads(path.read_text())
-    assert record["rule"] == "tip" and record["update_rule"]["nullspace_exploration"] == 10.0
-    record["update_rule"]["nullspace_exploration"] = 3.0
+    record[key] = value
     path.write_text(json.dumps(record))
+    before = sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock")
     assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "the update rule 'tip' now means" in err and "'nullspace_exploration': 3.0" in err and "Traceback" not in err
+    assert "is not the one its checkpoint" in err and err.count("\n") == 1
+    assert sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock") == before
+
+
+def test_a_resume_refuses_after_the_code_changed(unfinished, capsys, monkeypatch):
+    from studies.cli import main
+    from studies.runner import checkpoint
+
+    monkeypatch.setattr(checkpoint, "source_fingerprint", lambda: "0" * 64)
+    assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
+    assert "the code of ctxreward changed" in capsys.readouterr().err
 
 
 def test_resume_without_a_study_is_a_clear_error(tmp_path):

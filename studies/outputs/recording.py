@@ -14,7 +14,8 @@ those it selects, so a 3-D view and a plot may select the same ``runs/**``):
     runs/<b>/body          iteration           its backbone at a few time steps, every BODY_EVERY-th trial
     runs/<b>/return        iteration           the trial's return R (eq. 3)
     trials/return_mean     iteration           the mean over runs of the trials' returns
-    trials/terms/<c>       iteration           mean over runs of candidate c's share of R, Σ_t μ̂_tc r_tc
+    trials/terms/viapoints/<c>, .../obstacle/<c>   iteration   mean over runs of candidate c's share
+                                               of R, Σ_t μ̂_tc r_tc
     motion/initial/..., motion/best/...  step  the body (module ends as discs) and the tracked point at
                                                every time step of the transferred policy and of the
                                                best refined one
@@ -97,7 +98,8 @@ class StudyRecording:
             rrb.Vertical(
                 rrb.TimeSeriesView(name="return per trial: each run (grey), mean (black)", origin="/",
                                    contents=["runs/**", "trials/return_mean"], plot_legend=grey),
-                rrb.TimeSeriesView(name="share of the return per candidate, mean over runs", origin="/trials/terms"),
+                rrb.TimeSeriesView(name="via-point terms of the return, Σ_t μ̂ r, mean over runs", origin="/trials/terms/viapoints"),
+                rrb.TimeSeriesView(name="obstacle term of the return, mean over runs", origin="/trials/terms/obstacle"),
             ),
             column_shares=[3, 2], name="iteration timeline: every trial",
         )
@@ -164,9 +166,11 @@ class StudyRecording:
         self.stream.log(f"motion/{label}/module_ends", rr.Points3D.from_fields(colors=color, radii=0.008), static=True)
         self.stream.log(f"motion/{label}/point", rr.Points3D.from_fields(colors=color, radii=0.004), static=True)
 
-    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str]) -> None:
+    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
         """Send every trial of ``log`` (one ``send_columns`` call per entity and run; strips go as one
-        (S, P, 3) array, rerun's fast path); ``profile`` (N, P_c) gives each candidate's share of the returns."""
+        (S, P, 3) array, rerun's fast path); ``profile`` (N, P_c) gives each candidate's share of the
+        returns; ``kinds``: "viapoints" or "obstacle" per candidate (their terms differ by two orders of
+        magnitude: a plot each). The means over runs go first: a viewer shows them while it still reads the trials."""
         s = self.stream
         count = log.filled
         if count == 0:
@@ -176,6 +180,14 @@ class StudyRecording:
         with_body = np.unique(np.r_[np.arange(0, count, BODY_EVERY), count - 1])
         body_index = [rr.TimeColumn("iteration", sequence=with_body)]
         snapshots = log.body.shape[2]
+        s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
+        s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.5), static=True)
+        # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
+        weights = profile[log.reward_steps].T * (len(self.t) / len(log.reward_steps))  # (P_c, samples)
+        terms = np.einsum("ricn,cn->ric", log.rewards[:, :count], weights).mean(axis=0)  # (count, P_c)
+        for c, (name, kind) in enumerate(zip(names, kinds)):
+            s.send_columns(f"trials/terms/{kind}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
+            s.log(f"trials/terms/{kind}/{name}", rr.SeriesLines(colors=candidate_color(c), names=short_name(name)), static=True)
         for i, b in enumerate(log.runs):
             run, color = f"runs/{int(b):02d}", run_color(int(b), self.runs)
             s.send_columns(f"{run}/tracked", indexes=index,
@@ -187,14 +199,6 @@ class StudyRecording:
             s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=[*color, 70], radii=0.0005), static=True)
             s.send_columns(f"{run}/return", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
             s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {int(b)}", widths=0.5), static=True)
-        s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
-        s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.5), static=True)
-        # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
-        weights = profile[log.reward_steps].T * (len(self.t) / len(log.reward_steps))  # (P_c, samples)
-        terms = np.einsum("ricn,cn->ric", log.rewards[:, :count], weights).mean(axis=0)  # (count, P_c)
-        for c, name in enumerate(names):
-            s.send_columns(f"trials/terms/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
-            s.log(f"trials/terms/{name}", rr.SeriesLines(colors=candidate_color(c), names=short_name(name)), static=True)
 
     def close(self) -> None:
         self.stream.flush()
@@ -224,7 +228,8 @@ def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log
     with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs) as recording:
         _log_static(recording, setup, result)
         if log is not None:
-            recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates])
+            recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates],
+                                 ["obstacle" if c in problem.obstacles else "viapoints" for c in problem.candidates])
 
 
 def workspace(setup: StudySetup, result: RefinementResult) -> np.ndarray:

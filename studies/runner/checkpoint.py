@@ -1,14 +1,19 @@
 """Checkpoints of a running study, so that an interrupted study loses nothing it has finished.
 
-``OUT/.checkpoint/`` holds ``run.json`` (the study's spec and the hashes of its inputs) and, per
-chunk of runs, ``chunk_<k>.pkl`` (the refinement's :class:`~studies.pipeline.refinement.Progress`: search
-state with generator states, returns) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
-trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
-and ends with exactly the numbers of an uninterrupted run; a finished study removes them.
+``OUT/.checkpoint/`` holds ``run.json`` (the study's spec, the hashes of its inputs, the package
+version and a fingerprint of its source, and a random ``study_id``) and, per chunk of runs,
+``chunk_<k>.pkl`` (the refinement's :class:`~studies.pipeline.refinement.Progress`: search state
+with generator states, returns, with the digest of the run.json it belongs to) and
+``chunk_<k>.trials_<start>.npz`` blocks of recorded trials. Every file is written atomically.
+``ctxreward study … --resume OUT`` continues from them and ends with exactly the numbers of an
+uninterrupted run; a finished study removes them. A resume refuses a run.json that its checkpoints
+do not name (edited, or a checkpoint written by another study), and a change of the inputs or of
+the code since the study started.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import pickle
@@ -24,6 +29,7 @@ from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import Progress
+from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
 from studies.pipeline.setup import StudySetup, StudySpec
 
 
@@ -39,21 +45,36 @@ class ChunkCheckpoint:
     def exists(self) -> bool:
         return self.state_path.is_file()
 
-    def save(self, progress: Progress, log: TrialLog | None, since: int) -> None:
-        """Write the trials of iterations [since, progress.iteration) and then the state."""
+    def save(self, progress: Progress, log: TrialLog | None, since: int, run: str) -> None:
+        """Write the trials of iterations [since, progress.iteration) and then the state, which names
+        ``run``, the digest of the study's run.json (:func:`record_digest`)."""
         self.directory.mkdir(parents=True, exist_ok=True)
         if log is not None and progress.iteration > since:
             buffer = io.BytesIO()
             np.savez(buffer, **log.block(since, progress.iteration))  # type: ignore[arg-type]  # (numpy's stub: allow_pickle)
             atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
-        atomic_write(self.state_path, pickle.dumps(progress))
+        atomic_write(self.state_path, pickle.dumps({"run": run, "progress": progress}))
 
-    def load(self, log: TrialLog | None) -> Progress:
-        """The saved progress; fills ``log`` with every saved block of trials it covers."""
+    def run(self) -> str | None:
+        """The digest of the run.json this chunk was saved for (None: unreadable)."""
         try:
-            progress = pickle.loads(self.state_path.read_bytes())
+            saved = pickle.loads(self.state_path.read_bytes())
+        except (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError):
+            return None
+        return saved.get("run") if isinstance(saved, dict) else None
+
+    def load(self, log: TrialLog | None, run: str) -> Progress:
+        """The saved progress of the study whose run.json has the digest ``run``; fills ``log`` with
+        every saved block of trials it covers."""
+        written_for = self.run()  # None: unreadable, reported as damaged below
+        if written_for is not None and written_for != run:
+            raise ResumeError(f"cannot resume: the checkpoint {self.state_path} belongs to another study than "
+                              f"{self.directory / 'run.json'} describes (run.json was changed, or another study wrote "
+                              f"it); start again with --overwrite")
+        try:
+            progress = pickle.loads(self.state_path.read_bytes())["progress"]
             if not isinstance(progress, Progress):
-                raise TypeError(f"holds a {type(progress).__name__}")
+                raise TypeError(f"holds a {type(progress).__name__}, not a checkpoint")
             if log is not None:
                 for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
                     start = int(path.stem.rsplit("_", 1)[1])
@@ -85,9 +106,14 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
     }
     if setup is not None:
         record["update_rule"] = setup.settings.rule.settings()
-    if setup is not None:
-        record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256)
+        record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256, urdf_sha256=urdf_sha256(spec),
+                      version=package_version(), source_sha256=source_fingerprint())
     return record
+
+
+def record_digest(record: dict) -> str:
+    """The digest of a run.json record (its keys sorted): what its checkpoints are bound to."""
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
 
 def write_spec(out: Path, record: dict) -> None:
@@ -116,7 +142,32 @@ def read_spec(out: Path) -> dict:
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:
         raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")
+    digest = record_digest(record)
+    for chunk in sorted(Path(out, DIRECTORY).glob("chunk_*.pkl")):
+        written_for = ChunkCheckpoint(out, int(chunk.stem.split("_")[1])).run()  # None: damaged, reported when loaded
+        if written_for is not None and written_for != digest:
+            raise ResumeError(f"cannot resume {out}: {path} is not the one its checkpoint {chunk.name} was written for "
+                              f"(run.json was edited, or another study wrote the checkpoint); a study resumes only with "
+                              f"the settings it started with: start again with --overwrite")
+    problems = [f"{key} {record[key]!r}" for key, valid in RECORD_TYPES.items() if key in record and not valid(record[key])]
+    if problems:
+        raise ResumeError(f"cannot resume {out}: {path} holds values no study writes: {', '.join(problems)}; start again with --overwrite")
     return record
+
+
+def _count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+RECORD_TYPES = {  # what a study writes in run.json, key by key
+    "study": lambda v: isinstance(v, str), "scene": lambda v: isinstance(v, str), "demo": lambda v: v is None or isinstance(v, str),
+    "seed": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+    "runs": lambda v: v is None or _count(v), "iterations": lambda v: v is None or _count(v),
+    "reward_components": lambda v: v is None or _count(v) or v in ("auto", "dirichlet"),
+    "urdf": lambda v: v is None or isinstance(v, str), "tool_frame": lambda v: isinstance(v, str),
+    "rule": lambda v: v is None or isinstance(v, str), "options": lambda v: isinstance(v, dict),
+    "rrd": lambda v: isinstance(v, bool), "chunks": _count, "study_id": lambda v: isinstance(v, str),
+}
 
 
 RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options")

@@ -1,8 +1,8 @@
 """The life of an output directory: one writer at a time, and nothing lost or mixed.
 
 - An exclusive lock (``OUT/.lock``, ``fcntl.flock``, released by the kernel when the process ends,
-  even on ``kill -9``) while a study or a sweep writes: a second writer gets an :class:`OutputError`
-  naming the holder.
+  even on ``kill -9``; a forked helper does not keep it) while a study or a sweep writes: a second
+  writer gets an :class:`OutputError` naming the holder.
 - A new study refuses a directory that holds another one (a finished study's ``summary.json``, an
   interrupted study's ``.checkpoint``, or other files) unless asked to overwrite it; then the
   directory is cleared completely first. A checkpoint is only ever removed by the resume that
@@ -24,6 +24,22 @@ from typing import TextIO
 from studies.errors import InputError
 
 LOCK = ".lock"
+_HELD: set[int] = set()  # the file descriptors of the locks this process holds
+
+
+def _drop_held_locks() -> None:
+    """In a forked child (the output helper): let go of the parent's locks, so that they end with the
+    parent, even on kill -9. Each descriptor is pointed at /dev/null rather than closed, so that the
+    child's copy of the file object closes a harmless descriptor, never another file's."""
+    if _HELD:
+        null = os.open(os.devnull, os.O_RDONLY)
+        for fd in _HELD:
+            os.dup2(null, fd)
+        os.close(null)
+        _HELD.clear()
+
+
+os.register_at_fork(after_in_child=_drop_held_locks)
 MARKER = ".ctxreward"  # in a directory ctxreward made: only such a directory may be cleared
 CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 
@@ -61,6 +77,7 @@ class OutputDirectory:
         handle.write(f"process {os.getpid()} ({' '.join(Path(sys.argv[0]).name.split() + sys.argv[1:])})\n")
         handle.flush()
         self._handle = handle
+        _HELD.add(handle.fileno())
         if self.contents() is None:  # empty: from now on ctxreward's
             if not (self.path / MARKER).exists():
                 made.append(self.path / MARKER)
@@ -81,6 +98,7 @@ class OutputDirectory:
                 else:
                     path.unlink(missing_ok=True)
         if self._handle is not None:
+            _HELD.discard(self._handle.fileno())
             self._handle.close()  # closing releases the lock
             self._handle = None
 

@@ -10,9 +10,12 @@ part in its own sub-directory the same way and then combines their summaries (``
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import threading
 import time
+import uuid
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
@@ -23,7 +26,7 @@ from tqdm import tqdm
 
 from kinematics.compiled import thread_count
 from studies.errors import ResumeError
-from studies.outputs.results import StudyOutputs, summarize, write_summary
+from studies.outputs.results import StudyOutputs, summarize, summarize_hashes, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
@@ -54,41 +57,48 @@ class ChunkResult:
 
 
 def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int,
-              out: Path, log: TrialLog | None, resume: bool, *, advance: bool = True, setup: StudySetup | None = None,
-              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None) -> ChunkResult:
+              out: Path, run: str, log: TrialLog | None, resume: bool, *, advance: bool = True, setup: StudySetup | None = None,
+              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None,
+              parent: int | None = None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
 
-    ``log``: where to record the runs' trials, or None. ``setup``: the study's, if built in this
-    process. ``threads``: what the compiled rollouts may use (in a worker: the machine's CPUs shared
-    among the workers). ``stop``: once set, the chunk saves its progress and returns."""
+    ``run``: the digest of the study's run.json, which every checkpoint names. ``log``: where to
+    record the runs' trials, or None. ``setup``: the study's, if built in this process. ``threads``:
+    what the compiled rollouts may use (in a worker: the machine's CPUs shared among the workers).
+    ``stop``: once set, the chunk saves its progress and returns. ``parent``: in a worker, the pid of
+    its parent: when that process is gone (killed), the chunk stops at once, writing nothing more."""
     setup = setup or study.build_setup(spec)
     problem = setup.problem
     saved = checkpoint.ChunkCheckpoint(out, chunk)
-    progress = saved.load(log) if (resume or not advance) and saved.exists() else None
+    progress = saved.load(log, run) if (resume or not advance) and saved.exists() else None
     refinement = Refinement(problem, setup.settings, sequences, progress, threads=threads)
     if progress_bar is not None:
         progress_bar.update(refinement.iteration)
     last_saved = refinement.iteration
     while advance and not refinement.done and not (stop is not None and stop.is_set()):
+        if parent is not None and os.getppid() != parent:  # the study's process is gone: its directory is not ours any more
+            os._exit(1)  # at once: joblib's worker would catch an exception and wait for the next task
         trials = refinement.step()
         if log is not None:
             log.add(refinement.iteration - 1, trials, problem.body(trials, log.snapshot_steps))
         if progress_bar is not None:
             progress_bar.update(1)
         if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
-            saved.save(refinement.progress(), log, last_saved)
+            saved.save(refinement.progress(), log, last_saved, run)
             last_saved = refinement.iteration
     if advance and refinement.iteration > last_saved:
-        saved.save(refinement.progress(), log, last_saved)
+        saved.save(refinement.progress(), log, last_saved, run)
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
 def _run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
-                         chunk: int, out: Path, record: bool, resume: bool, threads: int) -> ChunkResult:
-    """:func:`run_chunk` in a worker process: the setup and, with ``record``, the trial log made there."""
+                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int) -> ChunkResult:
+    """:func:`run_chunk` in a worker process: the setup and, with ``record``, the trial log made there.
+    The worker stops as soon as its parent (the study's process) is gone."""
+    parent = os.getppid()
     setup = study.build_setup(spec)
     log = trial_log(study, setup, runs) if record else None
-    return run_chunk(study, spec, sequences, runs, chunk, out, log, resume, setup=setup, threads=threads)
+    return run_chunk(study, spec, sequences, runs, chunk, out, run, log, resume, setup=setup, threads=threads, parent=parent)
 
 
 def trial_log(study: Study, setup: StudySetup, runs: np.ndarray) -> TrialLog:
@@ -166,6 +176,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, job
             if resume and (where / "summary.json").is_file() and not (where / checkpoint.DIRECTORY).exists():
                 finished = read_summary(where / "summary.json")
                 assert isinstance(finished, Summary)
+                _check_finished_part(where, finished, study.build_setup(part))
                 summaries.append(finished)
                 continue
             part_resume = resume and checkpoint.resumable(where)
@@ -180,6 +191,45 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, job
         return combined
 
 
+# What a resume compares between the interrupted study's run.json and what the same spec gives now
+# (a difference means the inputs or the code changed, or the settings were edited), with what each means.
+RESUMED_KEYS = {
+    "scene_sha256": "the scene file changed", "demo_sha256": "the demonstration file changed",
+    "urdf_sha256": "the URDF file changed", "source_sha256": "the code of ctxreward changed",
+    "version": "ctxreward's version changed", "update_rule": "the update rule now means other settings",
+}
+
+
+def _check_resume(out: Path, saved: dict, record: dict) -> None:
+    """Refuse to resume when ``record`` (run.json as the same spec gives it now) differs from ``saved``."""
+    missing = [key for key in (*RESUMED_KEYS, "rrd", "chunks", "study_id") if key not in saved]
+    if missing:
+        raise ResumeError(f"cannot resume {out}: {checkpoint.spec_path(out)} lacks {missing}; it was not written by "
+                          f"this version of ctxreward")
+    record = json.loads(json.dumps(record))  # as run.json holds it (lists, not tuples)
+    changed = [meaning for key, meaning in RESUMED_KEYS.items() if saved[key] != record[key]]
+    if saved["update_rule"] != record["update_rule"]:
+        changed[changed.index(RESUMED_KEYS["update_rule"])] = (f"the update rule {record['rule']!r} now means "
+                                                               f"{record['update_rule']}, not {saved['update_rule']}")
+    edited = [key for key in record if key not in RESUMED_KEYS and saved.get(key) != record[key]]
+    if changed or edited:
+        reasons = changed + ([f"the settings differ ({', '.join(edited)})"] if edited else [])
+        raise ResumeError(f"cannot resume {out}: since the study started, {'; '.join(reasons)}; finish it with the inputs "
+                          f"and the version of ctxreward that started it, or start again with --overwrite")
+
+
+def _check_finished_part(where: Path, finished: Summary, setup: StudySetup) -> None:
+    """Refuse to combine a part finished before a resume with parts made from other inputs or code."""
+    now = summarize_hashes(setup)
+    changed = [key for key, value in now.items() if finished.hashes.get(key) != value]
+    if finished.seed != setup.spec.seed:
+        changed.append("seed")
+    if changed:
+        raise ResumeError(f"cannot resume: the finished part {where} was made with other {', '.join(changed)} than the "
+                          f"study would use now; finish the study with the inputs and the code that started it, or "
+                          f"start again with --overwrite")
+
+
 def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool,
                     parallel_outputs: bool) -> Summary:
     start = time.perf_counter()
@@ -190,21 +240,14 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
     chunks = max(1, min(jobs, settings.runs))
     if resume:
         saved = checkpoint.read_spec(out)
-        missing = [key for key in ("scene_sha256", "demo_sha256", "update_rule", "rrd", "chunks") if key not in saved]
-        if missing:
-            raise ResumeError(f"cannot resume {out}: {checkpoint.spec_path(out)} lacks {missing}; it was not written by "
-                              f"this version of ctxreward")
-        for key in ("scene_sha256", "demo_sha256"):
-            if saved[key] != record[key]:
-                raise ResumeError(f"cannot resume {out}: the {key.split('_')[0]} file changed since the study started")
-        if saved["update_rule"] != record["update_rule"]:
-            raise ResumeError(f"cannot resume {out}: the update rule {record['rule']!r} now means {record['update_rule']}, "
-                              f"but the study started with {saved['update_rule']}; finish it with the version of "
-                              f"ctxreward that started it, or start again with --overwrite")
+        _check_resume(out, saved, record)
         rrd = saved["rrd"]  # the recording needs the trials of every iteration, saved or not from the start
         chunks = saved["chunks"]  # the checkpoints are per chunk of runs: keep the partition, any --jobs
-    record.update(rrd=rrd, chunks=chunks)
-    checkpoint.write_spec(out, record)
+        run = checkpoint.record_digest(saved)
+    else:
+        record.update(rrd=rrd, chunks=chunks, study_id=uuid.uuid4().hex)
+        checkpoint.write_spec(out, record)
+        run = checkpoint.record_digest(record)
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
     workers = max(1, min(jobs, chunks))
@@ -212,7 +255,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
     with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel=parallel_outputs) as outputs:
         if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
-            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, None if log is None else log.part(part),
+            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run, None if log is None else log.part(part),
                                  resume, setup=setup, stop=signals.stop, progress_bar=bar if len(parts) == 1 else None)
                        for k, part in enumerate(parts)]
             if bar is not None:
@@ -221,7 +264,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
             try:
                 threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(_run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, log is not None,
+                    delayed(_run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
                                                   resume, threads)
                     for k, part in enumerate(parts)
                 )
@@ -229,7 +272,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
                     if log is not None and chunk.log is not None:
                         log.part(chunk.runs).fill(0, chunk.log.block(0, chunk.log.filled))
             except KeyboardInterrupt:
-                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out,
+                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run,
                                      None if log is None else log.part(part), resume, advance=False, setup=setup)
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete

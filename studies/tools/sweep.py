@@ -5,7 +5,9 @@ Each study of the grid writes its own directory under the sweep's, named by a ha
 determines its numbers (the scene's and demonstration's contents, the study, seed, runs and
 iterations); a study already finished there (a summary that is not partial) is read back instead
 of run again, so an interrupted sweep is re-run with the same command and only does what is left,
-and an edited scene gets a new directory.
+and an edited scene gets a new directory. A finished cell is run again (and the sweep says so) when
+its summary is damaged or was made by other code (its ``hashes.source_sha256``). A cell that fails
+is marked in the table (``error``) and the others still run.
 """
 
 from __future__ import annotations
@@ -23,16 +25,17 @@ from joblib import Parallel, delayed, parallel_config
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
-from studies.runner.run import run_study
+from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.errors import OptionError
 from studies.outputs.schema import Summary
+from studies.pipeline.provenance import source_fingerprint
 from studies.pipeline.setup import StudySpec
 
 COLUMNS = (
     "study", "scene", "seed", "runs", "iterations", "wall_time_s", "return_initial", "return_final_mean",
     "return_final_std", "runs_improved", "runs_closer_than_demo", "runs_closer_than_initial", "runs_contact_free",
-    "irrelevant_profile_max", "tip_drift_position_m", "tip_drift_axis_rad", "directory",
+    "runs_within_limits", "irrelevant_profile_max", "tip_drift_position_m", "tip_drift_axis_rad", "directory", "error",
 )
 
 
@@ -56,16 +59,39 @@ def cell_name(spec: StudySpec) -> str:
     return f"{spec.study}_{Path(spec.scene_path).stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
 
 
+def finished_summary(directory: Path) -> tuple[Summary | None, str]:
+    """A cell's finished summary, or None with the reason it must run (again)."""
+    path = directory / "summary.json"
+    if not path.is_file():
+        return None, ""
+    try:
+        summary = Summary.from_json(json.loads(path.read_text()))
+    except (ValueError, TypeError, KeyError, AttributeError) as error:  # damaged or not a summary
+        return None, f"its summary.json is damaged ({type(error).__name__}: {error})"
+    if summary.partial:
+        return None, ""
+    if summary.hashes.get("source_sha256") != source_fingerprint():
+        return None, "it was made by other code of ctxreward"
+    return summary, ""
+
+
 def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
-    """One study of the grid (in whatever process joblib or Dask gives it): its headline row."""
+    """One study of the grid (in whatever process joblib or Dask gives it): its headline row; a
+    failure is reported in the row's ``error``, not raised."""
     directory = Path(out) / cell_name(spec)
-    finished = directory / "summary.json"
-    if finished.is_file():
-        summary = Summary.from_json(json.loads(finished.read_text()))
-        if not summary.partial:
+    try:
+        summary, again = finished_summary(directory)
+        if summary is not None:
             return headline_row(summary, directory)
-    resume = checkpoint.resumable(directory)  # an interrupted cell continues
-    result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
+        if again:
+            print(f"sweep: running {directory.name} again: {again}")
+        resume = not again and checkpoint.resumable(directory)  # an interrupted cell continues
+        result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
+    except StudyInterrupted:  # the sweep was asked to stop
+        raise
+    except Exception as error:  # one failing cell must not stop the others
+        return {column: "" for column in COLUMNS} | {"study": spec.study, "scene": Path(spec.scene_path).name, "seed": spec.seed,
+                                                     "directory": directory.name, "error": f"{type(error).__name__}: {error}"}
     assert isinstance(result, Summary)
     return headline_row(result, directory)
 
@@ -80,9 +106,10 @@ def headline_row(summary: Summary, directory: Path) -> dict:
         "return_final_std": round(float(np.std(returns.final)), 4),
         "runs_improved": claims.runs_improved, "runs_closer_than_demo": claims.runs_closer_than_demo,
         "runs_closer_than_initial": claims.runs_closer_than_initial, "runs_contact_free": claims.runs_contact_free,
+        "runs_within_limits": "" if claims.runs_within_limits is None else claims.runs_within_limits,
         "irrelevant_profile_max": claims.irrelevant_profile_max,
         "tip_drift_position_m": drift.get("position_m", ""), "tip_drift_axis_rad": drift.get("axis_rad", ""),
-        "directory": directory.name,
+        "directory": directory.name, "error": "",
     }
 
 

@@ -1,0 +1,40 @@
+"""What produced a study's numbers besides its scene and demonstration: the demonstrator's URDF,
+the package's version and a fingerprint of its source. run.json and summary.json record them; a
+resume refuses, and a sweep runs a cell again, when they differ from the running code's."""
+
+from __future__ import annotations
+
+import hashlib
+from functools import lru_cache
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from kinematics.wam_urdf import URDF_PATH
+from studies.pipeline.setup import StudySpec
+
+def urdf_sha256(spec: StudySpec) -> str:
+    """sha256 of the demonstrator's URDF (the spec's, or the shipped WAM)."""
+    return hashlib.sha256((Path(spec.urdf) if spec.urdf is not None else URDF_PATH).read_bytes()).hexdigest()
+
+
+def package_version() -> str:
+    try:
+        return version("ctxreward")
+    except PackageNotFoundError:
+        return "not installed"
+
+
+SOURCE_PACKAGES = ("kinematics", "policy", "nullspace", "studies")
+
+
+@lru_cache(maxsize=1)
+def source_fingerprint() -> str:
+    """sha256 of the project's source: every .py file and shipped data file of its packages (path
+    and contents, in a fixed order). What determines a study's numbers besides its inputs."""
+    root = Path(__file__).resolve().parents[2]
+    digest = hashlib.sha256()
+    for package in SOURCE_PACKAGES:
+        for path in sorted((root / package).rglob("*")):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".urdf", ".toml", ".csv"):
+                digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
