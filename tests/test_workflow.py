@@ -206,6 +206,30 @@ def test_sweep_skips_finished_studies(tmp_path):
     assert again == first and summary.stat().st_mtime_ns == stamp
 
 
+def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_path, capsys, monkeypatch):
+    """A finished cell whose summary.json is damaged, or was made by other code, is run again (and the
+    sweep says so); a cell that fails is marked in the table while the other cells still run."""
+    from studies.tools import sweep
+
+    specs = sweep.grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
+    first = sweep.run_sweep(specs, tmp_path, quiet=True)
+    summary = tmp_path / first[0]["directory"] / "summary.json"
+    summary.write_text(summary.read_text()[:100])  # damaged
+    again = sweep.run_sweep(specs, tmp_path, quiet=True)
+    numbers = lambda rows: [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]  # noqa: E731
+    assert "summary.json is damaged" in capsys.readouterr().out and numbers(again) == numbers(first)
+    monkeypatch.setattr(sweep, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
+    sweep.run_sweep(specs, tmp_path, quiet=True)
+    assert "made by other code" in capsys.readouterr().out
+    monkeypatch.undo()
+    broken = tmp_path / "broken.toml"  # its obstacle encloses the demonstration: the study refuses it when it is built
+    broken.write_text(DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"))
+                      .replace("center = [0.38, -0.04, 0.45]\nradius = 0.04", "center = [0.30, 0.0, 0.70]\nradius = 0.5"))
+    rows = sweep.run_sweep(sweep.grid("tip", [broken, DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5]), tmp_path / "mixed", quiet=True)
+    assert "encloses the demonstration" in rows[0]["error"] and rows[1]["error"] == "" and rows[1]["runs_within_limits"] == 2
+    assert "encloses the demonstration" in (tmp_path / "mixed" / "sweep.md").read_text()
+
+
 def test_interrupted_generalization_resumes_every_set(tmp_path):
     out = tmp_path / "generalize"
     command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd",
