@@ -9,6 +9,7 @@ import pytest
 from policy import GMM
 from studies.runner.run import run_study
 from studies import registry
+from studies.errors import OptionError
 from studies.tools.compare import default_methods, run_compare
 from studies.pipeline.scene import DEFAULT_SCENE
 from studies.pipeline.setup import StudySpec
@@ -16,6 +17,7 @@ from studies.pipeline.setup import StudySpec
 TIP = registry.get("tip")
 
 
+@pytest.mark.slow
 def test_compare_runs_every_method_on_the_same_budget(tmp_path):
     spec = StudySpec("tip", runs=3, iterations=24, seed=4)
     table = run_compare(TIP, [spec, spec.with_(scene_path=DEFAULT_SCENE.parent / "suite_a.toml")], tmp_path, quiet=True)
@@ -70,14 +72,62 @@ def test_dirichlet_process_keeps_the_components_it_needs():
     np.testing.assert_allclose(gmm.regress(np.array([0.2, 0.5, 0.8]))[0][:, 0], [0.1, 0.9, 0.4], atol=0.05)
 
 
-@pytest.mark.parametrize("method, expected", [("auto", 8), ("dirichlet", 4)])
-def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method, expected):
-    s = run_study(TIP, StudySpec("tip", runs=2, iterations=3, reward_components=method), tmp_path, rrd=False, quiet=True)
-    assert s.reward_components == expected
+# Ω^r on the default scene is fitted on [t, r] (200 × 5: time and the four candidates' rewards of the
+# demonstration) by EM with these settings (policy/gmm.py, GMM.fit: seed 0, as studies/pipeline/transfer.py's
+# extract_rewards calls it); "auto" is K ∈ 1..10 of lowest BIC, "dirichlet" the components of a 10-component
+# Dirichlet-process mixture whose weight is above 0.01 (GMM.fit_dirichlet). The fits below are scikit-learn's
+# own, made here; the BIC, the selection and the pruning are written again here. (With scikit-learn 1.9 they
+# give K = 8 by BIC, BIC(7) and BIC(9) 70 and 17 above BIC(8), and 4 kept components, the nearest dropped one
+# at weight 0.006: the numbers the test used to copy, now derived.)
+EM = dict(covariance_type="full", init_params="kmeans", reg_covar=1e-6, random_state=0)
+MAX_COMPONENTS, MIN_WEIGHT = 10, 0.01
+
+
+def bic_by_hand(mixture, data):
+    """−2 log L + p log N with p = (K − 1) + K·D + K·D(D + 1)/2 (weights, means, full covariances)."""
+    from scipy.special import logsumexp
+    from scipy.stats import multivariate_normal
+
+    (N, D), K = data.shape, len(mixture.weights_)
+    log_density = logsumexp([np.log(w) + multivariate_normal(mu, c).logpdf(data)
+                             for w, mu, c in zip(mixture.weights_, mixture.means_, mixture.covariances_, strict=True)], axis=0)
+    return -2 * log_density.sum() + ((K - 1) + K * D + K * D * (D + 1) // 2) * np.log(N)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["auto", "dirichlet"])
+def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method):
+    from sklearn.mixture import BayesianGaussianMixture, GaussianMixture
+    from threadpoolctl import threadpool_limits
+
+    spec = StudySpec("tip", runs=2, iterations=3, reward_components=method)
+    s = run_study(TIP, spec, tmp_path, rrd=False, quiet=True)
+    setup = TIP.build_setup(spec)
+    assert setup.scene.rewards.context == "time"
+    data = np.column_stack([setup.demo_rewards.t, setup.demo_rewards.rewards])
+    assert data.shape == (200, 5)
+    with threadpool_limits(1):  # EM on 200 points: threads only cost time (tens of seconds on a busy machine)
+        if method == "auto":
+            scores = [bic_by_hand(GaussianMixture(k, max_iter=500, tol=1e-8, **EM).fit(data), data) for k in range(1, MAX_COMPONENTS + 1)]
+            expected = 1 + int(np.argmin(scores))
+        else:
+            mixture = BayesianGaussianMixture(n_components=MAX_COMPONENTS, weight_concentration_prior_type="dirichlet_process",
+                                              max_iter=1000, **EM).fit(data)
+            kept = np.flatnonzero(mixture.weights_ > MIN_WEIGHT)
+            expected = len(kept)
+    assert s.reward_components == expected == setup.problem.profile.n_components
+    assert 1 < expected < MAX_COMPONENTS  # the data chose: neither bound
+    if method == "dirichlet":  # the mixture is the kept components, renormalised
+        gmm = setup.problem.profile.gmm
+        assert np.all(gmm.priors > MIN_WEIGHT) and gmm.priors.sum() == pytest.approx(1.0, abs=1e-12)
+        order = kept[np.argsort(mixture.means_[kept, 0])]
+        np.testing.assert_allclose(gmm.means, mixture.means_[order], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(gmm.priors, mixture.weights_[order] / mixture.weights_[order].sum(), rtol=1e-6)
     names = s.candidates
     assert s.reward_profile_max[names.index("viapoint_1")] < 0.05  # still irrelevant
 
 
+@pytest.mark.slow
 def test_study_with_a_two_dimensional_context(tmp_path):
     scene = tmp_path / "context.toml"
     text = DEFAULT_SCENE.read_text().replace('context = "time" ', 'context = "time+obstacle_distance" ')
@@ -134,10 +184,11 @@ def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_
     closest = problem.viapoint_distances(trials.tracked)[:, relevant]
     expected = np.all(closest < demo, axis=1) & np.all(closest < initial, axis=1) & free
     np.testing.assert_array_equal(objective.meets(ratio, free, None), expected)
-    with pytest.raises(Exception, match="--against must be one of"):
+    with pytest.raises(OptionError, match="--against must be one of"):
         ClaimsObjective(setup, "nearest")
 
 
+@pytest.mark.slow
 def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
     """The paper's midpoint scene, 2 restarts × 150 rollouts: a restart that says it meets the claims
     holds a Θ that, rolled out again, is contact-free, within the drift bound and closer than the

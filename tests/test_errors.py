@@ -76,7 +76,11 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("argv, message", CASES, ids=[" ".join(c[0][:3]) for c in CASES])
+WAITS = {"cannot reach a Dask scheduler"}  # waits out the sweep's 5 s connection timeout: slow, not a unit-level check
+
+
+@pytest.mark.parametrize("argv, message", [pytest.param(*c, marks=pytest.mark.slow) if c[1] in WAITS else c for c in CASES],
+                         ids=[" ".join(c[0][:3]) for c in CASES])
 def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
     files = bad_files(tmp_path)
     argv = [a.format(tmp=tmp_path, **files) for a in argv]

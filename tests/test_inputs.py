@@ -74,6 +74,7 @@ def test_demonstration_loads_and_resamples():
     assert t.shape == (200,) and joints.shape == (200, 7) and t[0] == 0.0 and t[-1] == demo.t[-1]
 
 
+@pytest.mark.slow
 def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
     """make_demo regenerates the CSV; the path passes near (not through) via-points 2 and 3,
     far from 1, and no WAM link (grown by the scene's link radius) touches the obstacle."""

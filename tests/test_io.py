@@ -61,6 +61,7 @@ def test_no_fork_from_another_thread():
     assert seen == [False]
 
 
+@pytest.mark.slow
 def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path):
     """The helper forked before the refinement (shared trial log, figures in two processes) and the
     serial fallback write the same figures and arrays, and a recording with every trial."""

@@ -114,6 +114,7 @@ def test_lock_guard_holds_where_corrections_fail(robot):
     assert np.abs(errors).max() <= 1e-7
 
 
+@pytest.mark.slow
 def test_midpoint_study_shows_the_papers_claims(tmp_path):
     """Default scene, 20 runs × 100 iterations (Section IV-D), rerun recording included."""
     s = run_study(MIDPOINT, StudySpec("midpoint"), tmp_path, rrd=True, quiet=True)
@@ -127,6 +128,7 @@ def test_midpoint_study_shows_the_papers_claims(tmp_path):
     assert sum(count_trials(tmp_path / "trials.rrd").values()) == 20 * 100
 
 
+@pytest.mark.slow
 def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
     from studies.cli import main
 
@@ -141,6 +143,7 @@ def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
     np.testing.assert_allclose(robot.tip_position(q.reshape(-1, 12)), np.tile([0, 0, 0.3], (q.size // 12, 1)), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_custom_lock_example(tmp_path):
     from studies.examples.custom_lock import main
 

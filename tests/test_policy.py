@@ -328,6 +328,8 @@ def test_a_trial_that_fails_to_enter_the_elites_is_mirrored_once_through_the_mea
         plain.ask()  # the same draws: mirroring does not change a run's stream
         if previous is not None:
             np.testing.assert_allclose(thetas[expect_mirror], 2 * mean[expect_mirror] - previous[expect_mirror], atol=1e-12)
+        else:
+            assert not np.any(expect_mirror)  # nothing to mirror yet: every mirror counted below was checked above
         assert not np.any(expect_mirror & mirrored_before)  # never the mirror of a mirror
         worst = search.elite_returns[:, 0, -1].copy()
         search.tell(thetas, returns(thetas))

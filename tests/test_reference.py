@@ -5,6 +5,7 @@ measures the same work, and the project's scoring is checked by a second impleme
 import copy
 
 import numpy as np
+import pytest
 
 from benchmarks import numpy_reference as reference
 from studies import registry
@@ -44,6 +45,7 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
         np.testing.assert_allclose(problem.body(fused), problem.body(generic), atol=1e-15)
 
 
+@pytest.mark.slow  # the reference integrates the nullspace motion step by step in numpy (~10 s)
 def test_numpy_reference_gives_the_projects_tip_locked_rollouts():
     """The midpoint study's nullspace integration and returns against the reference's (numerical
     Jacobians, numpy pseudo-inverses, the paper's steps one after the other)."""

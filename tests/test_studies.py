@@ -233,6 +233,7 @@ def test_viapoint_string():
         parse_viapoints("1,2,3;4,5")
 
 
+@pytest.mark.slow  # the command in a new process
 def test_console_command_reports_bad_input_in_one_line(tmp_path):
     scene = tmp_path / "bad.toml"
     scene.write_text('name = "x"\n[rewards]\nalfa = 3\n')

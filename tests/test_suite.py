@@ -17,6 +17,8 @@ from studies.pipeline.rule import PRESETS
 from studies.pipeline.scene import suite_scenes
 from studies.pipeline.setup import StudySpec
 
+pytestmark = pytest.mark.slow  # every scene's checks build its studies and roll them out; most tests here run whole studies
+
 RECIPE = {recipe.name: recipe for recipe in RECIPES}
 
 
