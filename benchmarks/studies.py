@@ -12,7 +12,9 @@ For the tip and midpoint studies at their shipped settings (rerun recording and 
   functions, each timed here and scaled to the study's number of rollouts;
 - the same command with ``--serial-outputs`` (the recording and figures written after the
   refinement, in the study's own process, instead of by the helper forked at its start);
-- ``ctxreward --help``.
+- ``ctxreward --help``;
+- the size of each study's ``trials.rrd``, against its target: at most 10 MB for the default tip
+  study (:data:`RECORDING_TARGET_MB`); the benchmark exits with status 1 when a target is missed.
 
 Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project root).
 """
@@ -121,8 +123,11 @@ def per_step_loop_seconds(function, problem, count: int) -> float:
     return (time.perf_counter() - start) / count
 
 
+RECORDING_TARGET_MB = {"tip": 10.0}  # the default tip study's recording, at most
+
+
 def main() -> None:
-    rows = []
+    rows, sizes = [], []
     references = {"tip": (reference_tip_batch, 10, naive_tip_rollout, 5), "midpoint": (reference_midpoint_batch, 1, naive_nullspace_rollout, 2)}
     with tempfile.TemporaryDirectory() as scratch:
         cold_cache, warm_cache = f"{scratch}/cold", f"{scratch}/warm"
@@ -140,6 +145,7 @@ def main() -> None:
                     summaries.append(json.load(handle))
                 serial.append(command(arguments + ["--serial-outputs"], warm_cache)[0])
             serial_rows.append((study, min(runs)[0], min(serial)))
+            sizes.append((study, os.path.getsize(f"{out}/trials.rrd") / 1e6, summaries[0]["runs"] * summaries[0]["iterations"]))
             warm, peak = min(runs)
             summary = min(summaries, key=lambda s: s["wall_time_s"])
             study_time = summary["wall_time_s"]
@@ -157,6 +163,15 @@ def main() -> None:
     for study, helper, serial_seconds in serial_rows:
         print(f"| {study} | {helper:.2f} | {serial_seconds:.2f} | {serial_seconds / helper:.2f}× |")
     print()
+    print("| study | trials.rrd (MB) | per trial (kB) | target (MB) |")
+    print("|---|---|---|---|")
+    missed = []
+    for study, megabytes, trials in sizes:
+        target = RECORDING_TARGET_MB.get(study)
+        print(f"| {study} | {megabytes:.1f} | {1e3 * megabytes / trials:.2f} | {'—' if target is None else f'{target:g}'} |")
+        if target is not None and megabytes > target:
+            missed.append(f"{study}'s trials.rrd is {megabytes:.1f} MB, above its {target:g} MB target")
+    print()
     print("| study | runs × iterations | command, cold cache (s) | command (s) | study wall time (s) | setup + refinement (s) "
           "| outputs (s) | ms per rollout | peak RSS (MiB) | numpy reference, same rollouts (s) | study vs numpy "
           "| refinement vs numpy | per-step loop (s) | study vs loop |")
@@ -166,6 +181,8 @@ def main() -> None:
         print(f"| {study} | {runs} × {iterations} | {cold:.1f} | {warm:.1f} | {wall:.2f} | {compute:.2f} | {parts['outputs']:.2f} "
               f"| {per:.2f} | {peak:.0f} | {numpy_seconds:.1f} | {numpy_seconds / wall:.1f}× | {numpy_seconds / compute:.1f}× "
               f"| {loop:.0f} | {loop / wall:.0f}× |")
+    if missed:
+        raise SystemExit("targets missed: " + "; ".join(missed))
 
 
 if __name__ == "__main__":

@@ -185,3 +185,31 @@ def test_a_broken_plugin_is_one_line_naming_its_entry_point(monkeypatch, capsys)
             registry.studies_by_name.cache_clear()
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"the entry point mine = {entry.value!r}" in err and message in err
+
+
+OUT_OF_RANGE = [
+    ("rest_length = 0.1", "rest_length = 1e9", "[robot] rest_length"),
+    ("rest_length = 0.1", "rest_length = 1e-300", "[robot] rest_length"),
+    ("time_steps = 200", "time_steps = 100000000", "[policy] time_steps"),
+    ("initial_exploration = 0.01", "initial_exploration = 1e-300", "[refinement] initial_exploration"),
+    ("min_exploration = 0.005", "min_exploration = 1e9", "[refinement] min_exploration"),
+    ("best = 10", "best = 1180591620717411303424", "[refinement] best"),  # 2**70: beyond 64 bits
+    ("runs = 30", "runs = 1180591620717411303424", "[refinement] runs"),
+    ("center = [0.38, -0.04, 0.45]", "center = [1e300, -0.04, 0.45]", "[obstacle] center"),
+    ('context = "time"', 'context = ["time"]', "[rewards] context"),
+]
+
+
+@pytest.mark.parametrize("old, new, key", OUT_OF_RANGE, ids=[c[1] for c in OUT_OF_RANGE])
+def test_scene_values_out_of_any_sane_range_are_named(tmp_path, capsys, old, new, key):
+    """Every numeric key has a range: beyond it a study means nothing or runs out of memory; the
+    error names the key, in one line, before anything is written."""
+    text = DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEMO))
+    assert old in text
+    scene = tmp_path / "scene.toml"
+    scene.write_text(text.replace(old, new, 1))
+    out = tmp_path / "out"
+    assert main(["study", "tip", "--scene", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert key in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()

@@ -125,6 +125,7 @@ def test_midpoint_study_shows_the_papers_claims(tmp_path):
     counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
     assert counted == {key: getattr(c, key) for key in counted}
     assert counted["runs_contact_free"] == 20 and counted["runs_closer_than_initial"] >= 18 and counted["runs_improved"] == 20
+    assert counted["runs_within_limits"] == 20
     assert sum(count_trials(tmp_path / "trials.rrd").values()) == 20 * 100
 
 

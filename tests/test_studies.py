@@ -205,7 +205,7 @@ def test_tip_study_shows_the_papers_claims(tmp_path):
     assert s.contact_free.demo and c.initial_contact_steps > 0  # as in Fig. 3
     counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
     assert counted == {key: getattr(c, key) for key in counted}
-    assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30
+    assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30 and counted["runs_within_limits"] == 30
     assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
 
 
@@ -218,7 +218,7 @@ def test_generalize_shows_the_papers_claims(tmp_path):
     for k, s in enumerate(top["sets"], start=1):
         counted = recount(tmp_path / f"set_{k}")  # from results.npz with plain numpy, not the project's counting
         assert counted == {key: s["claims"][key] for key in counted}
-        assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30
+        assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30 and counted["runs_within_limits"] == 30
         assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
     report = (tmp_path / "report.md").read_text()
     assert (tmp_path / "returns.png").stat().st_size > 0 and report.count("](set_") == 3

@@ -52,6 +52,7 @@ def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed)
     counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
     assert counted == {key: getattr(c, key) for key in counted}
     assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27 and counted["runs_contact_free"] == 30
+    assert counted["runs_within_limits"] == 30
 
 
 def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_path):
@@ -111,7 +112,7 @@ def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, 
     assert c.initial_contact_steps > 0
     counted = recount(tmp_path)  # from results.npz with plain numpy, not the project's counting
     assert counted == {key: getattr(c, key) for key in counted}
-    assert counted["runs_closer_than_initial"] >= 18 and counted["runs_contact_free"] == 20
+    assert counted["runs_closer_than_initial"] >= 18 and counted["runs_contact_free"] == 20 and counted["runs_within_limits"] == 20
     assert s.tip_drift["position_m"] <= 1e-6 and s.tip_drift["axis_rad"] <= 1e-6
 
 

@@ -24,7 +24,7 @@ from policy import GMMPolicy, RewardProfile
 from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement import LockedRefinementKeys
-from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, xyz
+from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, within, xyz
 from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
 from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
@@ -140,9 +140,9 @@ class LockedSection(LockedRefinementKeys):
 
     point: float = scene_field(positive)  # arc parameter s of the tracked body point
     viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
-    tracking_gain: float = scene_field(non_negative)  # 1/s: pull of the nullspace motion towards the policy's configuration
+    tracking_gain: float = scene_field(within(non_negative, 0, 1000, "1/s"))  # 1/s: pull of the nullspace motion towards the policy's configuration
     obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
-    obstacle_radius: float = scene_field(positive)  # m, demonstration coordinates
+    obstacle_radius: float = scene_field(within(positive, 1e-4, 10, "m"))  # m, demonstration coordinates
 
     def check(self, scene: Scene) -> None:
         name = next(n for n, section in scene.sections.items() if section is self)

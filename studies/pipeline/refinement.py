@@ -11,7 +11,7 @@ from policy import RewardWeightedEM
 from studies.pipeline.exploration import exploration_units
 from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
-from studies.pipeline.scene import StudySection, checked_string, count, positive, scene_field
+from studies.pipeline.scene import StudySection, checked_string, count, positive, scene_field, within
 
 RULE = checked_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
 
@@ -21,11 +21,11 @@ class RefinementKeys(StudySection):
     """The refinement's keys of a study's scene section (``[refinement]``, ``[midpoint]``, ...): a
     study section that derives from this class has them without declaring them."""
 
-    best: int = scene_field(count)  # M
-    runs: int = scene_field(count)
-    iterations: int = scene_field(count)
-    initial_exploration: float = scene_field(positive)  # std of the first samples, in rest lengths (q) and durations (t)
-    min_exploration: float = scene_field(positive)  # std of Σ0, same units
+    best: int = scene_field(within(count, 1, 1000))  # M
+    runs: int = scene_field(within(count, 1, 10_000))
+    iterations: int = scene_field(within(count, 1, 100_000))
+    initial_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of the first samples, in rest lengths (q) and durations (t)
+    min_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of Σ0, same units
     rule: str = scene_field(RULE, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
 
 

@@ -52,7 +52,7 @@ def _is_number(value) -> bool:
 def _number(value, where: str, integer: bool, minimum: float | None, strict: bool):
     if not _is_number(value) or (integer and not isinstance(value, int)):
         raise SceneError(f"{where} must be {'an integer' if integer else 'a number'}, got {value!r}")
-    if not np.isfinite(value):
+    if isinstance(value, float) and not np.isfinite(value):
         raise SceneError(f"{where} must be finite, got {value!r}")
     if minimum is not None and (value <= minimum if strict else value < minimum):
         kind = "an integer" if integer else "a number"
@@ -77,10 +77,24 @@ def count(value, where: str, path: Path) -> int:
     return _number(value, where, True, 1, False)
 
 
+def within(read: Reader, low: float, high: float, unit: str = "") -> Reader:
+    """``read``, and then a value in [low, high] (a sane range: beyond it a study means nothing or
+    runs out of memory, so the key is named before anything is built)."""
+    def bounded(value, where: str, path: Path):
+        number = read(value, where, path)
+        if not low <= number <= high:
+            raise SceneError(f"{where} must be in [{low:g}, {high:g}]{' ' + unit if unit else ''}, got {value!r}")
+        return number
+    return bounded
+
+
+COORDINATE_LIMIT = 100.0  # m: a position farther than this from the origin is a typo, not a scene
+
+
 def xyz(value, where: str, path: Path | None = None) -> tuple:
     """[x, y, z], three finite numbers (metres)."""
-    if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) and np.isfinite(v) for v in value)):
-        raise SceneError(f"{where} must be [x, y, z] (three finite numbers, metres), got {value!r}")
+    if not (isinstance(value, list) and len(value) == 3 and all(_is_number(v) and abs(v) <= COORDINATE_LIMIT for v in value)):
+        raise SceneError(f"{where} must be [x, y, z] (three finite numbers, metres, within ±{COORDINATE_LIMIT:g}), got {value!r}")
     return tuple(float(v) for v in value)
 
 
@@ -99,8 +113,8 @@ def xyz_sets(value, where: str, path: Path) -> tuple:
 
 
 def _pair(value, where: str, what: str) -> tuple:
-    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) and np.isfinite(v) for v in value)):
-        raise SceneError(f"{where} must be {what}, got {value!r}")
+    if not (isinstance(value, list) and len(value) == 2 and all(_is_number(v) and abs(v) <= COORDINATE_LIMIT for v in value)):
+        raise SceneError(f"{where} must be {what} (within ±{COORDINATE_LIMIT:g}), got {value!r}")
     return tuple(float(v) for v in value)
 
 
@@ -154,7 +168,7 @@ def reward_components(value, where: str, path: Path) -> int | str:
     """K^r: a number, or "auto" (by BIC) or "dirichlet"."""
     if isinstance(value, str):
         return one_of(REWARD_COMPONENT_CHOICES)(value, where, path)
-    return count(value, where, path)
+    return within(count, 1, 50)(value, where, path)
 
 
 class StudySection:
@@ -169,12 +183,12 @@ class StudySection:
 @dataclass(frozen=True)
 class Demonstration:
     file: Path = scene_field(relative_path)  # WAM joint trajectory CSV (t,q1..q7)
-    link_radius: float = scene_field(positive)  # m: WAM links are grown by this for the demonstration's contact check
+    link_radius: float = scene_field(within(positive, 0, 1, "m"))  # m: WAM links are grown by this for the demonstration's contact check
 
 
 @dataclass(frozen=True)
 class Rewards:
-    alpha: float = scene_field(positive)  # 1/m in demonstration coordinates (eq. 4)
+    alpha: float = scene_field(within(positive, 1e-3, 1e4, "1/m"))  # 1/m in demonstration coordinates (eq. 4)
     components: int | str = scene_field(reward_components)  # K^r, "auto" (by BIC) or "dirichlet"
     context: str = scene_field(one_of(CONTEXTS))  # "time", or "time+obstacle_distance" (a 2-D context)
     viapoints: tuple = scene_field(xyz_list)  # ((x, y, z), ...) demonstration coordinates
@@ -183,22 +197,22 @@ class Rewards:
 @dataclass(frozen=True)
 class Obstacle:
     center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates
-    radius: float = scene_field(positive)  # m, demonstration coordinates
+    radius: float = scene_field(within(positive, 1e-4, 10, "m"))  # m, demonstration coordinates
 
 
 @dataclass(frozen=True)
 class Robot:
-    modules: int = scene_field(count)
-    rest_length: float = scene_field(positive)  # m
-    body_radius: float = scene_field(positive)  # m
+    modules: int = scene_field(within(count, 1, 12))
+    rest_length: float = scene_field(within(positive, 1e-3, 10, "m"))  # m
+    body_radius: float = scene_field(within(positive, 1e-4, 1, "m"))  # m
     min_stretch: float = scene_field(positive, 0.25)  # shortest module arc length a motion may need, in rest lengths
-    max_stretch: float = scene_field(positive, 2.5)  # longest, in rest lengths
+    max_stretch: float = scene_field(within(positive, 0, 100), 2.5)  # longest, in rest lengths
 
 
 @dataclass(frozen=True)
 class Policy:
-    time_steps: int = scene_field(count)  # N: the demonstration is resampled to N steps
-    components: int = scene_field(count)  # K^q
+    time_steps: int = scene_field(within(count, 1, 5000))  # N: the demonstration is resampled to N steps
+    components: int = scene_field(within(count, 1, 50))  # K^q
 
 
 COMMON_SECTIONS: dict[str, type] = {

@@ -172,7 +172,7 @@ def _claims(setup: StudySetup, initial, final, scores) -> dict:
     result = RefinementResult(setup.problem.policy.encode(), initial, np.zeros((len(final.returns), 0)), final, scores)
     claims = summarize(setup, result, 0.0, setup.settings.iterations).claims
     return {"runs_closer_than_demo": claims.runs_closer_than_demo, "runs_closer_than_initial": claims.runs_closer_than_initial,
-            "runs_contact_free": claims.runs_contact_free}
+            "runs_contact_free": claims.runs_contact_free, "runs_within_limits": claims.runs_within_limits}
 
 
 def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str] | None = None,
@@ -189,7 +189,7 @@ def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str
     return table
 
 
-CLAIM_COUNTS = ("runs_closer_than_demo", "runs_closer_than_initial", "runs_contact_free")
+CLAIM_COUNTS = ("runs_closer_than_demo", "runs_closer_than_initial", "runs_contact_free", "runs_within_limits")
 
 
 def summarize_scenes(scenes: list[dict]) -> dict:
@@ -217,14 +217,14 @@ def _fraction(value: float | None) -> str:
 
 def compare_markdown(table: dict) -> str:
     lines = [f"# compare: {table['study']} study, every method on the same Θ, initial policy, seeds and budget", "",
-             "Claims: runs closer than the demonstration / than the initial policy to every relevant via-point, "
-             "contact-free runs. Rollouts: until the method's mean best-so-far return reaches CMA-ES's final mean "
+             "Claims: runs closer than the demonstration / than the initial policy to every relevant via-point "
+             "(counted only where contact-free and within the robot's limits), contact-free runs, runs within the limits. Rollouts: until the method's mean best-so-far return reaches CMA-ES's final mean "
              "(— never within the budget), and as a fraction of CMA-ES's rollouts.", ""]
     summary = table.get("summary") or summarize_scenes(table["scenes"])
     if len(table["scenes"]) > 1:
         lines += [f"## Across the {len(table['scenes'])} scenes", "",
-                  "| method | closer than demo | closer than initial | contact-free | scenes at ≤ ½ of CMA-ES's rollouts | "
-                  "fraction of CMA-ES's rollouts, summed |", "|---|---|---|---|---|---|"]
+                  "| method | closer than demo | closer than initial | contact-free | within limits | scenes at ≤ ½ of CMA-ES's rollouts | "
+                  "fraction of CMA-ES's rollouts, summed |", "|---|---|---|---|---|---|---|"]
         for method, row in summary.items():
             claims = [f"{row[key]}/{row['runs']}" for key in CLAIM_COUNTS]
             half = row.get("scenes_at_most_half_of_cma")
@@ -235,12 +235,12 @@ def compare_markdown(table: dict) -> str:
         runs = scene["runs"]
         lines += [f"## `{Path(scene['scene']).name}` (seed {scene['seed']}, {runs} runs × {scene['rollouts_per_run']} rollouts; "
                   f"initial return {scene['initial_return']:.2f})", "",
-                  "| method | closer than demo | closer than initial | contact-free | final return | rollouts to CMA-ES's final | fraction of CMA-ES's |",
-                  "|---|---|---|---|---|---|---|"]
+                  "| method | closer than demo | closer than initial | contact-free | within limits | final return | rollouts to CMA-ES's final | fraction of CMA-ES's |",
+                  "|---|---|---|---|---|---|---|---|"]
         for method, m in scene["methods"].items():
             reach = m["rollouts_to_cma_final"]
             lines.append(f"| {method} | {m['runs_closer_than_demo']}/{runs} | {m['runs_closer_than_initial']}/{runs} | "
-                         f"{m['runs_contact_free']}/{runs} | {m['final_return_mean']:.2f} ± {m['final_return_std']:.2f} | "
+                         f"{m['runs_contact_free']}/{runs} | {m['runs_within_limits']}/{runs} | {m['final_return_mean']:.2f} ± {m['final_return_std']:.2f} | "
                          f"{reach if reach is not None else '—'} | {_fraction(None if reach is None else reach / scene['rollouts_per_run'])} |")
         lines.append("")
     return "\n".join(lines)
