@@ -68,7 +68,7 @@ def camera(points: np.ndarray) -> rrb.EyeControls3D:
     """An orbital eye looking at the workspace of ``points`` (M, 3) m from the front, above it."""
     low, high = points.min(axis=0), points.max(axis=0)
     center, size = (low + high) / 2, float(np.linalg.norm(high - low))
-    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=center + size * np.array([0.6, -0.7, 0.4]),
+    return rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, position=center + size * np.array([0.7, -0.8, 0.5]),
                              look_target=center, eye_up=[0.0, 0.0, 1.0])
 
 
