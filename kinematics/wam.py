@@ -7,12 +7,23 @@ shoulder: intersection of the joint 1 and 2 axes), in metres; joint values in ra
 from __future__ import annotations
 
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
 
 from kinematics.errors import UrdfError, UrdfNotFoundError
 from kinematics.wam_urdf import URDF_PATH
+
+
+def _check_urdf_root(path: Path) -> None:
+    """Raise :class:`UrdfError` unless ``path`` is XML whose root element is ``<robot>``."""
+    try:
+        root = ElementTree.parse(path).getroot().tag
+    except (ElementTree.ParseError, UnicodeDecodeError, OSError) as error:
+        raise UrdfError(f"cannot load URDF {path}: it is not XML ({error}); a URDF is an XML file with a <robot> root") from None
+    if root != "robot":
+        raise UrdfError(f"cannot load URDF {path}: its root element is <{root}>, a URDF's is <robot>")
 
 
 class WamArm:
@@ -28,6 +39,7 @@ class WamArm:
         path = Path(urdf_path) if urdf_path is not None else URDF_PATH
         if not path.is_file():
             raise UrdfNotFoundError(f"URDF file not found: {path}")
+        _check_urdf_root(path)  # before the C++ parser, which prints its own lines for a file that is not URDF
         try:
             self.model = pin.buildModelFromUrdf(str(path))
         except (RuntimeError, ValueError) as error:

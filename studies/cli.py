@@ -17,6 +17,7 @@ other error is a bug and shows its traceback (status 1).
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
@@ -195,11 +196,18 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1), help="runs per study, e.g. 10,30")
     sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
     sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
-    sweep.add_argument("--scheduler", help="address of a Dask distributed scheduler (tcp://host:8786)")
+    sweep.add_argument("--scheduler", type=_scheduler, help="address of a Dask distributed scheduler (tcp://host:8786)")
     sweep.add_argument("--out", type=_directory, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
     sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
+
+
+def _scheduler(text: str) -> str:
+    """A Dask scheduler's address, [tcp://]host:port."""
+    if not re.fullmatch(r"(?:[a-z]+://)?[^\s:/]+:\d+", text):
+        raise argparse.ArgumentTypeError(f"a scheduler's address is [tcp://]host:port, e.g. tcp://localhost:8786; got {text!r}")
+    return text
 
 
 def run_sweep_command(args: argparse.Namespace) -> list[dict]:

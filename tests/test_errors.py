@@ -73,6 +73,10 @@ CASES = [
     (["probe", "--scene", "{scene}"], "unknown key(s) ['alfa'] in [rewards]"),
     (["probe", "--rollouts", "1", "--restarts", "1", "--out", "{scene}"], "is a file, not a directory"),
     (["compare", "--runs", "1", "--iterations", "1", "--methods", "paper", "--out", "{scene}"], "is a file, not a directory"),
+    (["sweep", "--scheduler", "localhost"], "a scheduler's address is [tcp://]host:port"),
+    (["study", "tip", "--reward-components", "500", "--runs", "1", "--iterations", "1"], "K^r = 500 reward components"),
+    (["study", "tip", "--urdf", "{scene}"], "it is not XML"),  # no line of the C++ parser's before it
+    (["study", "tip", "--out", "{tmp}/" + "x" * 300], "File name too long"),
 ]
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from kinematics import ContinuumRobot, WamArm
 from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
 from studies.pipeline.demo import JointDemonstration
-from studies.errors import DemonstrationError
+from studies.errors import DemonstrationError, OptionError
 from studies.pipeline.scene import Scene
 
 MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has nothing to learn from
@@ -93,6 +93,10 @@ def extract_rewards(
     rewards = evaluate_rewards(candidates, tool, links)
     context = reward_context(scene.rewards.context, t, tool, next(c for c in candidates if isinstance(c, ObstacleReward)))
     components = scene.rewards.components if components is None else components
+    if isinstance(components, int) and components > len(t) // 10:
+        raise OptionError(f"K^r = {components} reward components (--reward-components, or [rewards] components) is more than "
+                          f"the {len(t)} time steps the profile is fitted on allow (at most {len(t) // 10}: ten steps each); "
+                          f"use fewer, or 'auto' / 'dirichlet'")
     profile = RewardProfile.fit(context, rewards, profile_components(components), seed=seed)
     return DemonstrationRewards(t, tool, links, candidates, rewards, profile)
 

@@ -57,9 +57,12 @@ class OutputDirectory:
         self._made: list[Path] = []  # what this block created: removed again if its input is refused
 
     def __enter__(self) -> "OutputDirectory":
-        if self.path.exists() and not self.path.is_dir():
-            raise OutputError(f"--out {self.path} is a file, not a directory")
-        made = [p for p in (self.path, self.path / LOCK) if not p.exists()]
+        try:
+            if self.path.exists() and not self.path.is_dir():
+                raise OutputError(f"--out {self.path} is a file, not a directory")
+            made = [p for p in (self.path, self.path / LOCK) if not p.exists()]
+        except OSError as error:  # a name too long for the file system, say
+            raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             handle = open(self.path / LOCK, "a+")
