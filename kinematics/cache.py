@@ -31,6 +31,8 @@ def atomic_write(path: Path, data: bytes, parents: bool = False) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
+            stream.flush()
+            os.fsync(stream.fileno())  # on disk before the rename: a crash leaves the old file or the new one, whole
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(temporary, 0o666 & ~umask)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import io
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -151,8 +152,8 @@ class GMM:
             try:
                 with np.load(cached) as saved:
                     return cls(saved["priors"], saved["means"], saved["covariances"], n_inputs)
-            except (OSError, ValueError, KeyError):
-                pass  # a damaged entry: fit again and replace it
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+                pass  # a damaged or empty entry: fit again and replace it
         from sklearn.mixture import GaussianMixture  # on first use: scikit-learn is slow to import
 
         mixture = GaussianMixture(**settings).fit(data)  # type: ignore[arg-type]

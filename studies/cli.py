@@ -17,6 +17,7 @@ other error is a bug and shows its traceback (status 1).
 from __future__ import annotations
 
 import argparse
+import errno
 import re
 import sys
 from pathlib import Path
@@ -287,6 +288,12 @@ def main(argv: list[str] | None = None) -> int:
         return 128 + int(interrupted.signal_number)
     except InputError as error:
         sys.stderr.write(f"ctxreward: error: {error}\n")
+        return 2
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        sys.stderr.write(f"ctxreward: error: {error.strerror} while writing {error.filename or 'the outputs'}; every file is "
+                         f"written whole or not at all: free some space, then --resume the study (or run it again)\n")
         return 2
     sets = summary.sets if isinstance(summary, GeneralizeSummary) else [summary]
     print("\n".join(headline(s) for s in sets))

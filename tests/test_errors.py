@@ -217,3 +217,42 @@ def test_scene_values_out_of_any_sane_range_are_named(tmp_path, capsys, old, new
     err = capsys.readouterr().err
     assert key in err and err.count("\n") == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("damage", [b"", b"not a zip file", b"PK\x03\x04 truncated"])
+def test_a_damaged_cache_entry_is_a_miss_and_is_fitted_again(tmp_path, monkeypatch, damage):
+    import numpy as np
+
+    from policy.gmm import GMM, _fit_cache_path
+
+    monkeypatch.setenv("CTXREWARD_CACHE", str(tmp_path))
+    rng = np.random.default_rng(0)
+    data = np.column_stack([np.linspace(0, 1, 120), np.sin(6 * np.linspace(0, 1, 120)) + 0.05 * rng.normal(size=120)])
+    first = GMM.fit(data, 3, n_inputs=1)
+    entries = list((tmp_path / "gmm").glob("*.npz"))
+    assert len(entries) == 1
+    entries[0].write_bytes(damage)
+    again = GMM.fit(data, 3, n_inputs=1)  # no traceback: fitted again, and the entry replaced
+    np.testing.assert_array_equal(again.means, first.means)
+    assert entries[0].stat().st_size > 100
+
+
+def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsys, monkeypatch):
+    import errno
+    import os
+
+    from kinematics import cache
+
+    real_replace = os.replace
+
+    def full(source, target):  # the disk fills up as summary.json is written
+        if str(target).endswith("summary.json"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(target))
+        return real_replace(source, target)
+
+    monkeypatch.setattr(cache.os, "replace", full)
+    out = tmp_path / "out"
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--serial-outputs", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and "summary.json" in err and err.count("\n") == 1
+    assert not (out / "summary.json").exists() and not list(out.glob(".summary.json.*"))  # nothing half-written
