@@ -332,3 +332,21 @@ def test_sweep_cells_are_keyed_by_what_determines_their_numbers(tmp_path):
     (folders[0] / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", "[0.38, -0.07, 0.72],", 1))  # edited: as b
     again = run_sweep(grid("tip", [folders[0] / "my.toml"], [0], [2], [3]), tmp_path / "sweep", quiet=True)
     assert again[0]["directory"] != rows[0]["directory"] and again[0]["return_final_mean"] == rows[1]["return_final_mean"]
+
+
+def test_a_checkpoint_removal_cut_short_gives_one_consistent_advice(tmp_path, capsys):
+    """kill -9 while a finished study removes its checkpoint leaves .checkpoint without run.json
+    (run.json goes first): neither a new study nor a resume may advise the other."""
+    from studies.cli import main
+
+    out = tmp_path / "finished"
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--out", str(out)]) == 0
+    (out / ".checkpoint").mkdir()
+    (out / ".checkpoint" / "chunk_0.pkl").write_bytes(b"left over")
+    capsys.readouterr()
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--out", str(out)]) == 2
+    new = capsys.readouterr().err
+    assert "a finished study" in new and "--resume" not in new and "--overwrite" in new
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
+    resumed = capsys.readouterr().err
+    assert "nothing to resume" in resumed and "interrupted" not in resumed

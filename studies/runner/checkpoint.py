@@ -183,4 +183,6 @@ def spec_from_record(record: dict, options: Any) -> StudySpec:
 
 
 def clear(out: Path) -> None:
+    """Remove the checkpoint, run.json first: a removal cut short leaves nothing that looks resumable."""
+    spec_path(out).unlink(missing_ok=True)
     shutil.rmtree(Path(out) / DIRECTORY, ignore_errors=True)

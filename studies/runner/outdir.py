@@ -121,10 +121,12 @@ class OutputDirectory:
 
     def contents(self) -> str | None:
         """What the directory holds besides its lock and marker, in words, or None when it is empty."""
-        if (self.path / CHECKPOINT).exists():
+        if (self.path / CHECKPOINT / "run.json").exists():  # what --resume continues (studies.runner.checkpoint)
             return "an interrupted study (.checkpoint)"
         if (self.path / "summary.json").exists():
             return "a finished study (summary.json)"
+        if (self.path / CHECKPOINT).exists():  # its run.json gone: the end of a study killed while it removed its checkpoint
+            return "the remains of a study's checkpoint (.checkpoint without run.json: nothing to resume)"
         others = sorted(p.name for p in self.path.iterdir() if p.name not in (LOCK, MARKER))
         return f"other files ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''})" if others else None
 
