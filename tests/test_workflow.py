@@ -350,3 +350,23 @@ def test_a_checkpoint_removal_cut_short_gives_one_consistent_advice(tmp_path, ca
     assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
     resumed = capsys.readouterr().err
     assert "nothing to resume" in resumed and "interrupted" not in resumed
+
+
+def test_a_resume_refuses_after_the_urdf_changed(tmp_path, capsys, monkeypatch):
+    """The --urdf file is hashed into run.json: a changed link offset is not used on resume."""
+    from kinematics.wam_urdf import URDF_PATH
+    from studies import registry
+    from studies.cli import main
+    from studies.pipeline.setup import StudySpec
+    from studies.runner import checkpoint
+    from studies.runner.run import run_study
+
+    urdf = tmp_path / "wam.urdf"
+    urdf.write_text(URDF_PATH.read_text())
+    out = tmp_path / "unfinished"
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1, urdf=urdf), out, rrd=False, quiet=True)
+    urdf.write_text(URDF_PATH.read_text() + "\n<!-- an edit -->\n")
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
+    assert "the URDF file changed" in capsys.readouterr().err
