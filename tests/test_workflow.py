@@ -147,20 +147,21 @@ def test_a_resume_refuses_when_the_rule_would_now_mean_other_settings(unfinished
     assert "the update rule 'tip' now means" in err and "'nullspace_exploration': 3.0" in err and "Traceback" not in err
 
 
-@pytest.mark.parametrize("key, value", [("seed", 7), ("rule", "paper"), ("runs", "2"), ("chunks", 0)])
-def test_a_resume_refuses_an_edited_run_json(unfinished, capsys, key, value):
+def test_a_resume_refuses_an_edited_run_json(unfinished, capsys):
     """Any edit of run.json unbinds it from its checkpoints: one line, the directory as it was."""
     from studies.cli import main
 
     path = unfinished / ".checkpoint" / "run.json"
-    record = json.loads(path.read_text())
-    record[key] = value
-    path.write_text(json.dumps(record))
-    before = sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock")
-    assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "is not the one its checkpoint" in err and err.count("\n") == 1
-    assert sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock") == before
+    original = path.read_text()
+    for key, value in (("seed", 7), ("rule", "paper"), ("runs", "2"), ("chunks", 0)):  # one study, every edit in turn
+        record = json.loads(original)
+        record[key] = value
+        path.write_text(json.dumps(record))
+        before = sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock")
+        assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2, key
+        err = capsys.readouterr().err
+        assert "is not the one its checkpoint" in err and err.count("\n") == 1, key
+        assert sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock") == before, key
 
 
 def test_a_resume_refuses_after_the_code_changed(unfinished, capsys, monkeypatch):
