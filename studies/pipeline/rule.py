@@ -7,7 +7,7 @@ adaptive floor), the :class:`~studies.pipeline.ranking.Ranking` (what a trial is
 flat name (:data:`OPTIONS`), the same in a scene's ``rule``, on the command line (``--rule``), in
 ``compare --methods`` and in summary.json's ``update_rule``.
 
-Presets (:data:`PRESETS`): ``paper``, eq. 3 exactly; ``tip``, the default of the studies whose tip
+Presets (:data:`PRESETS`): ``paper``, eq. 3 (``paper+limits=false``: exactly, the robot's limits ignored as in the paper); ``tip``, the default of the studies whose tip
 moves; ``tip_locked``, the default of the tip-locked studies. ``docs/method.md`` says why each
 option is there; ``docs/record/`` what was measured.
 """
