@@ -40,24 +40,30 @@ def module_rotation(Q: ca.SX) -> ca.SX:
     return ca.vertcat(*rows) / ca.dot(Q, Q)
 
 
+def _half_bend(Q: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(straight, α, α²) of a module tip ``Q (3,)``: α = atan2(ρ, Q3), half the bending angle, with
+    ρ = √(Q1²+Q2²). ``straight`` marks where the arc functions use their Taylor branch in α²; α is
+    fed a safe ρ² there, so that neither it nor its derivative is evaluated at ρ = 0; α² is the
+    atan² series x² − 2x⁴/3 in x² = ρ²/Q3², for that branch."""
+    rho2 = Q[0] ** 2 + Q[1] ** 2
+    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
+    alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
+    x2 = rho2 / Q[2] ** 2
+    return straight, alpha, x2 - 2.0 * x2**2 / 3.0
+
+
 def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
     """Point at ``fraction`` ∈ [0, 1] of the module's arc, in the module's base frame.
 
     With α = atan2(ρ, Q3) (half the bending angle), ρ = √(Q1²+Q2²) and k = sin(fα)/sin α:
     p = k (|Q| cos(fα) e3 + k (Q1, Q2, 0)); p(1) = Q. Smooth and finite at ρ = 0 in value and
-    derivative (Taylor branch in α² there).
+    derivative (Taylor branch in α² there, :func:`_half_bend`).
     """
-    rho2 = Q[0] ** 2 + Q[1] ** 2
+    straight, alpha, alpha2 = _half_bend(Q)
     norm = ca.sqrt(ca.dot(Q, Q))
-    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
-    # Exact branch, fed a safe ρ² so that neither it nor its derivative is evaluated at 0.
-    alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
     k_exact = ca.sin(fraction * alpha) / ca.sin(alpha)
     cos_exact = ca.cos(fraction * alpha)
-    # Series branch: α² = x² - 2x⁴/3 with x² = ρ²/Q3² (atan² series); k and cos to O(α⁴).
-    x2 = rho2 / Q[2] ** 2
-    alpha2 = x2 - 2.0 * x2**2 / 3.0
-    f2 = fraction**2
+    f2 = fraction**2  # the series branch: k and cos to O(α⁴)
     k_series = fraction * (1 + (1 - f2) * alpha2 / 6 + (1 - f2) * (7 - 3 * f2) * alpha2**2 / 360)
     cos_series = 1 - f2 * alpha2 / 2 + f2**2 * alpha2**2 / 24
     k = ca.if_else(straight, k_series, k_exact)
@@ -66,13 +72,9 @@ def module_point(Q: ca.SX, fraction: ca.SX | float) -> ca.SX:
 
 
 def module_arc_length(Q: ca.SX) -> ca.SX:
-    """Arc length L = |Q| α / sin α of a module with tip ``Q (3,)``, α = atan2(ρ, Q3) as in
-    :func:`module_point`; smooth at ρ = 0 (series α/sin α = 1 + α²/6 + 7α⁴/360 there)."""
-    rho2 = Q[0] ** 2 + Q[1] ** 2
-    straight = ca.logic_and(rho2 < _SMALL_BEND * Q[2] ** 2, Q[2] > 0)
-    alpha = ca.atan2(ca.sqrt(ca.if_else(straight, 1.0, rho2)), Q[2])
-    x2 = rho2 / Q[2] ** 2
-    alpha2 = x2 - 2.0 * x2**2 / 3.0
+    """Arc length L = |Q| α / sin α of a module with tip ``Q (3,)`` (:func:`_half_bend`); smooth at
+    ρ = 0 (series α/sin α = 1 + α²/6 + 7α⁴/360 there)."""
+    straight, alpha, alpha2 = _half_bend(Q)
     ratio = ca.if_else(straight, 1 + alpha2 / 6 + 7 * alpha2**2 / 360, alpha / ca.sin(alpha))
     return ca.sqrt(ca.dot(Q, Q)) * ratio
 
