@@ -34,6 +34,9 @@ from studies.pipeline.setup import StudySetup, StudySpec
 
 
 
+DAMAGED = (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError)  # what a damaged file raises
+
+
 class ChunkCheckpoint:
     """Checkpoint files of one chunk (a subset of the runs) of a study in ``out``."""
 
@@ -55,35 +58,46 @@ class ChunkCheckpoint:
             atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
         atomic_write(self.state_path, pickle.dumps({"run": run, "progress": progress}))
 
+    def _saved(self) -> dict:
+        """The state file: {"run": the digest of its run.json, "progress": Progress}; raises one of
+        :data:`DAMAGED` for a file that is not one."""
+        saved = pickle.loads(self.state_path.read_bytes())
+        if not isinstance(saved, dict) or not isinstance(saved.get("progress"), Progress):
+            raise TypeError(f"holds a {type(saved).__name__}, not a checkpoint")
+        return saved
+
+    def _damaged(self, error: Exception) -> ResumeError:
+        return ResumeError(f"cannot resume: the checkpoint {self.state_path} (or its recorded trials) is damaged "
+                           f"({type(error).__name__}: {error}); start again with --overwrite")
+
     def run(self) -> str | None:
-        """The digest of the run.json this chunk was saved for (None: unreadable)."""
+        """The digest of the run.json this chunk was saved for (None: a damaged checkpoint)."""
         try:
-            saved = pickle.loads(self.state_path.read_bytes())
-        except (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError):
+            return self._saved().get("run")
+        except DAMAGED:
             return None
-        return saved.get("run") if isinstance(saved, dict) else None
 
     def load(self, log: TrialLog | None, run: str) -> Progress:
         """The saved progress of the study whose run.json has the digest ``run``; fills ``log`` with
         every saved block of trials it covers."""
-        written_for = self.run()  # None: unreadable, reported as damaged below
-        if written_for is not None and written_for != run:
+        try:
+            saved = self._saved()
+        except DAMAGED as error:
+            raise self._damaged(error) from None
+        if saved.get("run") != run:
             raise ResumeError(f"cannot resume: the checkpoint {self.state_path} belongs to another study than "
                               f"{self.directory / 'run.json'} describes (run.json was changed, or another study wrote "
                               f"it); start again with --overwrite")
-        try:
-            progress = pickle.loads(self.state_path.read_bytes())["progress"]
-            if not isinstance(progress, Progress):
-                raise TypeError(f"holds a {type(progress).__name__}, not a checkpoint")
-            if log is not None:
+        progress = saved["progress"]
+        if log is not None:
+            try:
                 for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
                     start = int(path.stem.rsplit("_", 1)[1])
                     if start < progress.iteration:
                         with np.load(path) as block:
                             log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
-        except (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError) as error:
-            raise ResumeError(f"cannot resume: the checkpoint {self.state_path} (or its recorded trials) is damaged "
-                              f"({type(error).__name__}: {error}); start again with --overwrite") from None
+            except DAMAGED as error:
+                raise self._damaged(error) from None
         return progress
 
 

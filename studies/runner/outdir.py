@@ -24,6 +24,8 @@ from typing import TextIO
 from studies.errors import InputError
 
 LOCK = ".lock"
+MARKER = ".ctxreward"  # in a directory ctxreward made: only such a directory may be cleared
+CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 _HELD: set[int] = set()  # the file descriptors of the locks this process holds
 
 
@@ -40,8 +42,6 @@ def _drop_held_locks() -> None:
 
 
 os.register_at_fork(after_in_child=_drop_held_locks)
-MARKER = ".ctxreward"  # in a directory ctxreward made: only such a directory may be cleared
-CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 
 
 class OutputError(InputError):
