@@ -27,7 +27,7 @@ from studies.pipeline.refinement import LockedRefinementKeys
 from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, within, xyz
 from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
-from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, scaled_candidates
+from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, path_length, scaled_candidates
 
 MIN_TRACKED_TRAVEL = 1e-3  # m: a tracked point whose scaled demonstration moves less than this has nothing to follow
 LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot, tip position, tip angles) -> task
@@ -179,7 +179,7 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
                                    obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
     scale = s * robot.rest_length / inputs.arm.reach()  # rest arc length to the tracked point / WAM reach
-    travel = scale * float(np.sum(np.linalg.norm(np.diff(demo_rewards.tool, axis=0), axis=1)))
+    travel = scale * path_length(demo_rewards.tool)
     if travel < MIN_TRACKED_TRAVEL:
         raise OptionError(f"the tracked point s = {s:g} (--point, or [{section_name}] point) is too close to the base: the "
                           f"demonstration scaled to it (by s·L0 / reach = {scale:.3g}) travels {travel:.2g} m, less than "

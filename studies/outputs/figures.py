@@ -171,7 +171,7 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
     handles.append(lines.Line2D([], [], color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)"))
     points = np.array([v.point for v in problem.viapoints]).reshape(-1, 3)
     is_relevant = np.asarray(relevant, dtype=bool)
-    view = np.concatenate([problem.body(result.initial)[0].reshape(-1, 3), problem.body(result.final)[best].reshape(-1, 3),
+    view = np.concatenate([problem.body_points(result.initial.q[0]).reshape(-1, 3), problem.body_points(result.final.q[best]).reshape(-1, 3),
                            points[is_relevant], *[o.center[None] for o in problem.obstacles]])
     center, half = (view.min(axis=0) + view.max(axis=0)) / 2, 0.55 * np.ptp(view, axis=0).max()
     inside = np.all(np.abs(points - center) <= half, axis=1)

@@ -264,7 +264,7 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     for j, name in enumerate(names):
         recording.log_series(f"profile/{name}", profile[:, j], candidate_color(j), short_name(name))
     for label, evaluation, b, color in (("initial", result.initial, 0, INITIAL_COLOR), ("best", result.final, best, BEST_COLOR)):
-        recording.log_motion(label, problem.body(evaluation)[b], evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)
+        recording.log_motion(label, problem.body_points(evaluation.q[b]), evaluation.tracked[b], BODY_POINTS_PER_MODULE, color)  # one run's
         for j, name in enumerate(names):  # a colour per candidate, lighter for the initial motion
             recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], candidate_color(j, label == "initial"),
                                  f"{label}/{short_name(name)}")

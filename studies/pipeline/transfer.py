@@ -21,6 +21,11 @@ from studies.pipeline.scene import Scene
 MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has nothing to learn from
 
 
+def path_length(points: np.ndarray) -> float:
+    """Length of the polyline through points (N, 3): m."""
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
 def make_robot(scene: Scene) -> ContinuumRobot:
     return ContinuumRobot(scene.robot.modules, scene.robot.rest_length, scene.robot.body_radius,
                           (scene.robot.min_stretch, scene.robot.max_stretch))
@@ -84,7 +89,7 @@ def extract_rewards(
     """Steps 1–2: FK, candidates along the demonstration, Ω^r with K^r components, μ̂^r(x)."""
     t, joints = demo.resampled(scene.policy.time_steps)
     tool = arm.tool_positions(joints)
-    travel = float(np.sum(np.linalg.norm(np.diff(tool, axis=0), axis=1)))
+    travel = path_length(tool)
     if travel < MIN_TOOL_TRAVEL:
         raise DemonstrationError(f"{demo.path}: the tool moves {travel * 1e3:.1f} mm in all; a demonstration must move it "
                                  f"(at least {MIN_TOOL_TRAVEL * 1e3:.0f} mm) for its rewards and its profile to mean anything")
