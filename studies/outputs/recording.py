@@ -28,9 +28,9 @@ a view's query to ``runs/<b>/**``. The blueprint keeps the two timelines in two 
 them (the time cursor is global: a view on the other timeline would be empty).
 
 Trials are collected in a :class:`studies.outputs.trial_log.TrialLog` (decimated, float32) while a
-study runs, and sent with ``send_columns``: one call per entity and run. Size: about 0.7 kB per
-trial (its path at :data:`TRACKED_POINTS` points; a body every :data:`BODY_EVERY` trials), plus
-about 0.3 MB for the scene and motions.
+study runs, and sent with ``send_columns``: one call per entity and run. The file grows with runs ×
+iterations: each trial's path at :data:`TRACKED_POINTS` points, a body every :data:`BODY_EVERY`
+trials (the measured sizes: docs/record/2026-12-17-limits.md; ``make bench`` checks the target).
 """
 
 from __future__ import annotations
