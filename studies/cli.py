@@ -246,7 +246,7 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
 
 # Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
 RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_components", "urdf", "tool_frame", "rule",
-                    "out", "overwrite")
+                    "out", "overwrite", "no_rrd")  # a recording is whole or absent: it is kept or left out as the study started
 
 
 def main(argv: list[str] | None = None) -> int:

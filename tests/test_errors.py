@@ -63,6 +63,7 @@ CASES = [
     (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
+    (["study", "tip", "--resume", "{tmp}", "--no-rrd"], "do not also give --no-rrd"),  # a recording is kept whole, or absent
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),

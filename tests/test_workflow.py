@@ -253,6 +253,59 @@ def test_interrupted_generalization_resumes_every_set(tmp_path):
     assert len(a["sets"]) == 3
     for x, y in zip(a["sets"], b["sets"]):
         assert x["return"] == y["return"] and x["partial"] is False
+    assert not list(out.rglob("trials.rrd"))  # started with --no-rrd: set 3, begun after the resume, records nothing either
+
+
+def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_path, capsys, monkeypatch):
+    """Set 1 finished, the scene edited, then the resume: the sets would come from two scenes."""
+    from studies.cli import main
+    from studies.runner import checkpoint
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")))
+    out = tmp_path / "generalize"
+    with monkeypatch.context() as patch:  # every checkpoint kept: as if interrupted in the last set
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        assert main(["study", "generalize", "--scene", str(scene), "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet",
+                     "--out", str(out)]) == 0
+    for finished in ("set_1", "set_2"):
+        checkpoint.clear(out / finished)
+    scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
+    before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".lock")
+    assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"the finished part {out / 'set_1'} was made with other scene" in err and err.count("\n") == 1
+    assert sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".lock") == before
+
+
+def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, capsys, monkeypatch):
+    """The checkpoint's blocks of recorded trials must cover every iteration it saved: else the
+    resumed recording would lack a block of trials."""
+    import shutil
+
+    from studies import registry
+    from studies.cli import main
+    from studies.pipeline.setup import StudySpec
+    from studies.runner import checkpoint
+    from studies.runner.run import run_study
+
+    iterations = CHECKPOINT_EVERY + 3  # two blocks: [0, 25) and [25, 28)
+    out = tmp_path / "unfinished"
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=iterations, seed=1), out, quiet=True, parallel_outputs=False)
+    blocks = sorted((out / ".checkpoint").glob("chunk_0.trials_*.npz"))
+    assert [b.name for b in blocks] == ["chunk_0.trials_000000.npz", f"chunk_0.trials_{CHECKPOINT_EVERY:06d}.npz"]
+    kept = tmp_path / "kept"
+    shutil.copytree(out / ".checkpoint", kept)
+    for missing, first in zip(blocks, (0, CHECKPOINT_EVERY)):
+        missing.unlink()
+        assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"the recorded trials of iterations {first}..{iterations - 1} are missing" in err and err.count("\n") == 1
+        shutil.copy(kept / missing.name, missing)
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0  # whole again: it resumes
+    assert sum(count_trials(out / "trials.rrd").values()) == iterations
 
 
 def small(out, *options):

@@ -90,15 +90,29 @@ class ChunkCheckpoint:
                               f"it); start again with --overwrite")
         progress = saved["progress"]
         if log is not None:
-            try:
-                for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
-                    start = int(path.stem.rsplit("_", 1)[1])
-                    if start < progress.iteration:
-                        with np.load(path) as block:
-                            log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
-            except DAMAGED as error:
-                raise self._damaged(error) from None
+            self._load_trials(log, progress.iteration)
         return progress
+
+    def _load_trials(self, log: TrialLog, iterations: int) -> None:
+        """Fill ``log`` with the saved blocks of trials, which must cover iterations [0, iterations)
+        one after the other: a recording resumed with a block missing would lack those trials."""
+        covered = 0  # the blocks so far hold iterations [0, covered)
+        try:
+            for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
+                start = int(path.stem.rsplit("_", 1)[1])
+                if start >= iterations:  # written just before a state that was not saved: done again
+                    continue
+                if start != covered:
+                    break
+                with np.load(path) as block:
+                    log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+                    covered = start + block["returns"].shape[1]
+        except DAMAGED as error:
+            raise self._damaged(error) from None
+        if covered < iterations:
+            raise ResumeError(f"cannot resume: the recorded trials of iterations {covered}..{iterations - 1} are missing "
+                              f"from {self.directory} (chunk {self.chunk}), so its recording would lack them; start "
+                              f"again with --overwrite")
 
 
 def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | None = None) -> dict[str, Any]:
@@ -184,7 +198,8 @@ RECORD_TYPES = {  # what a study writes in run.json, key by key
 }
 
 
-RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options")
+RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options",
+               "rrd")
 
 
 def spec_from_record(record: dict, options: Any) -> StudySpec:

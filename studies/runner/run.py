@@ -158,18 +158,21 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, job
 
     ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
     a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
-    (``trials.rrd``). ``jobs``: worker processes for the runs. ``parallel_outputs``: write the
-    recording and figures in a helper process forked before the refinement (``studies.outputs.io``),
-    so that its start-up overlaps the refinement; False writes them here, one after the other."""
+    (``trials.rrd``); a resume records as its study started, whatever ``rrd`` says. ``jobs``: worker
+    processes for the runs. ``parallel_outputs``: write the recording and figures in a helper process
+    forked before the refinement (``studies.outputs.io``), so that its start-up overlaps the
+    refinement; False writes them here, one after the other."""
     out = Path(out)
     with OutputDirectory(out) as directory:
-        if resume:
-            checkpoint.read_spec(out)  # a clear error when there is nothing to resume
+        saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite)
         parts = study.parts(spec)
         if not parts:
             return _run_refinement(study, spec, out, rrd, jobs, quiet, resume, parallel_outputs)
-        checkpoint.write_spec(out, checkpoint.spec_record(spec, study.options_record(spec.options)))
+        if saved is not None:  # every part records as the study started: a part begun after the resume too
+            rrd = saved["rrd"]
+        else:
+            checkpoint.write_spec(out, {**checkpoint.spec_record(spec, study.options_record(spec.options)), "rrd": rrd})
         summaries: list[Summary] = []
         for name, part in parts.items():
             where = out / name
@@ -202,7 +205,7 @@ RESUMED_KEYS = {
 
 def _check_resume(out: Path, saved: dict, record: dict) -> None:
     """Refuse to resume when ``record`` (run.json as the same spec gives it now) differs from ``saved``."""
-    missing = [key for key in (*RESUMED_KEYS, "rrd", "chunks", "study_id") if key not in saved]
+    missing = [key for key in (*RESUMED_KEYS, "chunks", "study_id") if key not in saved]
     if missing:
         raise ResumeError(f"cannot resume {out}: {checkpoint.spec_path(out)} lacks {missing}; it was not written by "
                           f"this version of ctxreward")

@@ -1,0 +1,183 @@
+"""Property-based checks of bad input (hypothesis): any value of a scene key, any content of an
+interrupted study's run.json, either runs to finite numbers or is refused in one line (exit 2)
+with the output directory as it was.
+
+How many examples, and whether they are the same every run: the profiles in ``conftest.py``.
+"""
+
+import json
+import math
+import tomllib
+
+import pytest
+from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import strategies as st
+
+from studies.cli import main
+from studies.pipeline.scene import DEFAULT_SCENE
+
+DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
+
+EXAMPLES = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # capsys: read per example
+
+
+# --- values -----------------------------------------------------------------------------------
+
+scalars = st.one_of(
+    st.integers(),  # beyond 64 bits too
+    st.integers(-3, 300),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-5.0, 5.0),
+    st.booleans(),
+    st.text(st.characters(exclude_categories=("Cc", "Cs")), max_size=8),
+)
+values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=4), max_leaves=6)
+
+
+def toml_value(value) -> str:
+    """``value`` written as TOML (the standard library reads TOML, it does not write it)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf") if math.isinf(value) else repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON's escapes are TOML's, for these characters
+    return "[" + ", ".join(toml_value(v) for v in value) + "]"
+
+
+def toml_document(document: dict) -> str:
+    top = [f"{key} = {toml_value(value)}" for key, value in document.items() if not isinstance(value, dict)]
+    tables = [f"[{name}]\n" + "\n".join(f"{k} = {toml_value(v)}" for k, v in table.items())
+              for name, table in document.items() if isinstance(table, dict)]
+    return "\n".join(top) + "\n\n" + "\n\n".join(tables) + "\n"
+
+
+SCENE = tomllib.loads(DEFAULT_SCENE.read_text())
+SCENE["demonstration"]["file"] = str(DEMO)
+KEYS = [(section, key) for section, table in SCENE.items() if isinstance(table, dict) and section != "generalize"
+        for key in table if (section, key) != ("demonstration", "file")]
+
+
+def snapshot(directory):
+    """Every file under ``directory`` (but its lock) with its size and modification time."""
+    return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns)
+                  for p in directory.rglob("*") if p.name != ".lock") if directory.exists() else None
+
+
+def assert_refused_in_one_line(capsys, status, before, directory):
+    err = capsys.readouterr().err
+    assert status == 2, err
+    assert err.startswith("ctxreward: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
+    assert snapshot(directory) == before
+
+
+# --- scene values -------------------------------------------------------------------------------
+
+def test_the_toml_writer_reads_back():
+    assert tomllib.loads(toml_document(SCENE)) == SCENE
+
+
+def test_keys_cover_every_section_a_study_reads():
+    assert {section for section, _ in KEYS} == {"demonstration", "rewards", "obstacle", "robot", "policy", "refinement", "midpoint"}
+    assert len(KEYS) >= 25
+
+
+def near(value):
+    """Values like ``value`` (the shipped scene's): most of them are accepted, and run."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return st.integers(0, 3 * value + 3)
+    if isinstance(value, float):
+        return st.floats(0.01, 100.0).map(lambda factor: value * factor)
+    if isinstance(value, list) and value and all(isinstance(v, float) for v in value):  # a point: moved by up to 0.2 m
+        return st.tuples(*[st.floats(-0.2, 0.2) for _ in value]).map(lambda d: [v + e for v, e in zip(value, d)])
+    return values
+
+
+@st.composite
+def scene_edits(draw):
+    """A key of the scene, and a value for it: any value, or one like the shipped one."""
+    section, key = draw(st.sampled_from(KEYS))
+    return section, key, draw(st.one_of(values, near(SCENE[section][key])))
+
+
+@pytest.mark.slow  # a value that is accepted runs a small study
+@EXAMPLES
+@given(edit=scene_edits())
+def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_path_factory, capsys, edit):
+    section, key, value = edit
+    document = json.loads(json.dumps(SCENE))  # a deep copy
+    document[section][key] = value
+    folder = tmp_path_factory.mktemp("scene")
+    scene = folder / "scene.toml"
+    scene.write_text(toml_document(document))
+    out = folder / "out"
+    study = "midpoint" if section == "midpoint" else "tip"
+    capsys.readouterr()
+    status = main(["study", study, "--scene", str(scene), "--runs", "1", "--iterations", "1", "--no-rrd", "--quiet",
+                   "--serial-outputs", "--out", str(out)])
+    event(f"exit {status}")
+    if status == 0:
+        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
+        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
+        assert summary["claims"]["runs_within_limits"] in (0, 1)
+    else:
+        assert_refused_in_one_line(capsys, status, None, out)
+
+
+# --- run.json of an interrupted study ----------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def interrupted(tmp_path_factory):
+    """A small tip study whose checkpoint was kept, as an interrupted study's is, and its run.json."""
+    from studies import registry
+    from studies.pipeline.setup import StudySpec
+    from studies.runner import checkpoint
+    from studies.runner.run import run_study
+
+    out = tmp_path_factory.mktemp("interrupted") / "out"
+    clear = checkpoint.clear
+    checkpoint.clear = lambda out: None
+    try:
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1), out, rrd=False, quiet=True)
+    finally:
+        checkpoint.clear = clear
+    return out, json.loads(checkpoint.spec_path(out).read_text())
+
+
+json_values = st.recursive(
+    st.one_of(st.none(), st.booleans(), st.integers(), st.floats(), st.text(max_size=8)),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3), max_leaves=6)
+
+
+@st.composite
+def edited_records(draw, original: dict):
+    """run.json with one key set to any JSON value, a key left out, or not an object at all."""
+    kind = draw(st.sampled_from(["set", "delete", "not an object"]))
+    if kind == "not an object":
+        return draw(json_values.filter(lambda v: not isinstance(v, dict)))
+    record = dict(original)
+    key = draw(st.sampled_from(sorted(original)) | st.text(max_size=6))
+    if kind == "delete":
+        record.pop(key, None)
+    else:
+        record[key] = draw(json_values)
+    return record
+
+
+@pytest.mark.slow  # made from a small study
+@EXAMPLES
+@given(data=st.data())
+def test_any_edit_of_run_json_is_refused_in_one_line_and_changes_nothing(interrupted, capsys, data):
+    out, original = interrupted
+    record = data.draw(edited_records(original))
+    assume(json.dumps(record, sort_keys=True) != json.dumps(original, sort_keys=True))
+    path = out / ".checkpoint" / "run.json"
+    path.write_text(json.dumps(record))
+    try:
+        before = snapshot(out)
+        capsys.readouterr()
+        assert_refused_in_one_line(capsys, main(["study", "tip", "--resume", str(out), "--quiet"]), before, out)
+    finally:
+        path.write_text(json.dumps(original, indent=2))
