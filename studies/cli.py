@@ -1,13 +1,13 @@
 """The ``ctxreward`` command.
 
     ctxreward study <name> [--runs R] [--iterations I] [--seed S] [--scene FILE] [--demo FILE] [--out DIR]
-                           [--rule PRESET[+OPTION=VALUE...]] [--no-rrd] [--jobs N] [--quiet] [--resume OUT] [study options]
+                           [--rule PRESET[+OPTION=VALUE...]] [--no-rrd] [--no-figures] [--jobs N] [--quiet] [--resume OUT] [study options]
         tip, generalize [--viapoints "x,y,z;x,y,z;x,y,z"], midpoint [--point 1.5], and every study
         the registry finds (``studies.registry``)
     ctxreward compare [--study tip] [--scene FILE] [--suite] [--methods paper,tip,cma,...] [--runs R] [--iterations I] [--seed S]
     ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo]
     ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
-                    [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd]
+                    [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd] [--no-figures]
 
 Bad input (an :class:`~kinematics.errors.InputError`: scene, demonstration, via-point string, URDF,
 option values, a directory to resume) exits with status 2 and one line saying what is wrong; any
@@ -142,6 +142,8 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--tool-frame", help="its end-effector frame (default: tool)")
     sub.add_argument("--out", type=_directory, help=f"output directory (default: results/{name})")
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
+    sub.add_argument("--no-figures", action="store_true",
+                     help="do not draw the figures (*.png): for scripted studies read by their summary.json")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_argument("--serial-outputs", action="store_true",
@@ -200,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--scheduler", type=_scheduler, help="address of a Dask distributed scheduler (tcp://host:8786)")
     sweep.add_argument("--out", type=_directory, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
     sweep.add_argument("--rrd", action="store_true", help="also write each study's trials.rrd")
+    sweep.add_argument("--no-figures", action="store_true", help="do not draw each study's figures (*.png)")
     sweep.add_argument("--quiet", action="store_true", help="no progress lines")
     return parser
 
@@ -216,7 +219,8 @@ def run_sweep_command(args: argparse.Namespace) -> list[dict]:
     for scene in scenes:
         registry.load_scene(scene)  # a bad scene fails here, before any study starts
     specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
-    return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd, quiet=args.quiet)
+    return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd,
+                     figures=not args.no_figures, quiet=args.quiet)
 
 
 def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, Path]:
@@ -239,14 +243,14 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
-    summary = run_study(study, spec, out, rrd=not args.no_rrd, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
+    summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
                         overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
     return summary, out
 
 
 # Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
 RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_components", "urdf", "tool_frame", "rule",
-                    "out", "overwrite", "no_rrd")  # a recording is whole or absent: it is kept or left out as the study started
+                    "out", "overwrite", "no_rrd", "no_figures")  # the outputs are those the study started with: a recording whole or absent
 
 
 def main(argv: list[str] | None = None) -> int:

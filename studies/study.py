@@ -84,6 +84,7 @@ class Study:
         refinement, in the output directory itself."""
         return {}
 
-    def combine(self, out: Path, summaries: list[Summary]) -> GeneralizeSummary:
-        """The top-level summary (and any files of its own in ``out``) of a study made of :meth:`parts`."""
+    def combine(self, out: Path, summaries: list[Summary], figures: bool = True) -> GeneralizeSummary:
+        """The top-level summary (and any files of its own in ``out``; figures only with ``figures``)
+        of a study made of :meth:`parts`."""
         raise NotImplementedError(f"the {self.name} study has parts but does not combine them")

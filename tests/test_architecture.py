@@ -108,7 +108,7 @@ def test_a_new_study_runs_from_its_one_module(tmp_path):
 
     scene = ROOT / "studies" / "scenes" / "four_modules.toml"
     assert main(["study", "vertical_line", "--scene", str(scene), "--runs", "2", "--iterations", "4",
-                 "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+                 "--out", str(tmp_path), "--no-rrd", "--no-figures", "--quiet"]) == 0
     s = read_summary(tmp_path / "summary.json")
     assert s.study == "vertical_line" and s.study_fields["locked_task"] == "tip_on_vertical_line"
     assert s.tip_drift["position_m"] <= 1e-6
@@ -203,7 +203,7 @@ def test_a_scene_names_a_lock_of_ones_own_and_a_resume_imports_it_again(tmp_path
     with monkeypatch.context() as patch:  # keep the checkpoint, as an interrupted study's is
         patch.setattr(checkpoint, "clear", lambda out: None)
         assert main(["study", "midpoint", "--scene", str(scene), "--runs", "2", "--iterations", "3", "--out", str(out),
-                     "--no-rrd", "--quiet"]) == 0
+                     "--no-rrd", "--no-figures", "--quiet"]) == 0
     s = read_summary(out / "summary.json")
     assert s.study_fields["locked_task"] == "tip_on_vertical_line" and s.tip_drift["position_m"] <= 1e-6
     assert json.loads((out / ".checkpoint" / "run.json").read_text())["options"]["lock"] is None  # the scene's lock: read again
@@ -220,6 +220,6 @@ def test_the_custom_lock_example_records_its_lock_by_import_path(tmp_path, monke
     from studies.runner import checkpoint
 
     monkeypatch.setattr(checkpoint, "clear", lambda out: None)
-    summary = custom_lock.main(tmp_path, runs=2, iterations=3, rrd=False, quiet=True)
+    summary = custom_lock.main(tmp_path, runs=2, iterations=3, rrd=False, figures=False, quiet=True)
     assert summary.study_fields["locked_task"] == "tip_on_vertical_line"
     assert json.loads((tmp_path / ".checkpoint" / "run.json").read_text())["options"]["lock"] == custom_lock.LOCK

@@ -27,7 +27,7 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     # each rule's entry is exactly the tip study with that rule, the same seed and budget
     for rule in ("paper", "tip"):
-        study = run_study(TIP, spec.with_(rule=rule), tmp_path / rule, rrd=False, quiet=True)
+        study = run_study(TIP, spec.with_(rule=rule), tmp_path / rule, rrd=False, figures=False, quiet=True)
         entry = table["scenes"][0]["methods"][rule]
         np.testing.assert_allclose(entry["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
         assert entry["runs_closer_than_demo"] == study.claims.runs_closer_than_demo
@@ -101,7 +101,7 @@ def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method):
     from threadpoolctl import threadpool_limits
 
     spec = StudySpec("tip", runs=2, iterations=3, reward_components=method)
-    s = run_study(TIP, spec, tmp_path, rrd=False, quiet=True)
+    s = run_study(TIP, spec, tmp_path, rrd=False, figures=False, quiet=True)
     setup = TIP.build_setup(spec)
     assert setup.scene.rewards.context == "time"
     data = np.column_stack([setup.demo_rewards.t, setup.demo_rewards.rewards])
@@ -133,7 +133,7 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     text = DEFAULT_SCENE.read_text().replace('context = "time" ', 'context = "time+obstacle_distance" ')
     scene.write_text(text.replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")))
     spec = StudySpec("tip", scene_path=scene, runs=3, iterations=20)
-    s = run_study(TIP, spec, tmp_path / "out", rrd=False, quiet=True)
+    s = run_study(TIP, spec, tmp_path / "out", rrd=False, figures=False, quiet=True)
     assert s.reward_context == "time+obstacle_distance" and s.claims.runs_improved == 3
 
     setup = TIP.build_setup(spec)

@@ -253,7 +253,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsy
 
     monkeypatch.setattr(cache.os, "replace", full)
     out = tmp_path / "out"
-    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--serial-outputs", "--out", str(out)]) == 2
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--no-figures", "--quiet", "--serial-outputs", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "No space left on device" in err and "summary.json" in err and err.count("\n") == 1
     assert not (out / "summary.json").exists() and not list(out.glob(".summary.json.*"))  # nothing half-written

@@ -27,7 +27,7 @@ def assert_close(actual, expected, where=""):
 
 
 def test_the_paper_rule_gives_its_golden_summary(tmp_path):
-    assert main(["study", "tip", "--rule", "paper+limits=false", "--seed", "3", "--runs", "4", "--iterations", "40", "--no-rrd", "--quiet",
+    assert main(["study", "tip", "--rule", "paper+limits=false", "--seed", "3", "--runs", "4", "--iterations", "40", "--no-rrd", "--no-figures", "--quiet",
                  "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     golden = json.loads(GOLDEN.read_text())

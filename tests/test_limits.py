@@ -75,7 +75,7 @@ def test_the_refinement_keeps_every_final_motion_within_the_limits(tmp_path, stu
         out = tmp_path / limits
         preset = "tip" if study == "tip" else "tip_locked"
         assert main(["study", study, "--scene", str(scene), "--seed", str(seed), "--runs", "4", "--iterations", "40",
-                     "--rule", f"{preset}+limits={limits}", "--no-rrd", "--quiet", "--out", str(out)]) == 0
+                     "--rule", f"{preset}+limits={limits}", "--no-rrd", "--no-figures", "--quiet", "--out", str(out)]) == 0
         summary = json.loads((out / "summary.json").read_text())
         counted = recount(out)  # from results.npz with plain numpy
         assert counted["runs_within_limits"] == summary["claims"]["runs_within_limits"]
@@ -91,7 +91,7 @@ def test_the_refinement_keeps_every_final_motion_within_the_limits(tmp_path, stu
 
 @pytest.mark.slow
 def test_a_low_start_is_transferred_within_the_limits_and_meets_the_claims(tmp_path):
-    assert main(["study", "midpoint", "--scene", str(LOW_START), "--runs", "10", "--no-rrd", "--quiet", "--out", str(tmp_path)]) == 0
+    assert main(["study", "midpoint", "--scene", str(LOW_START), "--runs", "10", "--no-rrd", "--no-figures", "--quiet", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     counted = recount(tmp_path)
     assert counted == {k: summary["claims"][k] for k in counted}
@@ -106,7 +106,7 @@ def test_a_low_start_is_transferred_within_the_limits_and_meets_the_claims(tmp_p
 @pytest.mark.slow
 def test_a_tracked_point_anywhere_on_the_body_runs_or_is_refused_before_anything_is_written(tmp_path, capsys):
     out = tmp_path / "s155"
-    assert main(["study", "midpoint", "--point", "1.55", "--runs", "2", "--iterations", "4", "--no-rrd", "--quiet", "--out", str(out)]) == 0
+    assert main(["study", "midpoint", "--point", "1.55", "--runs", "2", "--iterations", "4", "--no-rrd", "--no-figures", "--quiet", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tracked_point"] == 1.55 and summary["claims"]["runs_within_limits"] == 2
     for point, message in (("1e-300", "too close to the base"), ("0.3", "out of reach")):

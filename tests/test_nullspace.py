@@ -135,7 +135,7 @@ def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
 
     scene = str(DEFAULT_SCENE.parent / "four_modules.toml")
     assert main(["study", "midpoint", "--scene", scene, "--runs", "3", "--iterations", "5",
-                 "--out", str(tmp_path), "--no-rrd", "--quiet"]) == 0
+                 "--out", str(tmp_path), "--no-rrd", "--no-figures", "--quiet"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["tracked_point"] == 2.0 and set(s["tip_drift"]) == {"position_m", "refused_steps"}
     assert s["tip_drift"]["position_m"] <= 1e-6
@@ -148,7 +148,7 @@ def test_four_module_robot_keeps_only_its_tip_position(tmp_path):
 def test_custom_lock_example(tmp_path):
     from studies.examples.custom_lock import main
 
-    s = main(tmp_path, runs=2, iterations=4, rrd=False, quiet=True)
+    s = main(tmp_path, runs=2, iterations=4, rrd=False, figures=False, quiet=True)
     assert s.tip_drift["position_m"] <= 1e-6
     q = np.load(tmp_path / "results.npz")["final_q"].reshape(-1, 12)
     tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)

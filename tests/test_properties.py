@@ -115,7 +115,7 @@ def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_pa
     out = folder / "out"
     study = "midpoint" if section == "midpoint" else "tip"
     capsys.readouterr()
-    status = main(["study", study, "--scene", str(scene), "--runs", "1", "--iterations", "1", "--no-rrd", "--quiet",
+    status = main(["study", study, "--scene", str(scene), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
                    "--serial-outputs", "--out", str(out)])
     event(f"exit {status}")
     if status == 0:
@@ -140,7 +140,7 @@ def interrupted(tmp_path_factory):
     clear = checkpoint.clear
     checkpoint.clear = lambda out: None
     try:
-        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1), out, rrd=False, quiet=True)
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1), out, rrd=False, figures=False, quiet=True)
     finally:
         checkpoint.clear = clear
     return out, json.loads(checkpoint.spec_path(out).read_text())

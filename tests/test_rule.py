@@ -166,7 +166,7 @@ def test_a_scene_sets_the_rule_and_a_bad_one_names_its_key(tmp_path):
 def test_the_command_line_takes_a_rule_with_options_and_refuses_a_bad_one(tmp_path, capsys):
     from studies.cli import main
 
-    assert main(["study", "tip", "--runs", "2", "--iterations", "3", "--no-rrd", "--quiet", "--out", str(tmp_path / "a"),
+    assert main(["study", "tip", "--runs", "2", "--iterations", "3", "--no-rrd", "--no-figures", "--quiet", "--out", str(tmp_path / "a"),
                  "--rule", "tip+pass_guard=1"]) == 0
     settings = json.loads((tmp_path / "a" / "summary.json").read_text())["update_rule"]
     assert settings == parse_rule("tip+pass_guard=1").settings() and settings["pass_guard"] == 1

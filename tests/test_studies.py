@@ -185,9 +185,9 @@ def test_recording_blueprint_shows_every_entity_in_a_view_of_its_timeline(small_
 @pytest.mark.parametrize("rule", ["paper", "tip_locked", "tip"])  # eq. 3; relative credit of whole trials with mirrored trials, the pass guard and shaped exploration; per phase with mean trials and the adaptive floor
 def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
     spec = StudySpec("tip", runs=4, iterations=10, seed=3, rule=rule)
-    one = run_study(spec, tmp_path / "a", rrd=False, quiet=True)
-    two = run_study(spec, tmp_path / "b", rrd=False, jobs=2, quiet=True)
-    again = run_study(spec, tmp_path / "c", rrd=False, quiet=True)
+    one = run_study(spec, tmp_path / "a", rrd=False, figures=False, quiet=True)
+    two = run_study(spec, tmp_path / "b", rrd=False, figures=False, jobs=2, quiet=True)
+    again = run_study(spec, tmp_path / "c", rrd=False, figures=False, quiet=True)
     for key in ("returns", "viapoint_distance", "contact_free"):
         assert getattr(one, key) == getattr(two, key) == getattr(again, key)
     assert one.update_rule == parse_rule(rule).settings()
@@ -196,7 +196,7 @@ def test_same_seed_same_numbers_any_jobs(tmp_path, rule):
 @pytest.mark.slow
 def test_tip_study_shows_the_papers_claims(tmp_path):
     """Default scene, 30 runs × 300 iterations (Sections IV-A, IV-B)."""
-    s = run_study(StudySpec("tip"), tmp_path, rrd=False, quiet=True, jobs=2)  # the same numbers for any --jobs
+    s = run_study(StudySpec("tip"), tmp_path, rrd=False, figures=False, quiet=True, jobs=2)  # the same numbers for any --jobs
     c = s.claims
     names = s.candidates
     assert s.reward_profile_max[names.index("viapoint_1")] < 0.05
@@ -212,7 +212,7 @@ def test_tip_study_shows_the_papers_claims(tmp_path):
 @pytest.mark.slow
 def test_generalize_shows_the_papers_claims(tmp_path):
     """The three displaced via-point sets of the scene (Section IV-C)."""
-    assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--quiet", "--jobs", "2"]) == 0
+    assert main(["study", "generalize", "--out", str(tmp_path), "--no-rrd", "--no-figures", "--quiet", "--jobs", "2"]) == 0
     top = json.loads((tmp_path / "summary.json").read_text())
     assert len(top["sets"]) == 3
     for k, s in enumerate(top["sets"], start=1):
@@ -221,7 +221,7 @@ def test_generalize_shows_the_papers_claims(tmp_path):
         assert counted["runs_improved"] == 30 and counted["runs_contact_free"] == 30 and counted["runs_within_limits"] == 30
         assert counted["runs_closer_than_demo"] >= 27 and counted["runs_closer_than_initial"] >= 27
     report = (tmp_path / "report.md").read_text()
-    assert (tmp_path / "returns.png").stat().st_size > 0 and report.count("](set_") == 3
+    assert report.count("](set_") == 3 and "No figures (--no-figures)" in report
     set_report = (tmp_path / "set_1" / "report.md").read_text()
     assert "trials.rrd" not in set_report and "--no-rrd" in set_report  # no link to a recording that was not written
     assert f"{np.mean(top['sets'][1]['return']['final']):.2f} ±" in report

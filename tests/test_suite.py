@@ -45,7 +45,7 @@ def test_suite_demonstration_is_the_generator_output():
 @pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5), ("suite_f_four_modules", 19)])
 def test_default_rule_holds_the_tip_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
-    s = run_study(registry.get("tip"), StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True, jobs=2)
+    s = run_study(registry.get("tip"), StudySpec("tip", scene_path=path, seed=seed), tmp_path, rrd=False, figures=False, quiet=True, jobs=2)
     assert s.update_rule == PRESETS["tip"].settings()  # the tip studies' default
     c = s.claims
     assert c.relevant_viapoints == ["viapoint_2", "viapoint_3"] and c.initial_contact_steps > 0
@@ -62,11 +62,11 @@ def test_nullspace_exploration_keeps_the_pass_that_isotropic_noise_gives_up(tmp_
     closer than the demonstration); the default, exploring the tip's nullspace, keeps the pass."""
     scene = Path(__file__).parent / "data" / "random_14_21.toml"
     tip = registry.get("tip")
-    wide = run_study(tip, StudySpec("tip", scene_path=scene, seed=2), tmp_path / "wide", rrd=False, quiet=True, jobs=2)
+    wide = run_study(tip, StudySpec("tip", scene_path=scene, seed=2), tmp_path / "wide", rrd=False, figures=False, quiet=True, jobs=2)
     assert wide.update_rule["nullspace_exploration"] == PRESETS["tip"].exploration.nullspace > 1
     c = wide.claims
     assert c.runs_closer_than_demo >= 27 and c.runs_closer_than_initial >= 27 and c.runs_contact_free == 30
-    plain = run_study(tip, StudySpec("tip", scene_path=scene, seed=2, rule="tip+nullspace_exploration=1"), tmp_path / "plain", rrd=False,
+    plain = run_study(tip, StudySpec("tip", scene_path=scene, seed=2, rule="tip+nullspace_exploration=1"), tmp_path / "plain", rrd=False, figures=False,
                     quiet=True, jobs=2)
     assert plain.claims.runs_contact_free == 30 and plain.claims.runs_closer_than_demo < 10
 
@@ -106,7 +106,7 @@ def test_the_room_check_rejects_a_transfer_already_on_a_viapoint(tmp_path):
 @pytest.mark.parametrize("name, seed", [("suite_a", 4), ("suite_b", 8), ("suite_c", 9), ("suite_f_four_modules", 21)])  # seeds chosen before running
 def test_default_rule_holds_the_midpoint_claims_on_suite_scenes(tmp_path, name, seed):
     path = next(p for p in suite_scenes() if p.stem == name)
-    s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, quiet=True,
+    s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=seed), tmp_path, rrd=False, figures=False, quiet=True,
                                      jobs=1)
     c = s.claims
     assert c.initial_contact_steps > 0
@@ -124,7 +124,7 @@ def test_the_pass_guard_holds_a_miss_of_the_tip_locked_default_without_it(tmp_pa
     counts = {}
     without = "tip_locked+pass_guard=0+nullspace_exploration=1"
     for rule in (without, "tip_locked"):
-        s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=31, rule=rule), tmp_path / rule.replace('+', '_'), rrd=False,
+        s = run_study(registry.get("midpoint"), StudySpec("midpoint", scene_path=path, seed=31, rule=rule), tmp_path / rule.replace('+', '_'), rrd=False, figures=False,
                                          quiet=True, jobs=1)
         assert s.claims.runs_contact_free == 20 and s.update_rule["name"] == "tip_locked"
         counts[rule] = s.claims.runs_closer_than_initial

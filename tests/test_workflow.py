@@ -62,7 +62,7 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
     import fcntl
 
     out = tmp_path / "killed"
-    process = start_study(out, "--jobs", "2", "--no-rrd")
+    process = start_study(out, "--jobs", "2", "--no-rrd", "--no-figures")
     wait_for_checkpoint(out, process, 2)
     workers = children(process.pid)
     assert len(workers) >= 2
@@ -104,7 +104,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     assert resumed.returncode == 0, resumed.stderr
     assert resumed.stdout.splitlines()[-1] == f"results in {out}/"  # where the resumed study is, not results/tip/
     reference = tmp_path / "reference"
-    straight = start_study(reference, "--no-rrd")
+    straight = start_study(reference, "--no-rrd", "--no-figures")
     straight.communicate(timeout=120)
     assert straight.returncode == 0
     a, b = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
@@ -126,7 +126,7 @@ def unfinished(tmp_path, monkeypatch):
     out = tmp_path / "unfinished"
     with monkeypatch.context() as patch:
         patch.setattr(checkpoint, "clear", lambda out: None)
-        run_study(registry.get("tip"), StudySpec("tip", runs=2, iterations=4, seed=1), out, rrd=False, quiet=True)
+        run_study(registry.get("tip"), StudySpec("tip", runs=2, iterations=4, seed=1), out, rrd=False, figures=False, quiet=True)
     return out
 
 
@@ -233,7 +233,7 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
 
 def test_interrupted_generalization_resumes_every_set(tmp_path):
     out = tmp_path / "generalize"
-    command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd",
+    command = [sys.executable, "-m", "studies.cli", "study", "generalize", "--out", str(out), "--quiet", "--no-rrd", "--no-figures",
                "--runs", "2", "--iterations", "400"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
@@ -253,7 +253,7 @@ def test_interrupted_generalization_resumes_every_set(tmp_path):
     assert len(a["sets"]) == 3
     for x, y in zip(a["sets"], b["sets"]):
         assert x["return"] == y["return"] and x["partial"] is False
-    assert not list(out.rglob("trials.rrd"))  # started with --no-rrd: set 3, begun after the resume, records nothing either
+    assert not list(out.rglob("trials.rrd")) and not list(out.rglob("*.png"))  # as started: set 3, begun after the resume, too
 
 
 def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_path, capsys, monkeypatch):
@@ -268,6 +268,7 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
         patch.setattr(checkpoint, "clear", lambda out: None)
         assert main(["study", "generalize", "--scene", str(scene), "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet",
                      "--out", str(out)]) == 0
+    assert (out / "returns.png").stat().st_size > 0 and "[returns of every set on one scale](returns.png)" in (out / "report.md").read_text()
     for finished in ("set_1", "set_2"):
         checkpoint.clear(out / finished)
     scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
@@ -311,7 +312,7 @@ def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, c
 def small(out, *options):
     from studies.cli import main
 
-    return main(["study", "tip", "--runs", "2", "--iterations", "3", "--no-rrd", "--quiet", "--out", str(out), *options])
+    return main(["study", "tip", "--runs", "2", "--iterations", "3", "--no-rrd", "--no-figures", "--quiet", "--out", str(out), *options])
 
 
 def test_a_second_writer_is_refused_naming_the_holder(tmp_path, capsys):
@@ -359,7 +360,7 @@ def test_overwrite_never_clears_a_directory_ctxreward_did_not_make(tmp_path, cap
 
 def test_an_interrupted_study_is_kept_and_a_damaged_checkpoint_is_a_clear_error(tmp_path, capsys):
     out = tmp_path / "interrupted"
-    process = start_study(out, "--no-rrd")
+    process = start_study(out, "--no-rrd", "--no-figures")
     wait_for_checkpoint(out, process, 1)
     process.send_signal(signal.SIGINT)
     process.communicate(timeout=60)
@@ -394,11 +395,11 @@ def test_a_checkpoint_removal_cut_short_gives_one_consistent_advice(tmp_path, ca
     from studies.cli import main
 
     out = tmp_path / "finished"
-    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--out", str(out)]) == 0
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--no-figures", "--quiet", "--out", str(out)]) == 0
     (out / ".checkpoint").mkdir()
     (out / ".checkpoint" / "chunk_0.pkl").write_bytes(b"left over")
     capsys.readouterr()
-    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--quiet", "--out", str(out)]) == 2
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--no-figures", "--quiet", "--out", str(out)]) == 2
     new = capsys.readouterr().err
     assert "a finished study" in new and "--resume" not in new and "--overwrite" in new
     assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
@@ -420,7 +421,24 @@ def test_a_resume_refuses_after_the_urdf_changed(tmp_path, capsys, monkeypatch):
     out = tmp_path / "unfinished"
     with monkeypatch.context() as patch:
         patch.setattr(checkpoint, "clear", lambda out: None)
-        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1, urdf=urdf), out, rrd=False, quiet=True)
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1, urdf=urdf), out, rrd=False, figures=False, quiet=True)
     urdf.write_text(URDF_PATH.read_text() + "\n<!-- an edit -->\n")
     assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
     assert "the URDF file changed" in capsys.readouterr().err
+
+
+def test_a_resume_writes_the_outputs_its_study_started_with(tmp_path, capsys, monkeypatch):
+    """Started with --no-rrd --no-figures, resumed without them: still no recording and no figure,
+    and the report says so (a recording would lack the trials before the resume)."""
+    from studies.cli import main
+    from studies.runner import checkpoint
+
+    out = tmp_path / "unfinished"
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--no-figures", "--quiet", "--out", str(out)]) == 0
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0
+    assert not (out / "trials.rrd").exists() and not list(out.glob("*.png"))
+    report = (out / "report.md").read_text()
+    assert "No figures (--no-figures); no recording of the trials (--no-rrd)." in report and "](motion.png)" not in report
+    assert not (out / ".checkpoint").exists()

@@ -93,22 +93,23 @@ class GeneralizeStudy(Study):
                 raise OptionError(f"via-point set {k + 1} has {len(viapoints)} points; the scene has {len(scene.rewards.viapoints)}")
         return {f"set_{k}": spec.with_(options=GeneralizeOptions(viapoints=tuple(viapoints))) for k, viapoints in enumerate(sets, start=1)}
 
-    def combine(self, out: Path, summaries: list[Summary]) -> GeneralizeSummary:
-        """summary.json and report.md with every set, and returns.png of every set on one scale."""
+    def combine(self, out: Path, summaries: list[Summary], figures: bool = True) -> GeneralizeSummary:
+        """summary.json and report.md with every set, and (with ``figures``) returns.png of every set on one scale."""
         top = GeneralizeSummary(summaries)
-        curves = []
-        for k in range(1, len(summaries) + 1):
-            with np.load(out / f"set_{k}" / "results.npz") as results:
-                curves.append(results["curve"])
-        plot_returns_of_sets(curves, [s.returns.initial[0] for s in summaries], [s.returns.demo for s in summaries],
-                             [f"set {k}" for k in range(1, len(summaries) + 1)], out / "returns.png")
-        atomic_write(out / "report.md", generalize_report(top).encode())
+        if figures:
+            curves = []
+            for k in range(1, len(summaries) + 1):
+                with np.load(out / f"set_{k}" / "results.npz") as results:
+                    curves.append(results["curve"])
+            plot_returns_of_sets(curves, [s.returns.initial[0] for s in summaries], [s.returns.demo for s in summaries],
+                                 [f"set {k}" for k in range(1, len(summaries) + 1)], out / "returns.png")
+        atomic_write(out / "report.md", generalize_report(top, figures).encode())
         atomic_write(out / "summary.json", top.write_text().encode())
         return top
 
 
-def generalize_report(top: GeneralizeSummary) -> str:
-    """The top-level report of a generalisation: one row per via-point set."""
+def generalize_report(top: GeneralizeSummary, figures: bool = True) -> str:
+    """The top-level report of a generalisation: one row per via-point set (and a link to its figure)."""
     first = top.sets[0]
     lines = [f"# generalize study (seed {first.seed}, {len(top.sets)} via-point sets, {first.runs} runs × {first.iterations} iterations each)",
              "", f"Scene `{first.scene}`; update rule {first.update_rule.get('name', 'paper')}. Every set's own report: `set_<k>/report.md`.",
@@ -120,7 +121,7 @@ def generalize_report(top: GeneralizeSummary) -> str:
         lines.append(f"| [{k}](set_{k}/report.md) | {points} | {s.returns.demo:.2f} | {s.returns.initial[0]:.2f} | "
                      f"{np.mean(s.returns.final):.2f} ± {np.std(s.returns.final):.2f} | {c.runs_improved}/{runs} | "
                      f"{c.runs_closer_than_demo}/{runs} | {c.runs_closer_than_initial}/{runs} | {c.runs_contact_free}/{runs} |")
-    lines += ["", "Figure: [returns of every set on one scale](returns.png)."]
+    lines += ["", "Figure: [returns of every set on one scale](returns.png)." if figures else "No figures (--no-figures)."]
     return "\n".join(lines) + "\n"
 
 

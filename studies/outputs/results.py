@@ -121,8 +121,9 @@ class StudyOutputs:
     filled); the recording and rewards.png draw its trials.
     """
 
-    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None, parallel: bool = True):
-        self.setup, self.out, self.rrd, self.log = setup, Path(out), rrd, log
+    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None, parallel: bool = True,
+                 figures: bool = True):
+        self.setup, self.out, self.rrd, self.log, self.figures = setup, Path(out), rrd, log, figures
         self.helpers = Helpers([self._recording_policy_returns, self._motion_rewards], ready=self._ready, parallel=parallel)
 
     def __enter__(self) -> "StudyOutputs":
@@ -137,7 +138,8 @@ class StudyOutputs:
         self.helpers.run((result, filled), lambda: _write_arrays(self.setup, result, self.out))
 
     def _ready(self) -> None:
-        figures.warm_up()
+        if self.figures:
+            figures.warm_up()
         if self.rrd:
             import rerun  # noqa: F401  # its start-up, here rather than when the results are due
 
@@ -154,6 +156,8 @@ class StudyOutputs:
             from studies.outputs.recording import write_recording  # rerun's start-up, only when recording
 
             write_recording(out / "trials.rrd", setup, result, log)
+        if not self.figures:
+            return
         plot_policy(setup, result, out / "policy.png")
         plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
                      float(result.initial.returns[0]), setup.demo_return)
@@ -161,13 +165,17 @@ class StudyOutputs:
     def _motion_rewards(self, payload: tuple[RefinementResult, int]) -> None:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
+        if not self.figures:
+            return
         plot_motion(setup, result, out / "motion.png", list(setup.problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
         plot_rewards(setup, result, out / "rewards.png", log)
 
 
-def write_summary(out: Path, summary: Summary) -> None:
-    """report.md, then summary.json: the last file a finished study writes."""
-    atomic_write(Path(out) / "report.md", report_markdown(summary, recorded=(Path(out) / "trials.rrd").is_file()).encode())
+def write_summary(out: Path, summary: Summary, figures: bool = True) -> None:
+    """report.md, then summary.json: the last file a finished study writes. ``figures``: whether
+    the study drew its figures (not with --no-figures)."""
+    report = report_markdown(summary, recorded=(Path(out) / "trials.rrd").is_file(), figures=figures)
+    atomic_write(Path(out) / "report.md", report.encode())
     atomic_write(Path(out) / "summary.json", summary.write_text().encode())
 
 
@@ -202,8 +210,9 @@ def drift_text(drift: dict) -> str:
     return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
 
 
-def report_markdown(summary: Summary, recorded: bool = True) -> str:
-    """report.md of a study; ``recorded``: whether it wrote trials.rrd (not with --no-rrd)."""
+def report_markdown(summary: Summary, recorded: bool = True, figures: bool = True) -> str:
+    """report.md of a study; ``recorded``: whether it wrote trials.rrd (not with --no-rrd);
+    ``figures``: whether it drew its figures (not with --no-figures)."""
     c = summary.claims
     distance = summary.viapoint_distance
     final = np.array(distance.final)
@@ -243,9 +252,9 @@ def report_markdown(summary: Summary, recorded: bool = True) -> str:
     ]
     if summary.tip_drift is not None:
         lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
-    lines += ["", "Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), "
-              "[motion](motion.png) (like Figs. 5, 6), [policy](policy.png) (Ω^q before and after)"
-              + ("; every trial: `trials.rrd` (rerun)." if recorded else "; no recording of the trials (--no-rrd).")]
+    drawn = ("Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), [motion](motion.png) "
+             "(like Figs. 5, 6), [policy](policy.png) (Ω^q before and after)") if figures else "No figures (--no-figures)"
+    lines += ["", drawn + ("; every trial: `trials.rrd` (rerun)." if recorded else "; no recording of the trials (--no-rrd).")]
     return "\n".join(lines) + "\n"
 
 

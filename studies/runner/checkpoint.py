@@ -194,12 +194,12 @@ RECORD_TYPES = {  # what a study writes in run.json, key by key
     "reward_components": lambda v: v is None or _count(v) or v in ("auto", "dirichlet"),
     "urdf": lambda v: v is None or isinstance(v, str), "tool_frame": lambda v: isinstance(v, str),
     "rule": lambda v: v is None or isinstance(v, str), "options": lambda v: isinstance(v, dict),
-    "rrd": lambda v: isinstance(v, bool), "chunks": _count, "study_id": lambda v: isinstance(v, str),
+    "rrd": lambda v: isinstance(v, bool), "figures": lambda v: isinstance(v, bool), "chunks": _count, "study_id": lambda v: isinstance(v, str),
 }
 
 
 RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options",
-               "rrd")
+               "rrd", "figures")
 
 
 def spec_from_record(record: dict, options: Any) -> StudySpec:

@@ -152,14 +152,15 @@ class _Signals:
             signal.signal(number, handler)
 
 
-def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, jobs: int = 1, quiet: bool = False,
-              resume: bool = False, overwrite: bool = False, parallel_outputs: bool = True) -> Summary | GeneralizeSummary:
+def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, figures: bool = True, jobs: int = 1,
+              quiet: bool = False, resume: bool = False, overwrite: bool = False,
+              parallel_outputs: bool = True) -> Summary | GeneralizeSummary:
     """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
 
     ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
     a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
-    (``trials.rrd``); a resume records as its study started, whatever ``rrd`` says. ``jobs``: worker
-    processes for the runs. ``parallel_outputs``: write the recording and figures in a helper process
+    (``trials.rrd``); ``figures``: draw the figures (``*.png``); a resume writes the outputs its study
+    started with, whatever these say. ``jobs``: worker processes for the runs. ``parallel_outputs``: write the recording and figures in a helper process
     forked before the refinement (``studies.outputs.io``), so that its start-up overlaps the
     refinement; False writes them here, one after the other."""
     out = Path(out)
@@ -168,11 +169,12 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, job
         directory.prepare(resume, overwrite)
         parts = study.parts(spec)
         if not parts:
-            return _run_refinement(study, spec, out, rrd, jobs, quiet, resume, parallel_outputs)
-        if saved is not None:  # every part records as the study started: a part begun after the resume too
-            rrd = saved["rrd"]
+            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
+        if saved is not None:  # every part writes the outputs the study started with: a part begun after the resume too
+            rrd, figures = saved["rrd"], saved["figures"]
         else:
-            checkpoint.write_spec(out, {**checkpoint.spec_record(spec, study.options_record(spec.options)), "rrd": rrd})
+            checkpoint.write_spec(out, {**checkpoint.spec_record(spec, study.options_record(spec.options)), "rrd": rrd,
+                                        "figures": figures})
         summaries: list[Summary] = []
         for name, part in parts.items():
             where = out / name
@@ -186,10 +188,10 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, job
             with OutputDirectory(where) as sub:
                 sub.prepare(part_resume, overwrite=True)
                 try:
-                    summaries.append(_run_refinement(study, part, where, rrd, jobs, quiet, part_resume, parallel_outputs))
+                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs))
                 except StudyInterrupted as interrupted:  # resume the whole study, not one part
                     raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
-        combined = study.combine(out, summaries)
+        combined = study.combine(out, summaries, figures)
         checkpoint.clear(out)
         return combined
 
@@ -233,8 +235,8 @@ def _check_finished_part(where: Path, finished: Summary, setup: StudySetup) -> N
                           f"start again with --overwrite")
 
 
-def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: int, quiet: bool, resume: bool,
-                    parallel_outputs: bool) -> Summary:
+def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
+                    resume: bool, parallel_outputs: bool) -> Summary:
     start = time.perf_counter()
     setup = study.build_setup(spec)
     set_up = time.perf_counter()
@@ -245,17 +247,18 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
         saved = checkpoint.read_spec(out)
         _check_resume(out, saved, record)
         rrd = saved["rrd"]  # the recording needs the trials of every iteration, saved or not from the start
+        figures = saved["figures"]
         chunks = saved["chunks"]  # the checkpoints are per chunk of runs: keep the partition, any --jobs
         run = checkpoint.record_digest(saved)
     else:
-        record.update(rrd=rrd, chunks=chunks, study_id=uuid.uuid4().hex)
+        record.update(rrd=rrd, figures=figures, chunks=chunks, study_id=uuid.uuid4().hex)
         checkpoint.write_spec(out, record)
         run = checkpoint.record_digest(record)
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
     workers = max(1, min(jobs, chunks))
     log = trial_log(study, setup, np.arange(settings.runs)) if rrd else None  # made before the output helper forks
-    with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel=parallel_outputs) as outputs:
+    with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel_outputs, figures) as outputs:
         if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
             results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run, None if log is None else log.part(part),
@@ -287,7 +290,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, jobs: i
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
         summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)
-        write_summary(out, summary)
+        write_summary(out, summary, figures)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)
         checkpoint.clear(out)

@@ -75,7 +75,7 @@ def finished_summary(directory: Path) -> tuple[Summary | None, str]:
     return summary, ""
 
 
-def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
+def run_cell(spec: StudySpec, out: Path, rrd: bool, figures: bool = True) -> dict:
     """One study of the grid (in whatever process joblib or Dask gives it): its headline row; a
     failure is reported in the row's ``error``, not raised."""
     directory = Path(out) / cell_name(spec)
@@ -86,7 +86,7 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool) -> dict:
         if again:
             print(f"sweep: running {directory.name} again: {again}")
         resume = not again and checkpoint.resumable(directory)  # an interrupted cell continues
-        result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, quiet=True, resume=resume, overwrite=not resume)
+        result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, figures=figures, quiet=True, resume=resume, overwrite=not resume)
     except StudyInterrupted:  # the sweep was asked to stop
         raise
     except Exception as error:  # one failing cell must not stop the others
@@ -114,15 +114,16 @@ def headline_row(summary: Summary, directory: Path) -> dict:
 
 
 def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str | None = None, rrd: bool = False,
-              quiet: bool = False) -> list[dict]:
+              figures: bool = True, quiet: bool = False) -> list[dict]:
     """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
     out = Path(out)
     with OutputDirectory(out):
-        return _run_cells(specs, out, jobs, scheduler, rrd, quiet)
+        return _run_cells(specs, out, jobs, scheduler, rrd, figures, quiet)
 
 
-def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, quiet: bool) -> list[dict]:
-    tasks = (delayed(run_cell)(spec, out, rrd) for spec in specs)
+def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
+               quiet: bool) -> list[dict]:
+    tasks = (delayed(run_cell)(spec, out, rrd, figures) for spec in specs)
     verbose = 0 if quiet else 5
     if scheduler is not None:
         from dask.distributed import Client  # optional dependency (the "cluster" extra)
