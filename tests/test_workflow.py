@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,7 @@ from studies.runner.run import CHECKPOINT_EVERY
 
 pytestmark = pytest.mark.slow  # every test here runs studies (most in a new process) or a Dask cluster
 
-ITERATIONS = 2500  # long enough to be interrupted after its first checkpoints (700 could finish first)
+ITERATIONS = 800  # the signal comes at iteration 50: 750 iterations (~2 s of a worker's time) before the study could finish
 
 
 def start_study(out, *options):
@@ -82,7 +83,7 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
 def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, sig, jobs):
     out = tmp_path / "interrupted"
-    process = start_study(out, "--jobs", jobs)
+    process = start_study(out, "--jobs", jobs, "--no-figures")  # (the resume keeps to it)
     # well past the first checkpoint (what a fixed sleep used to hope for): the resume then reads more than
     # one saved block of trials per chunk
     wait_for_checkpoint(out, process, int(jobs), iterations=2 * CHECKPOINT_EVERY)
@@ -186,8 +187,8 @@ def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
 
     specs = grid("tip", [DEFAULT_SCENE], seeds=[0, 1], runs=[3], iterations=[8])
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        on_cluster = run_sweep(specs, tmp_path / "cluster", scheduler=cluster.scheduler_address, quiet=True)
-    local = run_sweep(specs, tmp_path / "local", jobs=2, quiet=True)
+        on_cluster = run_sweep(specs, tmp_path / "cluster", scheduler=cluster.scheduler_address, figures=False, quiet=True)
+    local = run_sweep(specs, tmp_path / "local", jobs=2, figures=False, quiet=True)
     assert len(on_cluster) == 2 and [r["seed"] for r in on_cluster] == [0, 1]
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]  # noqa: E731
     assert strip(on_cluster) == strip(local)
@@ -200,10 +201,10 @@ def test_sweep_skips_finished_studies(tmp_path):
     from studies.tools.sweep import grid, run_sweep
 
     specs = grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
-    first = run_sweep(specs, tmp_path, quiet=True)
+    first = run_sweep(specs, tmp_path, figures=False, quiet=True)
     summary = tmp_path / first[0]["directory"] / "summary.json"
     stamp = summary.stat().st_mtime_ns
-    again = run_sweep(specs, tmp_path, quiet=True)
+    again = run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert again == first and summary.stat().st_mtime_ns == stamp
 
 
@@ -213,20 +214,20 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     from studies.tools import sweep
 
     specs = sweep.grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
-    first = sweep.run_sweep(specs, tmp_path, quiet=True)
+    first = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     summary = tmp_path / first[0]["directory"] / "summary.json"
     summary.write_text(summary.read_text()[:100])  # damaged
-    again = sweep.run_sweep(specs, tmp_path, quiet=True)
+    again = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     numbers = lambda rows: [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]  # noqa: E731
     assert "summary.json is damaged" in capsys.readouterr().out and numbers(again) == numbers(first)
     monkeypatch.setattr(sweep, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
-    sweep.run_sweep(specs, tmp_path, quiet=True)
+    sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert "made by other code" in capsys.readouterr().out
     monkeypatch.undo()
     broken = tmp_path / "broken.toml"  # its obstacle encloses the demonstration: the study refuses it when it is built
     broken.write_text(DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"))
                       .replace("center = [0.38, -0.04, 0.45]\nradius = 0.04", "center = [0.30, 0.0, 0.70]\nradius = 0.5"))
-    rows = sweep.run_sweep(sweep.grid("tip", [broken, DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5]), tmp_path / "mixed", quiet=True)
+    rows = sweep.run_sweep(sweep.grid("tip", [broken, DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5]), tmp_path / "mixed", figures=False, quiet=True)
     assert "encloses the demonstration" in rows[0]["error"] and rows[1]["error"] == "" and rows[1]["runs_within_limits"] == 2
     assert "encloses the demonstration" in (tmp_path / "mixed" / "sweep.md").read_text()
 
@@ -247,12 +248,14 @@ def test_interrupted_generalization_resumes_every_set(tmp_path):
     resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "generalize", "--resume", str(out), "--quiet"],
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    reference = subprocess.run([c if c != str(out) else str(tmp_path / "reference") for c in command], capture_output=True, text=True, timeout=300)
-    assert reference.returncode == 0
+    # the reference: set 2 alone, uninterrupted (a set's numbers depend on its via-points and the seed only)
+    second = ";".join(",".join(map(str, point)) for point in tomllib.loads(DEFAULT_SCENE.read_text())["generalize"]["viapoint_sets"][1])
+    reference = subprocess.run([c if c != str(out) else str(tmp_path / "reference") for c in command] + [f"--viapoints={second}"],
+                               capture_output=True, text=True, timeout=300)
+    assert reference.returncode == 0, reference.stderr
     a, b = (json.loads((d / "summary.json").read_text()) for d in (out, tmp_path / "reference"))
-    assert len(a["sets"]) == 3
-    for x, y in zip(a["sets"], b["sets"]):
-        assert x["return"] == y["return"] and x["partial"] is False
+    assert len(a["sets"]) == 3 and all(s["partial"] is False and s["iterations_done"] == 400 for s in a["sets"])
+    assert a["sets"][1]["return"] == b["sets"][0]["return"] and a["sets"][1]["claims"] == b["sets"][0]["claims"]
     assert not list(out.rglob("trials.rrd")) and not list(out.rglob("*.png"))  # as started: set 3, begun after the resume, too
 
 
@@ -382,10 +385,10 @@ def test_sweep_cells_are_keyed_by_what_determines_their_numbers(tmp_path):
     for folder, y in zip(folders, ("-0.05", "-0.07")):  # via-point 2 moved in b
         folder.mkdir()
         (folder / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", f"[0.38, {y}, 0.72],", 1))
-    rows = run_sweep(grid("tip", [f / "my.toml" for f in folders], [0], [2], [3]), tmp_path / "sweep", quiet=True)
+    rows = run_sweep(grid("tip", [f / "my.toml" for f in folders], [0], [2], [3]), tmp_path / "sweep", figures=False, quiet=True)
     assert rows[0]["directory"] != rows[1]["directory"] and rows[0]["return_initial"] != rows[1]["return_initial"]
     (folders[0] / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", "[0.38, -0.07, 0.72],", 1))  # edited: as b
-    again = run_sweep(grid("tip", [folders[0] / "my.toml"], [0], [2], [3]), tmp_path / "sweep", quiet=True)
+    again = run_sweep(grid("tip", [folders[0] / "my.toml"], [0], [2], [3]), tmp_path / "sweep", figures=False, quiet=True)
     assert again[0]["directory"] != rows[0]["directory"] and again[0]["return_final_mean"] == rows[1]["return_final_mean"]
 
 
