@@ -80,15 +80,14 @@ def test_shipped_demonstration_is_the_generator_output_and_fits_the_scene():
     far from 1, and no WAM link (grown by the scene's link radius) touches the obstacle."""
     import numpy as np
 
+    from generated import assert_is_generator_output
     from kinematics import WamArm
     from policy import ObstacleReward
-    from studies.tools.make_demo import make_demonstration
+    from studies.tools.make_demo import PHASES, WAYPOINTS
 
     arm = WamArm()
     shipped = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv", arm)
-    t, joints = make_demonstration(arm)
-    np.testing.assert_allclose(shipped.t, t, atol=1e-9)
-    np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
+    assert_is_generator_output(arm, shipped, WAYPOINTS, PHASES)
     scene = load_scene()
     tool = arm.tool_positions(shipped.joints)
     distance = [np.linalg.norm(tool - v, axis=1).min() for v in scene.rewards.viapoints]

@@ -8,10 +8,10 @@ import pytest
 
 from kinematics import WamArm
 from studies.runner.run import run_study
+from generated import assert_is_generator_output
 from recount import recount
 from studies import registry
 from studies.pipeline.demo import load_demonstration
-from studies.tools.make_demo import make_demonstration
 from studies.tools.make_scenes import RECIPES, check_scene, waypoints
 from studies.pipeline.rule import PRESETS
 from studies.pipeline.scene import suite_scenes
@@ -38,8 +38,7 @@ def test_suite_demonstration_is_the_generator_output():
     recipe = RECIPES[2]
     arm = WamArm()
     shipped = load_demonstration(registry.load_scene(suite_scenes()[2]).demonstration.file, arm)
-    t, joints = make_demonstration(arm, waypoints(recipe), np.array([0.0, *recipe.phases, 1.0]))
-    np.testing.assert_allclose(shipped.joints, joints, atol=1e-9)
+    assert_is_generator_output(arm, shipped, waypoints(recipe), np.array([0.0, *recipe.phases, 1.0]))
 
 
 @pytest.mark.parametrize("name, seed", [("suite_a", 3), ("suite_b", 7), ("suite_d", 13), ("suite_e", 5), ("suite_f_four_modules", 19)])

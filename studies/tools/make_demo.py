@@ -69,12 +69,18 @@ def position_ik(arm: WamArm, targets: np.ndarray, q0: np.ndarray, iterations: in
     return solver.track(residual_to, targets, q0, lambda target: posture_pull)
 
 
+def demonstration_path(waypoints: np.ndarray = WAYPOINTS, phases: np.ndarray = PHASES) -> tuple[np.ndarray, np.ndarray]:
+    """t (N,) s, sampled at RATE, and the tool path (N, 3) m of a demonstration through ``waypoints``."""
+    t = np.linspace(0.0, DURATION, int(DURATION * RATE) + 1)
+    return t, tool_path(t, np.asarray(waypoints, dtype=float), np.asarray(phases, dtype=float))
+
+
 def make_demonstration(arm: WamArm | None = None, waypoints: np.ndarray = WAYPOINTS,
                        phases: np.ndarray = PHASES) -> tuple[np.ndarray, np.ndarray]:
-    """t (N,) and joints (N, 7) of a demonstration through ``waypoints`` (default: the shipped one)."""
+    """t (N,) and joints (N, 7) of a demonstration through ``waypoints`` (default: the shipped one):
+    :func:`demonstration_path` followed by :func:`position_ik` from the relaxed posture."""
     arm = arm or WamArm()
-    t = np.linspace(0.0, DURATION, int(DURATION * RATE) + 1)
-    path = tool_path(t, np.asarray(waypoints, dtype=float), np.asarray(phases, dtype=float))
+    t, path = demonstration_path(waypoints, phases)
     joints = position_ik(arm, path, POSTURE)
     residual = np.linalg.norm(arm.tool_positions(joints) - path, axis=1).max()
     if residual > 1e-6:
