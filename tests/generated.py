@@ -3,7 +3,7 @@ generator's time: the whole tool path, and the joint solution in windows spread 
 
 import numpy as np
 
-from studies.tools.make_demo import demonstration_path, position_ik
+from studies.tools.make_demo import POSTURE, demonstration_path, position_ik
 
 WINDOWS, WINDOW = 4, 12  # windows of samples solved again, first, last and between
 
@@ -13,9 +13,7 @@ def assert_is_generator_output(arm, shipped, waypoints, phases) -> None:
     1e-6 m check), and the IK's joints in each window warm-started, as the generator is, from the
     sample before it (the first window from the relaxed posture). The generator tracks its
     targets one after the other, so a window solved from the shipped sample before it gives the
-    shipped joints if and only if the generator does (to the CSV's 1e-10 rad)."""
-    from studies.tools.make_demo import POSTURE
-
+    shipped joints if the generator gave them (to the CSV's 1e-10 rad)."""
     t, path = demonstration_path(waypoints, phases)
     np.testing.assert_allclose(shipped.t, t, atol=1e-9)
     np.testing.assert_allclose(arm.tool_positions(shipped.joints), path, atol=1e-6)

@@ -13,7 +13,7 @@ import numpy as np
 from kinematics.cache import atomic_write
 from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
-from studies.outputs.io import Helpers
+from studies.outputs.io import Helpers, Task
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
 from studies.pipeline.provenance import source_fingerprint, urdf_sha256
 from studies.outputs.trial_log import TrialLog
@@ -118,13 +118,17 @@ class StudyOutputs:
     refinement runs; given the result, it writes the recording, the policy and returns figures and a
     fork of it the motion and rewards figures, while this process writes the arrays. ``log``: the
     study's :class:`TrialLog`, made before this (in shared memory, so the helper reads it as it is
-    filled); the recording and rewards.png draw its trials.
+    filled); the recording and rewards.png draw its trials. ``rrd``: write the recording;
+    ``figures``: draw the figures (without either, no helper is forked).
     """
 
     def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None, parallel: bool = True,
                  figures: bool = True):
         self.setup, self.out, self.rrd, self.log, self.figures = setup, Path(out), rrd, log, figures
-        self.helpers = Helpers([self._recording_policy_returns, self._motion_rewards], ready=self._ready, parallel=parallel)
+        tasks: list[Task] = [self._recording_policy_returns] if rrd or figures else []
+        if figures:
+            tasks.append(self._motion_rewards)
+        self.helpers = Helpers(tasks, ready=self._ready, parallel=parallel)
 
     def __enter__(self) -> "StudyOutputs":
         return self
@@ -156,17 +160,14 @@ class StudyOutputs:
             from studies.outputs.recording import write_recording  # rerun's start-up, only when recording
 
             write_recording(out / "trials.rrd", setup, result, log)
-        if not self.figures:
-            return
-        plot_policy(setup, result, out / "policy.png")
-        plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
-                     float(result.initial.returns[0]), setup.demo_return)
+        if self.figures:
+            plot_policy(setup, result, out / "policy.png")
+            plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
+                         float(result.initial.returns[0]), setup.demo_return)
 
     def _motion_rewards(self, payload: tuple[RefinementResult, int]) -> None:
         result, log = self._unpacked(payload)
         setup, out = self.setup, self.out
-        if not self.figures:
-            return
         plot_motion(setup, result, out / "motion.png", list(setup.problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
         plot_rewards(setup, result, out / "rewards.png", log)
 

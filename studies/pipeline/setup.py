@@ -80,7 +80,7 @@ def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None
     ``where`` names the scene key that asked for them."""
     stretch = robot.stretch(q)
     low, high = float(stretch.min()), float(stretch.max())
-    if not np.all(robot.within_limits(q)):
+    if not robot.stretch_limits[0] <= low <= high <= robot.stretch_limits[1]:  # (NaN: refused too)
         raise SceneError(f"scene {scene.path}: {where} needs module lengths of {low:.2g}–{high:.2g}× the rest length; "
                          f"[robot] allows {scene.robot.min_stretch:g}–{scene.robot.max_stretch:g}×")
 
