@@ -30,6 +30,7 @@ from studies.builtin.generalize import parse_viapoints
 from studies.runner.outdir import OutputDirectory
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
+from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS
 from studies.pipeline.rule import OPTIONS, PRESETS, parse_rule
 from studies.runner.run import StudyInterrupted, run_study
 from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
@@ -40,33 +41,39 @@ from studies.tools.sweep import grid, run_sweep
 __all__ = ["main", "build_parser", "parse_viapoints"]
 
 
-def parse_int_list(text: str, what: str, minimum: int) -> list[int]:
-    """``"0,1,2"`` or ``"0-4"`` → a list of integers ≥ ``minimum``."""
+MAX_LIST = 10_000  # values in a sweep's list: each is at least one study
+
+
+def parse_int_list(text: str, what: str, minimum: int, maximum: int | None = None) -> list[int]:
+    """``"0,1,2"`` or ``"0-4"`` → a list of at most MAX_LIST integers in [minimum, maximum]."""
     values: list[int] = []
     try:
         for part in text.split(","):
             if "-" in part.strip()[1:]:
-                first, last = part.split("-", 1)
-                values += list(range(int(first), int(last) + 1))
+                first, last = (int(v) for v in part.split("-", 1))
+                if last - first >= MAX_LIST:
+                    raise argparse.ArgumentTypeError(f"{what} holds at most {MAX_LIST} values, got {text!r}")
+                values += list(range(first, last + 1))
             else:
                 values.append(int(part))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{what} must be integers like 0,1,2 or 0-4, got {text!r}") from None
-    if not values or min(values) < minimum:
-        raise argparse.ArgumentTypeError(f"{what} must be integers >= {minimum}, got {text!r}")
+    if not values or min(values) < minimum or (maximum is not None and max(values) > maximum) or len(values) > MAX_LIST:
+        bounds = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+        raise argparse.ArgumentTypeError(f"{what} must be at most {MAX_LIST} integers {bounds}, got {text!r}")
     return values
 
 
-def _integer_at_least(minimum: int, kind: str):
-    """An argparse type: an integer ≥ ``minimum`` (``kind`` names it in the error)."""
+def _integer_at_least(minimum: int, kind: str, maximum: int | None = None):
+    """An argparse type: an integer ≥ ``minimum`` (and ≤ ``maximum``; ``kind`` names it in the error)."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(f"expected a {kind} integer, got {text!r}")
+        if value is None or value < minimum or (maximum is not None and value > maximum):
+            raise argparse.ArgumentTypeError(f"expected a {kind} integer{f' up to {maximum}' if maximum else ''}, got {text!r}")
         return value
 
     return parse
@@ -74,6 +81,8 @@ def _integer_at_least(minimum: int, kind: str):
 
 _positive_int = _integer_at_least(1, "positive")
 _non_negative_int = _integer_at_least(0, "non-negative")
+_runs = _integer_at_least(1, "positive", MAX_RUNS)
+_iterations = _integer_at_least(1, "positive", MAX_ITERATIONS)
 
 
 def _positive_float(text: str) -> float:
@@ -131,8 +140,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None:
-    sub.add_argument("--runs", type=_positive_int, help="independent runs (default: the scene's)")
-    sub.add_argument("--iterations", type=_positive_int, help="iterations per run (default: the scene's)")
+    sub.add_argument("--runs", type=_runs, help=f"independent runs, up to {MAX_RUNS} (default: the scene's)")
+    sub.add_argument("--iterations", type=_iterations, help=f"iterations per run, up to {MAX_ITERATIONS} (default: the scene's)")
     sub.add_argument("--seed", type=_non_negative_int, help="seed of the runs' random streams (default: 0)")
     sub.add_argument("--scene", type=Path, help="scene TOML file (default: studies/scenes/paper.toml)")
     sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
@@ -143,7 +152,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--out", type=_directory, help=f"output directory (default: results/{name})")
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--no-figures", action="store_true",
-                     help="do not draw the figures (*.png): for scripted studies read by their summary.json")
+                     help="do not draw the figures (*.png); report.md says so. Faster, for studies read through summary.json")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_argument("--serial-outputs", action="store_true",
@@ -153,7 +162,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
                      help=f"the refinement's update rule: a preset of {list(PRESETS)} with options of {list(OPTIONS)} set on it, "
                           f"e.g. tip_locked+pass_guard=0 (default: the scene's, else 'tip', 'tip_locked' for tip-locked studies)")
     sub.add_argument("--resume", type=_directory, metavar="OUT",
-                     help="continue the interrupted study in OUT (its settings are read from OUT)")
+                     help="continue the interrupted study in OUT, with the settings and outputs it started with (read from OUT)")
     sub.add_argument("--overwrite", action="store_true", help="replace what the output directory holds (default: refuse)")
 
 
@@ -174,8 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--methods", type=_methods, metavar="M1,M2,...",
                          help=f"comma-separated: update rules PRESET[+OPTION=VALUE...] and {list(BASELINES)} "
                               f"(default: {', '.join([*PRESETS, *BASELINES])})")
-    compare.add_argument("--runs", type=_positive_int, help="runs per method (default: the scene's)")
-    compare.add_argument("--iterations", type=_positive_int, help="rollouts per run, the same budget for every method (default: the scene's)")
+    compare.add_argument("--runs", type=_runs, help="runs per method (default: the scene's)")
+    compare.add_argument("--iterations", type=_iterations, help="rollouts per run, the same budget for every method (default: the scene's)")
     compare.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the runs' random streams, the same for every method (default: 0)")
     compare.add_argument("--reward-components", type=_reward_components, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
     compare.add_argument("--out", type=_directory, default=Path("results") / "compare", help="output directory (default: results/compare)")
@@ -196,8 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--study", choices=sweepable, default="tip", help="the study of every cell (default: tip)")
     sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
     sweep.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
-    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1), help="runs per study, e.g. 10,30")
-    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1), help="iterations, e.g. 100,300")
+    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1, MAX_RUNS), help="runs per study, e.g. 10,30")
+    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1, MAX_ITERATIONS), help="iterations, e.g. 100,300")
     sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     sweep.add_argument("--scheduler", type=_scheduler, help="address of a Dask distributed scheduler (tcp://host:8786)")
     sweep.add_argument("--out", type=_directory, default=Path("results") / "sweep", help="output directory (default: results/sweep)")
@@ -243,8 +252,8 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
-    summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet, resume=args.resume is not None,
-                        overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
+    summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
+                        resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
     return summary, out
 
 

@@ -53,7 +53,11 @@ CASES = [
     (["study", "tip", "--tool-frame", "link4"], "it is not the end effector"),
     (["study", "tip", "--resume", "{empty_record}"], "lacks ["),
     (["sweep", "--seeds", "0", "--out", "{scene}"], "is a file, not a directory"),
-    (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer, got '0'"),
+    (["study", "tip", "--runs", "0"], "argument --runs: expected a positive integer up to 10000, got '0'"),
+    (["study", "tip", "--runs", "1180591620717411303424"], "argument --runs: expected a positive integer up to 10000"),
+    (["compare", "--iterations", "100001"], "argument --iterations: expected a positive integer up to 100000"),
+    (["sweep", "--seeds", "0-100000000000"], "--seeds holds at most 10000 values"),
+    (["sweep", "--runs", "5,20000"], "--runs must be at most 10000 integers in [1, 10000]"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "the tracked point (--point, or [midpoint] point) must be an arc parameter strictly inside the body, in (0, 3)"),
@@ -64,6 +68,7 @@ CASES = [
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
     (["study", "tip", "--resume", "{tmp}", "--no-rrd"], "do not also give --no-rrd"),  # a recording is kept whole, or absent
+    (["study", "tip", "--resume", "{tmp}", "--no-figures"], "do not also give --no-figures"),
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),

@@ -128,9 +128,10 @@ def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_pa
 
 # --- run.json of an interrupted study ----------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def interrupted(tmp_path_factory):
-    """A small tip study whose checkpoint was kept, as an interrupted study's is, and its run.json."""
+@pytest.fixture(scope="module", params=["checkpointed", "before its first checkpoint"])
+def interrupted(request, tmp_path_factory):
+    """A small tip study whose checkpoint was kept, as an interrupted study's is (or only its
+    run.json, as a study's killed before its first checkpoint), and its run.json."""
     from studies import registry
     from studies.pipeline.setup import StudySpec
     from studies.runner import checkpoint
@@ -143,6 +144,10 @@ def interrupted(tmp_path_factory):
         run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=2, seed=1), out, rrd=False, figures=False, quiet=True)
     finally:
         checkpoint.clear = clear
+    if request.param == "before its first checkpoint":
+        for path in out.rglob("*"):
+            if path.is_file() and path.name not in ("run.json", ".ctxreward", ".lock"):
+                path.unlink()
     return out, json.loads(checkpoint.spec_path(out).read_text())
 
 

@@ -3,6 +3,7 @@
 import json
 import os
 import pickle
+import shutil
 import signal
 import subprocess
 import sys
@@ -80,8 +81,13 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in (out / ".checkpoint").iterdir()} == written
 
 
+def snapshot(directory):
+    """Every file under ``directory`` (but its lock) with its size and modification time."""
+    return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*") if p.name != ".lock")
+
+
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
-def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, sig, jobs):
+def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, capsys, sig, jobs):
     out = tmp_path / "interrupted"
     process = start_study(out, "--jobs", jobs, "--no-figures")  # (the resume keeps to it)
     # well past the first checkpoint (what a fixed sleep used to hope for): the resume then reads more than
@@ -98,6 +104,16 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, si
     assert len(partial["return"]["curve_mean"]) == done
     assert sum(count_trials(out / "trials.rrd").values()) == 4 * done  # closed, with its footer
     assert f"partial, interrupted after {done} iterations" in (out / "report.md").read_text().splitlines()[0]
+
+    if jobs == "2":  # a block of chunk 1's recorded trials lost: refused before chunk 0 refines again, nothing written
+        from studies.cli import main
+
+        damaged = tmp_path / "damaged"
+        shutil.copytree(out, damaged)
+        sorted((damaged / ".checkpoint").glob("chunk_1.trials_*.npz"))[0].unlink()
+        before = snapshot(damaged)
+        assert main(["study", "tip", "--resume", str(damaged), "--jobs", "1", "--quiet"]) == 2
+        assert "(chunk 1), so its recording would lack them" in capsys.readouterr().err and snapshot(damaged) == before
 
     other_jobs = "1" if jobs == "2" else "2"  # the numbers do not depend on --jobs, a resume's neither
     resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--jobs", other_jobs],
@@ -148,9 +164,14 @@ def test_a_resume_refuses_when_the_rule_would_now_mean_other_settings(unfinished
     assert "the update rule 'tip' now means" in err and "'nullspace_exploration': 3.0" in err and "Traceback" not in err
 
 
-def test_a_resume_refuses_an_edited_run_json(unfinished, capsys):
-    """Any edit of run.json unbinds it from its checkpoints: one line, the directory as it was."""
+def test_a_resume_refuses_an_edited_run_json_and_a_checkpoint_of_another_study(unfinished, tmp_path, capsys, monkeypatch):
+    """Any edit of run.json breaks its digest, and a checkpoint names the digest of the run.json it
+    was saved for (here: one left by another study of the same settings): one line, the directory as it was."""
+    from studies import registry
     from studies.cli import main
+    from studies.pipeline.setup import StudySpec
+    from studies.runner import checkpoint
+    from studies.runner.run import run_study
 
     path = unfinished / ".checkpoint" / "run.json"
     original = path.read_text()
@@ -158,11 +179,21 @@ def test_a_resume_refuses_an_edited_run_json(unfinished, capsys):
         record = json.loads(original)
         record[key] = value
         path.write_text(json.dumps(record))
-        before = sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock")
+        before = snapshot(unfinished)
         assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2, key
         err = capsys.readouterr().err
-        assert "is not the one its checkpoint" in err and err.count("\n") == 1, key
-        assert sorted((p.name, p.stat().st_size) for p in unfinished.rglob("*") if p.name != ".lock") == before, key
+        assert "was edited after the study wrote it" in err and err.count("\n") == 1, key
+        assert snapshot(unfinished) == before, key
+    path.write_text(original)
+    other = tmp_path / "other"
+    with monkeypatch.context() as patch:
+        patch.setattr(checkpoint, "clear", lambda out: None)
+        run_study(registry.get("tip"), StudySpec("tip", runs=2, iterations=4, seed=1), other, rrd=False, figures=False, quiet=True)
+    shutil.copy(other / ".checkpoint" / "chunk_0.pkl", unfinished / ".checkpoint" / "chunk_0.pkl")
+    before = snapshot(unfinished)
+    assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "belongs to another study than" in err and err.count("\n") == 1 and snapshot(unfinished) == before
 
 
 def test_a_resume_refuses_after_the_code_changed(unfinished, capsys, monkeypatch):
@@ -206,6 +237,7 @@ def test_sweep_skips_finished_studies(tmp_path):
     stamp = summary.stat().st_mtime_ns
     again = run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert again == first and summary.stat().st_mtime_ns == stamp
+    assert not list(summary.parent.glob("*.png"))  # figures=False
 
 
 def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_path, capsys, monkeypatch):
@@ -285,8 +317,6 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
 def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, capsys, monkeypatch):
     """The checkpoint's blocks of recorded trials must cover every iteration it saved: else the
     resumed recording would lack a block of trials."""
-    import shutil
-
     from studies import registry
     from studies.cli import main
     from studies.pipeline.setup import StudySpec
@@ -297,16 +327,18 @@ def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, c
     out = tmp_path / "unfinished"
     with monkeypatch.context() as patch:
         patch.setattr(checkpoint, "clear", lambda out: None)
-        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=iterations, seed=1), out, quiet=True, parallel_outputs=False)
+        run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=iterations, seed=1), out, figures=False, quiet=True)
     blocks = sorted((out / ".checkpoint").glob("chunk_0.trials_*.npz"))
     assert [b.name for b in blocks] == ["chunk_0.trials_000000.npz", f"chunk_0.trials_{CHECKPOINT_EVERY:06d}.npz"]
     kept = tmp_path / "kept"
     shutil.copytree(out / ".checkpoint", kept)
-    for missing, first in zip(blocks, (0, CHECKPOINT_EVERY)):
+    for missing, gap in zip(blocks, ((0, CHECKPOINT_EVERY - 1), (CHECKPOINT_EVERY, iterations - 1))):
         missing.unlink()
+        before = snapshot(out)
         assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
-        assert f"the recorded trials of iterations {first}..{iterations - 1} are missing" in err and err.count("\n") == 1
+        assert f"the recorded trials of iterations {gap[0]}..{gap[1]} are missing" in err and err.count("\n") == 1
+        assert snapshot(out) == before
         shutil.copy(kept / missing.name, missing)
     assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0  # whole again: it resumes
     assert sum(count_trials(out / "trials.rrd").values()) == iterations

@@ -13,6 +13,8 @@ from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
 from studies.pipeline.scene import StudySection, checked_string, count, positive, scene_field, within
 
+MAX_RUNS, MAX_ITERATIONS = 10_000, 100_000  # beyond these a study runs out of memory or of time (scene, options, run.json)
+
 RULE = checked_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
 
 
@@ -22,8 +24,8 @@ class RefinementKeys(StudySection):
     study section that derives from this class has them without declaring them."""
 
     best: int = scene_field(within(count, 1, 1000))  # M
-    runs: int = scene_field(within(count, 1, 10_000))
-    iterations: int = scene_field(within(count, 1, 100_000))
+    runs: int = scene_field(within(count, 1, MAX_RUNS))
+    iterations: int = scene_field(within(count, 1, MAX_ITERATIONS))
     initial_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of the first samples, in rest lengths (q) and durations (t)
     min_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of Σ0, same units
     rule: str = scene_field(RULE, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional

@@ -1,14 +1,14 @@
 """Checkpoints of a running study, so that an interrupted study loses nothing it has finished.
 
 ``OUT/.checkpoint/`` holds ``run.json`` (the study's spec, the hashes of its inputs, the package
-version and a fingerprint of its source, and a random ``study_id``) and, per chunk of runs,
-``chunk_<k>.pkl`` (the refinement's :class:`~studies.pipeline.refinement.Progress`: search state
-with generator states, returns, with the digest of the run.json it belongs to) and
-``chunk_<k>.trials_<start>.npz`` blocks of recorded trials. Every file is written atomically.
-``ctxreward study … --resume OUT`` continues from them and ends with exactly the numbers of an
-uninterrupted run; a finished study removes them. A resume refuses a run.json that its checkpoints
-do not name (edited, or a checkpoint written by another study), and a change of the inputs or of
-the code since the study started.
+version and a fingerprint of its source, a random ``study_id``, and the ``digest`` of all of it)
+and, per chunk of runs, ``chunk_<k>.pkl`` (the refinement's
+:class:`~studies.pipeline.refinement.Progress`: search state with generator states, returns, with
+the digest of the run.json it belongs to) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
+trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
+and ends with exactly the numbers of an uninterrupted run; a finished study removes them. A resume
+refuses an edited run.json, a checkpoint that names another, a block of recorded trials missing,
+and a change of the inputs or of the code since the study started.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from kinematics.cache import atomic_write
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
 from studies.outputs.trial_log import TrialLog
-from studies.pipeline.refinement import Progress
+from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS, Progress
 from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
 from studies.pipeline.setup import StudySetup, StudySpec
 
@@ -70,16 +70,29 @@ class ChunkCheckpoint:
         return ResumeError(f"cannot resume: the checkpoint {self.state_path} (or its recorded trials) is damaged "
                            f"({type(error).__name__}: {error}); start again with --overwrite")
 
-    def run(self) -> str | None:
-        """The digest of the run.json this chunk was saved for (None: a damaged checkpoint)."""
-        try:
-            return self._saved().get("run")
-        except DAMAGED:
-            return None
+    def check(self, run: str, recorded: bool) -> None:
+        """Raise :class:`ResumeError` unless this checkpoint is whole, was saved for the run.json of
+        digest ``run``, and (``recorded``) holds the recorded trials of every iteration it saved: a
+        resume checks every chunk so before it refines any."""
+        progress = self._progress(run)
+        if recorded:
+            self._blocks(progress.iteration)
 
     def load(self, log: TrialLog | None, run: str) -> Progress:
         """The saved progress of the study whose run.json has the digest ``run``; fills ``log`` with
         every saved block of trials it covers."""
+        progress = self._progress(run)
+        if log is not None:
+            blocks = self._blocks(progress.iteration)
+            try:
+                for start, path in blocks:
+                    with np.load(path) as block:
+                        log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
+            except DAMAGED as error:
+                raise self._damaged(error) from None
+        return progress
+
+    def _progress(self, run: str) -> Progress:
         try:
             saved = self._saved()
         except DAMAGED as error:
@@ -88,31 +101,28 @@ class ChunkCheckpoint:
             raise ResumeError(f"cannot resume: the checkpoint {self.state_path} belongs to another study than "
                               f"{self.directory / 'run.json'} describes (run.json was changed, or another study wrote "
                               f"it); start again with --overwrite")
-        progress = saved["progress"]
-        if log is not None:
-            self._load_trials(log, progress.iteration)
-        return progress
+        return saved["progress"]
 
-    def _load_trials(self, log: TrialLog, iterations: int) -> None:
-        """Fill ``log`` with the saved blocks of trials, which must cover iterations [0, iterations)
-        one after the other: a recording resumed with a block missing would lack those trials."""
-        covered = 0  # the blocks so far hold iterations [0, covered)
+    def _blocks(self, iterations: int) -> list[tuple[int, Path]]:
+        """The saved blocks of trials, (first iteration, file) in order, that cover iterations
+        [0, iterations) one after the other; a gap is refused (the recording would lack those trials)."""
+        found = sorted((int(path.stem.rsplit("_", 1)[1]), path) for path in self.directory.glob(f"chunk_{self.chunk}.trials_*.npz"))
+        blocks, covered = [], 0  # the blocks so far hold iterations [0, covered)
         try:
-            for path in sorted(self.directory.glob(f"chunk_{self.chunk}.trials_*.npz")):
-                start = int(path.stem.rsplit("_", 1)[1])
-                if start >= iterations:  # written just before a state that was not saved: done again
-                    continue
-                if start != covered:
-                    break
+            for start, path in found:
+                if start != covered or start >= iterations:  # (a block from `iterations` on was written just
+                    break                                     # before a state that was not saved: it is done again)
                 with np.load(path) as block:
-                    log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
                     covered = start + block["returns"].shape[1]
+                blocks.append((start, path))
         except DAMAGED as error:
             raise self._damaged(error) from None
         if covered < iterations:
-            raise ResumeError(f"cannot resume: the recorded trials of iterations {covered}..{iterations - 1} are missing "
+            gap_end = min([start for start, _ in found if start > covered] + [iterations])
+            raise ResumeError(f"cannot resume: the recorded trials of iterations {covered}..{gap_end - 1} are missing "
                               f"from {self.directory} (chunk {self.chunk}), so its recording would lack them; start "
                               f"again with --overwrite")
+        return blocks
 
 
 def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | None = None) -> dict[str, Any]:
@@ -140,14 +150,17 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
 
 
 def record_digest(record: dict) -> str:
-    """The digest of a run.json record (its keys sorted): what its checkpoints are bound to."""
-    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+    """The digest of a run.json record (its keys sorted, but its own ``digest``): run.json holds it,
+    and every checkpoint names it."""
+    return hashlib.sha256(json.dumps({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
 
 
 def write_spec(out: Path, record: dict) -> None:
+    """run.json, with the record's :func:`record_digest`: an edit of the file is refused even before
+    any checkpoint names it."""
     directory = Path(out) / DIRECTORY
     directory.mkdir(parents=True, exist_ok=True)
-    atomic_write(directory / "run.json", json.dumps(record, indent=2).encode())
+    atomic_write(directory / "run.json", json.dumps({**record, "digest": record_digest(record)}, indent=2).encode())
 
 
 def spec_path(out: Path) -> Path:
@@ -170,13 +183,9 @@ def read_spec(out: Path) -> dict:
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:
         raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")
-    digest = record_digest(record)
-    for chunk in sorted(Path(out, DIRECTORY).glob("chunk_*.pkl")):
-        written_for = ChunkCheckpoint(out, int(chunk.stem.split("_")[1])).run()  # None: damaged, reported when loaded
-        if written_for is not None and written_for != digest:
-            raise ResumeError(f"cannot resume {out}: {path} is not the one its checkpoint {chunk.name} was written for "
-                              f"(run.json was edited, or another study wrote the checkpoint); a study resumes only with "
-                              f"the settings it started with: start again with --overwrite")
+    if record["digest"] != record_digest(record):
+        raise ResumeError(f"cannot resume {out}: {path} was edited after the study wrote it (its digest does not match); "
+                          f"a study resumes only with the settings it started with: start again with --overwrite")
     problems = [f"{key} {record[key]!r}" for key, valid in RECORD_TYPES.items() if key in record and not valid(record[key])]
     if problems:
         raise ResumeError(f"cannot resume {out}: {path} holds values no study writes: {', '.join(problems)}; start again with --overwrite")
@@ -190,16 +199,17 @@ def _count(value: Any) -> bool:
 RECORD_TYPES = {  # what a study writes in run.json, key by key
     "study": lambda v: isinstance(v, str), "scene": lambda v: isinstance(v, str), "demo": lambda v: v is None or isinstance(v, str),
     "seed": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-    "runs": lambda v: v is None or _count(v), "iterations": lambda v: v is None or _count(v),
+    "runs": lambda v: v is None or (_count(v) and v <= MAX_RUNS), "iterations": lambda v: v is None or (_count(v) and v <= MAX_ITERATIONS),
     "reward_components": lambda v: v is None or _count(v) or v in ("auto", "dirichlet"),
     "urdf": lambda v: v is None or isinstance(v, str), "tool_frame": lambda v: isinstance(v, str),
     "rule": lambda v: v is None or isinstance(v, str), "options": lambda v: isinstance(v, dict),
-    "rrd": lambda v: isinstance(v, bool), "figures": lambda v: isinstance(v, bool), "chunks": _count, "study_id": lambda v: isinstance(v, str),
+    "rrd": lambda v: isinstance(v, bool), "figures": lambda v: isinstance(v, bool), "chunks": _count,
+    "study_id": lambda v: isinstance(v, str),
 }
 
 
 RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options",
-               "rrd", "figures")
+               "rrd", "figures", "digest")
 
 
 def spec_from_record(record: dict, options: Any) -> StudySpec:

@@ -159,10 +159,11 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
 
     ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
     a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
-    (``trials.rrd``); ``figures``: draw the figures (``*.png``); a resume writes the outputs its study
-    started with, whatever these say. ``jobs``: worker processes for the runs. ``parallel_outputs``: write the recording and figures in a helper process
-    forked before the refinement (``studies.outputs.io``), so that its start-up overlaps the
-    refinement; False writes them here, one after the other."""
+    (``trials.rrd``); ``figures``: draw the figures (``*.png``); a resume writes the outputs its
+    study started with, whatever these say. ``jobs``: worker processes for the runs.
+    ``parallel_outputs``: write the recording and figures in a helper process forked before the
+    refinement (``studies.outputs.io``), so that its start-up overlaps the refinement; False writes
+    them here, one after the other."""
     out = Path(out)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
@@ -256,6 +257,10 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
         run = checkpoint.record_digest(record)
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
+    if resume:  # every chunk's checkpoint, before any is refined: a refusal leaves the directory as it was
+        for k in range(chunks):
+            if checkpoint.ChunkCheckpoint(out, k).exists():
+                checkpoint.ChunkCheckpoint(out, k).check(run, recorded=rrd)
     workers = max(1, min(jobs, chunks))
     log = trial_log(study, setup, np.arange(settings.runs)) if rrd else None  # made before the output helper forks
     with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel_outputs, figures) as outputs:
