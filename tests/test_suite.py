@@ -156,24 +156,25 @@ def test_random_scenes_keep_only_recipes_that_pass_the_checks(tmp_path):
 def test_a_random_recipe_that_a_study_refuses_is_rejected_too(tmp_path, monkeypatch):
     """A recipe whose scene a study refuses raises an InputError while it is made (as `--seed 5`'s
     second recipe did: its midpoint transfer needs modules shorter than the robot allows, and the
-    generator stopped with a traceback): it is rejected, its files removed, and the next one tried."""
+    generator stopped with a traceback): it is rejected, its files removed, and the next one tried.
+    (Making a scene for real is the test above's; here the second recipe's files are written plainly.)"""
     import studies.tools.make_scenes as make_scenes
     from studies.errors import SceneError
 
-    real, calls = make_scenes.make_scene, []
+    calls = []
 
     def refused_first(recipe, root):
         calls.append(recipe.name)
+        (root / "scenes").mkdir(parents=True, exist_ok=True)
+        (root / "scenes" / f"{recipe.name}.toml").write_text("half made" if len(calls) == 1 else "made")
         if len(calls) == 1:
-            (root / "scenes").mkdir(parents=True, exist_ok=True)
-            (root / "scenes" / f"{recipe.name}.toml").write_text("half made")
             raise SceneError(f"scene {recipe.name}: needs module lengths of 0.19–1.7× the rest length")
-        return real(recipe, root)
+        return root / "scenes" / f"{recipe.name}.toml"
 
     monkeypatch.setattr(make_scenes, "make_scene", refused_first)
     made = make_scenes.make_random_scenes(tmp_path, count=1, seed=1, attempts=3)
-    assert calls[0] == "random_1_1" and [p.name for p in made] == [f"{calls[-1]}.toml"]
-    assert sorted(p.name for p in (tmp_path / "scenes").iterdir()) == [f"{calls[-1]}.toml"]
+    assert calls == ["random_1_1", "random_1_2"] and [p.name for p in made] == ["random_1_2.toml"]
+    assert sorted(p.name for p in (tmp_path / "scenes").iterdir()) == ["random_1_2.toml"]  # the refused one's file removed
 
 
 def test_random_scenes_are_never_written_into_the_shipped_suite():
