@@ -1,6 +1,6 @@
-"""Property-based checks of bad input (hypothesis): any value of a scene key, any content of an
-interrupted study's run.json, either runs to finite numbers or is refused in one line (exit 2)
-with the output directory as it was.
+"""Property-based checks of bad input (hypothesis): any value of a scene key, any edit of a
+demonstration file, any content of an interrupted study's run.json, either runs to finite numbers
+or is refused in one line (exit 2) with the output directory as it was.
 
 How many examples, and whether they are the same every run: the profiles in ``conftest.py``.
 """
@@ -186,3 +186,56 @@ def test_any_edit_of_run_json_is_refused_in_one_line_and_changes_nothing(interru
         assert_refused_in_one_line(capsys, main(["study", "tip", "--resume", str(out), "--quiet"]), before, out)
     finally:
         path.write_text(json.dumps(original, indent=2))
+
+
+# --- demonstration files -----------------------------------------------------------------------
+
+DEMO_LINES = DEMO.read_text().splitlines()
+
+
+@st.composite
+def edited_demonstrations(draw) -> bytes:
+    """The shipped demonstration CSV, edited as files get damaged or sloppily made."""
+    header, rows = DEMO_LINES[0], DEMO_LINES[1:]
+    kind = draw(st.sampled_from(["cell", "rows kept", "time scaled", "constant joints", "columns", "bytes"]))
+    if kind == "cell":  # one value replaced
+        row, column = draw(st.integers(0, len(rows) - 1)), draw(st.integers(0, 7))
+        cells = rows[row].split(",")
+        cells[column] = draw(st.one_of(st.floats().map(repr), st.sampled_from(["", "nan", "inf", "-inf", "1e308", "x", " 0 "]),
+                                       st.floats(-4.0, 4.0).map(repr)))
+        rows = rows[:row] + [",".join(cells)] + rows[row + 1:]
+    elif kind == "rows kept":  # a range of rows (from none to all), or one row dropped or repeated
+        first = draw(st.integers(0, len(rows)))
+        last = draw(st.integers(first, len(rows)))
+        rows = rows[first:last] if draw(st.booleans()) else rows[:first] + rows[first + 1:] + rows[first:first + 1] * draw(st.integers(0, 1))
+    elif kind == "time scaled":  # the same motion, faster or slower
+        factor = draw(st.floats(1e-9, 1e9))
+        rows = [",".join([repr(float(r.split(",")[0]) * factor), *r.split(",")[1:]]) for r in rows]
+    elif kind == "constant joints":  # the arm standing still
+        rows = [",".join([r.split(",")[0], *rows[0].split(",")[1:]]) for r in rows]
+    elif kind == "columns":  # a column missing or added, in the header or everywhere
+        extra = draw(st.booleans())
+        edit = (lambda line: line + ",0") if extra else (lambda line: line.rsplit(",", 1)[0])
+        everywhere = draw(st.booleans())
+        header, rows = edit(header), [edit(r) for r in rows] if everywhere else rows
+    else:
+        return draw(st.binary(max_size=200))
+    return ("\n".join([header, *rows]) + "\n").encode()
+
+
+@pytest.mark.slow  # an accepted file runs a small study
+@EXAMPLES
+@given(content=edited_demonstrations(), study=st.sampled_from(["tip", "midpoint"]))
+def test_any_demonstration_file_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_path_factory, capsys, content, study):
+    folder = tmp_path_factory.mktemp("demo")
+    demo, out = folder / "demo.csv", folder / "out"
+    demo.write_bytes(content)
+    capsys.readouterr()
+    status = main(["study", study, "--demo", str(demo), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
+                   "--serial-outputs", "--out", str(out)])
+    event(f"exit {status}")
+    if status == 0:
+        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
+        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
+    else:
+        assert_refused_in_one_line(capsys, status, None, out)
