@@ -8,9 +8,19 @@ It lives in the lowest layer so that every layer can raise it.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class InputError(ValueError):
     """Input that cannot be used: the message says what is wrong and what is expected."""
+
+
+def not_a_file(path: str | Path, what: str) -> str:
+    """Why ``path`` (given for ``what``, e.g. "scene file") cannot be read: missing, or not a regular file."""
+    path = Path(path)
+    if not path.exists():
+        return f"{what} not found: {path}"
+    return f"{what} {path} is {'a directory' if path.is_dir() else 'not a regular file'}; give the path of a file"
 
 
 class UrdfError(InputError):

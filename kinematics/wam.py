@@ -12,7 +12,7 @@ from xml.etree import ElementTree
 import numpy as np
 import pinocchio as pin
 
-from kinematics.errors import UrdfError, UrdfNotFoundError
+from kinematics.errors import UrdfError, UrdfNotFoundError, not_a_file
 from kinematics.wam_urdf import URDF_PATH
 
 
@@ -38,7 +38,7 @@ class WamArm:
     def __init__(self, urdf_path: str | Path | None = None, tool_frame: str = "tool"):
         path = Path(urdf_path) if urdf_path is not None else URDF_PATH
         if not path.is_file():
-            raise UrdfNotFoundError(f"URDF file not found: {path}")
+            raise UrdfNotFoundError(not_a_file(path, "URDF file"))
         _check_urdf_root(path)  # before the C++ parser, which prints its own lines for a file that is not URDF
         try:
             self.model = pin.buildModelFromUrdf(str(path))

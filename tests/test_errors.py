@@ -40,6 +40,9 @@ CASES = [
     (["study", "tip", "--scene", "{tmp}/missing.toml"], "scene file not found"),
     (["study", "tip", "--demo", "{demo}"], "line 6: values must be finite"),
     (["study", "tip", "--demo", "{tmp}/missing.csv"], "demonstration file not found"),
+    (["study", "tip", "--scene", "{tmp}"], "is a directory; give the path of a file"),
+    (["study", "tip", "--demo", "/dev/null"], "demonstration file /dev/null is not a regular file"),
+    (["study", "tip", "--urdf", "/dev/zero"], "URDF file /dev/zero is not a regular file"),  # never read: it has no end
     (["study", "tip", "--scene", "{copied}"], "[demonstration] file resolves to"),
     (["study", "tip", "--scene", "{copied}"], "(paths are relative to the scene's folder), which does not exist; fix the path, copy the demonstration there, or give --demo FILE"),
     (["study", "midpoint", "--scene", "{locked}"], "[midpoint] lock: lock 'my_tasks:tilted': cannot import 'tilted' from 'my_tasks'"),

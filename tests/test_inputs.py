@@ -68,6 +68,18 @@ def test_bad_demonstration(tmp_path, edit, message):
         load_demonstration(path)
 
 
+def test_a_byte_order_mark_is_read_as_the_file_without_it(tmp_path):
+    """Some editors begin UTF-8 files with a byte-order mark: the same scene and demonstration."""
+    import numpy as np
+
+    scene, demo = tmp_path / "with_bom.toml", tmp_path / "with_bom.csv"
+    plain = edited_scene(tmp_path, "alpha = 20.0", "alpha = 20.0")
+    scene.write_bytes(b"\xef\xbb\xbf" + plain.read_bytes())
+    demo.write_bytes(b"\xef\xbb\xbf" + (DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").read_bytes())
+    assert plain.read_bytes()[:3] != b"\xef\xbb\xbf" and load_scene(scene).rewards == load_scene(plain).rewards
+    np.testing.assert_array_equal(load_demonstration(demo).joints, load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").joints)
+
+
 def test_demonstration_loads_and_resamples():
     demo = load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")
     t, joints = demo.resampled(200)

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics import WamArm
+from kinematics.errors import not_a_file
 from studies.errors import DemonstrationError
 
 
@@ -30,10 +31,10 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
     """Read and validate a demonstration CSV: header, 8 finite columns, increasing t, joint limits."""
     path = Path(path)
     if not path.is_file():
-        raise DemonstrationError(f"demonstration file not found: {path}")
+        raise DemonstrationError(not_a_file(path, "demonstration file"))
     arm = arm or WamArm()
     raw = path.read_bytes()
-    lines = raw.decode("utf-8", errors="replace").splitlines()
+    lines = raw.decode("utf-8-sig", errors="replace").splitlines()  # (-sig: a byte-order mark is no header)
     expected_header = ["t"] + [f"q{i}" for i in range(1, arm.n_joints + 1)]
     if not lines or [h.strip() for h in lines[0].split(",")] != expected_header:
         raise DemonstrationError(f"{path}, line 1: header must be {','.join(expected_header)}")

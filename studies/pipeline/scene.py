@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from kinematics.errors import not_a_file
 from studies.errors import InputError, SceneError
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  # studies/
@@ -267,10 +268,10 @@ def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | 
     path = Path(path)
     sections = dict(sections or {})
     if not path.is_file():
-        raise SceneError(f"scene file not found: {path}")
+        raise SceneError(not_a_file(path, "scene file"))
     raw = path.read_bytes()
     try:
-        document = tomllib.loads(raw.decode("utf-8"))
+        document = tomllib.loads(raw.decode("utf-8-sig"))  # (-sig: a byte-order mark, as some editors write)
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise SceneError(f"scene {path} is not valid TOML: {error}") from None
     known = set(COMMON_SECTIONS) | set(sections) | {"name"}
