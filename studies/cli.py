@@ -19,11 +19,12 @@ from __future__ import annotations
 import argparse
 import errno
 import re
+import signal
 import sys
 from pathlib import Path
 
 from studies import registry
-from studies.runner.checkpoint import read_spec, spec_from_record
+from studies.runner.checkpoint import read_spec, resumable, spec_from_record
 from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.builtin.generalize import parse_viapoints
@@ -252,9 +253,17 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
-    summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
-                        resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
+    try:
+        summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
+                            resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
+    except KeyboardInterrupt:  # Ctrl-C while the study (or a part of one) was built, before its refinement takes the signal
+        raise SetUpInterrupted(f"interrupted while the study was being set up; "
+                               + (f"continue with --resume {out}" if resumable(out) else "nothing was kept: run it again")) from None
     return summary, out
+
+
+class SetUpInterrupted(Exception):
+    """Ctrl-C before a study's refinement began (exit status 130, one line)."""
 
 
 # Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
@@ -299,6 +308,9 @@ def main(argv: list[str] | None = None) -> int:
     except StudyInterrupted as interrupted:
         sys.stderr.write(f"ctxreward: {interrupted}\n")
         return 128 + int(interrupted.signal_number)
+    except SetUpInterrupted as interrupted:
+        sys.stderr.write(f"ctxreward: {interrupted}\n")
+        return 128 + signal.SIGINT
     except InputError as error:
         sys.stderr.write(f"ctxreward: error: {error}\n")
         return 2

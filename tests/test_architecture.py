@@ -112,6 +112,7 @@ def test_a_new_study_runs_from_its_one_module(tmp_path):
     s = read_summary(tmp_path / "summary.json")
     assert s.study == "vertical_line" and s.study_fields["locked_task"] == "tip_on_vertical_line"
     assert s.tip_drift["position_m"] <= 1e-6
+    assert "largest drift of the locked task (tip_on_vertical_line)" in (tmp_path / "report.md").read_text()
     q = np.load(tmp_path / "results.npz")["final_q"].reshape(-1, 12)
     tip = ContinuumRobot(4, 0.075, 0.012).tip_position(q)
     np.testing.assert_allclose(tip[:, :2], 0.0, atol=1e-6)

@@ -477,3 +477,42 @@ def test_a_resume_writes_the_outputs_its_study_started_with(tmp_path, capsys, mo
     report = (out / "report.md").read_text()
     assert "No figures (--no-figures); no recording of the trials (--no-rrd)." in report and "](motion.png)" not in report
     assert not (out / ".checkpoint").exists()
+
+
+def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_resumes(tmp_path, capsys, monkeypatch):
+    """Ctrl-C as the refinement starts: a partial study of 0 iterations, every output written
+    (returns.png with the references only), and a resume runs all of it."""
+    from studies.cli import main
+    from studies.runner import run as runner
+
+    class InterruptedAtOnce(runner.Refinement):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            signal.raise_signal(signal.SIGINT)  # to the study's own handler: stop before the first iteration
+
+    out = tmp_path / "early"
+    with monkeypatch.context() as patch:
+        patch.setattr(runner, "Refinement", InterruptedAtOnce)
+        assert main(["study", "tip", "--runs", "2", "--iterations", "4", "--quiet", "--out", str(out)]) == 130
+    assert f"continue with --resume {out}" in capsys.readouterr().err
+    partial = json.loads((out / "summary.json").read_text())
+    assert partial["partial"] is True and partial["iterations_done"] == 0 and partial["return"]["curve_mean"] == []
+    assert all((out / name).stat().st_size > 0 for name in ("returns.png", "rewards.png", "motion.png", "policy.png", "report.md"))
+    assert sum(count_trials(out / "trials.rrd").values()) == 0
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["iterations_done"] == 4
+
+
+def test_ctrl_c_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path, capsys, monkeypatch):
+    from studies import registry
+    from studies.cli import main
+
+    def interrupted(spec):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(registry.get("tip"), "build_setup", interrupted)
+    out = tmp_path / "new"
+    assert main(["study", "tip", "--runs", "1", "--iterations", "1", "--quiet", "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert err == "ctxreward: interrupted while the study was being set up; nothing was kept: run it again\n"
+    assert not out.exists()

@@ -91,8 +91,12 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
     axis.axhline(initial, color="tab:orange", ls="--", lw=1, label=f"initial (transferred) policy {initial:.2f}")
     axis.axhline(demo, color="tab:blue", ls=":", lw=1, label=f"demonstration {demo:.2f}")
-    low = min(initial, demo, float(np.percentile(curve, 5)), float((mean - std).min()))  # the whole band in view
-    high = float(max(best.max(), (mean + std).max()))
+    if count:  # the whole band in view
+        low = min(initial, demo, float(np.percentile(curve, 5)), float((mean - std).min()))
+        high = max(initial, demo, float(best.max()), float((mean + std).max()))
+    else:  # interrupted before its first iteration: the references only
+        low, high = min(initial, demo), max(initial, demo)
+    high = max(high, low + 1e-6)
     axis.set_ylim(low - 0.05 * (high - low), high + 0.45 * (high - low))  # room above the curves for the legend
     axis.set_xlabel("iteration (one trial per run)")
     axis.set_ylabel("return R (eq. 3)")

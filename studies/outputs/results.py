@@ -252,7 +252,9 @@ def report_markdown(summary: Summary, recorded: bool = True, figures: bool = Tru
         ],
     ]
     if summary.tip_drift is not None:
-        lines += ["", f"- largest drift of the locked task over every step of every trial: {drift_text(summary.tip_drift)}"]
+        task = summary.study_fields.get("locked_task")
+        lines += ["", f"- largest drift of the locked task{f' ({task})' if task else ''} over every step of every trial: "
+                      f"{drift_text(summary.tip_drift)}"]
     drawn = ("Figures: [returns](returns.png) (like Fig. 4), [rewards](rewards.png) (like Fig. 3), [motion](motion.png) "
              "(like Figs. 5, 6), [policy](policy.png) (Ω^q before and after)") if figures else "No figures (--no-figures)"
     lines += ["", drawn + ("; every trial: `trials.rrd` (rerun)." if recorded else "; no recording of the trials (--no-rrd).")]

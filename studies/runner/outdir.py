@@ -93,8 +93,8 @@ class OutputDirectory:
             (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
 
     def __exit__(self, kind, error, traceback) -> None:
-        refused = kind is not None and issubclass(kind, InputError) and self.contents() is None
-        if refused:  # bad input, nothing written: leave the directory as it was
+        refused = kind is not None and issubclass(kind, (InputError, KeyboardInterrupt)) and self.contents() is None
+        if refused:  # bad input, or Ctrl-C while the study was built: nothing written, leave the directory as it was
             for path in reversed(self._made):
                 if path.is_dir():
                     path.rmdir()
