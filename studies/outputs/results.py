@@ -240,7 +240,7 @@ def report_markdown(summary: Summary, recorded: bool = True, figures: bool = Tru
         *([] if summary.module_stretch is None else [
             f"- final runs within the robot's limits ({summary.module_stretch.limits[0]:g}–{summary.module_stretch.limits[1]:g} "
             f"rest lengths per module): {c.runs_within_limits} / {summary.runs}; shortest module "
-            f"{min(m[0] for m in summary.module_stretch.final):.2f}, longest {max(m[1] for m in summary.module_stretch.final):.2f} "
+            f"{min(m[0] for m in summary.module_stretch.final):.3f}, longest {max(m[1] for m in summary.module_stretch.final):.3f} "
             f"rest lengths over every final motion"]),
         "- a run counts as closer only if its final motion is contact-free and within the limits",
         "",
