@@ -12,7 +12,7 @@ from xml.etree import ElementTree
 import numpy as np
 import pinocchio as pin
 
-from kinematics.errors import UrdfError, UrdfNotFoundError, not_a_file
+from kinematics.errors import UrdfError, UrdfNotFoundError, file_problem
 from kinematics.wam_urdf import URDF_PATH
 
 
@@ -37,8 +37,9 @@ class WamArm:
 
     def __init__(self, urdf_path: str | Path | None = None, tool_frame: str = "tool"):
         path = Path(urdf_path) if urdf_path is not None else URDF_PATH
-        if not path.is_file():
-            raise UrdfNotFoundError(not_a_file(path, "URDF file"))
+        problem = file_problem(path, "URDF file")
+        if problem:
+            raise UrdfNotFoundError(problem)
         _check_urdf_root(path)  # before the C++ parser, which prints its own lines for a file that is not URDF
         try:
             self.model = pin.buildModelFromUrdf(str(path))

@@ -86,6 +86,11 @@ CASES = [
     (["study", "tip", "--reward-components", "500", "--runs", "1", "--iterations", "1"], "K^r = 500 reward components"),
     (["study", "tip", "--urdf", "{scene}"], "it is not XML"),  # no line of the C++ parser's before it
     (["study", "tip", "--out", "{tmp}/" + "x" * 300], "File name too long"),
+    (["study", "tip", "--demo", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),  # not an OSError's traceback
+    (["study", "tip", "--scene", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),
+    (["study", "tip", "--urdf", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),
+    (["study", "tip", "--resume", "{tmp}/" + "x" * 300], "cannot resume"),
+    (["study", "tip", "--demo", "{tmp}"], "is a directory; give the path of a file"),
 ]
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from kinematics import WamArm
-from kinematics.errors import not_a_file
+from kinematics.errors import file_problem
 from studies.errors import DemonstrationError
 
 
@@ -30,8 +30,9 @@ class JointDemonstration:
 def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemonstration:
     """Read and validate a demonstration CSV: header, 8 finite columns, increasing t, joint limits."""
     path = Path(path)
-    if not path.is_file():
-        raise DemonstrationError(not_a_file(path, "demonstration file"))
+    problem = file_problem(path, "demonstration file")
+    if problem:
+        raise DemonstrationError(problem)
     arm = arm or WamArm()
     raw = path.read_bytes()
     lines = raw.decode("utf-8-sig", errors="replace").splitlines()  # (-sig: a byte-order mark is no header)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from kinematics.errors import not_a_file
+from kinematics.errors import file_problem
 from studies.errors import InputError, SceneError
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  # studies/
@@ -267,8 +267,9 @@ def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | 
     (a study reading only its own sections of a file that also serves other studies)."""
     path = Path(path)
     sections = dict(sections or {})
-    if not path.is_file():
-        raise SceneError(not_a_file(path, "scene file"))
+    problem = file_problem(path, "scene file")
+    if problem:
+        raise SceneError(problem)
     raw = path.read_bytes()
     try:
         document = tomllib.loads(raw.decode("utf-8-sig"))  # (-sig: a byte-order mark, as some editors write)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from kinematics import WamArm
+from kinematics.errors import why_not_a_file
 from policy import evaluate_rewards
 from studies.pipeline.demo import JointDemonstration, load_demonstration
 from studies.errors import SceneError, UrdfError
@@ -68,9 +69,10 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     if arm.reach() < 1e-6:
         raise UrdfError(f"the frame {spec.tool_frame!r} of {arm.urdf_path} is at the root (reach {arm.reach():.2g} m): "
                         f"the demonstration cannot be scaled by it; name the end effector's frame")
-    if spec.demo_path is None and not scene.demonstration.file.is_file():
+    why = None if spec.demo_path is not None else why_not_a_file(scene.demonstration.file)
+    if why is not None:
         raise SceneError(f"scene {scene.path}: [demonstration] file resolves to {scene.demonstration.file} (paths are relative "
-                         f"to the scene's folder), which does not exist; fix the path, copy the demonstration there, or give --demo FILE")
+                         f"to the scene's folder), which {why}; fix the path, copy the demonstration there, or give --demo FILE")
     demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
     return Inputs(scene, arm, load_demonstration(demo_file, arm))
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from kinematics.cache import atomic_write
+from kinematics.errors import why_not_a_file
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
 from studies.outputs.trial_log import TrialLog
@@ -169,12 +170,15 @@ def spec_path(out: Path) -> Path:
 
 def resumable(out: Path) -> bool:
     """Whether ``out`` holds an interrupted study that ``--resume`` can continue."""
-    return spec_path(out).is_file()
+    return why_not_a_file(spec_path(out)) is None
 
 
 def read_spec(out: Path) -> dict:
     path = spec_path(out)
-    if not path.is_file():
+    why = why_not_a_file(path)
+    if why is not None and why.startswith("cannot be read"):
+        raise ResumeError(f"cannot resume {str(out)[:100]}: {path.name} {why}")
+    if why is not None:
         raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
     try:
         record = json.loads(path.read_text())
