@@ -21,6 +21,7 @@ import errno
 import re
 import signal
 import sys
+import threading
 from pathlib import Path
 
 from studies import registry
@@ -256,14 +257,19 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
     try:
         summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
                             resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
-    except KeyboardInterrupt:  # Ctrl-C while the study (or a part of one) was built, before its refinement takes the signal
+    except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM while the study (or a part) was built, before its refinement takes them
         raise SetUpInterrupted(f"interrupted while the study was being set up; "
-                               + (f"continue with --resume {out}" if resumable(out) else "nothing was kept: run it again")) from None
+                               + (f"continue with --resume {out}" if resumable(out) else "nothing was kept: run it again"),
+                               getattr(stopped, "signal_number", signal.SIGINT)) from None
     return summary, out
 
 
 class SetUpInterrupted(Exception):
-    """Ctrl-C before a study's refinement began (exit status 130, one line)."""
+    """Ctrl-C or SIGTERM before a study's refinement began (exit status 128 + the signal, one line)."""
+
+    def __init__(self, message: str, signal_number: int):
+        super().__init__(message)
+        self.signal_number = signal_number
 
 
 # Options that a resume reads from the interrupted study's run.json, and so must not be given with it.
@@ -271,13 +277,42 @@ RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_compo
                     "out", "overwrite", "no_rrd", "no_figures")  # the outputs are those the study started with: a recording whole or absent
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM outside a study's refinement (which handles it itself): handled as Ctrl-C is."""
+
+    signal_number = signal.SIGTERM
+
+
+def _terminate(number, frame):
+    raise Terminated
+
+
+def _line(text: object) -> str:
+    """A message as one line (a path may hold a newline)."""
+    return str(text).replace("\n", "\\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()  # finds every study, installed plug-ins too
     except InputError as error:
-        sys.stderr.write(f"ctxreward: error: {error}\n")
+        sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
         return 2
     args = parser.parse_args(argv)
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminate) if in_main else None
+    try:
+        return _run(args)
+    except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM outside a study (compare, probe, a sweep's wait)
+        number = getattr(stopped, "signal_number", signal.SIGINT)
+        sys.stderr.write(f"ctxreward: interrupted ({signal.Signals(number).name}); run the command again\n")
+        return 128 + int(number)
+    finally:
+        if in_main:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         if args.command == "compare":
             scenes = (args.scene or []) + (suite_scenes() if args.suite else [])
@@ -309,10 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"ctxreward: {interrupted}\n")
         return 128 + int(interrupted.signal_number)
     except SetUpInterrupted as interrupted:
-        sys.stderr.write(f"ctxreward: {interrupted}\n")
-        return 128 + signal.SIGINT
+        sys.stderr.write(f"ctxreward: {_line(interrupted)}\n")
+        return 128 + int(interrupted.signal_number)
     except InputError as error:
-        sys.stderr.write(f"ctxreward: error: {error}\n")
+        sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
         return 2
     except OSError as error:
         if error.errno not in (errno.ENOSPC, errno.EDQUOT):

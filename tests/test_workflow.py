@@ -503,16 +503,18 @@ def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_
     assert json.loads((out / "summary.json").read_text())["iterations_done"] == 4
 
 
-def test_ctrl_c_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path, capsys, monkeypatch, sig):
     from studies import registry
     from studies.cli import main
 
     def interrupted(spec):
-        raise KeyboardInterrupt
+        os.kill(os.getpid(), sig)  # (SIGINT: Python's KeyboardInterrupt; SIGTERM: the command's handler)
+        time.sleep(5)  # not reached: the handler raises at once
 
     monkeypatch.setattr(registry.get("tip"), "build_setup", interrupted)
-    out = tmp_path / "new"
-    assert main(["study", "tip", "--runs", "1", "--iterations", "1", "--quiet", "--out", str(out)]) == 130
+    out, handler = tmp_path / "new", signal.getsignal(signal.SIGTERM)
+    assert main(["study", "tip", "--runs", "1", "--iterations", "1", "--quiet", "--out", str(out)]) == 128 + sig
     err = capsys.readouterr().err
     assert err == "ctxreward: interrupted while the study was being set up; nothing was kept: run it again\n"
-    assert not out.exists()
+    assert not out.exists() and signal.getsignal(signal.SIGTERM) == handler  # the command's handler is gone again
