@@ -6,6 +6,9 @@ shoulder: intersection of the joint 1 and 2 axes), in metres; joint values in ra
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -26,6 +29,29 @@ def _check_urdf_root(path: Path) -> None:
         raise UrdfError(f"cannot load URDF {path}: its root element is <{root}>, a URDF's is <robot>")
 
 
+def _build_model(path: Path) -> pin.Model:
+    """``pin.buildModelFromUrdf``, the lines its C++ parser prints (to file descriptor 2) caught: the
+    first error among them is the reason given, in one line; a model that loads gets them printed."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as printed:
+        os.dup2(printed.fileno(), 2)
+        try:
+            model, raised = pin.buildModelFromUrdf(str(path)), None
+        except (RuntimeError, ValueError) as error:
+            model, raised = None, error
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        printed.seek(0)
+        text = printed.read().decode(errors="replace")
+    if raised is not None:
+        errors = [line.split("Error:", 1)[1].strip() for line in text.splitlines() if line.strip().startswith("Error:")]
+        raise UrdfError(f"cannot load URDF {path}: {errors[0] if errors else str(raised).strip().splitlines()[0]}")
+    sys.stderr.write(text)  # (warnings of a model that loaded: not ours to hide)
+    return model
+
+
 class WamArm:
     """A serial arm loaded from a URDF; FK of one frame (``tool_frame``) and points along its links.
 
@@ -40,11 +66,12 @@ class WamArm:
         problem = file_problem(path, "URDF file")
         if problem:
             raise UrdfNotFoundError(problem)
-        _check_urdf_root(path)  # before the C++ parser, which prints its own lines for a file that is not URDF
-        try:
-            self.model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as error:
-            raise UrdfError(f"cannot load URDF {path}: {str(error).strip().splitlines()[0]}") from None
+        _check_urdf_root(path)  # a file that is not XML, or not a robot, named before the C++ parser sees it
+        self.model = _build_model(path)
+        unlike = [name for name, joint in zip(self.model.names[1:], self.model.joints[1:]) if joint.nq != 1 or joint.nv != 1]
+        if unlike:  # a continuous joint is (cos, sin) in Pinocchio; a free or planar one, several values
+            raise UrdfError(f"URDF {path}: joint(s) {unlike} are not one-value joints; a demonstration holds one angle or "
+                            f"offset per joint, so every movable joint must be revolute or prismatic (with limits)")
         if not self.model.existFrame(tool_frame):
             names = [frame.name for frame in self.model.frames]
             raise UrdfError(f"URDF {path} has no frame {tool_frame!r}; its frames are {names}")
