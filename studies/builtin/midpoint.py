@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -125,9 +126,20 @@ def lock_factory(lock: str) -> LockFactory:
     except (ImportError, AttributeError) as error:
         raise OptionError(f"lock {lock!r}: cannot import {name!r} from {module!r} ({error}); make the module importable "
                           f"(install its package, e.g. pip install -e ., or add its folder to PYTHONPATH)") from None
-    if not callable(factory):
-        raise OptionError(f"lock {lock!r} is not a function; {expected}")
-    return factory
+    try:
+        inspect.signature(factory).bind(None, None, None)
+    except TypeError:  # not callable, or not with (robot, tip position, tip angles)
+        raise OptionError(f"lock {lock!r} is not a function of (robot, tip position, tip angles); {expected}") from None
+    except ValueError:  # a callable whose signature Python cannot read: its call shows
+        pass
+
+    def checked(robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray) -> Task:
+        task = factory(robot, position, angles)
+        if not isinstance(task, Task):
+            raise OptionError(f"lock {lock!r} returned a {type(task).__name__}, not a nullspace.tasks.Task; {expected}")
+        return task
+
+    return checked
 
 
 LOCK = checked_string(lock_factory, f"one of {sorted(LOCKS)} or 'package.module:factory'")  # a scene's lock
