@@ -22,6 +22,7 @@ import re
 import signal
 import sys
 import threading
+from collections import Counter
 from pathlib import Path
 
 from studies import registry
@@ -47,22 +48,27 @@ MAX_LIST = 10_000  # values in a sweep's list: each is at least one study
 
 
 def parse_int_list(text: str, what: str, minimum: int, maximum: int | None = None) -> list[int]:
-    """``"0,1,2"`` or ``"0-4"`` → a list of at most MAX_LIST integers in [minimum, maximum]."""
+    """``"0,1,2"`` or ``"0-4"`` → a list of at most MAX_LIST distinct integers in [minimum, maximum]."""
+    bounds = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
     values: list[int] = []
     try:
         for part in text.split(","):
             if "-" in part.strip()[1:]:
                 first, last = (int(v) for v in part.split("-", 1))
+                if last < first:
+                    raise argparse.ArgumentTypeError(f"{what}: the range {part.strip()!r} is empty; write it low-high, e.g. {last}-{first}")
                 if last - first >= MAX_LIST:
                     raise argparse.ArgumentTypeError(f"{what} holds at most {MAX_LIST} values, got {text!r}")
                 values += list(range(first, last + 1))
             else:
                 values.append(int(part))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{what} must be integers like 0,1,2 or 0-4, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"{what} must be integers {bounds} like 0,1,2 or 0-4, got {text!r}") from None
     if not values or min(values) < minimum or (maximum is not None and max(values) > maximum) or len(values) > MAX_LIST:
-        bounds = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
-        raise argparse.ArgumentTypeError(f"{what} must be at most {MAX_LIST} integers {bounds}, got {text!r}")
+        raise argparse.ArgumentTypeError(f"{what} must be integers {bounds}, at most {MAX_LIST} of them, got {text!r}")
+    twice = [value for value, count in Counter(values).items() if count > 1]
+    if twice:  # the same study twice in a sweep: one cell
+        raise argparse.ArgumentTypeError(f"{what} lists {twice[0]} more than once, got {text!r}; give each value once")
     return values
 
 
@@ -95,6 +101,20 @@ def _positive_float(text: str) -> float:
     if not (value > 0 and value < float("inf")):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
+
+
+def _step(text: str) -> float:
+    """CMA-ES's initial step: a positive number in [1e-6, 10] (rest lengths and durations)."""
+    value = _positive_float(text)
+    if not 1e-6 <= value <= 10:
+        raise argparse.ArgumentTypeError(f"expected a step in [1e-6, 10] rest lengths, got {text!r}")
+    return value
+
+
+def _frame(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected the name of a frame of the URDF, got an empty name")
+    return text
 
 
 def _directory(text: str) -> Path:
@@ -130,9 +150,24 @@ def _methods(text: str) -> list[str]:
     if not names:
         raise argparse.ArgumentTypeError(f"expected comma-separated methods: update rules PRESET[+OPTION=VALUE...] or {list(BASELINES)}")
     try:
-        return [name if name in BASELINES else parse_rule(name).label for name in names]
+        methods = [name if name in BASELINES else parse_rule(name).label for name in names]
     except InputError as error:
         raise argparse.ArgumentTypeError(f"{error}; or a baseline of {list(BASELINES)}") from None
+    twice = next((m for m in methods if methods.count(m) > 1), None)
+    if twice is not None:
+        raise argparse.ArgumentTypeError(f"method {twice!r} is listed more than once in {text!r}; give each method once")
+    return methods
+
+
+def _distinct_scenes(scenes: list[Path]) -> list[Path]:
+    """``scenes``, refused if two name the same file (a study, or a sweep's cells, run twice)."""
+    seen: dict[Path, Path] = {}
+    for scene in scenes:
+        key = scene.resolve()
+        if key in seen:
+            raise OptionError(f"--scene {scene} is given more than once (as {seen[key]} too); give each scene once")
+        seen[key] = scene
+    return scenes
 
 
 class _Parser(argparse.ArgumentParser):
@@ -150,7 +185,7 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--reward-components", type=_reward_components,
                      help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
     sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
-    sub.add_argument("--tool-frame", help="its end-effector frame (default: tool)")
+    sub.add_argument("--tool-frame", type=_frame, help="its end-effector frame (default: tool)")
     sub.add_argument("--out", type=_directory, help=f"output directory (default: results/{name})")
     sub.add_argument("--no-rrd", action="store_true", help="do not write trials.rrd")
     sub.add_argument("--no-figures", action="store_true",
@@ -197,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--rollouts", type=_positive_int, default=5000, help="rollouts per restart (default 5000)")
     probe.add_argument("--restarts", type=_positive_int, default=3, help="independent CMA-ES runs (default 3)")
     probe.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the restarts (default: 0)")
-    probe.add_argument("--step", type=_positive_float, default=0.02,
+    probe.add_argument("--step", type=_step, default=0.02,
                        help="CMA-ES's initial step, in rest lengths (q) and durations (t) (default 0.02)")
     probe.add_argument("--against", choices=AGAINST,
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
@@ -226,7 +261,7 @@ def _scheduler(text: str) -> str:
 
 
 def run_sweep_command(args: argparse.Namespace) -> list[dict]:
-    scenes = args.scene or [DEFAULT_SCENE]
+    scenes = _distinct_scenes(args.scene or [DEFAULT_SCENE])
     for scene in scenes:
         registry.load_scene(scene)  # a bad scene fails here, before any study starts
     specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
@@ -315,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     try:
         if args.command == "compare":
-            scenes = (args.scene or []) + (suite_scenes() if args.suite else [])
+            scenes = _distinct_scenes((args.scene or []) + (suite_scenes() if args.suite else []))
             for scene in scenes:
                 registry.load_scene(scene)
             specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from kinematics.wam_urdf import URDF_PATH
 from studies.cli import main
 from studies.pipeline.scene import DEFAULT_SCENE
 
@@ -16,11 +17,21 @@ def bad_files(tmp_path):
     demo.write_text("\n".join(lines[:5] + ["0.1,0,0,0,nan,0,0,0"] + lines[6:]) + "\n")
     urdf = tmp_path / "robot.urdf"
     urdf.write_text("<robot name='x'><link name='a'></robot>")
+    shipped = URDF_PATH.read_text()
+    assert shipped.count('type="revolute"') == 7 and 'lower="-2.6"' in shipped
+    variants = {"no_links": "<robot name='x'></robot>", "nan_limit": shipped.replace('lower="-2.6"', 'lower="nan"', 1),
+                "continuous": shipped.replace('type="revolute"', 'type="continuous"', 1)}
+    for name, text in variants.items():  # parsed by the C++ parser, whose own lines must not reach the terminal
+        (tmp_path / f"{name}.urdf").write_text(text)
+    (tmp_path / "dangling").symlink_to(tmp_path / "gone" / "out")  # an --out that names nothing
     copied = tmp_path / "copied" / "paper.toml"  # a scene copied elsewhere without its demonstration
     copied.parent.mkdir()
     copied.write_text(DEFAULT_SCENE.read_text())
     locked = tmp_path / "locked.toml"
     locked.write_text(DEFAULT_SCENE.read_text().replace('lock = "tip_pose"', 'lock = "my_tasks:tilted"').replace("../data/wam_demo.csv", str(DEMO)))
+    wrong_lock, none_lock = tmp_path / "wrong_lock.toml", tmp_path / "none_lock.toml"  # a factory of another signature; one that returns None
+    wrong_lock.write_text(locked.read_text().replace("my_tasks:tilted", "os:getcwd"))
+    none_lock.write_text(locked.read_text().replace("my_tasks:tilted", "builtins:print"))
     four = DEFAULT_SCENE.parent / "four_modules.toml"
     four_text = four.read_text().replace("../data/", str(DEMO.parent) + "/")
     assert "viapoints = [2, 3]" in four_text
@@ -32,7 +43,7 @@ def bad_files(tmp_path):
     (empty_record / ".checkpoint").mkdir(parents=True)
     (empty_record / ".checkpoint" / "run.json").write_text("{}")
     return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "copied": copied, "locked": locked,
-            "repeated": repeated, "zero": zero}
+            "wrong_lock": wrong_lock, "none_lock": none_lock, "repeated": repeated, "zero": zero}
 
 
 CASES = [
@@ -47,6 +58,8 @@ CASES = [
     (["study", "tip", "--scene", "{copied}"], "(paths are relative to the scene's folder), which does not exist; fix the path, copy the demonstration there, or give --demo FILE"),
     (["study", "midpoint", "--scene", "{locked}"], "[midpoint] lock: lock 'my_tasks:tilted': cannot import 'tilted' from 'my_tasks'"),
     (["study", "midpoint", "--scene", "{locked}"], "add its folder to PYTHONPATH"),
+    (["study", "midpoint", "--scene", "{wrong_lock}"], "lock 'os:getcwd' is not a function of (robot, tip position, tip angles)"),
+    (["study", "midpoint", "--scene", "{none_lock}"], "lock 'builtins:print' returned a NoneType, not a nullspace.tasks.Task"),
     (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip+beta=0': beta must be a positive number, got 0"),
     (["compare", "--methods", "paper,nope"], "argument --methods: unknown update-rule preset 'nope'"),
     (["study", "generalize", "--viapoints", "1,2,3;4,5"], "--viapoints: point 2"),
@@ -60,7 +73,17 @@ CASES = [
     (["study", "tip", "--runs", "1180591620717411303424"], "argument --runs: expected a positive integer up to 10000"),
     (["compare", "--iterations", "100001"], "argument --iterations: expected a positive integer up to 100000"),
     (["sweep", "--seeds", "0-100000000000"], "--seeds holds at most 10000 values"),
-    (["sweep", "--runs", "5,20000"], "--runs must be at most 10000 integers in [1, 10000]"),
+    (["sweep", "--runs", "5,20000"], "--runs must be integers in [1, 10000], at most 10000 of them"),
+    (["sweep", "--seeds", "0,0"], "--seeds lists 0 more than once"),  # the same cell twice
+    (["sweep", "--seeds", "0-3,2"], "--seeds lists 2 more than once"),
+    (["sweep", "--seeds", "5-2"], "--seeds: the range '5-2' is empty; write it low-high, e.g. 2-5"),
+    (["sweep", "--iterations", "ten"], "--iterations must be integers in [1, 100000] like 0,1,2 or 0-4"),
+    (["sweep", "--scene", "{scene}", "--scene", "{scene}"], "is given more than once"),
+    (["compare", "--scene", "{copied}", "--scene", "{tmp}/copied/../copied/paper.toml"], "is given more than once"),
+    (["compare", "--methods", "paper,cma,paper"], "method 'paper' is listed more than once"),
+    (["probe", "--step", "1e300"], "expected a step in [1e-6, 10] rest lengths"),
+    (["probe", "--step", "1e-300"], "expected a step in [1e-6, 10] rest lengths"),
+    (["study", "tip", "--tool-frame", ""], "expected the name of a frame of the URDF, got an empty name"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "the tracked point (--point, or [midpoint] point) must be an arc parameter strictly inside the body, in (0, 3)"),
@@ -73,6 +96,7 @@ CASES = [
     (["study", "tip", "--resume", "{tmp}", "--no-rrd"], "do not also give --no-rrd"),  # a recording is kept whole, or absent
     (["study", "tip", "--resume", "{tmp}", "--no-figures"], "do not also give --no-figures"),
     (["study", "tip", "--out", "{scene}"], "is a file, not a directory"),
+    (["study", "tip", "--out", "{tmp}/dangling"], "is a symbolic link to {tmp}/gone/out, which does not exist"),
     (["study", "tip", "--out", "/sys/ctxreward"], "cannot write the output directory /sys/ctxreward"),
     (["sweep", "--seeds", "0", "--runs", "1", "--iterations", "1", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach a Dask scheduler"),
     (["sweep", "--seeds", "a,b"], "--seeds must be integers"),
@@ -85,6 +109,9 @@ CASES = [
     (["sweep", "--scheduler", "localhost"], "a scheduler's address is [tcp://]host:port"),
     (["study", "tip", "--reward-components", "500", "--runs", "1", "--iterations", "1"], "K^r = 500 reward components"),
     (["study", "tip", "--urdf", "{scene}"], "it is not XML"),  # no line of the C++ parser's before it
+    (["study", "tip", "--urdf", "{tmp}/no_links.urdf"], "cannot load URDF {tmp}/no_links.urdf: No link elements found"),
+    (["study", "tip", "--urdf", "{tmp}/nan_limit.urdf"], "joint [joint1]: lower value (nan) is not a valid float"),
+    (["study", "tip", "--urdf", "{tmp}/continuous.urdf"], "joint(s) ['joint1'] are not one-value joints"),
     (["study", "tip", "--out", "{tmp}/" + "x" * 300], "File name too long"),
     (["study", "tip", "--demo", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),  # not an OSError's traceback
     (["study", "tip", "--scene", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),
@@ -99,9 +126,10 @@ WAITS = {"cannot reach a Dask scheduler"}  # waits out the sweep's 5 s connectio
 
 @pytest.mark.parametrize("argv, message", [pytest.param(*c, marks=pytest.mark.slow) if c[1] in WAITS else c for c in CASES],
                          ids=[" ".join(c[0][:3]) for c in CASES])
-def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
+def test_bad_input_exits_2_with_one_line(tmp_path, capfd, argv, message):
     files = bad_files(tmp_path)
     argv = [a.format(tmp=tmp_path, **files) for a in argv]
+    message = message.format(tmp=tmp_path) if "{tmp}" in message else message
     argv += ([] if "--out" in argv or "--resume" in argv else ["--out", str(tmp_path / "out")]) + ["--quiet"]
     if argv[0] in ("sweep", "probe"):  # no progress bar to quiet
         argv = argv[:-1]
@@ -109,7 +137,7 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, argv, message):
         status = main(argv)
     except SystemExit as exit:  # argparse
         status = exit.code
-    err = capsys.readouterr().err
+    err = capfd.readouterr().err  # (file descriptor 2: a C++ library's lines too)
     assert status == 2
     assert err.count("\n") == 1 and err.startswith("ctxreward: error: ")
     assert message in err

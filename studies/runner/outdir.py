@@ -60,6 +60,9 @@ class OutputDirectory:
         try:
             if self.path.exists() and not self.path.is_dir():
                 raise OutputError(f"--out {self.path} is a file, not a directory")
+            if self.path.is_symlink() and not self.path.exists():
+                raise OutputError(f"--out {self.path} is a symbolic link to {os.readlink(self.path)}, which does not exist; "
+                                  f"make that directory, or give another --out")
             made = [p for p in (self.path, self.path / LOCK) if not p.exists()]
         except OSError as error:  # a name too long for the file system, say
             raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
