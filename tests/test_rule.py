@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from policy import SearchOptions
 from studies.errors import OptionError, SceneError
@@ -120,6 +121,20 @@ def test_a_rule_is_a_preset_plus_options_and_its_label_gives_it_back():
     back = rule_from_settings(json.loads(json.dumps(rule.settings())))  # run.json round trip
     assert back == rule and back.settings() == rule.settings()
     assert parse_rule("paper+weighting=rank").search == SearchOptions("rank")
+
+
+@settings(max_examples=200, deadline=None)
+@given(preset=st.sampled_from(sorted(PRESETS)), option=st.sampled_from(sorted(OPTIONS)),
+       number=st.floats(allow_nan=False, allow_infinity=False))
+def test_every_accepted_number_in_a_label_gives_the_rule_back(preset, option, number):
+    """1e+20 is written 1e20, and 1e-05 read as one value: the label of any rule parses back to it."""
+    if not isinstance(PRESETS[preset].value(option), float):
+        return
+    try:
+        rule = PRESETS[preset].with_options(**{option: number})
+    except OptionError:
+        return  # a value the option refuses
+    assert parse_rule(rule.label) == rule
 
 
 @pytest.mark.parametrize("text, message", [

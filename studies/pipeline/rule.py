@@ -14,6 +14,8 @@ option is there; ``docs/record/`` what was measured.
 
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -80,7 +82,9 @@ class UpdateRule:
 
 
 def _text(value: Any) -> str:
-    return str(value).lower() if isinstance(value, bool) else str(value)
+    if isinstance(value, bool):
+        return str(value).lower()
+    return str(value).replace("e+", "e")  # 1e+20 as 1e20: a '+' separates options
 
 
 PRESETS: dict[str, UpdateRule] = {
@@ -113,7 +117,7 @@ def parse_rule(text: str) -> UpdateRule:
     """``PRESET[+OPTION=VALUE...]`` → the rule, e.g. ``tip_locked+pass_guard=0+nullspace_exploration=3``."""
     if not isinstance(text, str) or not text.strip():
         raise OptionError(f"an update rule is PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}, got {text!r}")
-    preset, *assignments = [part.strip() for part in text.split("+")]
+    preset, *assignments = [part.strip() for part in re.split(r"(?<![0-9.][eE])\+", text)]  # (not 1e+20's '+')
     if preset not in PRESETS:
         raise OptionError(f"unknown update-rule preset {preset!r} in {text!r}; expected one of {list(PRESETS)}")
     if any(not part for part in assignments):
