@@ -315,8 +315,8 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
 
 
 def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, capsys, monkeypatch):
-    """The checkpoint's blocks of recorded trials must cover every iteration it saved: else the
-    resumed recording would lack a block of trials."""
+    """The checkpoint's blocks of recorded trials must cover every iteration it saved, each whole and
+    its own: else the resumed recording would lack a block of trials, or hold the wrong ones."""
     from studies import registry
     from studies.cli import main
     from studies.pipeline.setup import StudySpec
@@ -340,6 +340,14 @@ def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, c
         assert f"the recorded trials of iterations {gap[0]}..{gap[1]} are missing" in err and err.count("\n") == 1
         assert snapshot(out) == before
         shutil.copy(kept / missing.name, missing)
+    for damage, message in ((lambda: blocks[1].write_bytes(blocks[1].read_bytes()[:1000]), "is damaged (BadZipFile"),
+                            (lambda: shutil.copy(blocks[0], blocks[1]), "are not those of this study's chunk 0 from iteration 25")):
+        damage()  # truncated, or another block copied over it: a recording of the wrong trials
+        before = snapshot(out)
+        assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1 and snapshot(out) == before
+        shutil.copy(kept / blocks[1].name, blocks[1])
     assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0  # whole again: it resumes
     assert sum(count_trials(out / "trials.rrd").values()) == iterations
 

@@ -18,6 +18,7 @@ import io
 import json
 import pickle
 import shutil
+import zipfile
 from pathlib import Path
 
 from typing import Any
@@ -35,7 +36,8 @@ from studies.pipeline.setup import StudySetup, StudySpec
 
 
 
-DAMAGED = (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError)  # what a damaged file raises
+DAMAGED = (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError,
+           zipfile.BadZipFile, RecursionError)  # what a damaged file raises
 
 
 class ChunkCheckpoint:
@@ -51,11 +53,12 @@ class ChunkCheckpoint:
 
     def save(self, progress: Progress, log: TrialLog | None, since: int, run: str) -> None:
         """Write the trials of iterations [since, progress.iteration) and then the state, which names
-        ``run``, the digest of the study's run.json (:func:`record_digest`)."""
+        ``run``, the digest of the study's run.json (:func:`record_digest`); each block is stamped
+        with the study, the chunk and its first iteration, so that no other block passes for it."""
         self.directory.mkdir(parents=True, exist_ok=True)
         if log is not None and progress.iteration > since:
             buffer = io.BytesIO()
-            np.savez(buffer, **log.block(since, progress.iteration))  # type: ignore[arg-type]  # (numpy's stub: allow_pickle)
+            np.savez(buffer, stamp=np.array(self._stamp(run, since)), **log.block(since, progress.iteration))  # type: ignore[arg-type]
             atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
         atomic_write(self.state_path, pickle.dumps({"run": run, "progress": progress}))
 
@@ -67,6 +70,9 @@ class ChunkCheckpoint:
             raise TypeError(f"holds a {type(saved).__name__}, not a checkpoint")
         return saved
 
+    def _stamp(self, run: str, start: int) -> str:
+        return f"{run}:chunk {self.chunk}:from {start}"
+
     def _damaged(self, error: Exception) -> ResumeError:
         return ResumeError(f"cannot resume: the checkpoint {self.state_path} (or its recorded trials) is damaged "
                            f"({type(error).__name__}: {error}); start again with --overwrite")
@@ -77,14 +83,14 @@ class ChunkCheckpoint:
         resume checks every chunk so before it refines any."""
         progress = self._progress(run)
         if recorded:
-            self._blocks(progress.iteration)
+            self._blocks(progress.iteration, run)
 
     def load(self, log: TrialLog | None, run: str) -> Progress:
         """The saved progress of the study whose run.json has the digest ``run``; fills ``log`` with
         every saved block of trials it covers."""
         progress = self._progress(run)
         if log is not None:
-            blocks = self._blocks(progress.iteration)
+            blocks = self._blocks(progress.iteration, run)
             try:
                 for start, path in blocks:
                     with np.load(path) as block:
@@ -104,20 +110,25 @@ class ChunkCheckpoint:
                               f"it); start again with --overwrite")
         return saved["progress"]
 
-    def _blocks(self, iterations: int) -> list[tuple[int, Path]]:
+    def _blocks(self, iterations: int, run: str) -> list[tuple[int, Path]]:
         """The saved blocks of trials, (first iteration, file) in order, that cover iterations
-        [0, iterations) one after the other; a gap is refused (the recording would lack those trials)."""
+        [0, iterations) one after the other; a gap is refused (the recording would lack those trials),
+        and so is a block stamped for another study, chunk or place (a file copied over another)."""
         found = sorted((int(path.stem.rsplit("_", 1)[1]), path) for path in self.directory.glob(f"chunk_{self.chunk}.trials_*.npz"))
         blocks, covered = [], 0  # the blocks so far hold iterations [0, covered)
-        try:
-            for start, path in found:
-                if start != covered or start >= iterations:  # (a block from `iterations` on was written just
-                    break                                     # before a state that was not saved: it is done again)
+        for start, path in found:
+            if start != covered or start >= iterations:  # (a block from `iterations` on was written just
+                break                                     # before a state that was not saved: it is done again)
+            try:
                 with np.load(path) as block:
-                    covered = start + block["returns"].shape[1]
-                blocks.append((start, path))
-        except DAMAGED as error:
-            raise self._damaged(error) from None
+                    stamp, length = str(block["stamp"]), block["returns"].shape[1]
+            except DAMAGED as error:
+                raise self._damaged(error) from None
+            if stamp != self._stamp(run, start):
+                raise ResumeError(f"cannot resume: the recorded trials {path} are not those of this study's chunk "
+                                  f"{self.chunk} from iteration {start} (copied from elsewhere?); start again with --overwrite")
+            covered = start + length
+            blocks.append((start, path))
         if covered < iterations:
             gap_end = min([start for start, _ in found if start > covered] + [iterations])
             raise ResumeError(f"cannot resume: the recorded trials of iterations {covered}..{gap_end - 1} are missing "
@@ -182,8 +193,8 @@ def read_spec(out: Path) -> dict:
         raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
     try:
         record = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({error})") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:  # (RecursionError: nested too deep)
+        raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({type(error).__name__}: {str(error)[:200]})") from None
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:
         raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")

@@ -66,7 +66,7 @@ def finished_summary(directory: Path) -> tuple[Summary | None, str]:
         return None, ""
     try:
         summary = Summary.from_json(json.loads(path.read_text()))
-    except (ValueError, TypeError, KeyError, AttributeError) as error:  # damaged or not a summary
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:  # damaged or not a summary
         return None, f"its summary.json is damaged ({type(error).__name__}: {error})"
     if summary.partial:
         return None, ""
