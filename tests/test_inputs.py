@@ -49,6 +49,11 @@ def demo_lines():
     return (DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").read_text().splitlines()
 
 
+def scaled_time(line: str, factor: float, shift: float = 0.0) -> str:
+    t, *joints = line.split(",")
+    return ",".join([repr(float(t) * factor + shift), *joints])
+
+
 @pytest.mark.parametrize(
     "edit, message",
     [
@@ -59,6 +64,8 @@ def demo_lines():
         (lambda lines: lines[:6] + ["0.13,0,0,0,3.5,0,0,0"] + lines[7:], r"line 7: q4 \(joint4\) = 3.5 rad is outside its limits"),
         (lambda lines: lines[:7] + ["0.15,a,0,0,0,0,0,0"] + lines[8:], "line 8: not all values are numbers"),
         (lambda lines: lines[:2], "at least 2 samples"),
+        (lambda lines: [lines[0]] + [scaled_time(line, 1e-300) for line in lines[1:]], r"lasts 8e-300 s .* expected 0.01 to 10000 s"),
+        (lambda lines: lines[:-1] + [scaled_time(lines[-1], 1e300)], r"lasts 8e\+300 s"),  # one sample far off
     ],
 )
 def test_bad_demonstration(tmp_path, edit, message):
@@ -78,6 +85,19 @@ def test_a_byte_order_mark_is_read_as_the_file_without_it(tmp_path):
     demo.write_bytes(b"\xef\xbb\xbf" + (DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").read_bytes())
     assert plain.read_bytes()[:3] != b"\xef\xbb\xbf" and load_scene(scene).rewards == load_scene(plain).rewards
     np.testing.assert_array_equal(load_demonstration(demo).joints, load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv").joints)
+
+
+def test_times_count_from_the_first_sample(tmp_path):
+    """A demonstration logged with a clock's timestamps (seconds since 1970) is the same motion."""
+    import numpy as np
+
+    lines = demo_lines()
+    path = tmp_path / "timestamps.csv"
+    path.write_text("\n".join([lines[0]] + [scaled_time(line, 1.0, 1.7e9) for line in lines[1:]]) + "\n")
+    shifted, shipped = load_demonstration(path), load_demonstration(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv")
+    assert shifted.t[0] == 0.0 and shipped.t[0] == 0.0
+    np.testing.assert_allclose(shifted.t, shipped.t, atol=1e-6)  # (1.7e9 s holds times to 2.4e-7 s)
+    np.testing.assert_array_equal(shifted.joints, shipped.joints)
 
 
 def test_demonstration_loads_and_resamples():

@@ -13,9 +13,12 @@ from kinematics.errors import file_problem
 from studies.errors import DemonstrationError
 
 
+MIN_DURATION, MAX_DURATION = 0.01, 10_000.0  # s: a taught motion, from 10 ms to about 3 hours
+
+
 @dataclass(frozen=True)
 class JointDemonstration:
-    t: np.ndarray  # (N,) seconds, strictly increasing
+    t: np.ndarray  # (N,) seconds from the first sample, strictly increasing
     joints: np.ndarray  # (N, 7) radians
     path: Path
     sha256: str
@@ -28,7 +31,8 @@ class JointDemonstration:
 
 
 def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemonstration:
-    """Read and validate a demonstration CSV: header, 8 finite columns, increasing t, joint limits."""
+    """Read and validate a demonstration CSV: header, 8 finite columns, increasing t lasting
+    MIN_DURATION..MAX_DURATION s (counted from the first sample), joint limits."""
     path = Path(path)
     problem = file_problem(path, "demonstration file")
     if problem:
@@ -66,4 +70,8 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
     if len(rows) < 2:
         raise DemonstrationError(f"{path}: needs at least 2 samples, got {len(rows)}")
     data = np.array(rows)
-    return JointDemonstration(data[:, 0], data[:, 1:], path.resolve(), hashlib.sha256(raw).hexdigest())
+    t = data[:, 0] - data[0, 0]  # from the first sample (a clock's timestamps, say): the policy's time
+    if not MIN_DURATION <= t[-1] <= MAX_DURATION:
+        raise DemonstrationError(f"{path}: the demonstration lasts {t[-1]:.3g} s (from t = {data[0, 0]:.6g} to {data[-1, 0]:.6g}); "
+                                 f"expected {MIN_DURATION:g} to {MAX_DURATION:g} s, times in seconds")
+    return JointDemonstration(t, data[:, 1:], path.resolve(), hashlib.sha256(raw).hexdigest())
