@@ -42,7 +42,10 @@ def bad_files(tmp_path):
     empty_record = tmp_path / "resumable"
     (empty_record / ".checkpoint").mkdir(parents=True)
     (empty_record / ".checkpoint" / "run.json").write_text("{}")
-    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "copied": copied, "locked": locked,
+    nested = tmp_path / "nested"  # a run.json nested deeper than Python's recursion
+    (nested / ".checkpoint").mkdir(parents=True)
+    (nested / ".checkpoint" / "run.json").write_text("[" * 100_000)
+    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "nested": nested, "copied": copied, "locked": locked,
             "wrong_lock": wrong_lock, "none_lock": none_lock, "repeated": repeated, "zero": zero}
 
 
@@ -85,12 +88,14 @@ CASES = [
     (["probe", "--step", "1e-300"], "expected a step in [1e-6, 10] rest lengths"),
     (["study", "tip", "--tool-frame", ""], "expected the name of a frame of the URDF, got an empty name"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected a positive integer"),
+    (["study", "generalize", "--viapoints=1e308,0,0;0,0,0;0,0,0"], "--viapoints: point 1 '1e308,0,0' is farther than ±100 m"),
     (["study", "midpoint", "--point", "abc"], "argument --point"),
     (["study", "midpoint", "--point", "9"], "the tracked point (--point, or [midpoint] point) must be an arc parameter strictly inside the body, in (0, 3)"),
     (["study", "midpoint", "--point", "3"], "strictly inside the body"),
     (["study", "vertical_line", "--scene", "{repeated}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [2, 2]"),
     (["study", "vertical_line", "--scene", "{zero}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [0, 3]"),
     (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
+    (["study", "tip", "--resume", "{nested}"], "run.json is not valid JSON (RecursionError"),
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
     (["study", "tip", "--resume", "{tmp}", "--no-rrd"], "do not also give --no-rrd"),  # a recording is kept whole, or absent

@@ -13,7 +13,7 @@ import numpy as np
 from kinematics.cache import atomic_write
 from studies.errors import OptionError, SceneError
 from studies.outputs.figures import plot_returns_of_sets
-from studies.pipeline.scene import Scene, StudySection, xyz_sets, scene_field
+from studies.pipeline.scene import COORDINATE_LIMIT, Scene, StudySection, xyz_sets, scene_field
 from studies.outputs.schema import GeneralizeSummary, Summary
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
@@ -49,6 +49,8 @@ def parse_viapoints(text: str) -> tuple:
             point = ()
         if len(point) != 3 or not np.all(np.isfinite(point)):
             raise OptionError(f"--viapoints: point {i + 1} {part.strip()!r} is not three numbers x,y,z (expected \"x,y,z;x,y,z;...\")")
+        if max(abs(v) for v in point) > COORDINATE_LIMIT:  # as a scene's positions
+            raise OptionError(f"--viapoints: point {i + 1} {part.strip()!r} is farther than ±{COORDINATE_LIMIT:g} m (metres, demonstration coordinates)")
         points.append(point)
     return tuple(points)
 
