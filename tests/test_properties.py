@@ -63,7 +63,7 @@ KEYS = [(section, key) for section, table in SCENE.items() if isinstance(table, 
 def snapshot(directory):
     """Every file under ``directory`` (but its lock) with its size and modification time."""
     return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns)
-                  for p in directory.rglob("*") if p.name != ".lock") if directory.exists() else None
+                  for p in directory.rglob("*") if p.name != ".ctxreward.lock") if directory.exists() else None
 
 
 def assert_refused_in_one_line(capsys, status, before, directory):
@@ -146,7 +146,7 @@ def interrupted(request, tmp_path_factory):
         checkpoint.clear = clear
     if request.param == "before its first checkpoint":
         for path in out.rglob("*"):
-            if path.is_file() and path.name not in ("run.json", ".ctxreward", ".lock"):
+            if path.is_file() and path.name not in ("run.json", ".ctxreward", ".ctxreward.lock"):
                 path.unlink()
     return out, json.loads(checkpoint.spec_path(out).read_text())
 

@@ -13,12 +13,14 @@ from pathlib import Path
 
 import pytest
 
+from kinematics.wam_urdf import URDF_PATH
 from studies.outputs.recording import count_trials
 from studies.pipeline.scene import DEFAULT_SCENE
 from studies.runner.run import CHECKPOINT_EVERY
 
 pytestmark = pytest.mark.slow  # every test here runs studies (most in a new process) or a Dask cluster
 
+DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
 ITERATIONS = 800  # the signal comes at iteration 50: 750 iterations (~2 s of a worker's time) before the study could finish
 
 
@@ -70,7 +72,7 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
     assert len(workers) >= 2
     process.kill()
     process.wait(timeout=10)
-    with open(out / ".lock") as lock:  # free at once: taken without waiting
+    with open(out / ".ctxreward.lock") as lock:  # free at once: taken without waiting
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     deadline = time.monotonic() + 10
     while any(Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text() for pid in workers):
@@ -83,7 +85,7 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
 
 def snapshot(directory):
     """Every file under ``directory`` (but its lock) with its size and modification time."""
-    return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*") if p.name != ".lock")
+    return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*") if p.name != ".ctxreward.lock")
 
 
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
@@ -307,11 +309,11 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
     for finished in ("set_1", "set_2"):
         checkpoint.clear(out / finished)
     scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
-    before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".lock")
+    before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock")
     assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert f"the finished part {out / 'set_1'} was made with other scene" in err and err.count("\n") == 1
-    assert sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".lock") == before
+    assert sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock") == before
 
 
 def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, capsys, monkeypatch):
@@ -396,7 +398,19 @@ def test_overwrite_never_clears_a_directory_ctxreward_did_not_make(tmp_path, cap
         assert small(out, "--overwrite") == 2
         assert "was not made by ctxreward" in capsys.readouterr().err
         assert (out / "notes.txt").read_text() == "mine" and (tmp_path / "thesis.tex").exists()
+        assert not (out / ".ctxreward.lock").exists()  # refused: the directory as it was, no lock file left
+    (tmp_path / "data" / ".lock").write_text("a user's own lock file")  # not ctxreward's name
+    assert small(tmp_path / "data") == 2 and (tmp_path / "data" / ".lock").read_text() == "a user's own lock file"
+    assert small(tmp_path / "a" / "b" / "c", "--reward-components", "500") == 2  # refused: the parents it made go too
+    assert "K^r = 500" in capsys.readouterr().err and not (tmp_path / "a").exists()
     assert small(tmp_path / "fresh") == 0 and small(tmp_path / "fresh", "--overwrite") == 0  # made by ctxreward: cleared, run again
+    for option, name in (("--scene", "my.toml"), ("--demo", "demo.csv"), ("--urdf", "arm.urdf")):  # an input inside: not cleared
+        source = {"--scene": DEFAULT_SCENE, "--demo": DEMO, "--urdf": URDF_PATH}[option]
+        (tmp_path / "fresh" / name).write_bytes(source.read_bytes())
+        assert small(tmp_path / "fresh", option, str(tmp_path / "fresh" / name), "--overwrite") == 2
+        assert f"{tmp_path / 'fresh' / name} is an input of this study and lies inside" in capsys.readouterr().err
+        assert (tmp_path / "fresh" / name).read_bytes() == source.read_bytes() and (tmp_path / "fresh" / "summary.json").is_file()
+        (tmp_path / "fresh" / name).unlink()
     (tmp_path / "fresh" / ".ctxreward").unlink()  # a study written before the marker existed: its summary names ctxreward
     assert small(tmp_path / "fresh", "--overwrite") == 0 and (tmp_path / "fresh" / ".ctxreward").is_file()
 

@@ -1,6 +1,6 @@
 """The life of an output directory: one writer at a time, and nothing lost or mixed.
 
-- An exclusive lock (``OUT/.lock``, ``fcntl.flock``, released by the kernel when the process ends,
+- An exclusive lock (``OUT/.ctxreward.lock``, ``fcntl.flock``, released by the kernel when the process ends,
   even on ``kill -9``; a forked helper does not keep it) while a study or a sweep writes: a second
   writer gets an :class:`OutputError` naming the holder.
 - A new study refuses a directory that holds another one (a finished study's ``summary.json``, an
@@ -23,7 +23,7 @@ from typing import TextIO
 
 from studies.errors import InputError
 
-LOCK = ".lock"
+LOCK = ".ctxreward.lock"  # a name of its own: a user's .lock is not ours to overwrite
 MARKER = ".ctxreward"  # in a directory ctxreward made: only such a directory may be cleared
 CHECKPOINT = ".checkpoint"  # a study's checkpoints (studies.runner.checkpoint)
 _HELD: set[int] = set()  # the file descriptors of the locks this process holds
@@ -63,7 +63,7 @@ class OutputDirectory:
             if self.path.is_symlink() and not self.path.exists():
                 raise OutputError(f"--out {self.path} is a symbolic link to {os.readlink(self.path)}, which does not exist; "
                                   f"make that directory, or give another --out")
-            made = [p for p in (self.path, self.path / LOCK) if not p.exists()]
+            made = [p for p in (*reversed(self.path.parents), self.path, self.path / LOCK) if not p.exists()]  # (outermost first)
         except OSError as error:  # a name too long for the file system, say
             raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
         try:
@@ -96,13 +96,17 @@ class OutputDirectory:
             (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
 
     def __exit__(self, kind, error, traceback) -> None:
-        refused = kind is not None and issubclass(kind, (InputError, KeyboardInterrupt)) and self.contents() is None
-        if refused:  # bad input, or Ctrl-C while the study was built: nothing written, leave the directory as it was
-            for path in reversed(self._made):
-                if path.is_dir():
-                    path.rmdir()
-                else:
-                    path.unlink(missing_ok=True)
+        if kind is not None and issubclass(kind, (InputError, KeyboardInterrupt)):  # bad input, or Ctrl-C while the
+            # study was built: what this block made goes again (all of it, folders too, when nothing was written)
+            made = self._made if self.contents() is None else [p for p in self._made if p.name == LOCK]
+            for path in reversed(made):
+                try:
+                    if path.is_dir():
+                        path.rmdir()
+                    else:
+                        path.unlink(missing_ok=True)
+                except OSError:  # a folder another process has written into since: its now
+                    pass
         if self._handle is not None:
             _HELD.discard(self._handle.fileno())
             self._handle.close()  # closing releases the lock
@@ -133,14 +137,18 @@ class OutputDirectory:
         others = sorted(p.name for p in self.path.iterdir() if p.name not in (LOCK, MARKER))
         return f"other files ({', '.join(others[:3])}{', ...' if len(others) > 3 else ''})" if others else None
 
-    def prepare(self, resume: bool, overwrite: bool) -> None:
+    def prepare(self, resume: bool, overwrite: bool, inputs: tuple[Path, ...] = ()) -> None:
         """Before a study writes: a resume keeps everything; a new study needs an empty directory,
-        or ``overwrite`` to clear it."""
+        or ``overwrite`` to clear it, which it refuses while one of the study's ``inputs`` is in it."""
         if resume:
             return
         held = self.contents()
         if held is None:
             return
+        inside = [path for path in inputs if Path(path).resolve().is_relative_to(self.path.resolve())]
+        if inside and overwrite and self.made_here():
+            raise OutputError(f"{inside[0]} is an input of this study and lies inside {self.path}, which --overwrite would "
+                              f"clear; move it out of there, or choose another --out")
         if not self.made_here():
             raise OutputError(f"{self.path} holds {held} but was not made by ctxreward (no {MARKER} file), so --overwrite "
                               f"does not clear it; empty it yourself or choose another --out")

@@ -167,7 +167,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     out = Path(out)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
-        directory.prepare(resume, overwrite)
+        directory.prepare(resume, overwrite, inputs=_input_files(study, spec))
         parts = study.parts(spec)
         if not parts:
             return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
@@ -195,6 +195,12 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
         combined = study.combine(out, summaries, figures)
         checkpoint.clear(out)
         return combined
+
+
+def _input_files(study: Study, spec: StudySpec) -> tuple[Path, ...]:
+    """The files a study reads: its scene, demonstration and URDF (None: the shipped one)."""
+    demo = spec.demo_path if spec.demo_path is not None else study.load_scene(spec.scene_path).demonstration.file
+    return tuple(Path(path) for path in (spec.scene_path, demo, spec.urdf) if path is not None)
 
 
 # What a resume compares between the interrupted study's run.json and what the same spec gives now
