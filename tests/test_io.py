@@ -1,5 +1,6 @@
 """Output helpers: the early-forked writers and their fallback."""
 
+import errno
 import os
 import signal
 import threading
@@ -30,12 +31,23 @@ def test_every_task_runs_on_the_payload_and_a_failing_task_raises(tmp_path, seri
         assert len(pids) == 2 and str(os.getpid()) not in pids
     assert ready == []  # `ready` ran in the helper, not here
 
-    def fails(payload):
-        raise OSError("disk full")
+    def full(payload):
+        raise OSError(errno.ENOSPC, "No space left on device", str(payload / "d"))
 
-    with pytest.raises(OSError if serial else RuntimeError), Helpers([write("c"), fails], parallel=not serial) as helpers:
-        helpers.run(tmp_path, here=lambda: (tmp_path / "after").write_text("a"))
-    assert (tmp_path / "c").exists() and (serial or (tmp_path / "after").exists())  # this process finished its part first
+    def bug(payload):
+        raise ZeroDivisionError("a bug")
+
+    for task in (full, bug):  # the first or the second task, in the helper or in its fork
+        for tasks in ([write("c"), task], [task, write("c")]):
+            (tmp_path / "c").unlink(missing_ok=True)
+            expected = OSError if task is full else ZeroDivisionError if serial else RuntimeError  # (a bug: its traceback printed)
+            with pytest.raises(expected) as raised, \
+                    Helpers(tasks, parallel=not serial) as helpers:
+                helpers.run(tmp_path, here=lambda: (tmp_path / "after").write_text("a"))
+            assert (tmp_path / "c").exists() or (serial and tasks[0] is task)  # (in turn, the failing first stops the rest)
+            assert serial or (tmp_path / "after").exists()  # this process finished its part first
+            if task is full:  # the disk full, raised here as if the task had run here: the command says it in one line
+                assert raised.value.errno == errno.ENOSPC and raised.value.filename == str(tmp_path / "d")
 
 
 def test_a_cancelled_helper_ends_without_running_its_tasks(tmp_path):

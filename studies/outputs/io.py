@@ -22,6 +22,20 @@ def can_fork() -> bool:
     return hasattr(os, "fork") and threading.current_thread() is threading.main_thread()
 
 
+def _reporting(task: Task, errors) -> Task:
+    """``task``, but an OSError it raises (the disk full, say: no bug) is sent on ``errors`` for the
+    parent to raise, and the process exits with status 1 without a traceback."""
+
+    def run(payload: Any) -> None:
+        try:
+            task(payload)
+        except OSError as error:
+            errors.send(OSError(error.errno, error.strerror, error.filename))
+            sys.exit(1)
+
+    return run
+
+
 def _helper(tasks: list[Task], ready: Callable[[], None] | None, reader, writer) -> None:
     writer.close()  # the parent's end: with it closed here, the parent's exit ends the wait below
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides, and sends partial results
@@ -63,10 +77,12 @@ class Helpers:
         if parallel and can_fork() and self.tasks:
             context = multiprocessing.get_context("fork")
             reader, self.writer = context.Pipe(duplex=False)
-            self.process = context.Process(target=_helper, args=(self.tasks, ready, reader, self.writer),
-                                           name="ctxreward-outputs")
+            self.errors, errors = context.Pipe(duplex=False)  # what the tasks raise that is no bug
+            tasks = [_reporting(task, errors) for task in self.tasks]
+            self.process = context.Process(target=_helper, args=(tasks, ready, reader, self.writer), name="ctxreward-outputs")
             self.process.start()
             reader.close()
+            errors.close()
 
     def run(self, payload: Any, here: Callable[[], None] = lambda: None) -> None:
         """Send ``payload`` to the tasks, run ``here()`` in this process, and wait for the tasks.
@@ -88,6 +104,12 @@ class Helpers:
             if process is not None:
                 process.join()
         if process is not None and process.exitcode != 0:
+            try:
+                error = self.errors.recv() if self.errors.poll() else None  # (poll: a message, or every writer gone)
+            except EOFError:  # no message: a bug, whose traceback the task printed
+                error = None
+            if error is not None:
+                raise error  # the first: the disk full, say, as if the task had run here
             raise RuntimeError(f"writing the outputs in a second process failed (exit code {process.exitcode}); "
                                f"its error is printed above")
 
