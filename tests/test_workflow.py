@@ -83,6 +83,27 @@ def test_kill_9_leaves_no_worker_writing_and_no_lock_held(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in (out / ".checkpoint").iterdir()} == written
 
 
+def test_kill_9_of_a_sweep_leaves_no_worker_running(tmp_path):
+    """The cells of a --jobs 2 sweep run in joblib's workers: they end with the sweep (an orphan kept
+    writing its cells, and the same sweep run again failed on their locks)."""
+    out = tmp_path / "sweep"
+    command = [sys.executable, "-m", "studies.cli", "sweep", "--seeds", "0-3", "--runs", "2", "--iterations", str(ITERATIONS),
+               "--out", str(out), "--no-figures", "--quiet", "--jobs", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(list(out.glob("*/.checkpoint/chunk_0.pkl"))) < 2:  # two cells under way
+        assert process.poll() is None, process.stderr.read()
+        assert time.monotonic() < deadline, "no two cells under way in 60 s"
+        time.sleep(0.05)  # the polling interval
+    workers = children(process.pid)
+    process.kill()
+    process.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while any(Path(f"/proc/{pid}").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text() for pid in workers):
+        assert time.monotonic() < deadline, "a worker outlived its sweep by 10 s"
+        time.sleep(0.05)  # the polling interval
+
+
 def snapshot(directory):
     """Every file under ``directory`` (but its lock) with its size and modification time."""
     return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*") if p.name != ".ctxreward.lock")

@@ -58,15 +58,13 @@ class ChunkResult:
 
 def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int,
               out: Path, run: str, log: TrialLog | None, resume: bool, *, advance: bool = True, setup: StudySetup | None = None,
-              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None,
-              parent: int | None = None) -> ChunkResult:
+              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
 
     ``run``: the digest of the study's run.json, which every checkpoint names. ``log``: where to
     record the runs' trials, or None. ``setup``: the study's, if built in this process. ``threads``:
     what the compiled rollouts may use (in a worker: the machine's CPUs shared among the workers).
-    ``stop``: once set, the chunk saves its progress and returns. ``parent``: in a worker, the pid of
-    its parent: when that process is gone (killed), the chunk stops at once, writing nothing more."""
+    ``stop``: once set, the chunk saves its progress and returns."""
     setup = setup or study.build_setup(spec)
     problem = setup.problem
     saved = checkpoint.ChunkCheckpoint(out, chunk)
@@ -76,8 +74,6 @@ def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSeque
         progress_bar.update(refinement.iteration)
     last_saved = refinement.iteration
     while advance and not refinement.done and not (stop is not None and stop.is_set()):
-        if parent is not None and os.getppid() != parent:  # the study's process is gone: its directory is not ours any more
-            os._exit(1)  # at once: joblib's worker would catch an exception and wait for the next task
         trials = refinement.step()
         if log is not None:
             log.add(refinement.iteration - 1, trials, problem.body(trials, log.snapshot_steps))
@@ -91,14 +87,33 @@ def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSeque
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
+_WATCHED: set[int] = set()  # the parents this process exits with
+
+
+def exit_with(parent: int, interval: float = 0.1) -> None:
+    """In a worker process that ``parent`` (a pid) started: exit at once when that process is gone
+    (kill -9), so that the worker writes nothing more into a directory that is no longer its study's.
+    Nothing in ``parent`` itself, nor in a process it did not start (a Dask worker)."""
+    if os.getpid() == parent or os.getppid() != parent or parent in _WATCHED:
+        return
+    _WATCHED.add(parent)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(interval)
+        os._exit(1)  # at once (checkpoints are written whole or not at all): joblib's worker would catch an exception
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
-                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int) -> ChunkResult:
+                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int, parent: int) -> ChunkResult:
     """:func:`run_chunk` in a worker process: the setup and, with ``record``, the trial log made there.
-    The worker stops as soon as its parent (the study's process) is gone."""
-    parent = os.getppid()
+    The worker exits as soon as ``parent`` (the study's process) is gone."""
+    exit_with(parent)
     setup = study.build_setup(spec)
     log = trial_log(study, setup, runs) if record else None
-    return run_chunk(study, spec, sequences, runs, chunk, out, run, log, resume, setup=setup, threads=threads, parent=parent)
+    return run_chunk(study, spec, sequences, runs, chunk, out, run, log, resume, setup=setup, threads=threads)
 
 
 def trial_log(study: Study, setup: StudySetup, runs: np.ndarray) -> TrialLog:
@@ -282,7 +297,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                 threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
                     delayed(_run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
-                                                  resume, threads)
+                                                  resume, threads, os.getpid())
                     for k, part in enumerate(parts)
                 )
                 for chunk in results:  # the trials recorded in the workers, into the study's log

@@ -17,6 +17,7 @@ import hashlib
 import io
 import itertools
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from joblib import Parallel, delayed, parallel_config
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
-from studies.runner.run import StudyInterrupted, run_study
+from studies.runner.run import StudyInterrupted, exit_with, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.errors import OptionError
 from studies.outputs.schema import Summary
@@ -96,6 +97,12 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool, figures: bool = True) -> dic
     return headline_row(result, directory)
 
 
+def _run_cell_in_worker(spec: StudySpec, out: Path, rrd: bool, figures: bool, parent: int) -> dict:
+    """:func:`run_cell` where joblib runs it: a local worker exits as soon as the sweep's process is gone."""
+    exit_with(parent)
+    return run_cell(spec, out, rrd, figures)
+
+
 def headline_row(summary: Summary, directory: Path) -> dict:
     claims, returns = summary.claims, summary.returns
     drift = summary.tip_drift or {}
@@ -123,7 +130,7 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
 
 def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
                quiet: bool) -> list[dict]:
-    tasks = (delayed(run_cell)(spec, out, rrd, figures) for spec in specs)
+    tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
     verbose = 0 if quiet else 5
     if scheduler is not None:
         from dask.distributed import Client  # optional dependency (the "cluster" extra)
