@@ -26,6 +26,7 @@ from collections import Counter
 from pathlib import Path
 
 from studies import registry
+from studies.signals import terminate
 from studies.runner.checkpoint import read_spec, resumable, spec_from_record
 from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
@@ -312,32 +313,22 @@ RESUME_CONFLICTS = ("runs", "iterations", "seed", "scene", "demo", "reward_compo
                     "out", "overwrite", "no_rrd", "no_figures")  # the outputs are those the study started with: a recording whole or absent
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM outside a study's refinement (which handles it itself): handled as Ctrl-C is."""
-
-    signal_number = signal.SIGTERM
-
-
-def _terminate(number, frame):
-    raise Terminated
-
-
 def _line(text: object) -> str:
     """A message as one line (a path may hold a newline)."""
     return str(text).replace("\n", "\\n")
 
 
 def main(argv: list[str] | None = None) -> int:
+    # (SIGTERM ignored by whoever started the command, as a shell does for background jobs, stays ignored)
+    in_main = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN
+    previous = signal.signal(signal.SIGTERM, terminate) if in_main else None
     try:
-        parser = build_parser()  # finds every study, installed plug-ins too
-    except InputError as error:
-        sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
-        return 2
-    args = parser.parse_args(argv)
-    in_main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminate) if in_main else None
-    try:
-        return _run(args)
+        try:
+            parser = build_parser()  # finds every study, installed plug-ins too
+        except InputError as error:
+            sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
+            return 2
+        return _run(parser.parse_args(argv))
     except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM outside a study (compare, probe, a sweep's wait)
         number = getattr(stopped, "signal_number", signal.SIGINT)
         sys.stderr.write(f"ctxreward: interrupted ({signal.Signals(number).name}); run the command again\n")

@@ -14,9 +14,11 @@ from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
-# inside studies, in the same way: the inputs and the method, the outputs, the study base, the run
-# lifecycle, the studies themselves, the registry that finds them, the tools and the command line
-STUDY_LAYERS = ["errors", "pipeline", "outputs", "study", "runner", "builtin", "examples", "registry", "tools", "cli"]
+# inside studies, in the same way: SIGTERM as Ctrl-C, the inputs and the method, the outputs, the study
+# base, the run lifecycle, the studies themselves, the registry that finds them, the tools, the command
+# line and its entry point (which imports the command line once it handles signals)
+STUDY_LAYERS = ["signals", "errors", "pipeline", "outputs", "study", "runner", "builtin", "examples", "registry", "tools", "cli",
+                "entry"]
 
 
 def module_name(path: Path) -> str:

@@ -1,5 +1,10 @@
 """The catalogue of bad input: each exits with status 2 and one line saying what is wrong."""
 
+import os
+import signal
+import sys
+import time
+
 import pytest
 
 from kinematics.wam_urdf import URDF_PATH
@@ -303,3 +308,26 @@ def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsy
     err = capsys.readouterr().err
     assert "No space left on device" in err and "summary.json" in err and err.count("\n") == 1
     assert not (out / "summary.json").exists() and not list(out.glob(".summary.json.*"))  # nothing half-written
+
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_command_starts_is_one_line(monkeypatch, capsys, sig):
+    """A signal during the command's first imports (about a second) ends it with one line, not a
+    traceback (Ctrl-C) or silence (SIGTERM): the entry point handles both before it imports them."""
+    import types
+
+    from studies import entry
+
+    class Importing(types.ModuleType):
+        def __getattr__(self, name):  # `from studies.cli import main`, while it is being imported
+            os.kill(os.getpid(), sig)
+            time.sleep(5)  # not reached: the handler raises at once
+
+    monkeypatch.setitem(sys.modules, "studies.cli", Importing("studies.cli"))
+    handler = signal.getsignal(signal.SIGTERM)
+    try:
+        assert entry.main() == 128 + sig
+    finally:
+        signal.signal(signal.SIGTERM, handler)
+    assert capsys.readouterr().err == f"ctxreward: interrupted ({sig.name}) while starting; nothing was done\n"

@@ -546,6 +546,21 @@ def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_
     assert json.loads((out / "summary.json").read_text())["iterations_done"] == 4
 
 
+def test_a_study_started_with_ctrl_c_ignored_keeps_ignoring_it(tmp_path):
+    """A shell starts a background job (``ctxreward … &`` in a script) with SIGINT ignored, so that a
+    Ctrl-C at the terminal does not stop it: the refinement keeps it so."""
+    out = tmp_path / "background"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "studies.cli", "study", "tip", "--out", str(out), "--quiet", "--runs", "2",
+         "--iterations", str(ITERATIONS), "--no-rrd", "--no-figures"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    wait_for_checkpoint(out, process, 1)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 0, stderr
+    assert json.loads((out / "summary.json").read_text())["iterations_done"] == ITERATIONS
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path, capsys, monkeypatch, sig):
     from studies import registry

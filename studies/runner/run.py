@@ -159,7 +159,9 @@ class _Signals:
     def __enter__(self):
         # Signals reach the main thread only; a study run in a worker thread (Dask) is stopped by its host.
         in_main = threading.current_thread() is threading.main_thread()
-        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+        ignored = {s for s in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(s) is signal.SIG_IGN} if in_main else set()
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)  # (a signal ignored by whoever
+                         if s not in ignored} if in_main else {}                                    # started it stays so: a background job)
         return self
 
     def __exit__(self, *exc):
