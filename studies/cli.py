@@ -256,8 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _scheduler(text: str) -> str:
     """A Dask scheduler's address, [tcp://]host:port."""
-    if not re.fullmatch(r"(?:[a-z]+://)?[^\s:/]+:\d+", text):
-        raise argparse.ArgumentTypeError(f"a scheduler's address is [tcp://]host:port, e.g. tcp://localhost:8786; got {text!r}")
+    if not re.fullmatch(r"(?:(?:tcp|tls|ws|wss|ucx)://)?[^\s:/]+:\d+", text):
+        raise argparse.ArgumentTypeError(f"a scheduler's address is [tcp://]host:port (or tls://, ws://, wss://, ucx://), "
+                                         f"e.g. tcp://localhost:8786; got {text!r}")
     return text
 
 

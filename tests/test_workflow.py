@@ -251,6 +251,34 @@ def test_sweep_on_a_dask_cluster_matches_local_processes(tmp_path):
     assert (tmp_path / "cluster" / "sweep.md").read_text().count("\n") == 4
 
 
+@pytest.mark.parametrize("answer", [b"HTTP/1.1 400 Bad Request\r\n\r\n", None])
+def test_a_server_of_another_kind_at_the_schedulers_address_is_one_line(answer):
+    """At --scheduler's port: a server that answers in another protocol (Dask read its bytes as a
+    message of exbibytes: a MemoryError), or one that never answers (the client waited for ever)."""
+    import socket
+    import threading
+
+    from studies.errors import OptionError
+    from studies.tools.sweep import connect
+
+    server = socket.create_server(("127.0.0.1", 0))
+    kept = []
+
+    def serve():
+        connection, _ = server.accept()
+        kept.append(connection)  # open, and silent but for the answer
+        if answer is not None:
+            connection.sendall(answer)
+
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    started = time.monotonic()
+    with pytest.raises(OptionError, match="cannot reach a Dask scheduler there"):
+        connect(address, seconds=1.0)
+    assert time.monotonic() - started < 5
+    server.close()
+
+
 def test_sweep_skips_finished_studies(tmp_path):
     from studies.tools.sweep import grid, run_sweep
 

@@ -12,6 +12,8 @@ is marked in the table (``error``) and the others still run.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import csv
 import hashlib
 import io
@@ -120,6 +122,28 @@ def headline_row(summary: Summary, directory: Path) -> dict:
     }
 
 
+def connect(scheduler: str, seconds: float = 10.0):
+    """A client of the Dask scheduler at ``scheduler``, else an :class:`OptionError`. A probe comes
+    first, in an event loop of its own that gives up after ``seconds``: a server of another kind at
+    that port leaves a client waiting for ever, or sends bytes it reads as a huge message."""
+    from dask.distributed import Client  # optional dependency (the "cluster" extra)
+
+    async def probe() -> None:
+        client = Client(scheduler, asynchronous=True, timeout=seconds / 2)
+        try:
+            await asyncio.wait_for(client, seconds)
+        finally:  # closed here, or it warns of a coroutine never awaited when it is collected
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(client.close(), 1)
+
+    try:
+        asyncio.run(probe())
+        return Client(scheduler, timeout=seconds / 2)
+    except Exception as error:  # OSError, TimeoutError, a MemoryError from another protocol's bytes, ...
+        reason = f"{type(error).__name__}: {error}" if str(error) else f"no answer in {seconds:g} s" if isinstance(error, TimeoutError) else type(error).__name__
+        raise OptionError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({reason[:200]})") from None
+
+
 def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str | None = None, rrd: bool = False,
               figures: bool = True, quiet: bool = False) -> list[dict]:
     """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
@@ -133,12 +157,7 @@ def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | No
     tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
     verbose = 0 if quiet else 5
     if scheduler is not None:
-        from dask.distributed import Client  # optional dependency (the "cluster" extra)
-
-        try:
-            client = Client(scheduler, timeout=5)
-        except (OSError, TimeoutError) as error:
-            raise OptionError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({error})") from None
+        client = connect(scheduler)
         with client, parallel_config(backend="dask", wait_for_workers_timeout=60):
             if not quiet:
                 print(f"sweep of {len(specs)} studies on the Dask cluster at {client.scheduler.address}")
