@@ -360,7 +360,12 @@ def _run(args: argparse.Namespace) -> int:
             print((args.out / "probe.md").read_text(), end="")
             return 0
         if args.command == "sweep":
-            rows = run_sweep_command(args)
+            try:
+                rows = run_sweep_command(args)
+            except StudyInterrupted as interrupted:  # a cell, in this process: the sweep continues, not the cell alone
+                sys.stderr.write(f"ctxreward: sweep interrupted ({signal.Signals(interrupted.signal_number).name}); its finished "
+                                 f"and interrupted cells are kept: run the same command again to continue\n")
+                return 128 + int(interrupted.signal_number)
             failed = [row for row in rows if row["error"]]
             print(f"{len(rows)} studies; table in {args.out / 'sweep.csv'} and {args.out / 'sweep.md'}")
             for row in failed:

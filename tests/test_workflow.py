@@ -292,8 +292,9 @@ def test_sweep_skips_finished_studies(tmp_path):
 
 
 def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_path, capsys, monkeypatch):
-    """A finished cell whose summary.json is damaged, or was made by other code, is run again (and the
-    sweep says so); a cell that fails is marked in the table while the other cells still run."""
+    """A finished cell whose summary.json is damaged, edited, or was made by other code, is run again
+    (and the sweep says so); a cell that fails is marked in the table while the other cells still run."""
+    from studies.errors import OptionError
     from studies.tools import sweep
 
     specs = sweep.grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
@@ -303,6 +304,20 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     again = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     numbers = lambda rows: [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]  # noqa: E731
     assert "summary.json is damaged" in capsys.readouterr().out and numbers(again) == numbers(first)
+    record = json.loads(summary.read_text())
+    for key, value, reason in (("seed", 4, "is not this cell's (its seed differ)"), ("runs", 3, "(its runs differ)"),
+                               ("return", {**record["return"], "final": [1e999, 0.0]}, "not finite numbers"),
+                               ("claims", {**record["claims"], "runs_improved": "2"}, "not finite numbers"),
+                               ("return", {**record["return"], "initial": ["x"]}, "is damaged (TypeError")):
+        summary.write_text(json.dumps({**record, key: value}))  # an edited value: the cell is run again
+        assert numbers(sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)) == numbers(first)
+        assert reason in capsys.readouterr().out
+    copy = tmp_path / "copy" / "scenes" / DEFAULT_SCENE.name  # the same scene and demonstration by other paths: the same cell
+    shutil.copytree(DEMO.parent, tmp_path / "copy" / "data")
+    copy.parent.mkdir()
+    copy.write_bytes(DEFAULT_SCENE.read_bytes())
+    with pytest.raises(OptionError, match="the sweep holds the same study twice"):
+        sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE, copy], seeds=[3], runs=[2], iterations=[5]), tmp_path / "twice", quiet=True)
     monkeypatch.setattr(sweep, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
     sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert "made by other code" in capsys.readouterr().out

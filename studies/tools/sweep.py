@@ -62,17 +62,29 @@ def cell_name(spec: StudySpec) -> str:
     return f"{spec.study}_{Path(spec.scene_path).stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
 
 
-def finished_summary(directory: Path) -> tuple[Summary | None, str]:
-    """A cell's finished summary, or None with the reason it must run (again)."""
+def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, str]:
+    """A cell's finished summary, or None with the reason it must run (again): damaged, not this
+    cell's (another study, seed, size or scene), numbers that are not finite, or other code's."""
     path = directory / "summary.json"
     if not path.is_file():
         return None, ""
     try:
         summary = Summary.from_json(json.loads(path.read_text()))
-    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:  # damaged or not a summary
-        return None, f"its summary.json is damaged ({type(error).__name__}: {error})"
+        with np.errstate(all="ignore"):  # (an inf read back: refused below)
+            row = headline_row(summary, directory)
+    except (ValueError, TypeError, KeyError, AttributeError, IndexError, RecursionError) as error:  # damaged or not a summary
+        return None, f"its summary.json is damaged ({type(error).__name__}: {str(error)[:200]})"
     if summary.partial:
         return None, ""
+    expected = {"study": spec.study, "seed": spec.seed, "runs": spec.runs, "iterations": spec.iterations}
+    differ = [name for name, value in expected.items() if value is not None and getattr(summary, name) != value]
+    if summary.hashes.get("scene_sha256") != registry.get(spec.study).load_scene(spec.scene_path).sha256:
+        differ.append("scene")
+    if differ:
+        return None, f"its summary.json is not this cell's (its {', '.join(differ)} differ)"
+    numbers = {k: v for k, v in row.items() if k not in ("study", "scene", "directory", "error") and v != ""}
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in numbers.values()):
+        return None, "its summary.json holds values that are not finite numbers"
     if summary.hashes.get("source_sha256") != source_fingerprint():
         return None, "it was made by other code of ctxreward"
     return summary, ""
@@ -83,7 +95,7 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool, figures: bool = True) -> dic
     failure is reported in the row's ``error``, not raised."""
     directory = Path(out) / cell_name(spec)
     try:
-        summary, again = finished_summary(directory)
+        summary, again = finished_summary(directory, spec)
         if summary is not None:
             return headline_row(summary, directory)
         if again:
@@ -148,6 +160,12 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
               figures: bool = True, quiet: bool = False) -> list[dict]:
     """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
     out = Path(out)
+    first: dict[str, StudySpec] = {}
+    for spec in specs:  # the same study twice would be one cell, run by two workers at once
+        other = first.setdefault(cell_name(spec), spec)
+        if other is not spec:
+            raise OptionError(f"the sweep holds the same study twice, cell {cell_name(spec)}: {other.scene_path} and "
+                              f"{spec.scene_path} are the same scene; give each scene once")
     with OutputDirectory(out):
         return _run_cells(specs, out, jobs, scheduler, rrd, figures, quiet)
 
