@@ -33,6 +33,8 @@ def test_default_scene_loads():
         ("center = [0.38, -0.04, 0.45]", "center = [0.38, -0.04]", r"\[obstacle\] center must be \[x, y, z\]"),
         ("viapoints = [2, 3]", "viapoints = [2, 7]", r"\[midpoint\] viapoints must be distinct indices in 1..3"),
         ("name = \"paper\"", "name = \"paper", "not valid TOML"),
+        ("name = \"paper\"", "name = [\"paper\"]", r"'name' must be a string, got \['paper'\]"),
+        ("name = \"paper\"", "", "missing 'name'"),
     ],
 )
 def test_bad_scene(tmp_path, old, new, message):

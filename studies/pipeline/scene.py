@@ -279,8 +279,10 @@ def load_scene(path: str | Path = DEFAULT_SCENE, sections: Mapping[str, type] | 
     unknown = sorted(set(document) - known)
     if unknown and not other_sections:
         raise SceneError(f"scene {path}: unknown section(s) {unknown}; expected {sorted(known - {'name'})} and 'name'")
-    if not isinstance(document.get("name"), str):
+    if "name" not in document:
         raise SceneError(f"scene {path}: missing 'name' (a string)")
+    if not isinstance(document["name"], str):
+        raise SceneError(f"scene {path}: 'name' must be a string, got {document['name']!r:.80}")
     common = {}
     for name, cls in COMMON_SECTIONS.items():
         if name not in document:
