@@ -6,9 +6,7 @@ shoulder: intersection of the joint 1 and 2 axes), in metres; joint values in ra
 
 from __future__ import annotations
 
-import os
 import sys
-import tempfile
 from pathlib import Path
 from xml.etree import ElementTree
 
@@ -16,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from kinematics.errors import UrdfError, UrdfNotFoundError, file_problem
+from kinematics.stderr import captured_stderr
 from kinematics.wam_urdf import URDF_PATH
 
 
@@ -30,25 +29,15 @@ def _check_urdf_root(path: Path) -> None:
 
 
 def _build_model(path: Path) -> pin.Model:
-    """``pin.buildModelFromUrdf``, the lines its C++ parser prints (to file descriptor 2) caught: the
-    first error among them is the reason given, in one line; a model that loads gets them printed."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile() as printed:
-        os.dup2(printed.fileno(), 2)
-        try:
-            model, raised = pin.buildModelFromUrdf(str(path)), None
-        except (RuntimeError, ValueError) as error:
-            model, raised = None, error
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        printed.seek(0)
-        text = printed.read().decode(errors="replace")
-    if raised is not None:
-        errors = [line.split("Error:", 1)[1].strip() for line in text.splitlines() if line.strip().startswith("Error:")]
-        raise UrdfError(f"cannot load URDF {path}: {errors[0] if errors else str(raised).strip().splitlines()[0]}")
-    sys.stderr.write(text)  # (warnings of a model that loaded: not ours to hide)
+    """``pin.buildModelFromUrdf``, the lines its C++ parser prints caught: the first error among
+    them is the reason given, in one line; a model that loads gets them printed."""
+    try:
+        with captured_stderr() as printed:
+            model = pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as error:
+        errors = [line.split("Error:", 1)[1].strip() for line in printed().splitlines() if line.strip().startswith("Error:")]
+        raise UrdfError(f"cannot load URDF {path}: {errors[0] if errors else str(error).strip().splitlines()[0]}") from None
+    sys.stderr.write(printed())  # (warnings of a model that loaded: not ours to hide)
     return model
 
 

@@ -382,10 +382,11 @@ def _run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
         return 2
     except OSError as error:
-        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EIO):
             raise
-        sys.stderr.write(f"ctxreward: error: {error.strerror} while writing {error.filename or 'the outputs'}; every file is "
-                         f"written whole or not at all: free some space, then --resume the study (or run it again)\n")
+        again = "--resume the study (or run it again)" if args.command == "study" else "run the command again"
+        sys.stderr.write(f"ctxreward: error: {_line(error.strerror)} while writing {error.filename or 'the outputs'}; every "
+                         f"file is written whole or not at all: free some space, then {again}\n")
         return 2
     sets = summary.sets if isinstance(summary, GeneralizeSummary) else [summary]
     print("\n".join(headline(s) for s in sets))

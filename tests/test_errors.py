@@ -1,5 +1,6 @@
 """The catalogue of bad input: each exits with status 2 and one line saying what is wrong."""
 
+import json
 import os
 import signal
 import sys
@@ -289,26 +290,31 @@ def test_a_damaged_cache_entry_is_a_miss_and_is_fitted_again(tmp_path, monkeypat
     assert entries[0].stat().st_size > 100
 
 
-def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("filled_by, options", [("summary.json", ["--no-rrd", "--no-figures", "--serial-outputs"]),
+                                                ("trials.rrd", ["--no-figures"])])  # (in the output helper)
+def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsys, monkeypatch, filled_by, options):
     import errno
-    import os
 
     from kinematics import cache
+    from studies.outputs.recording import count_trials
 
     real_replace = os.replace
 
-    def full(source, target):  # the disk fills up as summary.json is written
-        if str(target).endswith("summary.json"):
+    def full(source, target):  # the disk fills up as this file is written
+        if str(target).endswith(filled_by):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(target))
         return real_replace(source, target)
 
     monkeypatch.setattr(cache.os, "replace", full)
     out = tmp_path / "out"
-    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--no-rrd", "--no-figures", "--quiet", "--serial-outputs", "--out", str(out)]) == 2
+    assert main(["study", "tip", "--runs", "2", "--iterations", "3", "--quiet", "--out", str(out), *options]) == 2
     err = capsys.readouterr().err
-    assert "No space left on device" in err and "summary.json" in err and err.count("\n") == 1
-    assert not (out / "summary.json").exists() and not list(out.glob(".summary.json.*"))  # nothing half-written
-
+    assert "No space left on device" in err and filled_by in err and err.count("\n") == 1
+    assert not (out / filled_by).exists() and not list(out.glob(f".{filled_by}.*"))  # nothing half-written
+    monkeypatch.undo()  # space freed: the resume writes every output
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0
+    assert json.loads((out / "summary.json").read_text())["iterations_done"] == 3
+    assert filled_by != "trials.rrd" or sum(count_trials(out / "trials.rrd").values()) == 2 * 3
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

@@ -35,7 +35,6 @@ trials (the measured sizes: docs/record/2026-12-17-limits.md; ``make bench`` che
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +42,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from kinematics.cache import atomic_write
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE
 from studies.pipeline.refinement import RefinementResult
 from studies.pipeline.setup import StudySetup
@@ -81,10 +81,11 @@ class StudyRecording:
     def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int):
         self.path = Path(path)
         self.t = t
-        # Written beside the target and renamed on close: an interrupted write never leaves a broken trials.rrd.
-        self._writing = self.path.with_name(f".{self.path.name}.partial")
+        # Encoded in memory and written by atomic_write on close: the file is whole or absent, and a full
+        # disk is an OSError here (rerun's own file writer only logs it, and can wait for ever).
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
-        self.stream.save(str(self._writing), default_blueprint=self.blueprint(camera(np.asarray(workspace, float))))
+        self._encoded = rr.binary_stream(recording=self.stream)
+        self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float))), make_active=True, make_default=True)
         self._steps = [rr.TimeColumn("step", sequence=np.arange(len(t)))]
         self.runs = runs
 
@@ -201,15 +202,19 @@ class StudyRecording:
             s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {int(b)}", widths=0.5), static=True)
 
     def close(self) -> None:
+        """End the stream (its footer written) and write the file."""
         self.stream.flush()
         self.stream.disconnect()
-        os.replace(self._writing, self.path)
+        atomic_write(self.path, self._encoded.read() or b"")
 
     def __enter__(self) -> "StudyRecording":
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, kind, error, traceback) -> None:
+        if kind is None:
+            self.close()
+        else:  # a recording left unfinished is not written
+            self.stream.disconnect()
 
 
 def count_trials(path: Path) -> dict[str, int]:
