@@ -114,6 +114,7 @@ def _spawn(seeds: int | Sequence[np.random.SeedSequence], runs: int) -> list[np.
 
 
 WEIGHTINGS = ("proportional", "exponential", "rank")
+MAX_BETA = 1000.0  # β: at 1000 the best elite already holds all weight but for ties; 1e308 overflows
 
 
 def _flag(options: object, name: str) -> None:
@@ -158,8 +159,8 @@ class SearchOptions:
             _flag(self, name)
         if self.weighting not in WEIGHTINGS:
             raise ValueError(f"weighting must be one of {WEIGHTINGS}, got {self.weighting!r}")
-        if isinstance(self.beta, bool) or not (isinstance(self.beta, (int, float)) and np.isfinite(self.beta) and self.beta > 0):
-            raise ValueError(f"beta must be a positive number, got {self.beta!r}")
+        if isinstance(self.beta, bool) or not (isinstance(self.beta, (int, float)) and 0 < self.beta <= MAX_BETA):
+            raise ValueError(f"beta must be a number in (0, {MAX_BETA:g}], got {self.beta!r}")
         if isinstance(self.mean_every, bool) or not (isinstance(self.mean_every, int) and self.mean_every >= 0):
             raise ValueError(f"mean_every must be 0 (never) or a positive number of trials, got {self.mean_every!r}")
 

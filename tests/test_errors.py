@@ -69,7 +69,7 @@ CASES = [
     (["study", "midpoint", "--scene", "{locked}"], "add its folder to PYTHONPATH"),
     (["study", "midpoint", "--scene", "{wrong_lock}"], "lock 'os:getcwd' is not a function of (robot, tip position, tip angles)"),
     (["study", "midpoint", "--scene", "{none_lock}"], "lock 'builtins:print' returned a NoneType, not a nullspace.tasks.Task"),
-    (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip+beta=0': beta must be a positive number, got 0"),
+    (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip+beta=0': beta must be a number in (0, 1000], got 0"),
     (["compare", "--methods", "paper,nope"], "argument --methods: unknown update-rule preset 'nope'"),
     (["study", "generalize", "--viapoints", "1,2,3;4,5"], "--viapoints: point 2"),
     (["study", "tip", "--urdf", "{urdf}"], "cannot load URDF"),

@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from studies.cli import main
+from studies.pipeline.rule import OPTIONS, PRESETS
 from studies.pipeline.scene import DEFAULT_SCENE
 
 DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
@@ -122,6 +123,51 @@ def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_pa
         summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
         assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
         assert summary["claims"]["runs_within_limits"] in (0, 1)
+    else:
+        assert_refused_in_one_line(capsys, status, None, out)
+
+
+# --- update rules --------------------------------------------------------------------------------
+
+def rule_values():
+    """Any number, of any size, or a word; most of them refused, the rest run."""
+    return st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.floats(-40.0, 1200.0), st.integers(-10**30, 10**30),
+                     st.booleans(), st.sampled_from(["rank", "exponential", "proportional"]))
+
+
+def like(option: str):
+    """Values of the option's kind (most of them accepted), or any value."""
+    default = PRESETS["paper"].value(option)
+    kind = (st.booleans() if isinstance(default, bool) else st.integers(0, 50) if isinstance(default, int)
+            else st.floats(-40.0, 1200.0) if isinstance(default, float) else st.sampled_from(["rank", "exponential"]))
+    return st.one_of(kind, kind, rule_values())  # (two in three of its kind)
+
+
+@st.composite
+def rule_options(draw) -> dict:
+    names = draw(st.lists(st.sampled_from(sorted(OPTIONS)), min_size=1, max_size=2, unique=True))
+    return {name: draw(like(name)) for name in names}
+
+
+@pytest.mark.slow  # a rule that is accepted runs a small study
+@EXAMPLES
+@given(study=st.sampled_from(["tip", "midpoint"]), options=rule_options())
+def test_any_rule_option_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_path_factory, capsys, study, options):
+    """A rule's options at any value: a study to finite numbers, or one line (1e8 for the nullspace
+    exploration was a LinAlgError, −1000 for credit_power an infinite return)."""
+    preset = "tip" if study == "tip" else "tip_locked"
+    rule = "+".join([preset, *(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in options.items())])
+    out = tmp_path_factory.mktemp("rule") / "out"
+    capsys.readouterr()
+    try:
+        status = main(["study", study, "--rule", rule, "--runs", "2", "--iterations", "4", "--no-rrd", "--no-figures", "--quiet",
+                       "--serial-outputs", "--out", str(out)])
+    except SystemExit as exit:  # refused as the command line is read
+        status = exit.code
+    event(f"exit {status}")
+    if status == 0:
+        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
+        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
     else:
         assert_refused_in_one_line(capsys, status, None, out)
 

@@ -70,7 +70,7 @@ def test_relative_credit_of_a_power_ranks_like_the_weighted_power_mean_of_the_ra
 @pytest.mark.parametrize("field", ["pass_credit", "pass_guard"])
 @pytest.mark.parametrize("weight", [-1.0, float("nan"), float("inf"), True, "1"])
 def test_pass_weights_must_be_weights(field, weight):
-    with pytest.raises(ValueError, match=f"{field} must be a weight ≥ 0"):
+    with pytest.raises(ValueError, match=f"{field} must be a weight in \\[0, 1000\\]"):
         Ranking(relative=True, **{field: weight})
 
 
@@ -80,15 +80,15 @@ def test_the_relative_credits_options_need_the_relative_credit(field):
         Ranking(**{field: -1.0 if field == "credit_power" else 1.0})
 
 
-@pytest.mark.parametrize("power", [2.0, float("nan"), True, "−1"])
-def test_a_credit_power_above_one_or_not_a_number_is_refused(power):
-    with pytest.raises(ValueError, match="credit_power must be a number ≤ 1"):
+@pytest.mark.parametrize("power", [2.0, float("nan"), True, "−1", -31, -1000])
+def test_a_credit_power_outside_its_range_or_not_a_number_is_refused(power):
+    with pytest.raises(ValueError, match=r"credit_power must be a number in \[-30, 1\]"):
         Ranking(relative=True, credit_power=power)
 
 
-@pytest.mark.parametrize("gamma", [0.5, 0.0, float("nan"), float("inf"), True, "10"])
-def test_nullspace_exploration_must_be_at_least_one(gamma):
-    with pytest.raises(ValueError, match="nullspace_exploration must be a number ≥ 1"):
+@pytest.mark.parametrize("gamma", [0.5, 0.0, float("nan"), float("inf"), True, "10", 101, 1e8])
+def test_nullspace_exploration_must_be_in_its_range(gamma):
+    with pytest.raises(ValueError, match=r"nullspace_exploration must be a number in \[1, 100\]"):
         Exploration(gamma)
 
 
@@ -141,7 +141,8 @@ def test_every_accepted_number_in_a_label_gives_the_rule_back(preset, option, nu
     ("nope", "unknown update-rule preset 'nope'"), ("", "PRESET"), ("tip+nope=1", r"unknown update-rule option\(s\) \['nope'\]"),
     ("tip+mirror", "is not OPTION=VALUE"), ("tip++beta=2", "an empty option"),
     ("tip_locked+relative=false", r"'tip_locked\+relative=false': credit_power is .* keeps its other settings"),
-    ("tip+beta=2+beta=3", "beta is set twice"), ("tip+beta=-1", "beta must be a positive"),
+    ("tip+beta=2+beta=3", "beta is set twice"), ("tip+beta=-1", r"beta must be a number in \(0, 1000\]"),
+    ("tip+beta=1e308", "beta must be a number in"), ("tip+credit_power=-1000", r"credit_power must be a number in \[-30, 1\]"),
     ("tip+weighting=proportional", "relative credit can be negative"), ("tip+mean_every=2.5", "mean_every"),
     ("paper+pass_guard=1", "needs relative = true"), ("tip+mirror=yes", "mirror must be true or false"),
 ])

@@ -15,6 +15,9 @@ def exploration_units(problem: Problem) -> np.ndarray:
     return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
 
 
+MAX_NULLSPACE = 100.0  # γ: the noise's shape squares it; at 1e8 its covariance is no longer positive definite
+
+
 @dataclass(frozen=True)
 class Exploration:
     """nullspace : γ ≥ 1. 1: noise of the same size in every direction of q (eq. 3's Σ). γ > 1: along
@@ -27,8 +30,9 @@ class Exploration:
 
     def __post_init__(self) -> None:
         γ = self.nullspace
-        if isinstance(γ, bool) or not (isinstance(γ, (int, float)) and np.isfinite(γ) and γ >= 1):
-            raise ValueError(f"nullspace_exploration must be a number ≥ 1 (1: the same noise in every direction), got {γ!r}")
+        if isinstance(γ, bool) or not (isinstance(γ, (int, float)) and np.isfinite(γ) and 1 <= γ <= MAX_NULLSPACE):
+            raise ValueError(f"nullspace_exploration must be a number in [1, {MAX_NULLSPACE:g}] (1: the same noise in every "
+                             f"direction), got {γ!r}")
 
     def shape(self, problem: Problem) -> np.ndarray | None:
         """The (dim, dim) shape S of the noise (Σ → S Σ Sᵀ), or None for γ = 1.

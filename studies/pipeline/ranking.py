@@ -10,15 +10,20 @@ import numpy as np
 from studies.pipeline.problem import Evaluation, Problem
 
 
+MAX_WEIGHT = 1000.0  # a pass term's weight: the return's terms are of order 1–200; more overflows the credit
+MIN_CREDIT_POWER = -30.0  # a ratio at the floor (1e-3) to this power is 1e90; to −1000, inf
+
+
 def _is_weight(value: object) -> bool:
-    """A finite int or float (not a bool) ≥ 0."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value)) and bool(value >= 0)
+    """A finite int or float (not a bool) in [0, MAX_WEIGHT]."""
+    return (isinstance(value, (int, float)) and not isinstance(value, bool) and bool(np.isfinite(value))
+            and bool(0 <= value <= MAX_WEIGHT))
 
 
 def _is_credit_power(power: object) -> bool:
-    """A power the relative credit accepts: a finite number ≤ 1 (1 is the return itself)."""
+    """A power the relative credit accepts: a number in [MIN_CREDIT_POWER, 1] (1 is the return itself)."""
     return bool(isinstance(power, (int, float, np.floating)) and not isinstance(power, bool) and np.isfinite(power)
-                and power <= 1)
+                and MIN_CREDIT_POWER <= power <= 1)
 
 
 def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-3, power: float = 0.0) -> np.ndarray:
@@ -37,7 +42,8 @@ def relative_credit(terms: np.ndarray, reference: np.ndarray, floor: float = 1e-
     if np.any(terms < 0) or np.any(reference < 0):
         raise ValueError("relative credit needs non-negative reward terms (the candidates' values are in [0, 1])")
     if not _is_credit_power(power):
-        raise ValueError(f"the power of the relative credit must be a number ≤ 1 (1: the return itself), got {power!r}")
+        raise ValueError(f"the power of the relative credit must be a number in [{MIN_CREDIT_POWER:g}, 1] (1: the return "
+                         f"itself), got {power!r}")
     least = np.maximum(floor * np.sum(reference, axis=-1, keepdims=True), np.finfo(float).tiny)
     held = np.maximum(reference, least)
     ratio = np.maximum(terms, least) / held
@@ -79,13 +85,13 @@ class Ranking:
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not _is_credit_power(self.credit_power):
-            raise ValueError(f"credit_power must be a number ≤ 1, got {self.credit_power!r}")
+            raise ValueError(f"credit_power must be a number in [{MIN_CREDIT_POWER:g}, 1], got {self.credit_power!r}")
         if self.credit_power != 0 and not self.relative:
             raise ValueError("credit_power is the power of the relative credit: it needs relative = true")
         for name in ("pass_credit", "pass_guard"):
             value = getattr(self, name)
             if not _is_weight(value):
-                raise ValueError(f"{name} must be a weight ≥ 0 (0: off), got {value!r}")
+                raise ValueError(f"{name} must be a weight in [0, {MAX_WEIGHT:g}] (0: off), got {value!r}")
             if value and not self.relative:
                 raise ValueError(f"{name} adds terms to the relative credit: it needs relative = true")
 
