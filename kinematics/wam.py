@@ -41,6 +41,26 @@ def _build_model(path: Path) -> pin.Model:
     return model
 
 
+MAX_OFFSET = 100.0  # m: a joint or frame farther than this from its parent is a typo, not an arm
+
+
+def _check_joints_and_offsets(model: pin.Model, path: Path) -> None:
+    """Raise :class:`UrdfError` unless the model has movable joints, each with finite limits lower <
+    upper, and every joint's and frame's offset from its parent is finite and within MAX_OFFSET."""
+    if model.nq == 0:
+        raise UrdfError(f"URDF {path} has no movable joint: a demonstration needs revolute or prismatic joints")
+    for name, lower, upper in zip(model.names[1:], model.lowerPositionLimit, model.upperPositionLimit):
+        if not (np.isfinite(lower) and np.isfinite(upper) and lower < upper):
+            raise UrdfError(f"URDF {path}: joint {name} has limits [{lower:g}, {upper:g}]; expected finite limits, lower < upper")
+    placements = [(name, p) for name, p in zip(model.names[1:], model.jointPlacements[1:])]
+    placements += [(frame.name, frame.placement) for frame in model.frames]
+    for name, placement in placements:
+        offset = np.asarray(placement.translation)
+        if not (np.all(np.isfinite(offset)) and np.all(np.abs(offset) <= MAX_OFFSET)):
+            raise UrdfError(f"URDF {path}: {name} is offset by {offset.tolist()} m from its parent; expected finite "
+                            f"offsets within ±{MAX_OFFSET:g} m")
+
+
 class WamArm:
     """A serial arm loaded from a URDF; FK of one frame (``tool_frame``) and points along its links.
 
@@ -64,6 +84,7 @@ class WamArm:
         if not self.model.existFrame(tool_frame):
             names = [frame.name for frame in self.model.frames]
             raise UrdfError(f"URDF {path} has no frame {tool_frame!r}; its frames are {names}")
+        _check_joints_and_offsets(self.model, path)
         self.urdf_path = path
         self.tool_frame = tool_frame
         self.tool_frame_id = self.model.getFrameId(tool_frame)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import hashlib
 import re
 import signal
 import sys
@@ -161,13 +162,17 @@ def _methods(text: str) -> list[str]:
 
 
 def _distinct_scenes(scenes: list[Path]) -> list[Path]:
-    """``scenes``, refused if two name the same file (a study, or a sweep's cells, run twice)."""
-    seen: dict[Path, Path] = {}
-    for scene in scenes:
-        key = scene.resolve()
+    """``scenes``, each read and checked (every section); refused if two are the same scene: the same
+    file by two paths, or copies whose demonstrations are the same too (a study run twice)."""
+    seen: dict[tuple[str, str], Path] = {}
+    for path in scenes:
+        scene = registry.load_scene(path)
+        demo = scene.demonstration.file
+        key = (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else str(demo))
         if key in seen:
-            raise OptionError(f"--scene {scene} is given more than once (as {seen[key]} too); give each scene once")
-        seen[key] = scene
+            raise OptionError(f"--scene {path} is given more than once (as {seen[key]} too, the same scene and "
+                              f"demonstration); give each scene once")
+        seen[key] = path
     return scenes
 
 
@@ -256,16 +261,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _scheduler(text: str) -> str:
     """A Dask scheduler's address, [tcp://]host:port."""
-    if not re.fullmatch(r"(?:(?:tcp|tls|ws|wss|ucx)://)?[^\s:/]+:\d+", text):
+    if not re.fullmatch(r"(?:(?:tcp|tls|ws|wss|ucx)://)?(?:[^\s:/\[\]]+|\[[0-9A-Fa-f:.]+\]):\d+", text):  # ([::1]: IPv6)
         raise argparse.ArgumentTypeError(f"a scheduler's address is [tcp://]host:port (or tls://, ws://, wss://, ucx://), "
                                          f"e.g. tcp://localhost:8786; got {text!r}")
     return text
 
 
 def run_sweep_command(args: argparse.Namespace) -> list[dict]:
-    scenes = _distinct_scenes(args.scene or [DEFAULT_SCENE])
-    for scene in scenes:
-        registry.load_scene(scene)  # a bad scene fails here, before any study starts
+    scenes = _distinct_scenes(args.scene or [DEFAULT_SCENE])  # a bad scene fails here, before any study starts
     specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
     return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd,
                      figures=not args.no_figures, quiet=args.quiet)
@@ -343,8 +346,6 @@ def _run(args: argparse.Namespace) -> int:
     try:
         if args.command == "compare":
             scenes = _distinct_scenes((args.scene or []) + (suite_scenes() if args.suite else []))
-            for scene in scenes:
-                registry.load_scene(scene)
             specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
                      for scene in scenes or [DEFAULT_SCENE]]
             with OutputDirectory(args.out):  # one writer at a time; a file for --out is refused

@@ -26,10 +26,19 @@ def bad_files(tmp_path):
     shipped = URDF_PATH.read_text()
     assert shipped.count('type="revolute"') == 7 and 'lower="-2.6"' in shipped
     variants = {"no_links": "<robot name='x'></robot>", "nan_limit": shipped.replace('lower="-2.6"', 'lower="nan"', 1),
-                "continuous": shipped.replace('type="revolute"', 'type="continuous"', 1)}
+                "continuous": shipped.replace('type="revolute"', 'type="continuous"', 1),
+                "fixed": shipped.replace('type="revolute"', 'type="fixed"'),
+                "swapped": shipped.replace('lower="-2.6" upper="2.6"', 'lower="2.6" upper="-2.6"', 1),
+                "far": shipped.replace('<origin xyz="0.0 0.0 0.0" rpy="0.0 0 0"/>', '<origin xyz="1e308 0.0 0.0" rpy="0.0 0 0"/>', 1)}
+    assert all(text != shipped for text in variants.values())
     for name, text in variants.items():  # parsed by the C++ parser, whose own lines must not reach the terminal
         (tmp_path / f"{name}.urdf").write_text(text)
     (tmp_path / "dangling").symlink_to(tmp_path / "gone" / "out")  # an --out that names nothing
+    twin = tmp_path / "twin" / "scenes" / "paper.toml"
+    twin.parent.mkdir(parents=True)
+    twin.write_bytes(DEFAULT_SCENE.read_bytes())
+    (tmp_path / "twin" / "data").mkdir()
+    (tmp_path / "twin" / "data" / "wam_demo.csv").write_bytes(DEMO.read_bytes())
     copied = tmp_path / "copied" / "paper.toml"  # a scene copied elsewhere without its demonstration
     copied.parent.mkdir()
     copied.write_text(DEFAULT_SCENE.read_text())
@@ -38,6 +47,8 @@ def bad_files(tmp_path):
     wrong_lock, none_lock = tmp_path / "wrong_lock.toml", tmp_path / "none_lock.toml"  # a factory of another signature; one that returns None
     wrong_lock.write_text(locked.read_text().replace("my_tasks:tilted", "os:getcwd"))
     none_lock.write_text(locked.read_text().replace("my_tasks:tilted", "builtins:print"))
+    failing_lock = tmp_path / "failing_lock.toml"  # a function of three arguments that fails on them
+    failing_lock.write_text(locked.read_text().replace("my_tasks:tilted", "os.path:join"))
     four = DEFAULT_SCENE.parent / "four_modules.toml"
     four_text = four.read_text().replace("../data/", str(DEMO.parent) + "/")
     assert "viapoints = [2, 3]" in four_text
@@ -51,8 +62,11 @@ def bad_files(tmp_path):
     nested = tmp_path / "nested"  # a run.json nested deeper than Python's recursion
     (nested / ".checkpoint").mkdir(parents=True)
     (nested / ".checkpoint" / "run.json").write_text("[" * 100_000)
-    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "nested": nested, "copied": copied, "locked": locked,
-            "wrong_lock": wrong_lock, "none_lock": none_lock, "repeated": repeated, "zero": zero}
+    huge = tmp_path / "huge"  # an integer longer than Python reads from text
+    (huge / ".checkpoint").mkdir(parents=True)
+    (huge / ".checkpoint" / "run.json").write_text("1" * 5000)
+    return {"scene": scene, "demo": demo, "urdf": urdf, "empty_record": empty_record, "nested": nested, "huge": huge, "twin": twin, "copied": copied, "locked": locked,
+            "wrong_lock": wrong_lock, "none_lock": none_lock, "failing_lock": failing_lock, "repeated": repeated, "zero": zero}
 
 
 CASES = [
@@ -68,6 +82,7 @@ CASES = [
     (["study", "midpoint", "--scene", "{locked}"], "[midpoint] lock: lock 'my_tasks:tilted': cannot import 'tilted' from 'my_tasks'"),
     (["study", "midpoint", "--scene", "{locked}"], "add its folder to PYTHONPATH"),
     (["study", "midpoint", "--scene", "{wrong_lock}"], "lock 'os:getcwd' is not a function of (robot, tip position, tip angles)"),
+    (["study", "midpoint", "--scene", "{failing_lock}"], "lock 'os.path:join' failed when called with (robot, tip position, tip angles): TypeError"),
     (["study", "midpoint", "--scene", "{none_lock}"], "lock 'builtins:print' returned a NoneType, not a nullspace.tasks.Task"),
     (["study", "tip", "--rule", "tip+beta=0"], "argument --rule: update rule 'tip+beta=0': beta must be a number in (0, 1000], got 0"),
     (["compare", "--methods", "paper,nope"], "argument --methods: unknown update-rule preset 'nope'"),
@@ -87,7 +102,8 @@ CASES = [
     (["sweep", "--seeds", "0-3,2"], "--seeds lists 2 more than once"),
     (["sweep", "--seeds", "5-2"], "--seeds: the range '5-2' is empty; write it low-high, e.g. 2-5"),
     (["sweep", "--iterations", "ten"], "--iterations must be integers in [1, 100000] like 0,1,2 or 0-4"),
-    (["sweep", "--scene", "{scene}", "--scene", "{scene}"], "is given more than once"),
+    (["sweep", "--scene", "{copied}", "--scene", "{copied}"], "is given more than once"),
+    (["compare", "--scene", str(DEFAULT_SCENE), "--scene", "{twin}"], "the same scene and demonstration"),  # a copy of both
     (["compare", "--scene", "{copied}", "--scene", "{tmp}/copied/../copied/paper.toml"], "is given more than once"),
     (["compare", "--methods", "paper,cma,paper"], "method 'paper' is listed more than once"),
     (["probe", "--step", "1e300"], "expected a step in [1e-6, 10] rest lengths"),
@@ -102,6 +118,7 @@ CASES = [
     (["study", "vertical_line", "--scene", "{zero}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [0, 3]"),
     (["study", "tip", "--resume", "{tmp}"], "nothing to resume"),
     (["study", "tip", "--resume", "{nested}"], "run.json is not valid JSON (RecursionError"),
+    (["study", "tip", "--resume", "{huge}"], "run.json is not valid JSON (ValueError: Exceeds the limit"),
     (["study", "tip", "--resume", "{tmp}", "--out", "{tmp}/o"], "do not also give --out"),
     (["study", "tip", "--resume", "{tmp}", "--seed", "0"], "do not also give --seed"),  # 0 is given, not absent
     (["study", "tip", "--resume", "{tmp}", "--no-rrd"], "do not also give --no-rrd"),  # a recording is kept whole, or absent
@@ -123,6 +140,9 @@ CASES = [
     (["study", "tip", "--urdf", "{tmp}/no_links.urdf"], "cannot load URDF {tmp}/no_links.urdf: No link elements found"),
     (["study", "tip", "--urdf", "{tmp}/nan_limit.urdf"], "joint [joint1]: lower value (nan) is not a valid float"),
     (["study", "tip", "--urdf", "{tmp}/continuous.urdf"], "joint(s) ['joint1'] are not one-value joints"),
+    (["study", "tip", "--urdf", "{tmp}/fixed.urdf"], "has no movable joint"),
+    (["study", "tip", "--urdf", "{tmp}/swapped.urdf"], "joint joint1 has limits [2.6, -2.6]; expected finite limits, lower < upper"),
+    (["study", "tip", "--urdf", "{tmp}/far.urdf"], "joint1 is offset by [1e+308, 0.0, 0.0] m from its parent"),
     (["study", "tip", "--out", "{tmp}/" + "x" * 300], "File name too long"),
     (["study", "tip", "--demo", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),  # not an OSError's traceback
     (["study", "tip", "--scene", "{tmp}/" + "x" * 300], "cannot be read: File name too long"),

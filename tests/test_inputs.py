@@ -68,8 +68,11 @@ def scaled_time(line: str, factor: float, shift: float = 0.0) -> str:
         (lambda lines: lines[:2], "at least 2 samples"),
         (lambda lines: [lines[0]] + [scaled_time(line, 1e-300) for line in lines[1:]], r"lasts 8e-300 s .* expected 0.01 to 10000 s"),
         (lambda lines: lines[:-1] + [scaled_time(lines[-1], 1e300)], r"lasts 8e\+300 s"),  # one sample far off
+        (lambda lines: [lines[0], scaled_time(lines[1], 1.0, -1e308)] + lines[2:-1] + [scaled_time(lines[-1], 0.0, 1e308)],
+         "lasts inf s"),  # a span beyond the largest float
     ],
 )
+@pytest.mark.filterwarnings("error")  # one error, no warnings before it
 def test_bad_demonstration(tmp_path, edit, message):
     path = tmp_path / "demo.csv"
     path.write_text("\n".join(edit(demo_lines())) + "\n")

@@ -508,6 +508,10 @@ def test_sweep_cells_are_keyed_by_what_determines_their_numbers(tmp_path):
     (folders[0] / "my.toml").write_text(text.replace("[0.38, -0.05, 0.72],", "[0.38, -0.07, 0.72],", 1))  # edited: as b
     again = run_sweep(grid("tip", [folders[0] / "my.toml"], [0], [2], [3]), tmp_path / "sweep", figures=False, quiet=True)
     assert again[0]["directory"] != rows[0]["directory"] and again[0]["return_final_mean"] == rows[1]["return_final_mean"]
+    long = tmp_path / ("a_scene_named_at_length_" * 10 + ".toml")  # 245 characters: its cell's name must still fit
+    long.write_text(text)
+    rows = run_sweep(grid("tip", [long], [0], [1], [2]), tmp_path / "sweep", figures=False, quiet=True)
+    assert rows[0]["error"] == "" and len(rows[0]["directory"]) < 100
 
 
 def test_a_checkpoint_removal_cut_short_gives_one_consistent_advice(tmp_path, capsys):

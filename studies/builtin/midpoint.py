@@ -22,7 +22,7 @@ from nullspace.ik import track_within_limits
 from nullspace.projection import NullspaceIntegrator
 from nullspace.tasks import LOCKS, Task
 from policy import GMMPolicy, RewardProfile
-from studies.errors import OptionError, SceneError
+from studies.errors import InputError, OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement import LockedRefinementKeys
 from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, within, xyz
@@ -134,7 +134,13 @@ def lock_factory(lock: str) -> LockFactory:
         pass
 
     def checked(robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray) -> Task:
-        task = factory(robot, position, angles)
+        try:
+            task = factory(robot, position, angles)
+        except InputError:  # the factory's own refusal: its message stands
+            raise
+        except Exception as error:  # (os.path:join, say: a function of three arguments that is no lock factory)
+            raise OptionError(f"lock {lock!r} failed when called with (robot, tip position, tip angles): "
+                              f"{type(error).__name__}: {str(error)[:200]}; {expected}") from None
         if not isinstance(task, Task):
             raise OptionError(f"lock {lock!r} returned a {type(task).__name__}, not a nullspace.tasks.Task; {expected}")
         return task

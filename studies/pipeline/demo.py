@@ -70,7 +70,8 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
     if len(rows) < 2:
         raise DemonstrationError(f"{path}: needs at least 2 samples, got {len(rows)}")
     data = np.array(rows)
-    t = data[:, 0] - data[0, 0]  # from the first sample (a clock's timestamps, say): the policy's time
+    with np.errstate(over="ignore"):  # (a span beyond the largest float: inf, refused below)
+        t = data[:, 0] - data[0, 0]  # from the first sample (a clock's timestamps, say): the policy's time
     if not MIN_DURATION <= t[-1] <= MAX_DURATION:
         raise DemonstrationError(f"{path}: the demonstration lasts {t[-1]:.3g} s (from t = {data[0, 0]:.6g} to {data[-1, 0]:.6g}); "
                                  f"expected {MIN_DURATION:g} to {MAX_DURATION:g} s, times in seconds")

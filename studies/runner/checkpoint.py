@@ -193,7 +193,7 @@ def read_spec(out: Path) -> dict:
         raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
     try:
         record = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as error:  # (RecursionError: nested too deep)
+    except (ValueError, RecursionError) as error:  # not JSON, not UTF-8, an integer of 5000 digits, nested too deep
         raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({type(error).__name__}: {str(error)[:200]})") from None
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:

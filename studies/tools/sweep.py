@@ -59,7 +59,8 @@ def cell_name(spec: StudySpec) -> str:
                  json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule,
                              study.options_record(spec.options)], default=str)):
         key.update(part.encode())
-    return f"{spec.study}_{Path(spec.scene_path).stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
+    stem = Path(spec.scene_path).stem[:40]  # (the hash tells scenes apart: a long name would pass the file system's limit)
+    return f"{spec.study}_{stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
 
 
 def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, str]:
