@@ -10,7 +10,7 @@ import pytest
 
 from kinematics.least_squares import DampedLeastSquares
 from studies import registry
-from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
+from studies.outputs.schema import EditedSummary, GeneralizeSummary, Summary, read_summary
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
@@ -151,9 +151,17 @@ def test_summary_round_trips_through_json(tmp_path):
     assert summary.returns.final == [3.0, 4.0] and summary.study_fields == {"locked_task": "tip_pose"}
     assert summary.to_json() == record
     path = tmp_path / "summary.json"
-    path.write_text(json.dumps(GeneralizeSummary([summary, summary]).to_json()))
+    path.write_text(GeneralizeSummary([summary, summary]).write_text())
     back = read_summary(path)
     assert isinstance(back, GeneralizeSummary) and back.sets[1].to_json() == record
+    edited = json.loads(path.read_text())
+    edited["sets"][0]["seed"] = 2
+    path.write_text(json.dumps(edited))  # an edit, a key dropped: neither reads as what the study wrote
+    with pytest.raises(EditedSummary, match="was edited after the study wrote it"):
+        read_summary(path)
+    path.write_text(json.dumps({k: v for k, v in json.loads(GeneralizeSummary([summary]).write_text()).items() if k != "digest"}))
+    with pytest.raises(EditedSummary):
+        read_summary(path)
     older = {k: v for k, v in record.items() if k != "module_stretch"}  # a summary written before the limits were recorded
     older["claims"] = {k: v for k, v in record["claims"].items() if k != "runs_within_limits"}
     assert Summary.from_json(older).module_stretch is None and Summary.from_json(older).claims.runs_within_limits is None

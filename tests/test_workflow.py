@@ -305,13 +305,14 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     numbers = lambda rows: [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]  # noqa: E731
     assert "summary.json is damaged" in capsys.readouterr().out and numbers(again) == numbers(first)
     record = json.loads(summary.read_text())
-    for key, value, reason in (("seed", 4, "is not this cell's (its seed differ)"), ("runs", 3, "(its runs differ)"),
-                               ("return", {**record["return"], "final": [1e999, 0.0]}, "not finite numbers"),
-                               ("claims", {**record["claims"], "runs_improved": "2"}, "not finite numbers"),
-                               ("return", {**record["return"], "initial": ["x"]}, "is damaged (TypeError")):
-        summary.write_text(json.dumps({**record, key: value}))  # an edited value: the cell is run again
+    for key, value in (("seed", 4), ("return", {**record["return"], "final": [300.0, 300.0]}), ("digest", "0" * 64)):
+        summary.write_text(json.dumps({**record, key: value}))  # an edited value, however plausible: the cell is run again
         assert numbers(sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)) == numbers(first)
-        assert reason in capsys.readouterr().out
+        assert "was edited after the study wrote it" in capsys.readouterr().out
+    other = sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE], seeds=[4], runs=[2], iterations=[5]), tmp_path, figures=False, quiet=True)
+    shutil.copy(tmp_path / other[0]["directory"] / "summary.json", summary)  # another cell's, whole: not this one's
+    assert numbers(sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)) == numbers(first)
+    assert "is not this cell's (its seed differ)" in capsys.readouterr().out
     copy = tmp_path / "copy" / "scenes" / DEFAULT_SCENE.name  # the same scene and demonstration by other paths: the same cell
     shutil.copytree(DEMO.parent, tmp_path / "copy" / "data")
     copy.parent.mkdir()

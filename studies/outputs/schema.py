@@ -7,12 +7,23 @@ of its own (``Summary.study_fields``, e.g. the midpoint study's locked task); th
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 SCHEMA_VERSION = 1
+
+
+def digest(record: dict[str, Any]) -> str:
+    """The sha256 of a JSON record (its keys sorted), but its own ``digest`` key: summary.json and
+    run.json hold theirs, so that an edit of either is seen."""
+    return hashlib.sha256(json.dumps({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
+
+
+def _with_digest(record: dict[str, Any]) -> str:
+    return json.dumps({**record, "digest": digest(record)}, indent=2)
 
 
 @dataclass
@@ -138,7 +149,7 @@ class Summary:
         return cls(**values)
 
     def write_text(self) -> str:
-        return json.dumps(self.to_json(), indent=2)
+        return _with_digest(self.to_json())
 
 
 _FIELD_OF = {"returns", "viapoint_distance", "contact_free", "claims", "module_stretch"}
@@ -161,10 +172,17 @@ class GeneralizeSummary:
                    record.get("schema_version", SCHEMA_VERSION))
 
     def write_text(self) -> str:
-        return json.dumps(self.to_json(), indent=2)
+        return _with_digest(self.to_json())
+
+
+class EditedSummary(ValueError):
+    """A summary.json whose digest does not match its contents (edited, or damaged)."""
 
 
 def read_summary(path: Path) -> Summary | GeneralizeSummary:
-    """A ``summary.json`` of either kind."""
+    """A ``summary.json`` of either kind, as ctxreward wrote it: else :class:`EditedSummary`."""
     record = json.loads(Path(path).read_text())
+    if not isinstance(record, dict) or record.get("digest") != digest(record):
+        raise EditedSummary(f"it was edited after the study wrote it (it does not hold the digest of its contents): {path}")
+    del record["digest"]
     return GeneralizeSummary.from_json(record) if "sets" in record else Summary.from_json(record)

@@ -13,7 +13,6 @@ and a change of the inputs or of the code since the study started.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import pickle
@@ -29,6 +28,7 @@ from kinematics.cache import atomic_write
 from kinematics.errors import why_not_a_file
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
+from studies.outputs.schema import digest
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS, Progress
 from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
@@ -162,9 +162,9 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
 
 
 def record_digest(record: dict) -> str:
-    """The digest of a run.json record (its keys sorted, but its own ``digest``): run.json holds it,
+    """The digest of a run.json record (:func:`studies.outputs.schema.digest`): run.json holds it,
     and every checkpoint names it."""
-    return hashlib.sha256(json.dumps({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
+    return digest(record)
 
 
 def write_spec(out: Path, record: dict) -> None:

@@ -31,7 +31,7 @@ from studies.runner import checkpoint
 from studies.runner.run import StudyInterrupted, exit_with, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.errors import OptionError
-from studies.outputs.schema import Summary
+from studies.outputs.schema import Summary, read_summary
 from studies.pipeline.provenance import source_fingerprint
 from studies.pipeline.setup import StudySpec
 
@@ -64,16 +64,16 @@ def cell_name(spec: StudySpec) -> str:
 
 
 def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, str]:
-    """A cell's finished summary, or None with the reason it must run (again): damaged, not this
-    cell's (another study, seed, size or scene), numbers that are not finite, or other code's."""
+    """A cell's finished summary, or None with the reason it must run (again): damaged or edited
+    (its digest), another cell's (study, seed, size or scene: a copy), or other code's."""
     path = directory / "summary.json"
     if not path.is_file():
         return None, ""
     try:
-        summary = Summary.from_json(json.loads(path.read_text()))
-        with np.errstate(all="ignore"):  # (an inf read back: refused below)
-            row = headline_row(summary, directory)
-    except (ValueError, TypeError, KeyError, AttributeError, IndexError, RecursionError) as error:  # damaged or not a summary
+        summary = read_summary(path)  # (its digest: an edit, or damage, is refused)
+        if not isinstance(summary, Summary):
+            raise TypeError("a generalisation's summary, not one study's")
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError) as error:  # damaged, edited, or not a summary
         return None, f"its summary.json is damaged ({type(error).__name__}: {str(error)[:200]})"
     if summary.partial:
         return None, ""
@@ -83,9 +83,6 @@ def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, 
         differ.append("scene")
     if differ:
         return None, f"its summary.json is not this cell's (its {', '.join(differ)} differ)"
-    numbers = {k: v for k, v in row.items() if k not in ("study", "scene", "directory", "error") and v != ""}
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in numbers.values()):
-        return None, "its summary.json holds values that are not finite numbers"
     if summary.hashes.get("source_sha256") != source_fingerprint():
         return None, "it was made by other code of ctxreward"
     return summary, ""
