@@ -373,6 +373,14 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
     assert (out / "returns.png").stat().st_size > 0 and "[returns of every set on one scale](returns.png)" in (out / "report.md").read_text()
     for finished in ("set_1", "set_2"):
         checkpoint.clear(out / finished)
+    summary = out / "set_1" / "summary.json"
+    kept = summary.read_text()
+    for damage in (json.dumps({**json.loads(kept), "seed": 9}), kept[:50]):  # a finished set's summary edited, or cut short
+        summary.write_text(damage)
+        assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert ("was edited after the study wrote it" in err or "is damaged (JSONDecodeError" in err) and err.count("\n") == 1
+    summary.write_text(kept)
     scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
     before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock")
     assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2

@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from studies.errors import InputError
+
 SCHEMA_VERSION = 1
 
 
@@ -175,14 +177,18 @@ class GeneralizeSummary:
         return _with_digest(self.to_json())
 
 
-class EditedSummary(ValueError):
+class EditedSummary(InputError):
     """A summary.json whose digest does not match its contents (edited, or damaged)."""
 
 
 def read_summary(path: Path) -> Summary | GeneralizeSummary:
     """A ``summary.json`` of either kind, as ctxreward wrote it: else :class:`EditedSummary`."""
-    record = json.loads(Path(path).read_text())
+    try:
+        record = json.loads(Path(path).read_text())
+    except (ValueError, RecursionError) as error:  # not JSON (cut short, say), not UTF-8, nested too deep
+        raise EditedSummary(f"{Path(path).name} is damaged ({type(error).__name__}: {str(error)[:100]}): {path}") from None
     if not isinstance(record, dict) or record.get("digest") != digest(record):
-        raise EditedSummary(f"it was edited after the study wrote it (it does not hold the digest of its contents): {path}")
+        raise EditedSummary(f"{Path(path).name} was edited after the study wrote it (it does not hold the digest of its "
+                            f"contents): {path}")
     del record["digest"]
     return GeneralizeSummary.from_json(record) if "sets" in record else Summary.from_json(record)
