@@ -380,6 +380,10 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
         assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err
         assert ("was edited after the study wrote it" in err or "is damaged (JSONDecodeError" in err) and err.count("\n") == 1
+    shutil.copy(out / "set_2" / "summary.json", summary)  # another set's, whole (its digest holds): not this set's
+    assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"the finished part {out / 'set_1'} was made with other displaced_viapoints" in err and err.count("\n") == 1
     summary.write_text(kept)
     scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
     before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock")

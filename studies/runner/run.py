@@ -199,7 +199,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
             if resume and (where / "summary.json").is_file() and not (where / checkpoint.DIRECTORY).exists():
                 finished = read_summary(where / "summary.json")
                 assert isinstance(finished, Summary)
-                _check_finished_part(where, finished, study.build_setup(part))
+                _check_finished_part(where, finished, study, study.build_setup(part), rrd)
                 summaries.append(finished)
                 continue
             part_resume = resume and checkpoint.resumable(where)
@@ -247,12 +247,18 @@ def _check_resume(out: Path, saved: dict, record: dict) -> None:
                           f"and the version of ctxreward that started it, or start again with --overwrite")
 
 
-def _check_finished_part(where: Path, finished: Summary, setup: StudySetup) -> None:
-    """Refuse to combine a part finished before a resume with parts made from other inputs or code."""
+def _check_finished_part(where: Path, finished: Summary, study: Study, setup: StudySetup, rrd: bool) -> None:
+    """Refuse to combine a part finished before a resume with parts made from other inputs, code or
+    settings (a summary copied from another part or study, say), or one whose recording is gone."""
     now = summarize_hashes(setup)
     changed = [key for key, value in now.items() if finished.hashes.get(key) != value]
-    if finished.seed != setup.spec.seed:
-        changed.append("seed")
+    expected = {"study": setup.spec.study, "seed": setup.spec.seed, "runs": setup.settings.runs,
+                "iterations": setup.settings.iterations, "iterations_done": setup.settings.iterations, "partial": False}
+    changed += [key for key, value in expected.items() if getattr(finished, key) != value]
+    own = json.loads(json.dumps(study.summary_fields(setup)))  # (as summary.json holds them: lists, not tuples)
+    changed += [key for key, value in own.items() if finished.study_fields.get(key) != value]
+    if rrd and not (where / "trials.rrd").is_file():
+        changed.append("trials.rrd (missing)")
     if changed:
         raise ResumeError(f"cannot resume: the finished part {where} was made with other {', '.join(changed)} than the "
                           f"study would use now; finish the study with the inputs and the code that started it, or "
