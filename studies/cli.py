@@ -385,7 +385,8 @@ def _run(args: argparse.Namespace) -> int:
     except OSError as error:
         if error.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EIO):
             raise
-        again = "--resume the study (or run it again)" if args.command == "study" else "run the command again"
+        where = (args.resume or args.out or Path("results") / args.study) if args.command == "study" else None
+        again = f"--resume {where}" if where is not None and resumable(where) else "run the command again"
         sys.stderr.write(f"ctxreward: error: {_line(error.strerror)} while writing {error.filename or 'the outputs'}; every "
                          f"file is written whole or not at all: free some space, then {again}\n")
         return 2

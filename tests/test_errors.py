@@ -337,6 +337,24 @@ def test_a_full_disk_is_one_line_and_leaves_no_half_written_file(tmp_path, capsy
     assert filled_by != "trials.rrd" or sum(count_trials(out / "trials.rrd").values()) == 2 * 3
 
 
+def test_a_disk_full_from_the_start_leaves_nothing_and_no_resume_advice(tmp_path, capsys, monkeypatch):
+    """The disk full as the directory is marked: what was made (the parents too) goes again, and the
+    advice is to run the command again: there is nothing to resume."""
+    import errno
+
+    from studies.runner.outdir import OutputDirectory
+
+    def full(self):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path / ".ctxreward"))
+
+    monkeypatch.setattr(OutputDirectory, "_mark", full)
+    out = tmp_path / "a" / "b" / "out"
+    assert main(["study", "tip", "--runs", "1", "--iterations", "2", "--quiet", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "No space left on device" in err and err.endswith("then run the command again\n") and err.count("\n") == 1
+    assert not (tmp_path / "a").exists()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_while_the_command_starts_is_one_line(monkeypatch, capsys, sig):
     """A signal during the command's first imports (about a second) ends it with one line, not a

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -66,6 +67,16 @@ class OutputDirectory:
             made = [p for p in (*reversed(self.path.parents), self.path, self.path / LOCK) if not p.exists()]  # (outermost first)
         except OSError as error:  # a name too long for the file system, say
             raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
+        self._made = made
+        try:
+            self._take(made)
+        except BaseException:  # refused, or the disk full: what was made goes again, as on leaving the block
+            self.__exit__(*sys.exc_info())
+            raise
+        return self
+
+    def _take(self, made: list[Path]) -> None:
+        """Make the directory, take its lock, and mark it when it is empty (appending to ``made``)."""
         try:
             self.path.mkdir(parents=True, exist_ok=True)
             handle = open(self.path / LOCK, "a+")
@@ -88,16 +99,16 @@ class OutputDirectory:
             if not (self.path / MARKER).exists():
                 made.append(self.path / MARKER)
             self._mark()
-        self._made = made
-        return self
 
     def _mark(self) -> None:
         if not (self.path / MARKER).is_file():
             (self.path / MARKER).write_text("This directory was made by ctxreward; --overwrite may clear it.\n")
 
     def __exit__(self, kind, error, traceback) -> None:
-        if kind is not None and issubclass(kind, (InputError, KeyboardInterrupt)):  # bad input, or Ctrl-C while the
-            # study was built: what this block made goes again (all of it, folders too, when nothing was written)
+        if kind is not None and issubclass(kind, (InputError, KeyboardInterrupt, OSError)):  # bad input, Ctrl-C while the
+            # study was built, the disk full: what this block made goes again (all of it, folders too, when nothing was written)
+            with contextlib.suppress(OSError):
+                (self.path / CHECKPOINT).rmdir()  # (only if empty: the disk full before its first file)
             made = self._made if self.contents() is None else [p for p in self._made if p.name == LOCK]
             for path in reversed(made):
                 try:
@@ -127,7 +138,9 @@ class OutputDirectory:
         return isinstance(versions, dict) and "ctxreward" in versions
 
     def contents(self) -> str | None:
-        """What the directory holds besides its lock and marker, in words, or None when it is empty."""
+        """What the directory holds besides its lock and marker, in words, or None when it is empty (or absent)."""
+        if not self.path.is_dir():
+            return None
         if (self.path / CHECKPOINT / "run.json").exists():  # what --resume continues (studies.runner.checkpoint)
             return "an interrupted study (.checkpoint)"
         if (self.path / "summary.json").exists():
