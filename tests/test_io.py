@@ -88,3 +88,21 @@ def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path):
         assert (tmp_path / "forked" / name).read_bytes() == (tmp_path / "serial" / name).read_bytes(), name
     assert sum(count_trials(tmp_path / "forked" / "trials.rrd").values()) == 3 * 6
     assert count_trials(tmp_path / "forked" / "trials.rrd") == count_trials(tmp_path / "serial" / "trials.rrd")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_waits_until_a_set_of_files_is_written(tmp_path, sig):
+    """``deferred``: compare's and probe's files are written whole, then the command stops."""
+    from studies.signals import Terminated, deferred, terminate
+
+    previous = signal.signal(signal.SIGTERM, terminate)  # as the command has it
+    try:
+        with pytest.raises(Terminated if sig == signal.SIGTERM else KeyboardInterrupt):
+            with deferred():
+                (tmp_path / "first").write_text("1")
+                os.kill(os.getpid(), sig)  # between two files of one set
+                (tmp_path / "second").write_text("2")
+        assert (tmp_path / "second").read_text() == "2"
+        assert signal.getsignal(signal.SIGTERM) is terminate  # the handlers are back
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -312,7 +312,7 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     other = sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE], seeds=[4], runs=[2], iterations=[5]), tmp_path, figures=False, quiet=True)
     shutil.copy(tmp_path / other[0]["directory"] / "summary.json", summary)  # another cell's, whole: not this one's
     assert numbers(sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)) == numbers(first)
-    assert "is not this cell's (its seed differ)" in capsys.readouterr().out
+    assert "is not this cell's (its seed differs)" in capsys.readouterr().out
     copy = tmp_path / "copy" / "scenes" / DEFAULT_SCENE.name  # the same scene and demonstration by other paths: the same cell
     shutil.copytree(DEMO.parent, tmp_path / "copy" / "data")
     copy.parent.mkdir()

@@ -37,6 +37,7 @@ from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
 from studies.pipeline.setup import StudySetup, StudySpec
+from studies.signals import deferred
 from studies.study import Study
 
 BASELINES = ("uniform", "cma")
@@ -170,7 +171,8 @@ def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool =
 def _claims(setup: StudySetup, initial, final, scores) -> dict:
     """The claim counts of a study's summary for one method's final policies."""
     result = RefinementResult(setup.problem.policy.encode(), initial, np.zeros((len(final.returns), 0)), final, scores)
-    claims = summarize(setup, result, 0.0, setup.settings.iterations).claims
+    with np.errstate(invalid="ignore"):  # (a score of −inf, a trial beyond the limits: the curve's spread, unused here, is NaN)
+        claims = summarize(setup, result, 0.0, setup.settings.iterations).claims
     return {"runs_closer_than_demo": claims.runs_closer_than_demo, "runs_closer_than_initial": claims.runs_closer_than_initial,
             "runs_contact_free": claims.runs_contact_free, "runs_within_limits": claims.runs_within_limits}
 
@@ -183,9 +185,10 @@ def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str
     names = names or default_methods()
     table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
     table["summary"] = summarize_scenes(table["scenes"])
-    atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
-    atomic_write(out / "compare.md", compare_markdown(table).encode())
-    _plot(table, out / "compare.png")
+    with deferred():  # the three files of one comparison, not a new compare.json beside an old compare.png
+        atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
+        atomic_write(out / "compare.md", compare_markdown(table).encode())
+        _plot(table, out / "compare.png")
     return table
 
 

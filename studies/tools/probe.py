@@ -34,6 +34,7 @@ import numpy as np
 from kinematics.cache import atomic_write
 from studies.tools.compare import cma_seed
 from studies.errors import OptionError
+from studies.signals import deferred
 from studies.pipeline.problem import Evaluation
 from studies.pipeline.refinement import exploration_units
 from studies.pipeline.setup import StudySetup
@@ -175,8 +176,9 @@ def write_probe(result: ProbeResult, out: Path) -> None:
     """probe.json and probe.md in ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "probe.json", json.dumps({**asdict(result), "witnesses": result.witnesses}, indent=2).encode())
-    atomic_write(out / "probe.md", probe_markdown(result).encode())
+    with deferred():  # both files of one probe
+        atomic_write(out / "probe.json", json.dumps({**asdict(result), "witnesses": result.witnesses}, indent=2).encode())
+        atomic_write(out / "probe.md", probe_markdown(result).encode())
 
 
 def probe_markdown(result: ProbeResult) -> str:

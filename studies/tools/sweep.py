@@ -82,7 +82,7 @@ def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, 
     if summary.hashes.get("scene_sha256") != registry.get(spec.study).load_scene(spec.scene_path).sha256:
         differ.append("scene")
     if differ:
-        return None, f"its summary.json is not this cell's (its {', '.join(differ)} differ)"
+        return None, f"its summary.json is not this cell's (its {' and '.join(differ)} {'differs' if len(differ) == 1 else 'differ'})"
     if summary.hashes.get("source_sha256") != source_fingerprint():
         return None, "it was made by other code of ctxreward"
     return summary, ""
