@@ -19,13 +19,24 @@ from kinematics.wam_urdf import URDF_PATH
 
 
 def _check_urdf_root(path: Path) -> None:
-    """Raise :class:`UrdfError` unless ``path`` is XML whose root element is ``<robot>``."""
+    """Raise :class:`UrdfError` unless ``path`` is XML whose root element is ``<robot>`` and no
+    movable joint has a zero axis (Pinocchio takes it, and the joint then moves nothing)."""
     try:
-        root = ElementTree.parse(path).getroot().tag
+        root = ElementTree.parse(path).getroot()
     except (ElementTree.ParseError, UnicodeDecodeError, OSError) as error:
         raise UrdfError(f"cannot load URDF {path}: it is not XML ({error}); a URDF is an XML file with a <robot> root") from None
-    if root != "robot":
-        raise UrdfError(f"cannot load URDF {path}: its root element is <{root}>, a URDF's is <robot>")
+    if root.tag != "robot":
+        raise UrdfError(f"cannot load URDF {path}: its root element is <{root.tag}>, a URDF's is <robot>")
+    for joint in root.iter("joint"):
+        axis = joint.find("axis")
+        if joint.get("type") == "fixed" or axis is None:
+            continue
+        try:
+            zero = all(float(v) == 0 for v in axis.get("xyz", "1 0 0").split())
+        except ValueError:
+            zero = False  # (not numbers: the parser says so)
+        if zero:
+            raise UrdfError(f"URDF {path}: joint {joint.get('name')} has the axis {axis.get('xyz')!r}; expected a direction, e.g. '0 0 1'")
 
 
 def _build_model(path: Path) -> pin.Model:

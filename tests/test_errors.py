@@ -29,7 +29,8 @@ def bad_files(tmp_path):
                 "continuous": shipped.replace('type="revolute"', 'type="continuous"', 1),
                 "fixed": shipped.replace('type="revolute"', 'type="fixed"'),
                 "swapped": shipped.replace('lower="-2.6" upper="2.6"', 'lower="2.6" upper="-2.6"', 1),
-                "far": shipped.replace('<origin xyz="0.0 0.0 0.0" rpy="0.0 0 0"/>', '<origin xyz="1e308 0.0 0.0" rpy="0.0 0 0"/>', 1)}
+                "far": shipped.replace('<origin xyz="0.0 0.0 0.0" rpy="0.0 0 0"/>', '<origin xyz="1e308 0.0 0.0" rpy="0.0 0 0"/>', 1),
+                "no_axis": shipped.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 1)}
     assert all(text != shipped for text in variants.values())
     for name, text in variants.items():  # parsed by the C++ parser, whose own lines must not reach the terminal
         (tmp_path / f"{name}.urdf").write_text(text)
@@ -141,6 +142,7 @@ CASES = [
     (["study", "tip", "--urdf", "{tmp}/nan_limit.urdf"], "joint [joint1]: lower value (nan) is not a valid float"),
     (["study", "tip", "--urdf", "{tmp}/continuous.urdf"], "joint(s) ['joint1'] are not one-value joints"),
     (["study", "tip", "--urdf", "{tmp}/fixed.urdf"], "has no movable joint"),
+    (["study", "tip", "--urdf", "{tmp}/no_axis.urdf"], "joint joint1 has the axis '0 0 0'; expected a direction"),
     (["study", "tip", "--urdf", "{tmp}/swapped.urdf"], "joint joint1 has limits [2.6, -2.6]; expected finite limits, lower < upper"),
     (["study", "tip", "--urdf", "{tmp}/far.urdf"], "joint1 is offset by [1e+308, 0.0, 0.0] m from its parent"),
     (["study", "tip", "--out", "{tmp}/" + "x" * 300], "File name too long"),
@@ -213,7 +215,7 @@ def test_a_tool_frame_at_the_root_is_refused(tmp_path, capsys):
     from kinematics.wam_urdf import URDF_PATH
 
     urdf = tmp_path / "folded.urdf"
-    urdf.write_text(re.sub(r'xyz="[^"]*"', 'xyz="0 0 0"', URDF_PATH.read_text()))
+    urdf.write_text(re.sub(r'(<origin[^>]*?)xyz="[^"]*"', r'\1xyz="0 0 0"', URDF_PATH.read_text()))  # every offset, not the axes
     assert main(["study", "tip", "--urdf", str(urdf), "--out", str(tmp_path / "out"), "--quiet"]) == 2
     assert "at the root (reach 0" in capsys.readouterr().err
 
