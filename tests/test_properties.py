@@ -74,6 +74,17 @@ def assert_refused_in_one_line(capsys, status, before, directory):
     assert snapshot(directory) == before
 
 
+def assert_finite_or_refused(capsys, status, out) -> dict | None:
+    """Exit 0 with finite returns in ``out``'s summary (returned), or exit 2 in one line and no ``out``."""
+    event(f"exit {status}")
+    if status != 0:
+        assert_refused_in_one_line(capsys, status, None, out)
+        return None
+    summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
+    assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
+    return summary
+
+
 # --- scene values -------------------------------------------------------------------------------
 
 def test_the_toml_writer_reads_back():
@@ -118,13 +129,8 @@ def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_pa
     capsys.readouterr()
     status = main(["study", study, "--scene", str(scene), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
                    "--serial-outputs", "--out", str(out)])
-    event(f"exit {status}")
-    if status == 0:
-        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
-        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
-        assert summary["claims"]["runs_within_limits"] in (0, 1)
-    else:
-        assert_refused_in_one_line(capsys, status, None, out)
+    summary = assert_finite_or_refused(capsys, status, out)
+    assert summary is None or summary["claims"]["runs_within_limits"] in (0, 1)
 
 
 # --- update rules --------------------------------------------------------------------------------
@@ -164,12 +170,7 @@ def test_any_rule_option_value_runs_to_finite_numbers_or_is_refused_in_one_line(
                        "--serial-outputs", "--out", str(out)])
     except SystemExit as exit:  # refused as the command line is read
         status = exit.code
-    event(f"exit {status}")
-    if status == 0:
-        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
-        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
-    else:
-        assert_refused_in_one_line(capsys, status, None, out)
+    assert_finite_or_refused(capsys, status, out)
 
 
 # --- run.json of an interrupted study ----------------------------------------------------------
@@ -279,9 +280,4 @@ def test_any_demonstration_file_runs_to_finite_numbers_or_is_refused_in_one_line
     capsys.readouterr()
     status = main(["study", study, "--demo", str(demo), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
                    "--serial-outputs", "--out", str(out)])
-    event(f"exit {status}")
-    if status == 0:
-        summary = json.loads((out / "summary.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in summary.json"))
-        assert all(math.isfinite(v) for v in summary["return"]["final"] + summary["return"]["initial"])
-    else:
-        assert_refused_in_one_line(capsys, status, None, out)
+    assert_finite_or_refused(capsys, status, out)
