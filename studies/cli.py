@@ -27,7 +27,7 @@ from collections import Counter
 from pathlib import Path
 
 from studies import registry
-from studies.signals import terminate
+from studies.signals import forget, interrupt, raise_received, terminate
 from studies.runner.checkpoint import read_spec, resumable, spec_from_record
 from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
@@ -323,9 +323,10 @@ def _line(text: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # (SIGTERM ignored by whoever started the command, as a shell does for background jobs, stays ignored)
-    in_main = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN
-    previous = signal.signal(signal.SIGTERM, terminate) if in_main else None
+    # (a signal ignored by whoever started the command, as a shell does for background jobs, stays ignored)
+    ours = {signal.SIGTERM: terminate, signal.SIGINT: interrupt} if threading.current_thread() is threading.main_thread() else {}
+    previous = {number: signal.signal(number, handler) for number, handler in ours.items() if signal.getsignal(number) is not signal.SIG_IGN}
+    forget()
     try:
         try:
             parser = build_parser()  # finds every study, installed plug-ins too
@@ -338,8 +339,9 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"ctxreward: interrupted ({signal.Signals(number).name}); run the command again\n")
         return 128 + int(number)
     finally:
-        if in_main:
-            signal.signal(signal.SIGTERM, previous)
+        forget()
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -356,6 +358,7 @@ def _run(args: argparse.Namespace) -> int:
             scene = args.scene or DEFAULT_SCENE
             registry.load_scene(scene)
             setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
+            raise_received()  # (a signal lost in CasADi while the setup was built)
             with OutputDirectory(args.out):
                 write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
             print((args.out / "probe.md").read_text(), end="")

@@ -1,6 +1,7 @@
 """SIGTERM as Ctrl-C: outside a study's refinement (which handles both itself), the command turns
-SIGTERM into a :class:`KeyboardInterrupt` that names it, so that both end in one line; and
-:func:`deferred`, a block of writes that a signal does not cut in two."""
+SIGTERM into a :class:`KeyboardInterrupt` that names it, so that both end in one line; a signal
+whose exception native code swallowed, raised again (:func:`raise_received`); and :func:`deferred`,
+a block of writes that a signal does not cut in two."""
 
 from __future__ import annotations
 
@@ -16,9 +17,34 @@ class Terminated(KeyboardInterrupt):
     signal_number = signal.SIGTERM
 
 
+_RECEIVED: list[int] = []  # the signals :func:`terminate` and :func:`interrupt` raised, until :func:`forget`
+
+
 def terminate(number, frame):
-    """The SIGTERM handler: raise :class:`Terminated`."""
+    """The SIGTERM handler: raise :class:`Terminated` (and keep the signal: :func:`raise_received`)."""
+    _RECEIVED.append(signal.SIGTERM)
     raise Terminated
+
+
+def interrupt(number, frame):
+    """The SIGINT handler: raise :class:`KeyboardInterrupt`, as Python's does, and keep the signal."""
+    _RECEIVED.append(signal.SIGINT)
+    raise KeyboardInterrupt
+
+
+def raise_received() -> None:
+    """Raise again a signal whose exception was swallowed. CasADi converts its arguments with Python
+    code and takes any exception there for a type that does not match: a signal that comes while a
+    symbolic expression is built is lost, but for this check, made where a long step begins."""
+    if _RECEIVED:
+        number = _RECEIVED[0]
+        forget()
+        raise Terminated if number == signal.SIGTERM else KeyboardInterrupt
+
+
+def forget() -> None:
+    """Forget the signals received (the command has answered them)."""
+    _RECEIVED.clear()
 
 
 @contextmanager

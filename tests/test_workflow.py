@@ -606,6 +606,33 @@ def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_
     assert json.loads((out / "summary.json").read_text())["iterations_done"] == 4
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_swallowed_while_the_study_is_built_still_stops_it(tmp_path, capsys, monkeypatch, sig):
+    """CasADi converts its arguments with Python code and takes any exception there for a type that
+    does not match: a signal that came then was lost (the study ran to its end, exit 0)."""
+    from studies import registry
+    from studies.cli import main
+
+    tip = registry.get("tip")
+    build = tip.build_setup
+
+    def swallowing(spec):
+        try:
+            os.kill(os.getpid(), sig)
+            time.sleep(5)  # not reached: the handler raises at once
+        except BaseException:  # as CasADi's conversion does
+            pass
+        return build(spec)
+
+    monkeypatch.setattr(tip, "build_setup", swallowing)
+    out = tmp_path / "new"
+    assert main(["study", "tip", "--runs", "1", "--iterations", "3", "--quiet", "--no-rrd", "--out", str(out)]) == 128 + sig
+    assert capsys.readouterr().err == f"ctxreward: interrupted while the study was being set up; continue with --resume {out}\n"
+    monkeypatch.undo()
+    assert main(["study", "tip", "--resume", str(out), "--quiet"]) == 0  # and it does
+    assert json.loads((out / "summary.json").read_text())["iterations_done"] == 3
+
+
 def test_a_study_started_with_ctrl_c_ignored_keeps_ignoring_it(tmp_path):
     """A shell starts a background job (``ctxreward … &`` in a script) with SIGINT ignored, so that a
     Ctrl-C at the terminal does not stop it: the refinement keeps it so."""

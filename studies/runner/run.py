@@ -34,6 +34,7 @@ from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
 from studies.runner.outdir import OutputDirectory
+from studies.signals import raise_received
 from studies.study import Study
 
 CHECKPOINT_EVERY = 25  # iterations
@@ -292,6 +293,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                 checkpoint.ChunkCheckpoint(out, k).check(run, recorded=rrd)
     workers = max(1, min(jobs, chunks))
     log = trial_log(study, setup, np.arange(settings.runs)) if rrd else None  # made before the output helper forks
+    raise_received()  # a signal lost while the study was built (in CasADi): it stops the study before it refines
     with _Signals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel_outputs, figures) as outputs:
         if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)

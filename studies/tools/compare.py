@@ -37,7 +37,7 @@ from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
 from studies.pipeline.setup import StudySetup, StudySpec
-from studies.signals import deferred
+from studies.signals import deferred, raise_received
 from studies.study import Study
 
 BASELINES = ("uniform", "cma")
@@ -142,6 +142,7 @@ def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool =
     initial_return = float(initial.returns[0])
     curves, rows = {}, {}
     for method in names:
+        raise_received()  # (a signal lost in CasADi: the comparison stops here)
         start = time.perf_counter()
         seeds = np.random.SeedSequence(spec.seed).spawn(settings.runs)
         if method == "cma":
