@@ -24,7 +24,8 @@ def digest(record: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
 
 
-def _with_digest(record: dict[str, Any]) -> str:
+def with_digest(record: dict[str, Any]) -> str:
+    """``record`` as JSON text, its :func:`digest` added."""
     return json.dumps({**record, "digest": digest(record)}, indent=2)
 
 
@@ -151,7 +152,7 @@ class Summary:
         return cls(**values)
 
     def write_text(self) -> str:
-        return _with_digest(self.to_json())
+        return with_digest(self.to_json())
 
 
 _FIELD_OF = {"returns", "viapoint_distance", "contact_free", "claims", "module_stretch"}
@@ -174,7 +175,7 @@ class GeneralizeSummary:
                    record.get("schema_version", SCHEMA_VERSION))
 
     def write_text(self) -> str:
-        return _with_digest(self.to_json())
+        return with_digest(self.to_json())
 
 
 class EditedSummary(InputError):

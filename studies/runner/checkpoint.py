@@ -28,7 +28,7 @@ from kinematics.cache import atomic_write
 from kinematics.errors import why_not_a_file
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
-from studies.outputs.schema import digest
+from studies.outputs.schema import digest, with_digest
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS, Progress
 from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
@@ -53,7 +53,7 @@ class ChunkCheckpoint:
 
     def save(self, progress: Progress, log: TrialLog | None, since: int, run: str) -> None:
         """Write the trials of iterations [since, progress.iteration) and then the state, which names
-        ``run``, the digest of the study's run.json (:func:`record_digest`); each block is stamped
+        ``run``, the digest of the study's run.json (:func:`studies.outputs.schema.digest`); each block is stamped
         with the study, the chunk and its first iteration, so that no other block passes for it."""
         self.directory.mkdir(parents=True, exist_ok=True)
         if log is not None and progress.iteration > since:
@@ -161,18 +161,12 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
     return record
 
 
-def record_digest(record: dict) -> str:
-    """The digest of a run.json record (:func:`studies.outputs.schema.digest`): run.json holds it,
-    and every checkpoint names it."""
-    return digest(record)
-
-
 def write_spec(out: Path, record: dict) -> None:
-    """run.json, with the record's :func:`record_digest`: an edit of the file is refused even before
+    """run.json, with the record's digest (which every checkpoint names): an edit of the file is refused even before
     any checkpoint names it."""
     directory = Path(out) / DIRECTORY
     directory.mkdir(parents=True, exist_ok=True)
-    atomic_write(directory / "run.json", json.dumps({**record, "digest": record_digest(record)}, indent=2).encode())
+    atomic_write(directory / "run.json", with_digest(record).encode())
 
 
 def spec_path(out: Path) -> Path:
@@ -198,7 +192,7 @@ def read_spec(out: Path) -> dict:
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:
         raise ResumeError(f"cannot resume {out}: {path} lacks {missing}; it was not written by this version of ctxreward")
-    if record["digest"] != record_digest(record):
+    if record["digest"] != digest(record):
         raise ResumeError(f"cannot resume {out}: {path} was edited after the study wrote it (its digest does not match); "
                           f"a study resumes only with the settings it started with: start again with --overwrite")
     problems = [f"{key} {record[key]!r}" for key, valid in RECORD_TYPES.items() if key in record and not valid(record[key])]

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from kinematics.compiled import thread_count
 from studies.errors import ResumeError
 from studies.outputs.results import StudyOutputs, summarize, summarize_hashes, write_summary
-from studies.outputs.schema import GeneralizeSummary, Summary, read_summary
+from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.pipeline.refinement import Refinement, RefinementResult
@@ -280,11 +280,11 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
         rrd = saved["rrd"]  # the recording needs the trials of every iteration, saved or not from the start
         figures = saved["figures"]
         chunks = saved["chunks"]  # the checkpoints are per chunk of runs: keep the partition, any --jobs
-        run = checkpoint.record_digest(saved)
+        run = digest(saved)
     else:
         record.update(rrd=rrd, figures=figures, chunks=chunks, study_id=uuid.uuid4().hex)
         checkpoint.write_spec(out, record)
-        run = checkpoint.record_digest(record)
+        run = digest(record)
     sequences = np.random.SeedSequence(spec.seed).spawn(settings.runs)
     parts = np.array_split(np.arange(settings.runs), chunks)
     if resume:  # every chunk's checkpoint, before any is refined: a refusal leaves the directory as it was
