@@ -44,6 +44,10 @@ class StudySpec:
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)
 
+    def demo_file(self, scene: Scene) -> Path:
+        """The demonstration this spec reads: ``demo_path``, or the scene's."""
+        return Path(self.demo_path) if self.demo_path is not None else scene.demonstration.file
+
 
 @dataclass(frozen=True)
 class Inputs:
@@ -73,8 +77,7 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     if why is not None:
         raise SceneError(f"scene {scene.path}: [demonstration] file resolves to {scene.demonstration.file} (paths are relative "
                          f"to the scene's folder), which {why}; fix the path, copy the demonstration there, or give --demo FILE")
-    demo_file = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
-    return Inputs(scene, arm, load_demonstration(demo_file, arm))
+    return Inputs(scene, arm, load_demonstration(spec.demo_file(scene), arm))
 
 
 def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:

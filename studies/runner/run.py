@@ -217,7 +217,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
 
 def _input_files(study: Study, spec: StudySpec) -> tuple[Path, ...]:
     """The files a study reads: its scene, demonstration and URDF (None: the shipped one)."""
-    demo = spec.demo_path if spec.demo_path is not None else study.load_scene(spec.scene_path).demonstration.file
+    demo = spec.demo_file(study.load_scene(spec.scene_path))
     return tuple(Path(path) for path in (spec.scene_path, demo, spec.urdf) if path is not None)
 
 

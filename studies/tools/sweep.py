@@ -53,7 +53,7 @@ def cell_name(spec: StudySpec) -> str:
     iterations = "default" if spec.iterations is None else spec.iterations
     study = registry.get(spec.study)
     scene = study.load_scene(spec.scene_path)
-    demo = Path(spec.demo_path) if spec.demo_path is not None else scene.demonstration.file
+    demo = spec.demo_file(scene)
     key = hashlib.sha256()
     for part in (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else "",
                  json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule,
