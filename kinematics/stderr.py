@@ -1,5 +1,5 @@
-"""What native code (Pinocchio's C++ URDF parser, rerun's Rust writer) prints to file descriptor 2,
-caught: such lines would come before a command's own one-line error and say less."""
+"""What native code (Pinocchio's C++ URDF parser) prints to file descriptor 2, caught: such lines
+would come before a command's own one-line error and say less."""
 
 from __future__ import annotations
 

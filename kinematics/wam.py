@@ -56,8 +56,13 @@ MAX_OFFSET = 100.0  # m: a joint or frame farther than this from its parent is a
 
 
 def _check_joints_and_offsets(model: pin.Model, path: Path) -> None:
-    """Raise :class:`UrdfError` unless the model has movable joints, each with finite limits lower <
-    upper, and every joint's and frame's offset from its parent is finite and within MAX_OFFSET."""
+    """Raise :class:`UrdfError` unless the model has movable joints, each of one value (revolute or
+    prismatic) with finite limits lower < upper, and every joint's and frame's offset from its
+    parent is finite and within MAX_OFFSET."""
+    unlike = [name for name, joint in zip(model.names[1:], model.joints[1:]) if joint.nq != 1 or joint.nv != 1]
+    if unlike:  # a continuous joint is (cos, sin) in Pinocchio; a free or planar one, several values
+        raise UrdfError(f"URDF {path}: joint(s) {unlike} are not one-value joints; a demonstration holds one angle or "
+                        f"offset per joint, so every movable joint must be revolute or prismatic (with limits)")
     if model.nq == 0:
         raise UrdfError(f"URDF {path} has no movable joint: a demonstration needs revolute or prismatic joints")
     for name, lower, upper in zip(model.names[1:], model.lowerPositionLimit, model.upperPositionLimit):
@@ -88,14 +93,10 @@ class WamArm:
             raise UrdfNotFoundError(problem)
         _check_urdf_root(path)  # a file that is not XML, or not a robot, named before the C++ parser sees it
         self.model = _build_model(path)
-        unlike = [name for name, joint in zip(self.model.names[1:], self.model.joints[1:]) if joint.nq != 1 or joint.nv != 1]
-        if unlike:  # a continuous joint is (cos, sin) in Pinocchio; a free or planar one, several values
-            raise UrdfError(f"URDF {path}: joint(s) {unlike} are not one-value joints; a demonstration holds one angle or "
-                            f"offset per joint, so every movable joint must be revolute or prismatic (with limits)")
+        _check_joints_and_offsets(self.model, path)
         if not self.model.existFrame(tool_frame):
             names = [frame.name for frame in self.model.frames]
             raise UrdfError(f"URDF {path} has no frame {tool_frame!r}; its frames are {names}")
-        _check_joints_and_offsets(self.model, path)
         self.urdf_path = path
         self.tool_frame = tool_frame
         self.tool_frame_id = self.model.getFrameId(tool_frame)

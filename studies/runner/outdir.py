@@ -116,7 +116,7 @@ class OutputDirectory:
                         path.rmdir()
                     else:
                         path.unlink(missing_ok=True)
-                except OSError:  # a folder another process has written into since: its now
+                except OSError:  # a folder another process has written into since: it is that process's now
                     pass
         if self._handle is not None:
             _HELD.discard(self._handle.fileno())

@@ -160,9 +160,9 @@ class _Signals:
     def __enter__(self):
         # Signals reach the main thread only; a study run in a worker thread (Dask) is stopped by its host.
         in_main = threading.current_thread() is threading.main_thread()
-        ignored = {s for s in (signal.SIGINT, signal.SIGTERM) if signal.getsignal(s) is signal.SIG_IGN} if in_main else set()
-        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)  # (a signal ignored by whoever
-                         if s not in ignored} if in_main else {}                                    # started it stays so: a background job)
+        # (a signal ignored by whoever started the command stays ignored: a background job)
+        self.previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)
+                         if in_main and signal.getsignal(s) is not signal.SIG_IGN}
         return self
 
     def __exit__(self, *exc):
