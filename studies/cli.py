@@ -68,10 +68,15 @@ def parse_int_list(text: str, what: str, minimum: int, maximum: int | None = Non
         raise argparse.ArgumentTypeError(f"{what} must be integers {bounds} like 0,1,2 or 0-4, got {text!r}") from None
     if not values or min(values) < minimum or (maximum is not None and max(values) > maximum) or len(values) > MAX_LIST:
         raise argparse.ArgumentTypeError(f"{what} must be integers {bounds}, at most {MAX_LIST} of them, got {text!r}")
-    twice = [value for value, count in Counter(values).items() if count > 1]
-    if twice:  # the same study twice in a sweep: one cell
-        raise argparse.ArgumentTypeError(f"{what} lists {twice[0]} more than once, got {text!r}; give each value once")
+    twice = _repeated(values)
+    if twice is not None:  # the same study twice in a sweep: one cell
+        raise argparse.ArgumentTypeError(f"{what} lists {twice} more than once, got {text!r}; give each value once")
     return values
+
+
+def _repeated(values: list):
+    """The first value that ``values`` holds more than once, or None."""
+    return next((value for value, count in Counter(values).items() if count > 1), None)
 
 
 def _integer_at_least(minimum: int, kind: str, maximum: int | None = None):
@@ -155,7 +160,7 @@ def _methods(text: str) -> list[str]:
         methods = [name if name in BASELINES else parse_rule(name).label for name in names]
     except InputError as error:
         raise argparse.ArgumentTypeError(f"{error}; or a baseline of {list(BASELINES)}") from None
-    twice = next((m for m in methods if methods.count(m) > 1), None)
+    twice = _repeated(methods)
     if twice is not None:
         raise argparse.ArgumentTypeError(f"method {twice!r} is listed more than once in {text!r}; give each method once")
     return methods
