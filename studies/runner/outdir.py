@@ -20,6 +20,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
+from collections.abc import Iterator
 from typing import TextIO
 
 from studies.errors import InputError
@@ -49,6 +50,33 @@ class OutputError(InputError):
     """An output directory that cannot be written now, or not without losing what it holds."""
 
 
+def _same_file(handle: TextIO, path: Path) -> bool:
+    """Whether the open file ``handle`` is the file at ``path`` now."""
+    try:
+        return os.path.samestat(os.fstat(handle.fileno()), os.stat(path))
+    except OSError:
+        return False
+
+
+def held_locks(top: Path) -> Iterator[tuple[Path, str]]:
+    """The locks held by other processes in the directories below ``top`` (not ``top``'s own), at any
+    depth, each with its holder as its file names it."""
+    ours = [os.fstat(fd) for fd in _HELD]
+    for lock in Path(top).rglob(LOCK):
+        if lock.parent == Path(top) or lock.is_symlink():
+            continue
+        try:
+            with open(lock, encoding="utf-8", errors="backslashreplace") as handle:
+                if any(os.path.samestat(os.fstat(handle.fileno()), held) for held in ours):
+                    continue
+                try:
+                    fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    yield lock, handle.read().strip() or "another process"
+        except OSError:  # gone meanwhile, or unreadable: not a lock held now
+            continue
+
+
 class OutputDirectory:
     """``with OutputDirectory(path) as out:`` holds the directory's lock for the block."""
 
@@ -64,41 +92,54 @@ class OutputDirectory:
             if self.path.is_symlink() and not self.path.exists():
                 raise OutputError(f"--out {self.path} is a symbolic link to {os.readlink(self.path)}, which does not exist; "
                                   f"make that directory, or give another --out")
-            made = [p for p in (*reversed(self.path.parents), self.path, self.path / LOCK) if not p.exists()]  # (outermost first)
+            missing = [p for p in (*reversed(self.path.parents), self.path, self.path / LOCK) if not p.exists()]  # (outermost first)
         except OSError as error:  # a name too long for the file system, say
             raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
-        self._made = made
         try:
-            self._take(made)
-        except BaseException:  # refused, or the disk full: what was made goes again, as on leaving the block
+            self._take()
+        except OutputError:  # refused, or the disk full: the empty folders made for it go again (a lock is never removed)
+            for path in reversed(missing):
+                with contextlib.suppress(OSError):
+                    path.rmdir()
+            raise
+        self._made = missing  # counted as made here only once the lock is ours: a command that did not take it removes nothing
+        try:
+            if self.contents() is None:  # empty: from now on ctxreward's
+                if not (self.path / MARKER).exists():
+                    self._made.append(self.path / MARKER)
+                self._mark()
+        except BaseException:  # the disk full: what was made goes again, as on leaving the block
             self.__exit__(*sys.exc_info())
             raise
         return self
 
-    def _take(self, made: list[Path]) -> None:
-        """Make the directory, take its lock, and mark it when it is empty (appending to ``made``)."""
-        try:
-            self.path.mkdir(parents=True, exist_ok=True)
-            handle = open(self.path / LOCK, "a+")
-        except OSError as error:
-            raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            handle.close()
-            raise OutputError(f"{self.path} is being written by {holder}; wait for it to finish or choose another --out") from None
+    def _take(self) -> None:
+        """Make the directory and take its lock. The lock is the file at ``OUT/.ctxreward.lock`` when
+        the lock was taken: a file that another process removed meanwhile is not a lock, so try again."""
+        for _ in range(100):
+            try:
+                self.path.mkdir(parents=True, exist_ok=True)
+                handle = open(self.path / LOCK, "a+", encoding="utf-8", errors="backslashreplace")
+            except OSError as error:
+                raise OutputError(f"cannot write the output directory {self.path}: {error.strerror}") from None
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "another process"
+                handle.close()
+                raise OutputError(f"{self.path} is being written by {holder}; wait for it to finish or choose another --out") from None
+            if _same_file(handle, self.path / LOCK):
+                break
+            handle.close()  # the file we locked was removed (a refused command's, at the same instant): not the lock
+        else:
+            raise OutputError(f"cannot take the lock of {self.path}: its {LOCK} keeps being replaced by another process")
         handle.seek(0)
         handle.truncate()
         handle.write(f"process {os.getpid()} ({' '.join(Path(sys.argv[0]).name.split() + sys.argv[1:])})\n")
         handle.flush()
         self._handle = handle
         _HELD.add(handle.fileno())
-        if self.contents() is None:  # empty: from now on ctxreward's
-            if not (self.path / MARKER).exists():
-                made.append(self.path / MARKER)
-            self._mark()
 
     def _mark(self) -> None:
         if not (self.path / MARKER).is_file():
@@ -171,9 +212,14 @@ class OutputDirectory:
         self.clear()
 
     def clear(self) -> None:
-        """Remove everything but the lock and the marker (of a directory ctxreward made)."""
+        """Remove everything but the lock and the marker (of a directory ctxreward made); refused
+        while a directory inside it is being written (its lock held)."""
         if not self.made_here():
             raise OutputError(f"{self.path} was not made by ctxreward (no {MARKER} file): it is not cleared")
+        busy = next(held_locks(self.path), None)
+        if busy is not None:
+            raise OutputError(f"{self.path} holds {busy[0].parent}, which is being written by {busy[1]}; --overwrite does not "
+                              f"clear it: wait for it to finish, or choose another --out")
         for entry in self.path.iterdir():
             if entry.name in (LOCK, MARKER):
                 continue
