@@ -35,7 +35,7 @@ from studies.builtin.generalize import parse_viapoints
 from studies.runner.outdir import OutputDirectory
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
-from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS
+from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED, Setting
 from studies.pipeline.rule import OPTIONS, PRESETS, parse_rule
 from studies.runner.run import StudyInterrupted, run_study
 from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
@@ -49,9 +49,9 @@ __all__ = ["main", "build_parser", "parse_viapoints"]
 MAX_LIST = 10_000  # values in a sweep's list: each is at least one study
 
 
-def parse_int_list(text: str, what: str, minimum: int, maximum: int | None = None) -> list[int]:
-    """``"0,1,2"`` or ``"0-4"`` → a list of at most MAX_LIST distinct integers in [minimum, maximum]."""
-    bounds = f"in [{minimum}, {maximum}]" if maximum is not None else f">= {minimum}"
+def parse_int_list(text: str, what: str, setting: Setting) -> list[int]:
+    """``"0,1,2"`` or ``"0-4"`` → a list of at most MAX_LIST distinct values of ``setting``."""
+    bounds = f"in {setting.bounds}"
     values: list[int] = []
     try:
         for part in text.split(","):
@@ -66,7 +66,7 @@ def parse_int_list(text: str, what: str, minimum: int, maximum: int | None = Non
                 values.append(int(part))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{what} must be integers {bounds} like 0,1,2 or 0-4, got {text!r}") from None
-    if not values or min(values) < minimum or (maximum is not None and max(values) > maximum) or len(values) > MAX_LIST:
+    if not values or not all(setting.accepts(value) for value in values) or len(values) > MAX_LIST:
         raise argparse.ArgumentTypeError(f"{what} must be integers {bounds}, at most {MAX_LIST} of them, got {text!r}")
     twice = _repeated(values)
     if twice is not None:  # the same study twice in a sweep: one cell
@@ -79,25 +79,7 @@ def _repeated(values: list):
     return next((value for value, count in Counter(values).items() if count > 1), None)
 
 
-def _integer_at_least(minimum: int, kind: str, maximum: int | None = None):
-    """An argparse type: an integer ≥ ``minimum`` (and ≤ ``maximum``; ``kind`` names it in the error)."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or value < minimum or (maximum is not None and value > maximum):
-            raise argparse.ArgumentTypeError(f"expected a {kind} integer{f' up to {maximum}' if maximum else ''}, got {text!r}")
-        return value
-
-    return parse
-
-
-_positive_int = _integer_at_least(1, "positive")
-_non_negative_int = _integer_at_least(0, "non-negative")
-_runs = _integer_at_least(1, "positive", MAX_RUNS)
-_iterations = _integer_at_least(1, "positive", MAX_ITERATIONS)
+_positive_int = Setting("count", 1, 1_000_000).argument  # --jobs, --rollouts, --restarts
 
 
 def _positive_float(text: str) -> float:
@@ -130,18 +112,6 @@ def _directory(text: str) -> Path:
         raise argparse.ArgumentTypeError("expected a directory, got an empty path (an unset variable?); "
                                          "give '.' to mean the current directory")
     return Path(text)
-
-
-def _reward_components(text: str) -> int | str:
-    if text in ("auto", "dirichlet"):
-        return text
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number of components, 'auto' or 'dirichlet', got {text!r}")
-    return value
 
 
 def _rule(text: str) -> str:
@@ -188,12 +158,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None:
-    sub.add_argument("--runs", type=_runs, help=f"independent runs, up to {MAX_RUNS} (default: the scene's)")
-    sub.add_argument("--iterations", type=_iterations, help=f"iterations per run, up to {MAX_ITERATIONS} (default: the scene's)")
-    sub.add_argument("--seed", type=_non_negative_int, help="seed of the runs' random streams (default: 0)")
+    sub.add_argument("--runs", type=RUNS.argument, help=f"independent runs, up to {RUNS.high:.0f} (default: the scene's)")
+    sub.add_argument("--iterations", type=ITERATIONS.argument, help=f"iterations per run, up to {ITERATIONS.high:.0f} (default: the scene's)")
+    sub.add_argument("--seed", type=SEED.argument, help="seed of the runs' random streams (default: 0)")
     sub.add_argument("--scene", type=Path, help="scene TOML file (default: studies/scenes/paper.toml)")
     sub.add_argument("--demo", type=Path, help="WAM joint trajectory CSV (default: the scene's)")
-    sub.add_argument("--reward-components", type=_reward_components,
+    sub.add_argument("--reward-components", type=REWARD_COMPONENTS.argument,
                      help="K^r: a number, 'auto' (by BIC) or 'dirichlet' (default: the scene's)")
     sub.add_argument("--urdf", type=Path, help="the demonstrator's URDF (default: the shipped WAM 7-DOF)")
     sub.add_argument("--tool-frame", type=_frame, help="its end-effector frame (default: tool)")
@@ -231,10 +201,10 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--methods", type=_methods, metavar="M1,M2,...",
                          help=f"comma-separated: update rules PRESET[+OPTION=VALUE...] and {list(BASELINES)} "
                               f"(default: {', '.join([*PRESETS, *BASELINES])})")
-    compare.add_argument("--runs", type=_runs, help="runs per method (default: the scene's)")
-    compare.add_argument("--iterations", type=_iterations, help="rollouts per run, the same budget for every method (default: the scene's)")
-    compare.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the runs' random streams, the same for every method (default: 0)")
-    compare.add_argument("--reward-components", type=_reward_components, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
+    compare.add_argument("--runs", type=RUNS.argument, help="runs per method (default: the scene's)")
+    compare.add_argument("--iterations", type=ITERATIONS.argument, help="rollouts per run, the same budget for every method (default: the scene's)")
+    compare.add_argument("--seed", type=SEED.argument, default=0, help="seed of the runs' random streams, the same for every method (default: 0)")
+    compare.add_argument("--reward-components", type=REWARD_COMPONENTS.argument, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
     compare.add_argument("--out", type=_directory, default=Path("results") / "compare", help="output directory (default: results/compare)")
     compare.add_argument("--quiet", action="store_true", help="no line per method")
     probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.tools.probe)")
@@ -242,7 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--scene", type=Path, help="scene file (default: the paper's)")
     probe.add_argument("--rollouts", type=_positive_int, default=5000, help="rollouts per restart (default 5000)")
     probe.add_argument("--restarts", type=_positive_int, default=3, help="independent CMA-ES runs (default 3)")
-    probe.add_argument("--seed", type=_non_negative_int, default=0, help="seed of the restarts (default: 0)")
+    probe.add_argument("--seed", type=SEED.argument, default=0, help="seed of the restarts (default: 0)")
     probe.add_argument("--step", type=_step, default=0.02,
                        help="CMA-ES's initial step, in rest lengths (q) and durations (t) (default 0.02)")
     probe.add_argument("--against", choices=AGAINST,
@@ -251,10 +221,10 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--out", type=_directory, default=Path("results") / "probe", help="output directory (default: results/probe)")
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
     sweep.add_argument("--study", choices=sweepable, default="tip", help="the study of every cell (default: tip)")
-    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", 0), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
+    sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", SEED), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
     sweep.add_argument("--scene", type=Path, action="append", help="scene file (repeat for several; default: the paper's)")
-    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", 1, MAX_RUNS), help="runs per study, e.g. 10,30")
-    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", 1, MAX_ITERATIONS), help="iterations, e.g. 100,300")
+    sweep.add_argument("--runs", type=lambda t: parse_int_list(t, "--runs", RUNS), help="runs per study, e.g. 10,30")
+    sweep.add_argument("--iterations", type=lambda t: parse_int_list(t, "--iterations", ITERATIONS), help="iterations, e.g. 100,300")
     sweep.add_argument("--jobs", type=_positive_int, default=1, help="local worker processes")
     sweep.add_argument("--scheduler", type=_scheduler, help="address of a Dask distributed scheduler (tcp://host:8786)")
     sweep.add_argument("--out", type=_directory, default=Path("results") / "sweep", help="output directory (default: results/sweep)")

@@ -478,8 +478,8 @@ def test_overwrite_never_clears_a_directory_ctxreward_did_not_make(tmp_path, cap
         assert not (out / ".ctxreward.lock").exists()  # refused: the directory as it was, no lock file left
     (tmp_path / "data" / ".lock").write_text("a user's own lock file")  # not ctxreward's name
     assert small(tmp_path / "data") == 2 and (tmp_path / "data" / ".lock").read_text() == "a user's own lock file"
-    assert small(tmp_path / "a" / "b" / "c", "--reward-components", "500") == 2  # refused: the parents it made go too
-    assert "K^r = 500" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    assert small(tmp_path / "a" / "b" / "c", "--reward-components", "40") == 2  # refused: the parents it made go too
+    assert "K^r = 40" in capsys.readouterr().err and not (tmp_path / "a").exists()
     assert small(tmp_path / "fresh") == 0 and small(tmp_path / "fresh", "--overwrite") == 0  # made by ctxreward: cleared, run again
     for option, name in (("--scene", "my.toml"), ("--demo", "demo.csv"), ("--urdf", "arm.urdf")):  # an input inside: not cleared
         source = {"--scene": DEFAULT_SCENE, "--demo": DEMO, "--urdf": URDF_PATH}[option]

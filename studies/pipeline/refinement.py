@@ -11,9 +11,8 @@ from policy import RewardWeightedEM
 from studies.pipeline.exploration import exploration_units
 from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
-from studies.pipeline.scene import StudySection, checked_string, count, positive, scene_field, within
-
-MAX_RUNS, MAX_ITERATIONS = 10_000, 100_000  # beyond these a study runs out of memory or of time (scene, options, run.json)
+from studies.pipeline.scene import StudySection, checked_string, scene_field
+from studies.pipeline.settings import BEST, EXPLORATION, ITERATIONS, RUNS
 
 RULE = checked_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
 
@@ -23,11 +22,11 @@ class RefinementKeys(StudySection):
     """The refinement's keys of a study's scene section (``[refinement]``, ``[midpoint]``, ...): a
     study section that derives from this class has them without declaring them."""
 
-    best: int = scene_field(within(count, 1, 1000))  # M
-    runs: int = scene_field(within(count, 1, MAX_RUNS))
-    iterations: int = scene_field(within(count, 1, MAX_ITERATIONS))
-    initial_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of the first samples, in rest lengths (q) and durations (t)
-    min_exploration: float = scene_field(within(positive, 1e-6, 1))  # std of Σ0, same units
+    best: int = scene_field(BEST.scene_key)  # M
+    runs: int = scene_field(RUNS.scene_key)
+    iterations: int = scene_field(ITERATIONS.scene_key)
+    initial_exploration: float = scene_field(EXPLORATION.scene_key)  # std of the first samples, in rest lengths (q) and durations (t)
+    min_exploration: float = scene_field(EXPLORATION.scene_key)  # std of Σ0, same units
     rule: str = scene_field(RULE, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
 
 

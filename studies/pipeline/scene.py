@@ -23,6 +23,7 @@ import numpy as np
 
 from kinematics.errors import file_problem
 from studies.errors import InputError, SceneError
+from studies.pipeline.settings import REWARD_COMPONENTS
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]  # studies/
 DEFAULT_SCENE = PACKAGE_DIR / "scenes" / "paper.toml"
@@ -32,7 +33,6 @@ def suite_scenes() -> list[Path]:
     """The scene suite made by ``studies.tools.make_scenes``: ``scenes/suite_*.toml``."""
     return sorted((PACKAGE_DIR / "scenes").glob("suite_*.toml"))
 
-REWARD_COMPONENT_CHOICES = ("auto", "dirichlet")  # "auto": K^r of lowest BIC
 CONTEXTS = ("time", "time+obstacle_distance")
 
 Reader = Callable[[Any, str, Path], Any]  # (TOML value, "[section] key", scene file) -> value
@@ -165,13 +165,6 @@ def relative_path(value, where: str, path: Path) -> Path:
     return (path.parent / value).resolve()
 
 
-def reward_components(value, where: str, path: Path) -> int | str:
-    """K^r: a number, or "auto" (by BIC) or "dirichlet"."""
-    if isinstance(value, str):
-        return one_of(REWARD_COMPONENT_CHOICES)(value, where, path)
-    return within(count, 1, 50)(value, where, path)
-
-
 class StudySection:
     """Base of a study's own scene section: a frozen dataclass whose fields are made with :func:`scene_field`."""
 
@@ -190,7 +183,7 @@ class Demonstration:
 @dataclass(frozen=True)
 class Rewards:
     alpha: float = scene_field(within(positive, 1e-3, 1e4, "1/m"))  # 1/m in demonstration coordinates (eq. 4)
-    components: int | str = scene_field(reward_components)  # K^r, "auto" (by BIC) or "dirichlet"
+    components: int | str = scene_field(REWARD_COMPONENTS.scene_key)  # K^r, "auto" (by BIC) or "dirichlet"
     context: str = scene_field(one_of(CONTEXTS))  # "time", or "time+obstacle_distance" (a 2-D context)
     viapoints: tuple = scene_field(xyz_list)  # ((x, y, z), ...) demonstration coordinates
 

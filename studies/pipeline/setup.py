@@ -19,10 +19,11 @@ from kinematics import WamArm
 from kinematics.errors import why_not_a_file
 from policy import evaluate_rewards
 from studies.pipeline.demo import JointDemonstration, load_demonstration
-from studies.errors import SceneError, UrdfError
+from studies.errors import OptionError, SceneError, UrdfError
 from studies.pipeline.problem import Problem
 from studies.pipeline.refinement import RefinementSettings
-from studies.pipeline.rule import parse_rule
+from studies.pipeline.rule import UpdateRule, parse_rule
+from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
 from studies.pipeline.scene import DEFAULT_SCENE, Scene
 from studies.pipeline.transfer import DemonstrationRewards, scaled_candidates
 
@@ -39,7 +40,33 @@ class StudySpec:
     urdf: Path | None = None  # the demonstrator's URDF (default: the shipped WAM)
     tool_frame: str = "tool"  # its end-effector frame
     options: Any = None  # the study's own Options (a frozen dataclass); None: its defaults
-    rule: str | None = None  # the refinement's update rule PRESET[+OPTION=VALUE...] (default: the scene's)
+    rule: UpdateRule | str | None = None  # the refinement's update rule, or its text PRESET[+OPTION=VALUE...] (default: the scene's)
+
+    def __post_init__(self) -> None:
+        """Every setting checked (a bad one is an :class:`OptionError` before anything is built or
+        written); paths as ``Path``, a rule's text parsed once into its :class:`UpdateRule`."""
+        if not isinstance(self.study, str) or not self.study:
+            raise OptionError(f"a study spec's study must be a study's name, got {self.study!r:.80}")
+        for name in ("scene_path", "demo_path", "urdf"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, (str, Path)):
+                raise OptionError(f"a study spec's {name} must be a path, got {value!r:.80}")
+            object.__setattr__(self, name, None if value is None else Path(value))
+        SEED.check(self.seed, "seed")
+        for setting in (RUNS, ITERATIONS, REWARD_COMPONENTS):
+            if getattr(self, setting.name) is not None:
+                setting.check(getattr(self, setting.name), setting.name)
+        if not isinstance(self.tool_frame, str) or not self.tool_frame.strip():
+            raise OptionError(f"a study spec's tool_frame must be the name of a frame of the URDF, got {self.tool_frame!r:.80}")
+        if isinstance(self.rule, str):
+            object.__setattr__(self, "rule", parse_rule(self.rule))
+        elif self.rule is not None and not isinstance(self.rule, UpdateRule):
+            raise OptionError(f"a study spec's rule must be an UpdateRule or its text PRESET[+OPTION=VALUE...], got {self.rule!r:.80}")
+
+    @property
+    def rule_label(self) -> str | None:
+        """The rule's text (run.json, a sweep cell's name), or None: the scene's."""
+        return self.rule.label if isinstance(self.rule, UpdateRule) else None
 
     def with_(self, **changes) -> "StudySpec":
         return replace(self, **changes)
@@ -100,8 +127,9 @@ def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewar
 
 def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
     """Runs, iterations, the update rule (the spec's, else the section's), M and exploration of a study section."""
-    rule = parse_rule(spec.rule or section.rule)
-    return RefinementSettings(spec.runs or section.runs, spec.iterations or section.iterations, section.best,
+    rule = spec.rule if isinstance(spec.rule, UpdateRule) else parse_rule(section.rule)
+    return RefinementSettings(section.runs if spec.runs is None else spec.runs,
+                              section.iterations if spec.iterations is None else spec.iterations, section.best,
                               section.initial_exploration, section.min_exploration, rule)
 
 

@@ -30,7 +30,8 @@ from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
 from studies.outputs.schema import digest, with_digest
 from studies.outputs.trial_log import TrialLog
-from studies.pipeline.refinement import MAX_ITERATIONS, MAX_RUNS, Progress
+from studies.pipeline.refinement import Progress
+from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
 from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
 from studies.pipeline.setup import StudySetup, StudySpec
 
@@ -151,7 +152,7 @@ def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | No
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
-        "rule": spec.rule if setup is None else setup.settings.rule.label,
+        "rule": spec.rule_label if setup is None else setup.settings.rule.label,
         "options": options,
     }
     if setup is not None:
@@ -207,9 +208,8 @@ def _count(value: Any) -> bool:
 
 RECORD_TYPES = {  # what a study writes in run.json, key by key
     "study": lambda v: isinstance(v, str), "scene": lambda v: isinstance(v, str), "demo": lambda v: v is None or isinstance(v, str),
-    "seed": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-    "runs": lambda v: v is None or (_count(v) and v <= MAX_RUNS), "iterations": lambda v: v is None or (_count(v) and v <= MAX_ITERATIONS),
-    "reward_components": lambda v: v is None or _count(v) or v in ("auto", "dirichlet"),
+    "seed": SEED.accepts, "runs": lambda v: v is None or RUNS.accepts(v), "iterations": lambda v: v is None or ITERATIONS.accepts(v),
+    "reward_components": lambda v: v is None or REWARD_COMPONENTS.accepts(v),
     "urdf": lambda v: v is None or isinstance(v, str), "tool_frame": lambda v: isinstance(v, str),
     "rule": lambda v: v is None or isinstance(v, str), "options": lambda v: isinstance(v, dict),
     "rrd": lambda v: isinstance(v, bool), "figures": lambda v: isinstance(v, bool), "chunks": _count,

@@ -25,7 +25,7 @@ from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from kinematics.compiled import thread_count
-from studies.errors import ResumeError
+from studies.errors import OptionError, ResumeError
 from studies.outputs.results import StudyOutputs, summarize, summarize_hashes, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.outputs.trial_log import TrialLog
@@ -183,6 +183,9 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     refinement (``studies.outputs.io``), so that its start-up overlaps the refinement; False writes
     them here, one after the other."""
     out = Path(out)
+    if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
+        raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
+                          f"give a StudySpec({study.name!r}, ...)")
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite, inputs=_input_files(study, spec))

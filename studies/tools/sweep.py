@@ -56,7 +56,7 @@ def cell_name(spec: StudySpec) -> str:
     demo = spec.demo_file(scene)
     key = hashlib.sha256()
     for part in (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else "",
-                 json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule,
+                 json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule_label,
                              study.options_record(spec.options)], default=str)):
         key.update(part.encode())
     stem = Path(spec.scene_path).stem[:40]  # (the hash tells scenes apart: a long name would pass the file system's limit)
