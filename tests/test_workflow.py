@@ -221,9 +221,9 @@ def test_a_resume_refuses_an_edited_run_json_and_a_checkpoint_of_another_study(u
 
 def test_a_resume_refuses_after_the_code_changed(unfinished, capsys, monkeypatch):
     from studies.cli import main
-    from studies.runner import checkpoint
+    from studies.outputs import results
 
-    monkeypatch.setattr(checkpoint, "source_fingerprint", lambda: "0" * 64)
+    monkeypatch.setattr(results, "source_fingerprint", lambda: "0" * 64)
     assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
     assert "the code of ctxreward changed" in capsys.readouterr().err
 
@@ -312,16 +312,18 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     other = sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE], seeds=[4], runs=[2], iterations=[5]), tmp_path, figures=False, quiet=True)
     shutil.copy(tmp_path / other[0]["directory"] / "summary.json", summary)  # another cell's, whole: not this one's
     assert numbers(sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)) == numbers(first)
-    assert "is not this cell's (its seed differs)" in capsys.readouterr().out
+    assert "made with other settings than this cell's (the seed)" in capsys.readouterr().out
     copy = tmp_path / "copy" / "scenes" / DEFAULT_SCENE.name  # the same scene and demonstration by other paths: the same cell
     shutil.copytree(DEMO.parent, tmp_path / "copy" / "data")
     copy.parent.mkdir()
     copy.write_bytes(DEFAULT_SCENE.read_bytes())
     with pytest.raises(OptionError, match="the sweep holds the same study twice"):
         sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE, copy], seeds=[3], runs=[2], iterations=[5]), tmp_path / "twice", quiet=True)
-    monkeypatch.setattr(sweep, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
+    from studies.outputs import results
+
+    monkeypatch.setattr(results, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
     sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
-    assert "made by other code" in capsys.readouterr().out
+    assert "made with other settings than this cell's (the code of ctxreward)" in capsys.readouterr().out
     monkeypatch.undo()
     broken = tmp_path / "broken.toml"  # its obstacle encloses the demonstration: the study refuses it when it is built
     broken.write_text(DEFAULT_SCENE.read_text().replace("../data/wam_demo.csv", str(DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"))
@@ -383,13 +385,13 @@ def test_a_generalize_resume_refuses_when_the_scene_changed_between_sets(tmp_pat
     shutil.copy(out / "set_2" / "summary.json", summary)  # another set's, whole (its digest holds): not this set's
     assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert f"the finished part {out / 'set_1'} was made with other displaced_viapoints" in err and err.count("\n") == 1
+    assert f"the finished part {out / 'set_1'} differs from what the study would make now in the study's own settings" in err and err.count("\n") == 1
     summary.write_text(kept)
     scene.write_text(scene.read_text().replace("radius = 0.04", "radius = 0.041"))
     before = sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock")
     assert main(["study", "generalize", "--resume", str(out), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert f"the finished part {out / 'set_1'} was made with other scene" in err and err.count("\n") == 1
+    assert f"the finished part {out / 'set_1'} differs from what the study would make now in the scene file" in err and err.count("\n") == 1
     assert sorted((p.relative_to(out), p.stat().st_mtime_ns) for p in out.rglob("*") if p.name != ".ctxreward.lock") == before
 
 
@@ -663,3 +665,21 @@ def test_a_signal_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path,
     err = capsys.readouterr().err
     assert err == "ctxreward: interrupted while the study was being set up; nothing was kept: run it again\n"
     assert not out.exists() and signal.getsignal(signal.SIGTERM) == handler  # the command's handler is gone again
+
+
+def test_sweep_runs_again_a_cell_replaced_by_a_study_of_another_rule(tmp_path, capsys):
+    """A finished cell overwritten by `study tip --rule paper` with the same seed, runs and iterations
+    is not read back as the cell: it was made with another rule."""
+    from studies.cli import main
+    from studies.tools import sweep
+
+    specs = sweep.grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
+    first = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
+    cell = tmp_path / first[0]["directory"]
+    assert main(["study", "tip", "--rule", "paper", "--seed", "3", "--runs", "2", "--iterations", "5", "--no-rrd",
+                 "--no-figures", "--quiet", "--overwrite", "--out", str(cell)]) == 0
+    replaced = json.loads((cell / "summary.json").read_text())["return"]["final"]
+    capsys.readouterr()
+    again = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
+    assert "made with other settings than this cell's (the update rule's settings)" in capsys.readouterr().out
+    assert again[0]["return_final_mean"] == first[0]["return_final_mean"] != round(sum(replaced) / 2, 4)

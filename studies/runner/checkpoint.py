@@ -32,8 +32,7 @@ from studies.outputs.schema import digest, with_digest
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import Progress
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
-from studies.pipeline.provenance import package_version, source_fingerprint, urdf_sha256
-from studies.pipeline.setup import StudySetup, StudySpec
+from studies.pipeline.setup import StudySpec
 
 
 
@@ -138,27 +137,25 @@ class ChunkCheckpoint:
         return blocks
 
 
-def spec_record(spec: StudySpec, options: dict[str, Any], setup: StudySetup | None = None) -> dict[str, Any]:
+def spec_record(spec: StudySpec, options: dict[str, Any], provenance: dict[str, Any] | None = None) -> dict[str, Any]:
     """run.json: what is needed to resume: the spec, with the study's own ``options`` as JSON
-    values (and, with the study's ``setup``, the settled runs and iterations and the input hashes
-    that a resume checks)."""
+    values, and its ``provenance`` (``studies.runner.same_study``: the settled runs, iterations and
+    rule, the input hashes, the code) that a resume checks."""
     record = {
         "study": spec.study,
         "scene": str(Path(spec.scene_path).resolve()),
         "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()),
         "seed": spec.seed,
-        "runs": spec.runs if setup is None else setup.settings.runs,
-        "iterations": spec.iterations if setup is None else setup.settings.iterations,
+        "runs": spec.runs,
+        "iterations": spec.iterations,
         "reward_components": spec.reward_components,
         "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
         "tool_frame": spec.tool_frame,
-        "rule": spec.rule_label if setup is None else setup.settings.rule.label,
+        "rule": spec.rule_label,
         "options": options,
     }
-    if setup is not None:
-        record["update_rule"] = setup.settings.rule.settings()
-        record.update(scene_sha256=setup.scene.sha256, demo_sha256=setup.demo_sha256, urdf_sha256=urdf_sha256(spec),
-                      version=package_version(), source_sha256=source_fingerprint())
+    if provenance is not None:
+        record.update(provenance, rule=provenance["update_rule"]["label"])
     return record
 
 

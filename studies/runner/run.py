@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from kinematics.compiled import thread_count
 from studies.errors import OptionError, ResumeError
-from studies.outputs.results import StudyOutputs, summarize, summarize_hashes, write_summary
+from studies.outputs.results import StudyOutputs, summarize, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
@@ -34,6 +34,7 @@ from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
 from studies.runner.outdir import OutputDirectory
+from studies.runner.same_study import MEANINGS, differences, finished_differences, provenance
 from studies.signals import raise_received
 from studies.study import Study
 
@@ -224,29 +225,20 @@ def _input_files(study: Study, spec: StudySpec) -> tuple[Path, ...]:
     return tuple(Path(path) for path in (spec.scene_path, demo, spec.urdf) if path is not None)
 
 
-# What a resume compares between the interrupted study's run.json and what the same spec gives now
-# (a difference means the inputs or the code changed, or the settings were edited), with what each means.
-RESUMED_KEYS = {
-    "scene_sha256": "the scene file changed", "demo_sha256": "the demonstration file changed",
-    "urdf_sha256": "the URDF file changed", "source_sha256": "the code of ctxreward changed",
-    "version": "ctxreward's version changed", "update_rule": "the update rule now means other settings",
-}
-
-
 def _check_resume(out: Path, saved: dict, record: dict) -> None:
     """Refuse to resume when ``record`` (run.json as the same spec gives it now) differs from ``saved``."""
-    missing = [key for key in (*RESUMED_KEYS, "chunks", "study_id") if key not in saved]
+    missing = [key for key in (*MEANINGS, "chunks", "study_id") if key not in saved]
     if missing:
         raise ResumeError(f"cannot resume {out}: {checkpoint.spec_path(out)} lacks {missing}; it was not written by "
                           f"this version of ctxreward")
     record = json.loads(json.dumps(record))  # as run.json holds it (lists, not tuples)
-    changed = [meaning for key, meaning in RESUMED_KEYS.items() if saved[key] != record[key]]
+    reasons = [f"{meaning} changed" for meaning in differences(saved, record)]
     if saved["update_rule"] != record["update_rule"]:
-        changed[changed.index(RESUMED_KEYS["update_rule"])] = (f"the update rule {record['rule']!r} now means "
-                                                               f"{record['update_rule']}, not {saved['update_rule']}")
-    edited = [key for key in record if key not in RESUMED_KEYS and saved.get(key) != record[key]]
-    if changed or edited:
-        reasons = changed + ([f"the settings differ ({', '.join(edited)})"] if edited else [])
+        reasons[reasons.index(f"{MEANINGS['update_rule']} changed")] = (
+            f"the update rule {record['rule']!r} now means {record['update_rule']}, not {saved['update_rule']}")
+    edited = [key for key in record if key not in MEANINGS and saved.get(key) != record[key]]
+    if reasons or edited:
+        reasons += [f"the settings differ ({', '.join(edited)})"] if edited else []
         raise ResumeError(f"cannot resume {out}: since the study started, {'; '.join(reasons)}; finish it with the inputs "
                           f"and the version of ctxreward that started it, or start again with --overwrite")
 
@@ -254,18 +246,11 @@ def _check_resume(out: Path, saved: dict, record: dict) -> None:
 def _check_finished_part(where: Path, finished: Summary, study: Study, setup: StudySetup, rrd: bool) -> None:
     """Refuse to combine a part finished before a resume with parts made from other inputs, code or
     settings (a summary copied from another part or study, say), or one whose recording is gone."""
-    now = summarize_hashes(setup)
-    changed = [key for key, value in now.items() if finished.hashes.get(key) != value]
-    expected = {"study": setup.spec.study, "seed": setup.spec.seed, "runs": setup.settings.runs,
-                "iterations": setup.settings.iterations, "iterations_done": setup.settings.iterations, "partial": False}
-    changed += [key for key, value in expected.items() if getattr(finished, key) != value]
-    own = json.loads(json.dumps(study.summary_fields(setup)))  # (as summary.json holds them: lists, not tuples)
-    changed += [key for key, value in own.items() if finished.study_fields.get(key) != value]
-    if rrd and not (where / "trials.rrd").is_file():
-        changed.append("trials.rrd (missing)")
+    changed = finished_differences(finished, study, setup)
+    changed += ["its recording (trials.rrd is missing)"] if rrd and not (where / "trials.rrd").is_file() else []
     if changed:
-        raise ResumeError(f"cannot resume: the finished part {where} was made with other {', '.join(changed)} than the "
-                          f"study would use now; finish the study with the inputs and the code that started it, or "
+        raise ResumeError(f"cannot resume: the finished part {where} differs from what the study would make now in "
+                          f"{', '.join(changed)}; finish the study with the inputs and the code that started it, or "
                           f"start again with --overwrite")
 
 
@@ -274,7 +259,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
     start = time.perf_counter()
     setup = study.build_setup(spec)
     set_up = time.perf_counter()
-    record = checkpoint.spec_record(spec, study.options_record(spec.options), setup)
+    record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, setup))
     settings = setup.settings
     chunks = max(1, min(jobs, settings.runs))
     if resume:

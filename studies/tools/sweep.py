@@ -6,7 +6,7 @@ determines its numbers (the scene's and demonstration's contents, the study, see
 iterations); a study already finished there (a summary that is not partial) is read back instead
 of run again, so an interrupted sweep is re-run with the same command and only does what is left,
 and an edited scene gets a new directory. A finished cell is run again (and the sweep says so) when
-its summary is damaged or was made by other code (its ``hashes.source_sha256``). A cell that fails
+its summary is damaged or was made with other settings, inputs or code than the cell's now. A cell that fails
 is marked in the table (``error``) and the others still run.
 """
 
@@ -30,9 +30,9 @@ from studies import registry
 from studies.runner import checkpoint
 from studies.runner.run import StudyInterrupted, exit_with, run_study
 from studies.runner.outdir import OutputDirectory
+from studies.runner.same_study import finished_differences
 from studies.errors import OptionError
 from studies.outputs.schema import Summary, read_summary
-from studies.pipeline.provenance import source_fingerprint
 from studies.pipeline.setup import StudySpec
 
 COLUMNS = (
@@ -65,7 +65,8 @@ def cell_name(spec: StudySpec) -> str:
 
 def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, str]:
     """A cell's finished summary, or None with the reason it must run (again): damaged or edited
-    (its digest), another cell's (study, seed, size or scene: a copy), or other code's."""
+    (its digest), or made with anything other than what the cell would use now (``studies.runner.same_study``:
+    another cell's copy, another rule, demonstration, URDF, lock, or other code)."""
     path = directory / "summary.json"
     if not path.is_file():
         return None, ""
@@ -77,14 +78,10 @@ def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, 
         return None, f"its summary.json is damaged ({type(error).__name__}: {str(error)[:200]})"
     if summary.partial:
         return None, ""
-    expected = {"study": spec.study, "seed": spec.seed, "runs": spec.runs, "iterations": spec.iterations}
-    differ = [name for name, value in expected.items() if value is not None and getattr(summary, name) != value]
-    if summary.hashes.get("scene_sha256") != registry.get(spec.study).load_scene(spec.scene_path).sha256:
-        differ.append("scene")
+    study = registry.get(spec.study)
+    differ = finished_differences(summary, study, study.build_setup(spec))
     if differ:
-        return None, f"its summary.json is not this cell's (its {' and '.join(differ)} {'differs' if len(differ) == 1 else 'differ'})"
-    if summary.hashes.get("source_sha256") != source_fingerprint():
-        return None, "it was made by other code of ctxreward"
+        return None, f"its summary.json was made with other settings than this cell's ({', '.join(differ)})"
     return summary, ""
 
 
