@@ -93,7 +93,7 @@ def test_a_study_writes_the_same_files_with_and_without_the_helper(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_waits_until_a_set_of_files_is_written(tmp_path, sig):
     """``deferred``: compare's and probe's files are written whole, then the command stops."""
-    from studies.signals import Terminated, deferred, terminate
+    from studies.signals import Terminated, deferred, forget, terminate
 
     previous = signal.signal(signal.SIGTERM, terminate)  # as the command has it
     try:
@@ -106,3 +106,4 @@ def test_a_signal_waits_until_a_set_of_files_is_written(tmp_path, sig):
         assert signal.getsignal(signal.SIGTERM) is terminate  # the handlers are back
     finally:
         signal.signal(signal.SIGTERM, previous)
+        forget()  # (as the command does when it ends: a later study in this process must not take the signal for its own)

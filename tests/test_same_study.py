@@ -19,7 +19,8 @@ def finished(tmp_path_factory):
     from studies.runner.run import run_study
 
     study = registry.get("tip")
-    summary = run_study(study, SPEC, tmp_path_factory.mktemp("tip") / "out", rrd=False, figures=False, quiet=True)
+    summary = run_study(study, SPEC, tmp_path_factory.mktemp("tip") / "out", rrd=False, figures=False, quiet=True,
+                        parallel_outputs=False)
     return study, summary, study.build_setup(SPEC)
 
 
