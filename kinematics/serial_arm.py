@@ -145,8 +145,7 @@ class SerialArm:
         self.model = _build_model(path)
         self.urdf_path = path
         self.tip_frame = tip_frame
-        with captured_stderr():  # (the same file again: whatever it prints was shown above)
-            mimic_model = pin.buildModelFromUrdf(str(path), True)
+        mimic_model = self._mimic_model()
         self._tip_id = self._frame_id(tip_frame)
         self._chain_ids = self._chain(self.model.frames[self._tip_id].parentJoint)
         self._check_joint_types()
@@ -209,6 +208,17 @@ class SerialArm:
                 raise ArmError(f"URDF {self.urdf_path}: joint {name} is a {joint.shortname()[10:]} joint with "
                                f"{joint.nv} velocities; expected revolute, continuous, prismatic or fixed joints")
 
+    def _mimic_model(self) -> pin.Model:
+        """The URDF read again with mimic joints as Pinocchio's JointModelMimic."""
+        try:
+            with captured_stderr():  # (the same file again: whatever it prints was shown above)
+                return pin.buildModelFromUrdf(str(self.urdf_path), True)
+        except (RuntimeError, ValueError) as error:
+            lines = [line.strip() for line in str(error).splitlines() if line.strip()]
+            why = next((line[5:].strip() for line in lines if line.startswith("hint:")), lines[-1] if lines else "")
+            raise ArmError(f"URDF {self.urdf_path}: Pinocchio cannot read its mimic joints ({why}); "
+                           f"expected each mimic joint to follow a joint that is not a mimic itself") from None
+
     def _mimic_relations(self, mimic_model: pin.Model) -> dict[str, tuple[str, float, float]]:
         """Mimic joint name → (primary name, multiplier, offset), as Pinocchio's mimic model reads them."""
         relations = {}
@@ -248,18 +258,15 @@ class SerialArm:
         index = self.model.idx_qs[joint_id]
         return float(self.model.lowerPositionLimit[index]), float(self.model.upperPositionLimit[index])
 
-    def _affine(self, name: str, mimics: dict[str, tuple[str, float, float]], depth: int = 0) -> tuple[int | None, float, float]:
-        """θ of joint ``name`` as (index in q or None, multiplier, offset)."""
+    def _affine(self, name: str, mimics: dict[str, tuple[str, float, float]]) -> tuple[int | None, float, float]:
+        """θ of joint ``name`` as (index in q or None, multiplier, offset). (A mimic's primary is never a
+        mimic itself: Pinocchio refuses such a URDF.)"""
+        multiplier, offset = 1.0, 0.0
         if name in mimics:
-            primary, multiplier, offset = mimics[name]
-            if depth > len(mimics):
-                raise ArmError(f"URDF {self.urdf_path}: mimic joints form a loop through {name!r}; expected each to "
-                               f"follow a joint that moves on its own")
-            index, inner_multiplier, inner_offset = self._affine(primary, mimics, depth + 1)
-            return index, multiplier * inner_multiplier, multiplier * inner_offset + offset
+            name, multiplier, offset = mimics[name]
         if name in self.locked:
-            return None, 0.0, self.locked[name]
-        return self.joint_names.index(name), 1.0, 0.0
+            return None, 0.0, multiplier * self.locked[name] + offset
+        return self.joint_names.index(name), multiplier, offset
 
     def _chain_joint(self, joint_id: int, mimics: dict[str, tuple[str, float, float]]) -> _ChainJoint:
         name = self.model.names[joint_id]

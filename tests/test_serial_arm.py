@@ -250,6 +250,16 @@ def test_bad_inputs_are_one_line_input_errors(tmp_path, toy_urdf):
         """)
     one_line_error(ArmError, lambda: SerialArm(ambiguous, "elbow"), "'elbow' is ambiguous")
     assert SerialArm(ambiguous, "b").dof == 1  # a link and its joint, at one place: one frame
+    mimic_of_mimic = write(tmp_path, """\
+        <link name="base"/><link name="a"/><link name="b"/><link name="c"/>
+        <joint name="r" type="revolute"><parent link="base"/><child link="a"/><axis xyz="0 0 1"/>
+          <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
+        <joint name="s" type="revolute"><parent link="a"/><child link="b"/><axis xyz="1 0 0"/>
+          <limit lower="-1" upper="1" effort="1" velocity="1"/><mimic joint="r" multiplier="2"/></joint>
+        <joint name="t" type="revolute"><parent link="b"/><child link="c"/><axis xyz="0 1 0"/>
+          <limit lower="-1" upper="1" effort="1" velocity="1"/><mimic joint="s" multiplier="3"/></joint>
+        """)
+    one_line_error(ArmError, lambda: SerialArm(mimic_of_mimic, "c"), "cannot read its mimic joints", "not a mimic itself")
     one_line_error(FileNotFoundError, lambda: SerialArm(tmp_path / "none.urdf", "tool"), "not found")
 
 
