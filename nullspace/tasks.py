@@ -14,7 +14,12 @@ import casadi as ca
 import numpy as np
 
 from kinematics import ContinuumRobot
+from kinematics.errors import InputError
 from kinematics.compiled import BatchedFunction, build_function
+
+
+class TaskError(InputError):
+    """A redundancy task that cannot be used: it says which task, what is wrong and what is expected."""
 
 
 class Task:
@@ -28,7 +33,8 @@ class Task:
         self.robot = robot
         self.target = np.asarray(target, dtype=float)
         if self.target.shape != (self.dim,) or not np.all(np.isfinite(self.target)):
-            raise ValueError(f"{self.name}: target must be {self.dim} finite numbers, got {target!r}")
+            raise TaskError(f"the task {self.name!r} ({type(self).__qualname__}): its target must be dim = {self.dim} finite "
+                            f"numbers, got {target!r:.200}")
         self._compiled: BatchedFunction | None = None
 
     dim: int = 0
@@ -172,3 +178,18 @@ def tip_position_lock(robot: ContinuumRobot, position, angles) -> Task:
 # Locks a scene can name in ``[midpoint] lock``; a study spec may also carry any callable
 # ``(robot, position, angles) -> Task`` defined at module level (picklable for worker processes).
 LOCKS = {"tip_pose": tip_pose_lock, "tip_position": tip_position_lock}
+
+
+def check_task(task: Task, q: np.ndarray) -> None:
+    """Refuse a task whose expression is not ``task.dim`` long, or whose error or drift is not finite
+    at the configuration ``q`` (3n,) (a study checks its locked task so before anything is built on it)."""
+    expression = task.expression(ca.SX.sym("q", task.robot.n_q))
+    named = f"the task {task.name!r} ({type(task).__module__}.{type(task).__qualname__})"
+    if expression.numel() != task.dim or expression.size2() != 1:
+        raise TaskError(f"{named} declares dim = {task.dim} but its expression(q) is {expression.size1()}×{expression.size2()}; "
+                        f"make expression(q) a column of dim entries")
+    error = task.error(q)
+    drift = task.drift(error)
+    if not np.all(np.isfinite(error)) or not all(np.all(np.isfinite(v)) for v in drift.values()):
+        raise TaskError(f"{named} is not finite at the starting configuration: f(q) − target = {np.round(error, 6).tolist()}, "
+                        f"drift {({k: float(np.max(v)) for k, v in drift.items()})}; a task must be finite wherever the robot can be")

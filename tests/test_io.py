@@ -107,3 +107,21 @@ def test_a_signal_waits_until_a_set_of_files_is_written(tmp_path, sig):
     finally:
         signal.signal(signal.SIGTERM, previous)
         forget()  # (as the command does when it ends: a later study in this process must not take the signal for its own)
+
+
+def test_every_json_the_project_writes_is_strict(tmp_path):
+    """NaN and infinity are refused when written and when read back, never bare tokens in a file."""
+    from studies.outputs.schema import EditedSummary, read_json, read_summary, strict_json, with_digest
+
+    for value in (float("nan"), float("inf"), -float("inf")):
+        with pytest.raises(ValueError):
+            with_digest({"x": value})
+        with pytest.raises(ValueError):
+            strict_json([value])
+    for token in ("NaN", "Infinity", "-Infinity"):
+        with pytest.raises(ValueError, match="is not a JSON number"):
+            read_json(f'{{"x": {token}}}')
+        (tmp_path / "summary.json").write_text(f'{{"x": {token}, "digest": "0"}}')
+        with pytest.raises(EditedSummary, match="is damaged"):
+            read_summary(tmp_path / "summary.json")
+    assert read_json(strict_json({"x": 1.5, "y": None})) == {"x": 1.5, "y": None}

@@ -2,6 +2,7 @@
 
 import json
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -243,3 +244,56 @@ def test_a_task_with_only_a_numpy_drift_has_no_symbolic_one(robot):
     assert CustomDrift(robot, [0.0, 0.0, 0.15]).compiled_drift(e) is None  # numpy only: computed from the errors
     assert PositionDrift(robot, [0.0, 0.0, 0.3]).compiled_drift(e) is None
     assert list(TipPositionTask(robot, [0.0, 0.0, 0.3]).compiled_drift(e)) == ["position_m"]
+
+
+class _WrongSize(TipPositionTask):
+    """Declares 1 entry, gives 3."""
+    name = "wrong_size"
+    dim = 1
+
+    def __init__(self, robot):
+        super().__init__(robot, np.zeros(1))
+
+
+class _NotANumber(TipPositionTask):
+    name = "not_a_number"
+
+    def expression(self, q):
+        return super().expression(q) * ca.sqrt(-1 - q[0] ** 2)
+
+
+class _NaNDrift(TipPositionTask):
+    name = "nan_drift"
+
+    def drift(self, error):
+        return {"position_m": np.full(error.shape[:-1], np.nan)}
+
+
+@pytest.mark.parametrize("make, message", [
+    (lambda robot: _WrongSize(robot), r"the task 'wrong_size' \(.*_WrongSize\) declares dim = 1 but its expression\(q\) is 3×1"),
+    (lambda robot: _NotANumber(robot, np.zeros(3)), r"the task 'not_a_number' .* is not finite at the starting configuration"),
+    (lambda robot: _NaNDrift(robot, np.zeros(3)), r"the task 'nan_drift' .* is not finite .* drift \{'position_m': nan\}"),
+    (lambda robot: TipPositionTask(robot, np.zeros(4)), r"the task 'tip_position' \(TipPositionTask\): its target must be dim = 3"),
+])
+def test_a_task_that_cannot_be_used_is_refused_by_name(robot, make, message):
+    from nullspace.tasks import TaskError, check_task
+
+    with pytest.raises(TaskError, match=message):
+        check_task(make(robot), robot.straight())
+    check_task(TipPositionTask(robot, np.zeros(3)), robot.straight())  # a task that can: accepted
+
+
+def wrong_size_lock(robot, position, angles):
+    """A lock factory (module level: run.json names it) whose task declares the wrong size."""
+    return _WrongSize(robot)
+
+
+@pytest.mark.slow
+def test_a_study_on_a_task_that_cannot_be_used_is_refused_before_it_writes(tmp_path):
+    from studies.builtin.midpoint import MidpointOptions
+    from nullspace.tasks import TaskError
+
+    spec = StudySpec("midpoint", runs=1, iterations=1, options=MidpointOptions(lock="test_nullspace:wrong_size_lock"))
+    with pytest.raises(TaskError, match="the task 'wrong_size'"):
+        run_study(MIDPOINT, spec, tmp_path / "out", rrd=False, figures=False, quiet=True)
+    assert not (tmp_path / "out").exists()

@@ -20,7 +20,7 @@ from kinematics.compiled import build_function
 from kinematics.least_squares import NoSolutionError
 from nullspace.ik import track_within_limits
 from nullspace.projection import NullspaceIntegrator
-from nullspace.tasks import LOCKS, Task
+from nullspace.tasks import LOCKS, Task, check_task
 from policy import GMMPolicy, RewardProfile
 from studies.errors import InputError, OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
@@ -204,6 +204,7 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
                           f"{MIN_TRACKED_TRAVEL * 1e3:g} mm; choose a point farther along the body")
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
     locked = make_lock(robot)
+    check_task(locked, robot.straight())
     try:
         q_init = track_within_limits(robot, locked, s, scale * demo_rewards.tool)
     except NoSolutionError as error:

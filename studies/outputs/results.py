@@ -40,6 +40,11 @@ def summarize_hashes(setup: StudySetup) -> dict[str, str]:
             "source_sha256": source_fingerprint()}
 
 
+def _finite(value) -> float | None:
+    """A float, or None (JSON null) where it is not finite: a drift that the task's measure made NaN."""
+    return float(value) if np.isfinite(value) else None
+
+
 def _list(array) -> list:
     return np.asarray(array).tolist()
 
@@ -104,8 +109,9 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         module_stretch=ModuleStretch(list(problem.robot.stretch_limits), _list(np.repeat(result.initial.stretch, runs, axis=0)),
                                      _list(result.final.stretch), _list(final_within)),
         update_rule=setup.settings.rule.settings(),
-        tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in drift.items()},
-        tip_drift_per_run=None if drift is None else {k: _list(v) for k, v in drift.items()},
+        tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else _finite(np.max(v))) for k, v in drift.items()},
+        tip_drift_per_run=None if drift is None else {k: _list(v) if k.endswith("_steps") else [_finite(x) for x in v]
+                                                      for k, v in drift.items()},
         study_fields=dict(study_fields or {}),
     )
 
@@ -207,7 +213,7 @@ def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> Non
 def drift_text(drift: dict) -> str:
     """'3.1e-16 m, 8.0e-16 rad (0 steps refused)' from a summary's tip_drift."""
     units = {"position_m": "m", "axis_rad": "rad", "error": ""}
-    parts = [f"{drift[k]:.1e} {units[k]}".strip() for k in units if k in drift]
+    parts = [("not finite" if drift[k] is None else f"{drift[k]:.1e} {units[k]}").strip() for k in units if k in drift]
     return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
 
 

@@ -18,15 +18,28 @@ from studies.errors import InputError
 SCHEMA_VERSION = 1
 
 
+def strict_json(record: Any, **options: Any) -> str:
+    """``record`` as strict JSON text: NaN and infinity are refused (a ValueError), never written as
+    the bare tokens that strict parsers reject. Every JSON file the project writes goes through here."""
+    return json.dumps(record, allow_nan=False, **options)
+
+
+def read_json(text: str) -> Any:
+    """JSON text as Python values; NaN, Infinity and -Infinity tokens are refused (a ValueError)."""
+    def refuse(token: str) -> None:
+        raise ValueError(f"{token} is not a JSON number")
+    return json.loads(text, parse_constant=refuse)
+
+
 def digest(record: dict[str, Any]) -> str:
     """The sha256 of a JSON record (its keys sorted), but its own ``digest`` key: summary.json and
     run.json hold theirs, so that an edit of either is seen."""
-    return hashlib.sha256(json.dumps({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(strict_json({k: v for k, v in record.items() if k != "digest"}, sort_keys=True).encode()).hexdigest()
 
 
 def with_digest(record: dict[str, Any]) -> str:
     """``record`` as JSON text, its :func:`digest` added."""
-    return json.dumps({**record, "digest": digest(record)}, indent=2)
+    return strict_json({**record, "digest": digest(record)}, indent=2)
 
 
 @dataclass
@@ -115,7 +128,7 @@ class Summary:
     module_stretch: ModuleStretch | None = None
     update_rule: dict[str, Any] = field(default_factory=dict)  # the refinement's rule and its settings
     timings_s: dict[str, float] = field(default_factory=dict)  # wall_time_s split: setup, refinement, outputs
-    tip_drift: dict[str, float] | None = None  # locked-task drift over every step of every trial
+    tip_drift: dict[str, float | None] | None = None  # locked-task drift over every step of every trial (null: not finite)
     tip_drift_per_run: dict[str, list] | None = None
     study_fields: dict[str, Any] = field(default_factory=dict)  # a study's own top-level keys
     schema_version: int = SCHEMA_VERSION
@@ -185,8 +198,8 @@ class EditedSummary(InputError):
 def read_summary(path: Path) -> Summary | GeneralizeSummary:
     """A ``summary.json`` of either kind, as ctxreward wrote it: else :class:`EditedSummary`."""
     try:
-        record = json.loads(Path(path).read_text())
-    except (ValueError, RecursionError) as error:  # not JSON (cut short, say), not UTF-8, nested too deep
+        record = read_json(Path(path).read_text())
+    except (ValueError, RecursionError) as error:  # not JSON (cut short, say), not UTF-8, nested too deep, a NaN
         raise EditedSummary(f"{Path(path).name} is damaged ({type(error).__name__}: {str(error)[:100]}): {path}") from None
     if not isinstance(record, dict) or record.get("digest") != digest(record):
         raise EditedSummary(f"{Path(path).name} was edited after the study wrote it (it does not hold the digest of its "

@@ -14,7 +14,6 @@ and a change of the inputs or of the code since the study started.
 from __future__ import annotations
 
 import io
-import json
 import pickle
 import shutil
 import zipfile
@@ -28,7 +27,7 @@ from kinematics.cache import atomic_write
 from kinematics.errors import why_not_a_file
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
-from studies.outputs.schema import digest, with_digest
+from studies.outputs.schema import digest, read_json, with_digest
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import Progress
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
@@ -184,8 +183,8 @@ def read_spec(out: Path) -> dict:
     if why is not None:
         raise ResumeError(f"nothing to resume in {out}: no {DIRECTORY}/run.json (the study finished, or never started there)")
     try:
-        record = json.loads(path.read_text())
-    except (ValueError, RecursionError) as error:  # not JSON, not UTF-8, an integer of 5000 digits, nested too deep
+        record = read_json(path.read_text())
+    except (ValueError, RecursionError) as error:  # not JSON, not UTF-8, an integer of 5000 digits, nested too deep, a NaN
         raise ResumeError(f"cannot resume {out}: {path} is not valid JSON ({type(error).__name__}: {str(error)[:200]})") from None
     missing = [key for key in RECORD_KEYS if not isinstance(record, dict) or key not in record]
     if missing:

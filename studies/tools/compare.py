@@ -21,7 +21,6 @@ never reaches CMA-ES's final mean counts its whole budget there: a lower bound o
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -36,6 +35,7 @@ from studies.pipeline.exploration import exploration_units
 from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
+from studies.outputs.schema import strict_json
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.signals import deferred, raise_received
 from studies.study import Study
@@ -187,7 +187,7 @@ def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str
     table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
     table["summary"] = summarize_scenes(table["scenes"])
     with deferred():  # the three files of one comparison, not a new compare.json beside an old compare.png
-        atomic_write(out / "compare.json", json.dumps(table, indent=2).encode())
+        atomic_write(out / "compare.json", strict_json(table, indent=2).encode())
         atomic_write(out / "compare.md", compare_markdown(table).encode())
         _plot(table, out / "compare.png")
     return table

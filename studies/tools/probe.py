@@ -25,7 +25,6 @@ rollouts, against the refinement's hundreds) is evidence, not proof, that it is 
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from studies.tools.compare import cma_seed
+from studies.outputs.schema import strict_json
 from studies.errors import OptionError
 from studies.signals import deferred
 from studies.pipeline.problem import Evaluation
@@ -177,7 +177,7 @@ def write_probe(result: ProbeResult, out: Path) -> None:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with deferred():  # both files of one probe
-        atomic_write(out / "probe.json", json.dumps({**asdict(result), "witnesses": result.witnesses}, indent=2).encode())
+        atomic_write(out / "probe.json", strict_json({**asdict(result), "witnesses": result.witnesses}, indent=2).encode())
         atomic_write(out / "probe.md", probe_markdown(result).encode())
 
 
