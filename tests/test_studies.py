@@ -438,3 +438,19 @@ def test_a_locked_studys_redundant_directions_leave_the_lock_and_the_tracked_poi
         _, singular, vt = np.linalg.svd(np.vstack([lock, point]))
         assert len(vt) - np.count_nonzero(singular > 1e-9) == 1
         np.testing.assert_allclose(S @ vt[-1], 7.0 * vt[-1], atol=1e-12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("study", ["tip", "midpoint"])
+def test_a_run_alone_in_its_chunk_gives_the_numbers_it_gives_in_a_larger_one(tmp_path, study):
+    """--runs 3 --jobs 2: chunks of two runs and of one; every array the same, bit for bit, as --jobs 1."""
+    from studies import registry
+    from studies.runner.run import run_study as run
+
+    spec = StudySpec(study, runs=3, iterations=12, seed=1)
+    for jobs in (1, 2):
+        run(registry.get(study), spec, tmp_path / str(jobs), rrd=False, figures=False, jobs=jobs, quiet=True)
+    with np.load(tmp_path / "1" / "results.npz") as one, np.load(tmp_path / "2" / "results.npz") as two:
+        assert set(one.files) == set(two.files)
+        for name in one.files:
+            assert np.array_equal(one[name], two[name]), name

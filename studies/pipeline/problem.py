@@ -200,7 +200,9 @@ class Problem:
         columns = self._viapoint_columns()
         if not columns:  # no via-point among the candidates: no pass to credit
             return np.zeros((len(tracked), 0)), np.zeros((len(tracked), len(self.phase_weights), 0))
-        profile = np.broadcast_to(self._profile_along(tracked), (*tracked.shape[:2], len(self.candidates)))[..., columns]  # (B, N, V)
+        # (B, N, V), C-ordered, and reduced by matrix products: a trial's numbers must not depend on
+        # how many trials share the batch (a chunk of one run, or of many, in a study of any --jobs)
+        profile = np.ascontiguousarray(np.broadcast_to(self._profile_along(tracked), (*tracked.shape[:2], len(self.candidates)))[..., columns])
         distances = self._point_distances(tracked)  # (B, N, V)
         windows = self._term_windows  # (K, N)
         inside = windows >= 0.5 * windows.max(axis=1, keepdims=True)
@@ -208,9 +210,9 @@ class Problem:
         def reward(distance: np.ndarray) -> np.ndarray:  # (..., V) m → exp(−α_j d)
             return np.stack([v.of_distance(distance[..., k]) for k, v in enumerate(self.viapoints)], axis=-1)
 
-        whole = profile.sum(axis=1) * reward(distances.min(axis=1))
+        whole = (np.ones(profile.shape[1]) @ profile) * reward(distances.min(axis=1))
         closest = np.stack([distances[:, steps].min(axis=1) for steps in inside], axis=1)  # (B, K, V)
-        masses = np.einsum("kn,bnv->bkv", windows, profile)
+        masses = windows @ profile  # (B, K, V)
         return whole, masses * reward(closest)
 
     def weigh(self, tracked: np.ndarray, rewards: np.ndarray) -> np.ndarray:
