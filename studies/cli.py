@@ -17,7 +17,6 @@ other error is a bug and shows its traceback (status 1).
 from __future__ import annotations
 
 import argparse
-import errno
 import hashlib
 import re
 import signal
@@ -33,6 +32,7 @@ from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.builtin.generalize import parse_viapoints
 from studies.runner.outdir import OutputDirectory
+from studies.resources import current_directory_problem, limit_reached
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED, Setting
@@ -303,6 +303,10 @@ def main(argv: list[str] | None = None) -> int:
     previous = {number: signal.signal(number, handler) for number, handler in ours.items() if signal.getsignal(number) is not signal.SIG_IGN}
     forget()
     try:
+        problem = current_directory_problem()  # (relative paths, and the worker processes, need it)
+        if problem is not None:
+            sys.stderr.write(f"ctxreward: error: {problem}\n")
+            return 2
         try:
             parser = build_parser()  # finds every study, installed plug-ins too
         except InputError as error:
@@ -357,16 +361,17 @@ def _run(args: argparse.Namespace) -> int:
     except SetUpInterrupted as interrupted:
         sys.stderr.write(f"ctxreward: {_line(interrupted)}\n")
         return 128 + int(interrupted.signal_number)
-    except InputError as error:
+    except Exception as error:
+        limit = limit_reached(error)  # the machine's limits (disk, files, memory): one line, and how to go on
+        if limit is not None:
+            where = (args.resume or args.out or Path("results") / args.study) if args.command == "study" else None
+            again = f"--resume {where}" if where is not None and resumable(where) else "run the command again"
+            sys.stderr.write(f"ctxreward: error: {_line(limit)}; every file is written whole or not at all: lift the "
+                             f"limit, then {again}\n")
+            return 2
+        if not isinstance(error, InputError):
+            raise  # a bug: its traceback
         sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
-        return 2
-    except OSError as error:
-        if error.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EIO):
-            raise
-        where = (args.resume or args.out or Path("results") / args.study) if args.command == "study" else None
-        again = f"--resume {where}" if where is not None and resumable(where) else "run the command again"
-        sys.stderr.write(f"ctxreward: error: {_line(error.strerror)} while writing {error.filename or 'the outputs'}; every "
-                         f"file is written whole or not at all: free some space, then {again}\n")
         return 2
     sets = summary.sets if isinstance(summary, GeneralizeSummary) else [summary]
     print("\n".join(headline(s) for s in sets))

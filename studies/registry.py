@@ -39,7 +39,7 @@ def studies_by_name() -> dict[str, Study]:
         where = f"the entry point {entry.name} = {entry.value!r} (group ctxreward.studies, package {entry.dist.name if entry.dist else '?'})"
         try:
             study = entry.load()
-        except Exception as error:  # a broken plug-in must not break every command: say which one
+        except (Exception, SystemExit) as error:  # a broken plug-in (or one that exits) must not break every command: say which one
             raise PluginError(f"{where} cannot be loaded: {type(error).__name__}: {error}") from None
         if not isinstance(study, Study):
             raise PluginError(f"{where} gives {study!r}, not a Study instance (name the instance, e.g. STUDY = MyStudy())")
@@ -67,10 +67,15 @@ def get(name: str) -> Study:
 def scene_sections() -> dict[str, type]:
     """Every study's scene sections; one name means one section, whichever studies share it."""
     sections: dict[str, type] = {}
+    declared_by: dict[str, Study] = {}
     for study in studies_by_name().values():
         for name, cls in study.sections.items():
             if sections.setdefault(name, cls) is not cls:
-                raise RuntimeError(f"scene section [{name}] is declared twice, by different classes")
+                first = declared_by[name]
+                raise PluginError(f"scene section [{name}] is declared twice, by the {first.name!r} study ({type(first).__module__}) "
+                                  f"and by the {study.name!r} study ({type(study).__module__}) with another class; a plug-in "
+                                  f"study names a section of its own, or shares the very class of the other's")
+            declared_by.setdefault(name, study)
     return sections
 
 

@@ -14,10 +14,10 @@ from studies.outputs.schema import EditedSummary, GeneralizeSummary, Summary, re
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ["kinematics", "policy", "nullspace", "studies"]  # each may import only those before it
-# inside studies, in the same way: SIGTERM as Ctrl-C, the inputs and the method, the outputs, the study
+# inside studies, in the same way: SIGTERM as Ctrl-C, the input errors, the machine's limits, the inputs and the method, the outputs, the study
 # base, the run lifecycle, the studies themselves, the registry that finds them, the tools, the command
 # line and its entry point (which imports the command line once it handles signals)
-STUDY_LAYERS = ["signals", "errors", "pipeline", "outputs", "study", "runner", "builtin", "examples", "registry", "tools", "cli",
+STUDY_LAYERS = ["signals", "errors", "resources", "pipeline", "outputs", "study", "runner", "builtin", "examples", "registry", "tools", "cli",
                 "entry"]
 
 

@@ -254,8 +254,12 @@ def test_a_broken_plugin_is_one_line_naming_its_entry_point(monkeypatch, capsys)
     def no_module():
         raise ModuleNotFoundError("No module named 'nosuchpkg'")
 
+    def exits():
+        raise SystemExit("a plug-in's own sys.exit on import")
+
     for entry, message in ((Entry("nosuchpkg.study:STUDY", no_module), "cannot be loaded: ModuleNotFoundError"),
-                           (Entry("pkg:MyStudy", lambda: type("MyStudy", (), {})), "not a Study instance")):
+                           (Entry("pkg:MyStudy", lambda: type("MyStudy", (), {})), "not a Study instance"),
+                           (Entry("quitter:STUDY", exits), "cannot be loaded: SystemExit: a plug-in's own sys.exit")):
         monkeypatch.setattr(registry, "entry_points", lambda group, e=entry: [e])
         registry.studies_by_name.cache_clear()
         try:
@@ -264,6 +268,39 @@ def test_a_broken_plugin_is_one_line_naming_its_entry_point(monkeypatch, capsys)
             registry.studies_by_name.cache_clear()
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and f"the entry point mine = {entry.value!r}" in err and message in err
+
+
+def test_a_plugin_that_redeclares_a_built_in_section_is_named(monkeypatch, capsys):
+    """A plug-in study whose scene section [refinement] is another class than the tip study's: one
+    line naming both studies, for every command that reads a scene."""
+    from dataclasses import dataclass
+
+    from studies import registry
+    from studies.pipeline.refinement import RefinementKeys
+    from studies.study import Study
+
+    @dataclass(frozen=True, kw_only=True)
+    class MySection(RefinementKeys):
+        pass
+
+    class Mine(Study):
+        name, help, sections = "mine", "a plug-in", {"refinement": MySection}
+
+    class Entry:
+        name, value, dist = "mine", "mypkg:STUDY", None
+
+        @staticmethod
+        def load():
+            return Mine()
+
+    monkeypatch.setattr(registry, "entry_points", lambda group: [Entry])
+    registry.studies_by_name.cache_clear()
+    try:
+        assert main(["study", "tip", "--runs", "1", "--iterations", "1", "--quiet", "--no-rrd", "--out", "/nonexistent/x"]) == 2
+    finally:
+        registry.studies_by_name.cache_clear()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "scene section [refinement] is declared twice, by the 'tip' study" in err and "'mine' study" in err
 
 
 OUT_OF_RANGE = [

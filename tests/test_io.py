@@ -125,3 +125,43 @@ def test_every_json_the_project_writes_is_strict(tmp_path):
         with pytest.raises(EditedSummary, match="is damaged"):
             read_summary(tmp_path / "summary.json")
     assert read_json(strict_json({"x": 1.5, "y": None})) == {"x": 1.5, "y": None}
+
+
+def _abort(payload):
+    os.abort()  # as the C++ allocator does when an address-space limit leaves it no memory
+
+
+def _short_of_memory(payload):
+    raise MemoryError
+
+
+@pytest.mark.parametrize("task, message", [(_abort, "the process writing the outputs was killed by SIGABRT"),
+                                           (_short_of_memory, "the memory ran out")])
+def test_a_helper_stopped_by_the_machines_limits_is_a_resource_error_not_a_bug(task, message):
+    from studies.resources import ResourceError
+
+    with pytest.raises(ResourceError, match=message):
+        with Helpers([task]) as helpers:
+            helpers.run(None)
+
+
+def test_the_machines_limits_are_told_apart_from_bugs():
+    from studies.resources import limit_reached
+
+    def raised_while_handling(inner: BaseException, outer: BaseException) -> BaseException:
+        try:
+            try:
+                raise inner
+            except BaseException:
+                raise outer
+        except BaseException as error:
+            return error
+
+    # loky hides EMFILE behind an UnboundLocalError raised while handling it
+    assert "too many open files" in limit_reached(raised_while_handling(OSError(errno.EMFILE, "Too many open files"),
+                                                                        UnboundLocalError("child_r")))
+    assert "File too large while writing x" in limit_reached(OSError(errno.EFBIG, "File too large", "x"))
+    assert "No space left" in limit_reached(OSError(errno.ENOSPC, "No space left on device"))
+    assert "memory ran out" in limit_reached(ImportError("libarrow.so: failed to map segment from shared object"))
+    for bug in (ValueError("a bug"), OSError(errno.EACCES, "Permission denied"), ImportError("No module named 'x'")):
+        assert limit_reached(bug) is None

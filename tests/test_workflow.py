@@ -683,3 +683,45 @@ def test_sweep_runs_again_a_cell_replaced_by_a_study_of_another_rule(tmp_path, c
     again = sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert "made with other settings than this cell's (the update rule's settings)" in capsys.readouterr().out
     assert again[0]["return_final_mean"] == first[0]["return_final_mean"] != round(sum(replaced) / 2, 4)
+
+
+def _limited(resource_name, value):
+    import resource
+
+    def apply():
+        limit = getattr(resource, resource_name)
+        resource.setrlimit(limit, (value, resource.getrlimit(limit)[1]))
+    return apply
+
+
+@pytest.mark.parametrize("limit, options, message", [
+    (("RLIMIT_NOFILE", 16), ["--jobs", "2", "--no-rrd"], "too many open files (this process may open 16: ulimit -n)"),
+    (("RLIMIT_FSIZE", 100_000), [], "File too large while writing"),
+])
+def test_a_limit_of_the_machine_is_one_line_and_the_study_resumes(tmp_path, limit, options, message):
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "studies.cli", "study", "tip", "--runs", "2", "--iterations", "3", "--quiet",
+               "--out", str(out), *options]
+    limited = subprocess.run(command, capture_output=True, text=True, timeout=300, preexec_fn=_limited(*limit))
+    assert limited.returncode == 2 and limited.stderr.count("\n") == 1 and message in limited.stderr, limited.stderr
+    assert f"then --resume {out}" in limited.stderr
+    resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet"],
+                             capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads((out / "summary.json").read_text())["partial"] is False
+
+
+def test_a_deleted_current_directory_and_a_non_utf8_out_are_one_line_or_work(tmp_path):
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    script = f"import os, sys; os.chdir({str(gone)!r}); os.rmdir({str(gone)!r}); from studies.cli import main; sys.exit(main(sys.argv[1:]))"
+    result = subprocess.run([sys.executable, "-c", script, "study", "tip", "--jobs", "2", "--out", str(tmp_path / "x")],
+                            capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert result.returncode == 2 and result.stderr == ("ctxreward: error: the current directory no longer exists (deleted "
+                                                        "since the shell entered it); cd into an existing directory\n")
+    assert not (tmp_path / "x").exists()
+    odd = os.fsencode(tmp_path) + b"/out\xff"  # a valid POSIX name that is not UTF-8
+    result = subprocess.run([os.fsencode(sys.executable), b"-m", b"studies.cli", b"study", b"tip", b"--runs", b"1", b"--iterations",
+                             b"2", b"--no-rrd", b"--no-figures", b"--quiet", b"--out", odd], capture_output=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert os.path.isfile(odd + b"/summary.json")

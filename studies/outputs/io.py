@@ -13,6 +13,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from studies.resources import ResourceError, killed, limit_reached
+
 Task = Callable[[Any], None]
 
 
@@ -23,14 +25,21 @@ def can_fork() -> bool:
 
 
 def _reporting(task: Task, errors) -> Task:
-    """``task``, but an OSError it raises (the disk full, say: no bug) is sent on ``errors`` for the
-    parent to raise, and the process exits with status 1 without a traceback."""
+    """``task``, but an OSError it raises (the disk full, say: no bug), or a limit of the machine
+    reached (``studies.resources``), is sent on ``errors`` for the parent to raise, and the process
+    exits with status 1 without a traceback."""
 
     def run(payload: Any) -> None:
         try:
             task(payload)
         except OSError as error:
             errors.send(OSError(error.errno, error.strerror, error.filename))
+            sys.exit(1)
+        except Exception as error:
+            limit = limit_reached(error)
+            if limit is None:
+                raise  # a bug: its traceback
+            errors.send(ResourceError(limit))
             sys.exit(1)
 
     return run
@@ -42,7 +51,10 @@ def _helper(tasks: list[Task], ready: Callable[[], None] | None, reader, writer)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler
     if ready is not None:
         os.nice(19)  # get ready on CPU time the parent leaves idle
-        ready()
+        try:
+            ready()
+        except Exception:  # (the memory short, say) only a head start: the tasks get ready again, and report what fails
+            pass
     try:
         message = reader.recv_bytes()
     except EOFError:  # the parent ended (or cancelled) without sending results
@@ -110,6 +122,8 @@ class Helpers:
                 error = None
             if error is not None:
                 raise error  # the first: the disk full, say, as if the task had run here
+            if process.exitcode < 0:  # killed by a signal: no bug of a task's, which would exit 1 with its traceback
+                raise killed(process.exitcode, "the process writing the outputs")
             raise RuntimeError(f"writing the outputs in a second process failed (exit code {process.exitcode}); "
                                f"its error is printed above")
 
