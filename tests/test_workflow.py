@@ -725,3 +725,61 @@ def test_a_deleted_current_directory_and_a_non_utf8_out_are_one_line_or_work(tmp
                              b"2", b"--no-rrd", b"--no-figures", b"--quiet", b"--out", odd], capture_output=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert os.path.isfile(odd + b"/summary.json")
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _start_scheduler(port: int) -> subprocess.Popen:
+    """A Dask scheduler as a user starts one, in a process of its own; waits until it answers."""
+    import socket
+
+    scheduler = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--port", str(port),
+                                  "--dashboard-address", ":0"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for _ in range(300):
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return scheduler
+        time.sleep(0.1)
+    scheduler.kill()
+    raise RuntimeError("the scheduler did not start")
+
+
+def test_a_scheduler_without_workers_or_lost_mid_sweep_is_one_line(tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    command = [sys.executable, "-m", "studies.cli", "sweep", "--study", "tip", "--runs", "2", "--no-figures", "--quiet",
+               "--scheduler", address, "--out", str(tmp_path / "sweep")]
+    scheduler = _start_scheduler(port)
+    worker = None
+    try:
+        started = time.monotonic()
+        alone = subprocess.run([*command, "--seeds", "0", "--iterations", "3"], capture_output=True, text=True, timeout=120)
+        assert alone.returncode == 2 and alone.stderr.count("\n") == 1 and "has no workers" in alone.stderr, alone.stderr
+        assert time.monotonic() - started < 40
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                                   "--nworkers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+        sweep = subprocess.Popen([*command, "--seeds", "0-7", "--iterations", "3000"], stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        for _ in range(600):  # a cell is running on the worker: then the scheduler goes
+            if list((tmp_path / "sweep").glob("tip_*/.checkpoint")):
+                break
+            time.sleep(0.1)
+        scheduler.kill()
+        _, stderr = sweep.communicate(timeout=300)
+        if sweep.returncode == 0:  # the client got every row back before it saw the scheduler gone: a whole table, no noise
+            assert stderr == "" and len((tmp_path / "sweep" / "sweep.csv").read_text().splitlines()) == 9
+        else:
+            assert sweep.returncode == 2 and stderr.count("\n") == 1, stderr
+            assert "went away during the sweep" in stderr and "run the same command again" in stderr
+    finally:
+        for process in (worker, scheduler):
+            if process is not None:
+                process.kill()
+                process.wait()

@@ -19,6 +19,7 @@ import hashlib
 import io
 import itertools
 import json
+import logging
 import os
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from studies.runner import checkpoint
 from studies.runner.run import StudyInterrupted, exit_with, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import finished_differences
-from studies.errors import OptionError
+from studies.errors import InputError, OptionError
 from studies.outputs.schema import Summary, read_summary
 from studies.pipeline.setup import StudySpec
 
@@ -165,20 +166,63 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
         return _run_cells(specs, out, jobs, scheduler, rrd, figures, quiet)
 
 
+WORKERS_WAIT = 10.0  # s: how long a sweep waits for a scheduler's first worker
+
+
+class ClusterError(InputError):
+    """A Dask cluster that cannot run the sweep (no workers, or its scheduler gone): the message says
+    what to do; the finished cells are kept."""
+
+
 def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
                quiet: bool) -> list[dict]:
     tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
     verbose = 0 if quiet else 5
-    if scheduler is not None:
-        client = connect(scheduler)
-        with client, parallel_config(backend="dask", wait_for_workers_timeout=60):
-            if not quiet:
-                print(f"sweep of {len(specs)} studies on the Dask cluster at {client.scheduler.address}")
-            rows = Parallel(n_jobs=-1, verbose=verbose)(tasks)
-    else:
+    if scheduler is None:
         rows = Parallel(n_jobs=jobs, verbose=verbose)(tasks)
+    else:
+        rows = _run_on_cluster(tasks, len(specs), scheduler, verbose, quiet)
     write_table(rows, out)
     return rows
+
+
+def _run_on_cluster(tasks, count: int, scheduler: str, verbose: int, quiet: bool) -> list[dict]:
+    """The cells on the workers of the Dask ``scheduler``; a scheduler without workers, or lost
+    during the sweep, is a :class:`ClusterError` (the client's own log lines silenced)."""
+    again = "the finished cells are kept: run the same command again"
+    client = connect(scheduler)
+    logging.disable(logging.ERROR)  # the client's own log (a lost scheduler logs tens of lines with tracebacks)
+    try:
+        with client, parallel_config(backend="dask", wait_for_workers_timeout=WORKERS_WAIT):
+            if not client.scheduler_info().get("workers"):
+                try:
+                    client.wait_for_workers(1, timeout=WORKERS_WAIT)
+                except (TimeoutError, OSError):
+                    raise ClusterError(f"the Dask scheduler at {scheduler} has no workers (none joined within "
+                                       f"{WORKERS_WAIT:g} s): start some with `dask worker {scheduler}` (docs/cli.md)") from None
+            if not quiet:
+                print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
+            try:
+                return Parallel(n_jobs=-1, verbose=verbose)(tasks)
+            except (StudyInterrupted, KeyboardInterrupt):
+                raise
+            except Exception as error:
+                if client.status == "running" and not _lost_connection(error):
+                    raise  # a bug, in a cell or here
+                raise ClusterError(f"the Dask scheduler at {scheduler} went away during the sweep "
+                                   f"({type(error).__name__}); {again}") from None
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+def _lost_connection(error: BaseException) -> bool:
+    """Whether ``error`` (or an error it was raised while handling) says the scheduler's connection was lost."""
+    seen: BaseException | None = error
+    while seen is not None:
+        if isinstance(seen, (OSError, asyncio.CancelledError)) or type(seen).__name__ in ("CommClosedError", "FutureCancelledError"):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 def write_table(rows: list[dict], out: Path) -> None:
