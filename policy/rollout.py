@@ -3,8 +3,9 @@ input), the configurations' backbone (Section III), and the distances the reward
 
 For B policies and N time steps the B·N elements go through one CasADi function compiled to C
 (``kinematics.compiled``): what comes back is q, the tracked point and its distances to the
-via-points, and the backbone's distances to the obstacle centres, not the bodies. Numerically it is
-:meth:`policy.refine.GMMPolicy.rollout` followed by :meth:`kinematics.ContinuumRobot.probe`.
+via-points, the backbone's distances to the obstacle centres (not the bodies), and each module's arc
+length. Numerically it is :meth:`policy.refine.GMMPolicy.rollout` followed by
+:meth:`kinematics.ContinuumRobot.probe` and, up to rounding, :meth:`kinematics.ContinuumRobot.module_lengths`.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from kinematics.compiled import BatchedFunction, build_function, function_name
 
 
 class CompiledTipRollout:
-    """GMR (one time input) → q → tracked point and distances, for mixtures of ``n_components``.
+    """GMR (one time input) → q → tracked point, distances and module arc lengths, for mixtures of ``n_components``.
 
     ``tracked_point``: arc parameter s of the point whose distances to the via-points count;
     ``per_module``: backbone points per module of the polyline the obstacle distances use.
@@ -50,12 +51,13 @@ class CompiledTipRollout:
         module, fraction, index = robot.locate(self.tracked_point, self.per_module)
         tracked, body_distances = robot.symbolic_probe(q, module, fraction, index, self.per_module, obstacles)
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
+        lengths = robot.symbolic_module_lengths(q)  # for the limits check
         self.name = function_name(f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
                      f"{self.tracked_point * self.per_module:g}")
         self._step = build_function(  # one time step of one policy
             self.name, [params, t, obstacles, viapoints],
-            [q, tracked, ca.vertcat(*body_distances, ca.SX(0, 1)), ca.vertcat(*point_distances, ca.SX(0, 1))],
-            ["gmm", "t", "obstacles", "viapoints"], ["q", "tracked", "body_distances", "point_distances"],
+            [q, tracked, ca.vertcat(*body_distances, ca.SX(0, 1)), ca.vertcat(*point_distances, ca.SX(0, 1)), lengths],
+            ["gmm", "t", "obstacles", "viapoints"], ["q", "tracked", "body_distances", "point_distances", "module_lengths"],
         )
         self._runs: dict[int, BatchedFunction] = {}
 
@@ -80,14 +82,15 @@ class CompiledTipRollout:
     def __call__(self, priors: np.ndarray, means: np.ndarray, covariances: np.ndarray, t: np.ndarray,
                  obstacles: np.ndarray, viapoints: np.ndarray, threads: int | None = None) -> tuple[np.ndarray, ...]:
         """B mixtures at the N times t (N,): q (B, N, O), tracked (B, N, 3) m, the backbone's distances
-        to the obstacle centres (k, 3) → (B, N, k) m, the tracked point's to the via-points (V, 3) → (B, N, V) m."""
+        to the obstacle centres (k, 3) → (B, N, k) m, the tracked point's to the via-points (V, 3) → (B, N, V) m,
+        each module's arc length (B, N, n) m."""
         B, N = len(priors), len(t)
         outputs = self._run(N)(self.parameters(priors, means, covariances), np.asarray(t, dtype=float),
                                np.asarray(obstacles, dtype=float).reshape(-1), np.asarray(viapoints, dtype=float).reshape(-1),
                                threads=threads)
-        q, tracked, body_distances, point_distances = (np.swapaxes(o, 1, 2) for o in outputs)  # (B, ·, N) → (B, N, ·)
+        q, tracked, body_distances, point_distances, lengths = (np.swapaxes(o, 1, 2) for o in outputs)  # (B, ·, N) → (B, N, ·)
         if not (np.all(np.isfinite(tracked)) and np.all(np.isfinite(body_distances))):
             self.robot.check_configuration(q)  # names the degenerate module
             raise ValueError("a rollout gave non-finite positions: check the policy parameters")
         return (q.reshape(B, N, -1), tracked.reshape(B, N, 3), body_distances.reshape(B, N, self.n_obstacles),
-                point_distances.reshape(B, N, self.n_viapoints))
+                point_distances.reshape(B, N, self.n_viapoints), lengths.reshape(B, N, self.robot.n_modules))

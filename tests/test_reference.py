@@ -31,8 +31,8 @@ def test_numpy_reference_gives_the_projects_returns():
 
 
 def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
-    """TipProblem.evaluate (GMR, FK and distances in one compiled call) against Problem.evaluate
-    (numpy GMR, then the robot's probe), on a 3- and a 4-module scene."""
+    """TipProblem.evaluate (GMR, FK, distances and module arc lengths in one compiled call) against
+    Problem.evaluate (numpy GMR, then the robot's probe and numpy arc lengths), on a 3- and a 4-module scene."""
     for scene in ("paper.toml", "suite_f_four_modules.toml"):
         problem = registry.get("tip").build_setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
         thetas = problem.policy.encode() + np.random.default_rng(1).normal(scale=2e-3, size=(9, problem.policy.dim))
@@ -42,6 +42,7 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
         np.testing.assert_allclose(fused.rewards, generic.rewards, atol=1e-13)
         np.testing.assert_allclose(fused.returns, generic.returns, rtol=1e-14)
         np.testing.assert_allclose(fused.phase_returns, generic.phase_returns, rtol=1e-14)
+        np.testing.assert_allclose(fused.stretch, generic.stretch, rtol=1e-14)  # a few ulps apart: two formulas
         np.testing.assert_allclose(problem.body(fused), problem.body(generic), atol=1e-15)
 
 

@@ -75,7 +75,7 @@ class NullspaceProblem(Problem):
         q, drift, probed = self._integrate(np.atleast_2d(thetas), True, threads)
         assert probed is not None
         tracked, body_distances = probed[..., :3], probed[..., 3:3 + len(self.obstacles)]
-        return self._scored(q, tracked, body_distances, self._point_distances(tracked), drift)
+        return self._scored(q, tracked, body_distances, self._point_distances(tracked), self.robot.stretch(q), drift)
 
     def _integrate(self, thetas: np.ndarray, probed: bool, threads: int | None) -> tuple[np.ndarray, dict, np.ndarray | None]:
         """q (B, N, n), the locked task's drift per run, and with ``probed`` the tracked point and

@@ -112,7 +112,8 @@ class Problem:
         tracked, body_distances = self.robot.probe(q.reshape(B * N, n_q), self.tracked_point, self._obstacle_centers(),
                                                    BODY_POINTS_PER_MODULE)
         tracked = tracked.reshape(B, N, 3)
-        return self._scored(q, tracked, body_distances.reshape(B, N, -1), self._point_distances(tracked), rollout.drift)
+        return self._scored(q, tracked, body_distances.reshape(B, N, -1), self._point_distances(tracked), self.robot.stretch(q),
+                            rollout.drift)
 
     def _point_distances(self, tracked: np.ndarray) -> np.ndarray:
         """The tracked point's distance to each via-point: (B, N, 3) → (B, N, V) m."""
@@ -124,9 +125,10 @@ class Problem:
         return np.array([o.center for o in self.obstacles]).reshape(-1, 3)
 
     def _scored(self, q: np.ndarray, tracked: np.ndarray, body_distances: np.ndarray, point_distances: np.ndarray,
-                drift: dict[str, np.ndarray] | None) -> Evaluation:
+                stretch: np.ndarray, drift: dict[str, np.ndarray] | None) -> Evaluation:
         """Rewards and returns from the distances: the body's to each obstacle centre (B, N, k) and the
-        tracked point's to each via-point (B, N, V), metres."""
+        tracked point's to each via-point (B, N, V), metres; ``stretch`` (B, N, n): each module's arc
+        length in rest lengths (``ContinuumRobot.stretch``)."""
         columns, o, v = [], 0, 0  # obstacles and via-points in the order of the candidates
         body = None  # for other kinds of candidates: the body points, computed once
         for c in self.candidates:
@@ -144,7 +146,7 @@ class Problem:
         returns = self.weigh(tracked, rewards)
         weighted = self._weighted_rewards(tracked, rewards)  # once: with a 2-D context it is a GMR per trial
         terms, phase_terms = self._terms(weighted)
-        stretch = self.robot.stretch(q).reshape(len(q), -1)
+        stretch = stretch.reshape(len(q), -1)
         return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms,
                           np.stack([stretch.min(axis=1), stretch.max(axis=1)], axis=1), drift)
 
@@ -269,8 +271,8 @@ class TipProblem(Problem):
         return Rollout(self.policy.rollout(thetas, self.t))
 
     def evaluate(self, thetas: np.ndarray, threads: int | None = None) -> Evaluation:
-        """Roll out and score in one compiled call (GMR, FK, distances): the numbers of
-        ``score(rollout(thetas))`` up to rounding."""
+        """Roll out and score in one compiled call (GMR, FK, distances, module arc lengths): the
+        numbers of ``score(rollout(thetas))`` up to rounding."""
         thetas = np.atleast_2d(thetas)
         if self.policy.n_inputs != 1 or any(not isinstance(c, (ViaPointReward, ObstacleReward)) for c in self.candidates):
             return super().evaluate(thetas, threads)
@@ -278,6 +280,6 @@ class TipProblem(Problem):
             self._compiled = CompiledTipRollout(self.robot, self.policy.n_components, self.tracked_point,
                                                 BODY_POINTS_PER_MODULE, len(self.obstacles), len(self.viapoints))
         viapoints = np.array([v.point for v in self.viapoints]).reshape(-1, 3)
-        q, tracked, body_distances, point_distances = self._compiled(
+        q, tracked, body_distances, point_distances, lengths = self._compiled(
             *self.policy.decode(thetas), self.t, self._obstacle_centers(), viapoints, threads)
-        return self._scored(q, tracked, body_distances, point_distances, None)
+        return self._scored(q, tracked, body_distances, point_distances, lengths / self.robot.rest_length, None)
