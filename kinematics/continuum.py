@@ -23,6 +23,7 @@ import numpy as np
 
 from kinematics.compiled import BatchedFunction, build_function
 from kinematics.least_squares import DampedLeastSquares
+from kinematics.target import TargetRobot, TipTarget
 
 # Below this squared bending ratio (ρ/Q3)², the arc functions use their Taylor series: the exact
 # branch is finite there too, but its derivative through √(Q1²+Q2²) is not at ρ = 0.
@@ -128,8 +129,9 @@ def tip_axis_angles(axis: ca.SX) -> ca.SX:
     return ca.vertcat(ca.atan2(axis[0], axis[2]), ca.atan2(axis[1], axis[2]))
 
 
-class ContinuumRobot:
-    """A chain of ``n_modules`` constant-curvature modules.
+class ContinuumRobot(TargetRobot):
+    """A chain of ``n_modules`` constant-curvature modules (a :class:`~kinematics.target.TargetRobot`:
+    s ∈ [0, n] along the backbone, one unit per module; its limits are the modules' stretch).
 
     Parameters
     ----------
@@ -156,6 +158,8 @@ class ContinuumRobot:
                              f"got {tuple(stretch_limits)!r}")
         self.stretch_limits = (low, high)
         self.n_q = 3 * self.n_modules
+        self.label = str(self.n_modules)
+        self.segment_name = "module"
         self._q = ca.SX.sym("q", self.n_q)
         self._functions: dict[tuple, BatchedFunction] = {}
 
@@ -354,6 +358,87 @@ class ContinuumRobot:
     def total_length(self) -> float:
         """Backbone length at rest, n·L0 (metres)."""
         return self.n_modules * self.rest_length
+
+    # ------------------------------------------------------------------ the target-robot interface
+    @property
+    def tip_parameter(self) -> float:
+        """s = n: the tip."""
+        return float(self.n_modules)
+
+    def reach(self, s: float | None = None) -> float:
+        """Rest arc length (m) from the base to s (default: the tip, n·L0)."""
+        return self.total_length if s is None else float(s) * self.rest_length
+
+    @property
+    def length_scale(self) -> float:
+        """L0 (m)."""
+        return self.rest_length
+
+    @property
+    def q_scale(self) -> float:
+        """L0 (m): q holds module tips."""
+        return self.rest_length
+
+    def start(self) -> np.ndarray:
+        """The straight pose (3n,)."""
+        return self.straight()
+
+    def symbolic_tip(self, q: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Tip position y (3,) and rotation R_0n (3, 3)."""
+        positions, rotations = self.frames(q)
+        return positions[-1], rotations[-1]
+
+    def check_parameter(self, s: float) -> float:
+        """Arc parameter s ∈ [0, n] as a float (:meth:`_check_arc`'s refusal otherwise)."""
+        self._check_arc(s)
+        return float(s)
+
+    def symbolic_point_at(self, q: ca.SX, s: float) -> ca.SX:
+        """Backbone point at arc parameter s ∈ [0, n] (3,)."""
+        module, fraction = self._check_arc(s)
+        return self.symbolic_point(q, module, fraction)
+
+    def symbolic_probe_at(self, q: ca.SX, s: float, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+        """:meth:`symbolic_probe` at arc parameter s (:meth:`locate`)."""
+        module, fraction, index = self.locate(s, per_segment)
+        return self.symbolic_probe(q, module, fraction, index, per_segment, centers)
+
+    def symbolic_limit_usage(self, q: ca.SX) -> ca.SX:
+        """Every module's arc length in rest lengths (n,)."""
+        return self.symbolic_module_lengths(q) / self.rest_length
+
+    def tip_pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tip position (3,) or (B, 3) m and rotation (3, 3) or (B, 3, 3), one compiled call."""
+        position, rotation = self._function(("tip",))(self.check_configuration(q))
+        return position, rotation
+
+    @property
+    def usage_limits(self) -> tuple[float, float]:
+        """:attr:`stretch_limits`."""
+        return self.stretch_limits
+
+    def limit_usage(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`stretch`: every module's arc length in rest lengths (..., n)."""
+        return self.stretch(q)
+
+    @property
+    def limits_description(self) -> str:
+        """The limits in words, for messages."""
+        low, high = self.stretch_limits
+        return f"every module within {low:g}–{high:g}× its rest length"
+
+    def follow_tip(self, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`inverse_kinematics` with the tip upright."""
+        return self.inverse_kinematics(targets)
+
+    def tip_target(self, position: np.ndarray | None, angles: np.ndarray | None) -> TipTarget:
+        """The given position and tilt angles (no rotation: the roll is not given); where both are
+        left out, the straight pose's tip: angles (0, 0) and its whole rotation."""
+        if position is None and angles is None:
+            start_position, start_rotation = self.tip_pose(self.start())
+            return TipTarget(start_position, np.zeros(2), start_rotation)
+        position = self.tip_position(self.start()) if position is None else np.asarray(position, dtype=float)
+        return TipTarget(position, np.zeros(2) if angles is None else np.asarray(angles, dtype=float), None)
 
     def inverse_kinematics(
         self,

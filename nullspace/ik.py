@@ -1,12 +1,12 @@
 """Prioritised inverse kinematics on a locked task, with the project's damped least-squares solver.
 
-- :func:`reach_task`: Gauss–Newton from the straight pose onto the locked task (a start configuration).
+- :func:`reach_task`: Gauss–Newton from the robot's start onto the locked task (a start configuration).
 - :func:`track_in_nullspace`: hold the locked task exactly and bring a body point to a sequence of
   targets as closely as its nullspace allows,
   Δq = J1⁺e1 + (J2 N1)⁺ (e2 − J2 J1⁺ e1),  N1 = I − J1⁺J1  (J1: locked task, J2: the point).
-- :func:`track_within_limits`: the same tracking, from a start that keeps every module within its
-  stretch limits: the straight pose's branch if it stays within them, else poses found by a
-  constrained IK (IPOPT on the symbolic chain) from several starts.
+- :func:`track_within_limits`: the same tracking, from a start that keeps the robot within its
+  limits (a continuum robot's module stretch, an arm's joint limits): the start's branch if it stays
+  within them, else poses found by a constrained IK (IPOPT on the symbolic chain) from several starts.
 """
 
 from __future__ import annotations
@@ -14,27 +14,27 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from kinematics import ContinuumRobot
+from kinematics.target import TargetRobot
 from kinematics.least_squares import DampedLeastSquares, NoSolutionError
 from nullspace.tasks import Task
 
 LOCK_DAMPING = 1e-12  # λ of the locked task's pseudo-inverse: only there to keep JJᵀ invertible
 
 
-def reach_task(robot: ContinuumRobot, locked: Task, iterations: int = 100, tolerance: float = 1e-12) -> np.ndarray:
-    """A configuration (3n,) on ``locked``, from the straight pose; raises :class:`NoSolutionError`."""
+def reach_task(robot: TargetRobot, locked: Task, iterations: int = 100, tolerance: float = 1e-12) -> np.ndarray:
+    """A configuration (n_q,) on ``locked``, from the robot's start; raises :class:`NoSolutionError`."""
     solver = DampedLeastSquares(damping=LOCK_DAMPING, iterations=iterations, tolerance=tolerance)
     def residual(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         e, J = locked.error_and_jacobian(q)
         return -e, J
 
-    q, converged = solver.solve(residual, robot.straight())
+    q, converged = solver.solve(residual, robot.start())
     if not converged:
-        raise NoSolutionError(f"the locked {locked.name} target {locked.target.tolist()} is not reachable from the straight pose")
+        raise NoSolutionError(f"the locked {locked.name} target {locked.target.tolist()} is not reachable from the robot's start")
     return q
 
 
-def track_in_nullspace(robot: ContinuumRobot, locked: Task, s: float, targets: np.ndarray, q0: np.ndarray,
+def track_in_nullspace(robot: TargetRobot, locked: Task, s: float, targets: np.ndarray, q0: np.ndarray,
                        iterations: int = 20, damping: float = 1e-6) -> np.ndarray:
     """q (N, 3n) holding ``locked`` while the point at arc parameter s follows targets (N, 3) m,
     warm-started from q0 (3n,); ``damping`` is λ (m²) of the point task in the nullspace."""
@@ -58,28 +58,28 @@ REACHED = 1e-6  # m: a start this close to the first target reaches it
 START_ATTEMPTS = 8  # constrained IK starts: the straight pose and bent poses drawn around it (a fixed seed)
 
 
-def _constrained_start(robot: ContinuumRobot, locked: Task, s: float) -> tuple[ca.Function, tuple[np.ndarray, np.ndarray]]:
-    """IPOPT: min ‖p_s(q) − target‖² subject to the locked task (e = 0) and every module's arc length
-    within the robot's ``stretch_limits``; parameter: the target (3,) m. Returns it and the constraints'
-    bounds (lbg, ubg)."""
+def _constrained_start(robot: TargetRobot, locked: Task, s: float) -> tuple[ca.Function, tuple[np.ndarray, np.ndarray]]:
+    """IPOPT: min ‖p_s(q) − target‖² subject to the locked task (e = 0) and the robot's limits (its
+    ``symbolic_limit_usage`` within ``usage_limits``); parameter: the target (3,) m. Returns it and
+    the constraints' bounds (lbg, ubg)."""
     q = ca.SX.sym("q", robot.n_q)
     target = ca.SX.sym("target", 3)
-    module, fraction = robot.locate(s, 1)[:2]
-    point = robot.symbolic_point(q, module, fraction)
+    point = robot.symbolic_point_at(q, s)
     error = locked.symbolic_error(q)
-    constraints = ca.vertcat(error, robot.symbolic_module_lengths(q) / robot.rest_length)
-    solver = ca.nlpsol("locked_start", "ipopt", {"x": q, "p": target, "f": ca.sumsqr(point - target) / robot.rest_length**2,
+    usage = robot.symbolic_limit_usage(q)
+    constraints = ca.vertcat(error, usage)
+    solver = ca.nlpsol("locked_start", "ipopt", {"x": q, "p": target, "f": ca.sumsqr(point - target) / robot.length_scale**2,
                                                  "g": constraints},
                        {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"})
-    k = error.shape[0]
-    low, high = robot.stretch_limits
-    bounds = (np.r_[np.zeros(k), np.full(robot.n_modules, low)], np.r_[np.zeros(k), np.full(robot.n_modules, high)])
+    k, m = error.shape[0], usage.shape[0]
+    low, high = robot.usage_limits
+    bounds = (np.r_[np.zeros(k), np.full(m, low)], np.r_[np.zeros(k), np.full(m, high)])
     return solver, bounds
 
 
-def _starts(robot: ContinuumRobot, locked: Task, s: float, target: np.ndarray):
-    """Configurations on the locked task to track from, lazily: the straight pose's (:func:`reach_task`),
-    then the constrained IK's for the first ``target`` from the straight pose and from bent poses."""
+def _starts(robot: TargetRobot, locked: Task, s: float, target: np.ndarray):
+    """Configurations on the locked task to track from, lazily: the start's (:func:`reach_task`),
+    then the constrained IK's for the first ``target`` from the start and from poses drawn around it."""
     try:
         yield reach_task(robot, locked)
     except NoSolutionError:
@@ -87,22 +87,20 @@ def _starts(robot: ContinuumRobot, locked: Task, s: float, target: np.ndarray):
     solver, (lbg, ubg) = _constrained_start(robot, locked, s)
     rng = np.random.default_rng(0)
     for attempt in range(START_ATTEMPTS):
-        bend = 0.0 if attempt == 0 else 0.5 * robot.rest_length
-        solution = solver(x0=robot.straight() + bend * rng.normal(size=robot.n_q), p=target, lbg=lbg, ubg=ubg)
+        bend = 0.0 if attempt == 0 else 0.5 * robot.q_scale
+        solution = solver(x0=robot.start() + bend * rng.normal(size=robot.n_q), p=target, lbg=lbg, ubg=ubg)
         if solver.stats()["success"]:
             yield np.array(solution["x"]).ravel()
 
 
-def track_within_limits(robot: ContinuumRobot, locked: Task, s: float, targets: np.ndarray) -> np.ndarray:
-    """:func:`track_in_nullspace` (N, 3n) of the point at arc parameter s along targets (N, 3) m, with
-    every module within the robot's ``stretch_limits`` at every step.
+def track_within_limits(robot: TargetRobot, locked: Task, s: float, targets: np.ndarray) -> np.ndarray:
+    """:func:`track_in_nullspace` (N, n_q) of the point at s along targets (N, 3) m, with the robot
+    within its limits at every step.
 
-    Tried in order: from the straight pose's configuration on the task (:func:`reach_task`); then
+    Tried in order: from the start's configuration on the task (:func:`reach_task`); then
     from the poses that a constrained IK finds for the first target, holding the task and the
     limits, from :data:`START_ATTEMPTS` starts. Raises :class:`NoSolutionError` naming the target
     that no start could follow within the limits (or the task, if no pose holds it within them)."""
-    low, high = robot.stretch_limits
-
     def outside(q: np.ndarray) -> np.ndarray:  # (N, 3n) → the steps (indices) where a module leaves the limits
         return np.flatnonzero(~robot.within_limits(np.atleast_2d(q)))
 
@@ -118,11 +116,11 @@ def track_within_limits(robot: ContinuumRobot, locked: Task, s: float, targets: 
         furthest = max(furthest, int(steps[0]))
     if furthest < 0:
         raise NoSolutionError(f"no configuration holds the locked {locked.name} target {np.round(locked.target, 4).tolist()} "
-                              f"with every module within {low:g}–{high:g}× its rest length")
+                              f"with {robot.limits_description}")
     if furthest == 0 and closest > REACHED:
         where = (f"its first target {np.round(targets[0], 4).tolist()} m is out of reach: the nearest pose within the "
                  f"limits leaves the point {closest * 1e3:.3g} mm from it")
     else:
         where = f"from every start found, it leaves them at step {furthest} (target {np.round(targets[furthest], 4).tolist()} m)"
-    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets with every "
-                          f"module within {low:g}–{high:g}× its rest length: {where}")
+    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets with "
+                          f"{robot.limits_description}: {where}")

@@ -1,8 +1,11 @@
-"""Redundancy tasks for the continuum robot, in the style of pink's tasks.
+"""Redundancy tasks for a target robot (:class:`kinematics.target.TargetRobot`), in the style of pink's tasks.
 
 A task is a small object with a function f(q) written in CasADi (exact Jacobian by automatic
 differentiation) and a target: ``error(q) = f(q) − target`` and ``jacobian(q) = ∂f/∂q``, for one
-configuration ``(3n,)`` or a batch ``(B, 3n)``. A new task is a new small class that implements
+configuration ``(n_q,)`` or a batch ``(B, n_q)``. The locks are written against the robot's tip
+frame: the tilt-angle pose of the paper (:class:`TipPoseTask`, smooth for a tip axis in the upper
+half space), and the errors of ``kinematics.tip_errors``, smooth at every pose (:class:`TipAxisTask`,
+:class:`TipFrameTask`). A new task is a new small class that implements
 :meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`, with
 :meth:`Task.symbolic_drift` its CasADi twin so that a compiled rollout reports it at every step;
 a task that overrides ``drift`` only has it computed from the errors).
@@ -13,8 +16,15 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from kinematics import ContinuumRobot
 from kinematics.compiled import BatchedFunction, build_function
+from kinematics.continuum import tip_axis_angles
+from kinematics.errors import InputError
+from kinematics.target import TargetRobot, TipTarget
+from kinematics.tip_errors import position_axis_error, frame_error
+
+
+class LockError(InputError):
+    """A lock the robot cannot hold as asked (a target it cannot read, or more than it can hold)."""
 
 
 class Task:
@@ -24,7 +34,7 @@ class Task:
     holds_tip_position = False  # what the figures and the recording draw as locked
     holds_tip_axis = False
 
-    def __init__(self, robot: ContinuumRobot, target: np.ndarray):
+    def __init__(self, robot: TargetRobot, target: np.ndarray):
         self.robot = robot
         self.target = np.asarray(target, dtype=float)
         if self.target.shape != (self.dim,) or not np.all(np.isfinite(self.target)):
@@ -86,11 +96,12 @@ class TipPoseTask(Task):
     dim = 5
     holds_tip_position = holds_tip_axis = True
 
-    def __init__(self, robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray | tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, robot: TargetRobot, position: np.ndarray, angles: np.ndarray | tuple[float, float] = (0.0, 0.0)):
         super().__init__(robot, np.concatenate([np.asarray(position, float), np.asarray(angles, float)]))
 
     def expression(self, q: ca.SX) -> ca.SX:
-        return self.robot.symbolic_task(q)
+        position, rotation = self.robot.symbolic_tip(q)
+        return ca.vertcat(position, tip_axis_angles(rotation[:, 2]))
 
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
         """Tip position error (m) and the angle between the tip axis and its target (rad)."""
@@ -122,8 +133,7 @@ class TipPositionTask(PositionTask):
     holds_tip_position = True
 
     def expression(self, q: ca.SX) -> ca.SX:
-        positions, _ = self.robot.frames(q)
-        return positions[-1]
+        return self.robot.symbolic_tip(q)[0]
 
 
 class BodyPointTask(PositionTask):
@@ -131,14 +141,62 @@ class BodyPointTask(PositionTask):
 
     dim = 3
 
-    def __init__(self, robot: ContinuumRobot, s: float, target: np.ndarray):
-        self.module, self.fraction = robot._check_arc(s)
-        self.s = float(s)
+    def __init__(self, robot: TargetRobot, s: float, target: np.ndarray):
+        self.s = robot.check_parameter(s)
         self.name = f"body_point_{self.s:g}".replace(".", "_")
         super().__init__(robot, target)
 
     def expression(self, q: ca.SX) -> ca.SX:
-        return self.robot.symbolic_point(q, self.module, self.fraction)
+        return self.robot.symbolic_point_at(q, self.s)
+
+
+def _arcsin_of_norm(error: np.ndarray) -> np.ndarray:
+    """arcsin(min(|e|, 1)) over the last axis: the angle whose sine an axis or rotation error is."""
+    return np.arcsin(np.minimum(np.linalg.norm(error, axis=-1), 1.0))
+
+
+class TipAxisTask(Task):
+    """The tip position and tool axis (5-D, the roll free) held at a target frame (p*, R*), with the
+    smooth axis error of :func:`kinematics.tip_errors.axis_error`: zero at every tool axis R* e_z."""
+
+    name = "tip_axis"
+    dim = 5
+    holds_tip_position = holds_tip_axis = True
+
+    def __init__(self, robot: TargetRobot, position: np.ndarray, rotation: np.ndarray):
+        self.target_rotation = np.asarray(rotation, dtype=float)
+        self.target_position = np.asarray(position, dtype=float)
+        super().__init__(robot, np.zeros(self.dim))
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        position, rotation = self.robot.symbolic_tip(q)
+        return position_axis_error(position, rotation, self.target_position, self.target_rotation)
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        """Tip position error (m) and the tool axis's tilt from its target (rad)."""
+        return {"position_m": np.linalg.norm(error[..., :3], axis=-1), "axis_rad": _arcsin_of_norm(error[..., 3:])}
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        return {"position_m": ca.norm_2(error[:3]), "axis_rad": ca.asin(ca.fmin(ca.norm_2(error[3:]), 1.0))}
+
+
+class TipFrameTask(TipAxisTask):
+    """The whole tip frame (6-D) held at (p*, R*), with the rotation error of
+    :func:`kinematics.tip_errors.rotation_error` (sin θ u of R*ᵀR)."""
+
+    name = "tip_frame"
+    dim = 6
+
+    def expression(self, q: ca.SX) -> ca.SX:
+        position, rotation = self.robot.symbolic_tip(q)
+        return frame_error(position, rotation, self.target_position, self.target_rotation)
+
+    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
+        """Tip position error (m) and the angle of the rotation from the target frame (rad)."""
+        return {"position_m": np.linalg.norm(error[..., :3], axis=-1), "rotation_rad": _arcsin_of_norm(error[..., 3:])}
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        return {"position_m": ca.norm_2(error[:3]), "rotation_rad": ca.asin(ca.fmin(ca.norm_2(error[3:]), 1.0))}
 
 
 def symbolic_tip_axis(angles: ca.SX) -> ca.SX:
@@ -159,16 +217,31 @@ def axis_angle_between(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
     return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
-def tip_pose_lock(robot: ContinuumRobot, position, angles) -> Task:
-    """Lock the 5-D tip pose (position and tip axis): the paper's Section IV-D."""
-    return TipPoseTask(robot, position, angles)
+def tip_pose_lock(robot: TargetRobot, position, angles) -> Task:
+    """Lock the 5-D tip pose (position and tip axis), the paper's Section IV-D: with tilt angles
+    (a continuum robot's target) as the paper's :class:`TipPoseTask`, else the axis of the target
+    frame by the smooth :class:`TipAxisTask`. ``position``/``angles`` None: where the robot's start puts them."""
+    target = robot.tip_target(position, angles)
+    if target.angles is not None:
+        return TipPoseTask(robot, target.position, target.angles)
+    assert target.rotation is not None
+    return TipAxisTask(robot, target.position, target.rotation)
 
 
-def tip_position_lock(robot: ContinuumRobot, position, angles) -> Task:
-    """Lock the tip position only; the tip axis is free (``angles`` unused)."""
-    return TipPositionTask(robot, position)
+def tip_position_lock(robot: TargetRobot, position, angles) -> Task:
+    """Lock the tip position only; the tip axis is free (``angles`` are only checked)."""
+    return TipPositionTask(robot, robot.tip_target(position, angles).position)
+
+
+def tip_frame_lock(robot: TargetRobot, position, angles) -> Task:
+    """Lock the whole tip frame (6-D): position, axis and roll, as the robot's start holds them."""
+    target: TipTarget = robot.tip_target(position, angles)
+    if target.rotation is None:
+        raise LockError("the tip_frame lock holds the tip's whole rotation, and tip angles give its axis only; leave "
+                        "[midpoint] tip_angles out (the frame of the starting configuration is held) or lock tip_pose")
+    return TipFrameTask(robot, target.position, target.rotation)
 
 
 # Locks a scene can name in ``[midpoint] lock``; a study spec may also carry any callable
 # ``(robot, position, angles) -> Task`` defined at module level (picklable for worker processes).
-LOCKS = {"tip_pose": tip_pose_lock, "tip_position": tip_position_lock}
+LOCKS = {"tip_pose": tip_pose_lock, "tip_position": tip_position_lock, "tip_frame": tip_frame_lock}

@@ -53,6 +53,10 @@ class ViaPointReward:
         """The same reward in a frame scaled by ``factor`` (point × factor, α / factor)."""
         return ViaPointReward(self.point * factor, self.alpha / factor, self.name)
 
+    def shifted(self, offset: np.ndarray) -> "ViaPointReward":
+        """The same reward in a frame whose origin is at −``offset`` (3,) m (point + offset)."""
+        return ViaPointReward(self.point + offset, self.alpha, self.name)
+
 
 @dataclass(frozen=True)
 class ObstacleReward:
@@ -89,6 +93,10 @@ class ObstacleReward:
         """The same obstacle in a frame scaled by ``factor``, for a body of ``body_radius``."""
         radius = self.body_radius if body_radius is None else body_radius
         return ObstacleReward(self.center * factor, self.radius * factor, radius, self.name)
+
+    def shifted(self, offset: np.ndarray) -> "ObstacleReward":
+        """The same obstacle in a frame whose origin is at −``offset`` (3,) m (centre + offset)."""
+        return ObstacleReward(self.center + offset, self.radius, self.body_radius, self.name)
 
 
 def evaluate_rewards(candidates, tracked: np.ndarray, body: np.ndarray | None = None) -> np.ndarray:

@@ -4,7 +4,7 @@ input), the configurations' backbone (Section III), and the distances the reward
 For B policies and N time steps the B·N elements go through one CasADi function compiled to C
 (``kinematics.compiled``): what comes back is q, the tracked point and its distances to the
 via-points, and the backbone's distances to the obstacle centres, not the bodies. Numerically it is
-:meth:`policy.refine.GMMPolicy.rollout` followed by :meth:`kinematics.ContinuumRobot.probe`.
+:meth:`policy.refine.GMMPolicy.rollout` followed by :meth:`kinematics.target.TargetRobot.probe`.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from kinematics import ContinuumRobot
+from kinematics.target import TargetRobot
 from kinematics.compiled import BatchedFunction, build_function, function_name
 
 
@@ -23,7 +23,7 @@ class CompiledTipRollout:
     ``per_module``: backbone points per module of the polyline the obstacle distances use.
     """
 
-    def __init__(self, robot: ContinuumRobot, n_components: int, tracked_point: float, per_module: int,
+    def __init__(self, robot: TargetRobot, n_components: int, tracked_point: float, per_module: int,
                  n_obstacles: int, n_viapoints: int):
         self.robot, self.n_components = robot, int(n_components)
         self.tracked_point, self.per_module = float(tracked_point), int(per_module)
@@ -47,10 +47,9 @@ class CompiledTipRollout:
         q = ca.SX.zeros(O)
         for w, part, d in zip(weights, parts, offsets):
             q = q + (w / total) * (part[3:3 + O] + part[3 + O:] * d)
-        module, fraction, index = robot.locate(self.tracked_point, self.per_module)
-        tracked, body_distances = robot.symbolic_probe(q, module, fraction, index, self.per_module, obstacles)
+        tracked, body_distances = robot.symbolic_probe_at(q, self.tracked_point, self.per_module, obstacles)
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
-        self.name = function_name(f"tip_rollout_{K}_{robot.n_modules}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
+        self.name = function_name(f"tip_rollout_{K}_{robot.label}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
                      f"{self.tracked_point * self.per_module:g}")
         self._step = build_function(  # one time step of one policy
             self.name, [params, t, obstacles, viapoints],

@@ -89,7 +89,7 @@ def test_import_graph_has_no_cycle():
 
 def test_the_checks_catch_a_cycle_and_an_upward_arrow():
     graph = import_graph()
-    assert "studies.pipeline.setup" in graph["studies.runner.run"] and "kinematics" in graph["nullspace.tasks"]
+    assert "studies.pipeline.setup" in graph["studies.runner.run"] and "kinematics.target" in graph["nullspace.tasks"]
     assert find_cycle({"studies.a": {"studies.b"}, "studies.b": {"studies.c"}, "studies.c": {"studies.a"}}) == [
         "studies.a", "studies.b", "studies.c", "studies.a"]
     assert upward_imports({"nullspace.x": {"studies.runner.run"}, "studies.runner.run": {"policy"}}) == [("nullspace.x", "studies.runner.run")]

@@ -15,12 +15,12 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from kinematics import ContinuumRobot
+from kinematics.target import TargetRobot
 from kinematics.compiled import build_function
 from kinematics.least_squares import NoSolutionError
 from nullspace.ik import track_within_limits
 from nullspace.projection import NullspaceIntegrator
-from nullspace.tasks import LOCKS, Task
+from nullspace.tasks import LOCKS, LockError, Task
 from policy import GMMPolicy, RewardProfile
 from studies.errors import InputError, OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
@@ -28,10 +28,11 @@ from studies.pipeline.refinement import LockedRefinementKeys
 from studies.pipeline.scene import Scene, angles, checked_string, indices, non_negative, positive, scene_field, within, xyz
 from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
 from studies.study import Study
-from studies.pipeline.transfer import context_function, extract_rewards, fit_policy, make_robot, path_length, scaled_candidates
+from studies.pipeline.transfer import (check_within_reach, context_function, extract_rewards, fit_policy, make_robot, path_length,
+                                       placement)
 
 MIN_TRACKED_TRAVEL = 1e-3  # m: a tracked point whose scaled demonstration moves less than this has nothing to follow
-LockFactory = Callable[[ContinuumRobot, np.ndarray, np.ndarray], Task]  # (robot, tip position, tip angles) -> task
+LockFactory = Callable[[TargetRobot, np.ndarray | None, np.ndarray | None], Task]  # (robot, tip position, tip angles) -> task
 
 
 @dataclass(frozen=True)
@@ -42,16 +43,16 @@ class MidpointOptions:
 
 class NullspaceProblem(Problem):
     """q(t) integrated from the GMR velocities of Ω^q, projected into the nullspace of ``locked``;
-    the tracked point is the backbone point at arc parameter ``tracked_point``."""
+    the tracked point is the body point at s = ``tracked_point``."""
 
     time_coupled = True  # q(t) integrates the velocities of every earlier step
 
-    def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list, profile: RewardProfile,
+    def __init__(self, robot: TargetRobot, t: np.ndarray, policy: GMMPolicy, candidates: list, profile: RewardProfile,
                  tracked_point: float, integrator: NullspaceIntegrator, start: np.ndarray, context_of: ContextOf | None = None):
         super().__init__(robot, t, policy, candidates, profile, tracked_point, context_of)
         self.integrator = integrator
         self.locked = integrator.locked
-        self.start = start  # (3n,) configuration on the locked task where every trial starts
+        self.start = start  # (n_q,) configuration on the locked task where every trial starts
         self.dt = float(t[1] - t[0])
 
     def locked_tip(self) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -61,7 +62,7 @@ class NullspaceProblem(Problem):
                 self.robot.tip_rotation(self.start)[:, 2] if self.locked.holds_tip_axis else None)
 
     def held_jacobian(self, q: np.ndarray) -> np.ndarray:
-        """The locked task's Jacobian stacked on the tracked point's: (dim + 3, 3n)."""
+        """The locked task's Jacobian stacked on the tracked point's: (dim + 3, n_q)."""
         return np.vstack([self.locked.jacobian(q), super().held_jacobian(q)])
 
     def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:
@@ -97,14 +98,13 @@ class NullspaceProblem(Problem):
 
     @cached_property
     def _probe(self) -> tuple[ca.Function, list[str]]:
-        """(q (3n,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
+        """(q (n_q,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
         the locked task's drift measures (its ``compiled_drift``, if any)], and those measures' names."""
         robot, k = self.robot, len(self.obstacles)
         q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
         drift = self.locked.compiled_drift(self.locked.symbolic_error(q)) or {}
-        module, fraction, index = robot.locate(self.tracked_point, BODY_POINTS_PER_MODULE)
-        tracked, distances = robot.symbolic_probe(q, module, fraction, index, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
-        name = (f"midpoint_probe_{robot.n_modules}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
+        tracked, distances = robot.symbolic_probe_at(q, self.tracked_point, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
+        name = (f"midpoint_probe_{robot.label}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
                 f"{self.locked.name}_{len(drift)}")
         function = build_function(name, [q, centers], [ca.vertcat(tracked, *distances, *drift.values())], ["q", "centers"], ["values"])
         return function, list(drift)
@@ -112,8 +112,8 @@ class NullspaceProblem(Problem):
 
 def lock_factory(lock: str) -> LockFactory:
     """The factory of a lock name: one of ``nullspace.tasks.LOCKS``, or ``"package.module:factory"``,
-    a module-level function (robot, tip position (3,) m, tip angles (2,) rad) → Task that Python can
-    import (from an installed package, or a module on ``PYTHONPATH``)."""
+    a module-level function (robot, tip position (3,) m or None, tip angles (2,) rad or None) → Task
+    (None: where the robot's start puts the tip) that Python can import (from an installed package, or a module on ``PYTHONPATH``)."""
     if lock in LOCKS:
         return LOCKS[lock]
     module, colon, name = lock.partition(":")
@@ -133,7 +133,7 @@ def lock_factory(lock: str) -> LockFactory:
     except ValueError:  # a callable whose signature Python cannot read: its call shows
         pass
 
-    def checked(robot: ContinuumRobot, position: np.ndarray, angles: np.ndarray) -> Task:
+    def checked(robot: TargetRobot, position: np.ndarray | None, angles: np.ndarray | None) -> Task:
         try:
             task = factory(robot, position, angles)
         except InputError:  # the factory's own refusal: its message stands
@@ -167,7 +167,7 @@ class LockedSection(LockedRefinementKeys):
         n_via = len(scene.rewards.viapoints)
         if not all(1 <= i <= n_via for i in self.viapoints) or len(set(self.viapoints)) != len(self.viapoints):
             raise SceneError(f"scene {scene.path}: [{name}] viapoints must be distinct indices in 1..{n_via}, got {list(self.viapoints)}")
-        if not 0 < self.point < scene.robot.modules:
+        if scene.robot.modules is not None and not 0 < self.point < scene.robot.modules:
             raise SceneError(f"scene {scene.path}: [{name}] point must be an arc parameter strictly inside the body, "
                              f"in (0, {scene.robot.modules}), got {self.point}")
 
@@ -177,12 +177,12 @@ class MidpointSection(LockedSection):
     """``[midpoint]``: the locked tip and the keys of every tip-locked study (:class:`LockedSection`)."""
 
     lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
-    tip_position: tuple = scene_field(xyz)  # (x, y, z) robot frame, metres: the locked tip
-    tip_angles: tuple = scene_field(angles)  # (θ1, θ2) radians: the locked tip axis
+    tip_position: tuple | None = scene_field(xyz, None)  # (x, y, z) robot frame, metres: the locked tip (default: the start's)
+    tip_angles: tuple | None = scene_field(angles, None)  # (θ1, θ2) radians: a continuum robot's locked tip axis (default: the start's)
 
 
 def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
-                       make_lock: Callable[[ContinuumRobot], Task]) -> StudySetup:
+                       make_lock: Callable[[TargetRobot], Task]) -> StudySetup:
     """A tip-locked study's setup. The scene section ``section_name`` has the keys point, viapoints,
     obstacle_center, obstacle_radius, tracking_gain and the refinement's (best, runs, iterations,
     initial_exploration, min_exploration); ``make_lock(robot)`` gives the locked task."""
@@ -191,32 +191,39 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     inputs = load_inputs(spec, scene)
     s = m.point if point_s is None else point_s
     robot = make_robot(scene)
-    if not 0 < s < robot.n_modules:
+    if not 0 < s < robot.tip_parameter:
         raise OptionError(f"the tracked point (--point, or [{section_name}] point) must be an arc parameter strictly inside "
-                          f"the body, in (0, {robot.n_modules}) (the tip is locked), got {s}")
+                          f"the body, in (0, {robot.tip_parameter:g}) (the tip is locked), got {s}")
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
                                    obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
-    scale = s * robot.rest_length / inputs.arm.reach()  # rest arc length to the tracked point / WAM reach
+    scale = robot.reach(s) / inputs.arm.reach()  # the body's length to the tracked point / WAM reach
+    placed = placement(scene, scale, demo_rewards.tool)
+    targets = placed(demo_rewards.tool)
     travel = scale * path_length(demo_rewards.tool)
     if travel < MIN_TRACKED_TRAVEL:
         raise OptionError(f"the tracked point s = {s:g} (--point, or [{section_name}] point) is too close to the base: the "
                           f"demonstration scaled to it (by s·L0 / reach = {scale:.3g}) travels {travel:.2g} m, less than "
                           f"{MIN_TRACKED_TRAVEL * 1e3:g} mm; choose a point farther along the body")
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
+    if scene.robot.placement is not None:
+        check_within_reach(scene, robot, targets)
     locked = make_lock(robot)
+    if locked.dim >= robot.n_q:
+        raise LockError(f"scene {scene.path}: [{section_name}] the {locked.name} lock holds {locked.dim} coordinates of a robot "
+                        f"with {robot.n_q}, leaving no motion for the tracked point; choose a lock of fewer (e.g. tip_position)")
     try:
-        q_init = track_within_limits(robot, locked, s, scale * demo_rewards.tool)
+        q_init = track_within_limits(robot, locked, s, targets)
     except NoSolutionError as error:
-        raise SceneError(f"scene {scene.path}: [{section_name}] (the locked task and the tracked point, with [robot] "
-                         f"min_stretch/max_stretch): {error}") from None
+        raise SceneError(f"scene {scene.path}: [{section_name}] (the locked task and the tracked point, with the limits "
+                         f"of [robot]): {error}") from None
     policy = fit_policy(demo_rewards.t, q_init, scene.policy.components)
-    candidates = scaled_candidates(demo_rewards.candidates, scale, robot.body_radius)
+    candidates = placed.candidates(demo_rewards.candidates, robot.body_radius)
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)
     problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, s, integrator, q_init[0],
-                               context_function(scene, demo_rewards, demo_rewards.t, scale))
+                               context_function(scene, demo_rewards, demo_rewards.t, placed))
     settings = refinement_settings(spec, m)
-    return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, inputs.demo.sha256,
-                      inputs.demo_file)
+    return StudySetup(spec, scene, demo_rewards, problem, scale, targets, settings, inputs.demo.sha256,
+                      inputs.demo_file, placed.offset)
 
 
 def _arc(text: str) -> float:
@@ -247,7 +254,8 @@ class MidpointStudy(Study):
         m = self.load_scene(spec.scene_path).section("midpoint")
         factory = lock_factory(m.lock if options.lock is None else options.lock)
         return build_locked_setup(self, spec, "midpoint", options.point,
-                                  lambda robot: factory(robot, np.array(m.tip_position), np.array(m.tip_angles)))
+                                  lambda robot: factory(robot, None if m.tip_position is None else np.array(m.tip_position),
+                                                        None if m.tip_angles is None else np.array(m.tip_angles)))
 
     def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
         problem = setup.problem

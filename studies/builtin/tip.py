@@ -1,4 +1,4 @@
-"""The tip study (Sections IV-A, IV-B): the tip of the continuum robot passes the via-points that
+"""The tip study (Sections IV-A, IV-B): the tip of the target robot passes the via-points that
 the reward profile says matter, and its body avoids the obstacle; q(t) is the GMR of Ω^q."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from studies.pipeline.refinement import RefinementKeys
 from studies.pipeline.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
                            refinement_settings)
 from studies.study import Study
-from studies.pipeline.transfer import context_function, demo_candidates, extract_rewards, make_robot, scaled_candidates, tip_transfer
+from studies.pipeline.transfer import context_function, demo_candidates, extract_rewards, make_robot, tip_transfer
 
 
 @dataclass(frozen=True)
@@ -26,14 +26,14 @@ def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = Non
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, seed=0, components=spec.reward_components)
     robot = make_robot(scene)
     check_obstacle_clear_of_demonstration(scene, demo_rewards, "[obstacle] center/radius")
-    scale, q_ik, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components)
+    placed, q_ik, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components, scene=scene)
     check_module_lengths(scene, robot, q_ik, "the scaled demonstration (the transfer's IK)")
     candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
-    problem = TipProblem(robot, demo_rewards.t, policy, scaled_candidates(candidates, scale, robot.body_radius),
-                         demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, scale))
+    problem = TipProblem(robot, demo_rewards.t, policy, placed.candidates(candidates, robot.body_radius),
+                         demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, placed))
     settings = refinement_settings(spec, scene.section("refinement"))
-    return StudySetup(spec, scene, demo_rewards, problem, scale, scale * demo_rewards.tool, settings, inputs.demo.sha256,
-                      inputs.demo_file)
+    return StudySetup(spec, scene, demo_rewards, problem, placed.scale, placed(demo_rewards.tool), settings, inputs.demo.sha256,
+                      inputs.demo_file, placed.offset)
 
 
 class TipStudy(Study):

@@ -19,7 +19,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from kinematics import ContinuumRobot
+from kinematics.target import TargetRobot
 from nullspace.tasks import Task
 from studies.builtin.midpoint import LockedSection, build_locked_setup
 from studies.pipeline.scene import plane_point, scene_field
@@ -34,8 +34,7 @@ class TipOnVerticalLine(Task):
     dim = 2
 
     def expression(self, q: ca.SX) -> ca.SX:
-        positions, _ = self.robot.frames(q)
-        return positions[-1][:2]
+        return self.robot.symbolic_tip(q)[0][:2]
 
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
         return {"position_m": np.linalg.norm(error, axis=-1)}
@@ -55,7 +54,7 @@ class VerticalLineStudy(Study):
     def build_setup(self, spec: StudySpec) -> StudySetup:
         line = np.array(self.load_scene(spec.scene_path).section("vertical_line").line_xy)
 
-        def lock(robot: ContinuumRobot) -> Task:
+        def lock(robot: TargetRobot) -> Task:
             return TipOnVerticalLine(robot, line)
 
         return build_locked_setup(self, spec, "vertical_line", None, lock)

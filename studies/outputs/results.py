@@ -101,7 +101,7 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
         contact_free=ContactFree(demo_contact_free, _list(np.repeat(initial_free, runs)), _list(final_free)),
         claims=claims,
         iterations_done=iterations_done,
-        module_stretch=ModuleStretch(list(problem.robot.stretch_limits), _list(np.repeat(result.initial.stretch, runs, axis=0)),
+        module_stretch=ModuleStretch(list(problem.robot.usage_limits), _list(np.repeat(result.initial.stretch, runs, axis=0)),
                                      _list(result.final.stretch), _list(final_within)),
         update_rule=setup.settings.rule.settings(),
         tip_drift=None if drift is None else {k: (int(np.sum(v)) if k.endswith("_steps") else float(np.max(v))) for k, v in drift.items()},
@@ -198,7 +198,7 @@ def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> Non
             final_tracked=result.final.tracked,
             final_rewards=result.final.rewards,
             curve=result.curve,
-            stretch_limits=np.array(problem.robot.stretch_limits),
+            stretch_limits=np.array(problem.robot.usage_limits),
         )
         buffer.seek(0)
         atomic_write(out / "results.npz", buffer.read())
@@ -206,7 +206,7 @@ def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> Non
 
 def drift_text(drift: dict) -> str:
     """'3.1e-16 m, 8.0e-16 rad (0 steps refused)' from a summary's tip_drift."""
-    units = {"position_m": "m", "axis_rad": "rad", "error": ""}
+    units = {"position_m": "m", "axis_rad": "rad", "rotation_rad": "rad", "error": ""}
     parts = [f"{drift[k]:.1e} {units[k]}".strip() for k in units if k in drift]
     return ", ".join(parts) + f" ({drift.get('refused_steps', 0)} steps refused by the lock guard)"
 
@@ -239,9 +239,9 @@ def report_markdown(summary: Summary, recorded: bool = True, figures: bool = Tru
         f"- contact-free final runs: {c.runs_contact_free} / {summary.runs}",
         *([] if summary.module_stretch is None else [
             f"- final runs within the robot's limits ({summary.module_stretch.limits[0]:g}–{summary.module_stretch.limits[1]:g} "
-            f"rest lengths per module): {c.runs_within_limits} / {summary.runs}; shortest module "
-            f"{min(m[0] for m in summary.module_stretch.final):.3f}, longest {max(m[1] for m in summary.module_stretch.final):.3f} "
-            f"rest lengths over every final motion"]),
+            f"of the limit usage: a module's arc length in rest lengths, or a joint's position as a fraction of its range): "
+            f"{c.runs_within_limits} / {summary.runs}; least {min(m[0] for m in summary.module_stretch.final):.3f}, greatest "
+            f"{max(m[1] for m in summary.module_stretch.final):.3f} over every final motion"]),
         "- a run counts as closer only if its final motion is contact-free and within the limits",
         "",
         "| via-point | demonstration (m) | initial (m) | final, median over runs (m) |",

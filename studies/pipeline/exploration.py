@@ -10,9 +10,10 @@ from studies.pipeline.problem import Problem
 
 
 def exploration_units(problem: Problem) -> np.ndarray:
-    """Per-parameter unit of exploration (dim,): the duration for time, the module rest length for q."""
+    """Per-parameter unit of exploration (dim,): the duration for time, the robot's ``q_scale`` for q
+    (a continuum robot's module rest length; 1 rad for an arm)."""
     duration = float(problem.t[-1] - problem.t[0])
-    return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.rest_length)
+    return problem.policy.parameter_scale(input_scale=duration, output_scale=problem.robot.q_scale)
 
 
 MAX_NULLSPACE = 100.0  # γ: the noise's shape squares it; at 1e8 its covariance is no longer positive definite
@@ -47,7 +48,7 @@ class Exploration:
         policy = problem.policy
         maps = []
         for mean in policy.gmm.means[:, policy.n_inputs :]:
-            jacobian = problem.held_jacobian(mean)  # (m, 3n)
+            jacobian = problem.held_jacobian(mean)  # (m, n_q)
             moving = np.linalg.pinv(jacobian) @ jacobian
             maps.append(moving + self.nullspace * (np.eye(len(mean)) - moving))
         return policy.output_mean_transform(np.stack(maps))

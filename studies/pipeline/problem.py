@@ -19,7 +19,7 @@ from functools import cached_property
 
 import numpy as np
 
-from kinematics import ContinuumRobot
+from kinematics.target import TargetRobot
 from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward
 from policy.rollout import CompiledTipRollout
 
@@ -35,7 +35,7 @@ ContextOf = Callable[[np.ndarray], np.ndarray]
 class Rollout:
     """What B policies produced over N steps."""
 
-    q: np.ndarray  # (B, N, 3n)
+    q: np.ndarray  # (B, N, n_q)
     drift: dict[str, np.ndarray] | None = None  # locked-task drift, largest over the N steps: name → (B,)
 
 
@@ -44,14 +44,15 @@ class Evaluation:
     """Rollouts of B policies over N steps, scored (plain arrays: it pickles as it is). Body points
     are computed from q when needed: ``Problem.body(evaluation)``."""
 
-    q: np.ndarray  # (B, N, 3n)
+    q: np.ndarray  # (B, N, n_q)
     tracked: np.ndarray  # (B, N, 3) m
     rewards: np.ndarray  # (B, N, P_candidates)
     returns: np.ndarray  # (B,) eq. 3
     phase_returns: np.ndarray  # (B, K) each policy component's credit, Σ_t h_i(t) Σ_j μ̂^r_tj r_tj
     terms: np.ndarray  # (B, P) each candidate's share of the return, Σ_t μ̂^r_tj r_tj
     phase_terms: np.ndarray  # (B, K, P) the same per policy component (its credit split by candidate)
-    stretch: np.ndarray  # (B, 2) the shortest and longest module arc length over the N steps, rest lengths
+    stretch: np.ndarray  # (B, 2) the least and greatest of the robot's limit_usage over the N steps (a continuum
+    # robot: module arc lengths in rest lengths; an arm: joint positions as fractions of their ranges)
     drift: dict[str, np.ndarray] | None = None  # as in Rollout
 
 
@@ -71,7 +72,7 @@ class Problem:
 
     time_coupled = False
 
-    def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
+    def __init__(self, robot: TargetRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
                  profile: RewardProfile, tracked_point: float, context_of: ContextOf | None = None):
         self.robot, self.t, self.policy = robot, t, policy
         self.candidates, self.profile = candidates, profile
@@ -101,7 +102,7 @@ class Problem:
         return self.viapoint_profile_max() >= RELEVANCE_THRESHOLD
 
     def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:
-        """q(t) of each policy: thetas (B, dim) → Rollout with q (B, N, 3n); compiled batches are split
+        """q(t) of each policy: thetas (B, dim) → Rollout with q (B, N, n_q); compiled batches are split
         over ``threads`` (default: every CPU), which never changes the numbers."""
         raise NotImplementedError
 
@@ -144,12 +145,12 @@ class Problem:
         returns = self.weigh(tracked, rewards)
         weighted = self._weighted_rewards(tracked, rewards)  # once: with a 2-D context it is a GMR per trial
         terms, phase_terms = self._terms(weighted)
-        stretch = self.robot.stretch(q).reshape(len(q), -1)
+        stretch = self.robot.limit_usage(q).reshape(len(q), -1)
         return Evaluation(q, tracked, rewards, returns, self._phase_returns(weighted), terms, phase_terms,
                           np.stack([stretch.min(axis=1), stretch.max(axis=1)], axis=1), drift)
 
     def body_points(self, q: np.ndarray) -> np.ndarray:
-        """The backbone points the obstacle check uses: q (M, 3n) → (M, P_body, 3) m."""
+        """The body points the obstacle check uses: q (M, n_q) → (M, P_body, 3) m."""
         return self.robot.body_points(q, BODY_POINTS_PER_MODULE)
 
     def body(self, evaluation: Evaluation, steps: np.ndarray | None = None) -> np.ndarray:
@@ -158,7 +159,7 @@ class Problem:
         return self._body_of(evaluation.q if steps is None else evaluation.q[:, steps])
 
     def _body_of(self, q: np.ndarray) -> np.ndarray:
-        """Body points of configurations (B, S, 3n): (B, S, P_body, 3) m."""
+        """Body points of configurations (B, S, n_q): (B, S, P_body, 3) m."""
         return self.body_points(q.reshape(-1, q.shape[-1])).reshape(*q.shape[:2], -1, 3)
 
     def _profile_along(self, tracked: np.ndarray) -> np.ndarray:
@@ -236,7 +237,7 @@ class Problem:
         return other
 
     def held_jacobian(self, q: np.ndarray) -> np.ndarray:
-        """The Jacobian (m, 3n) of what a configuration q (3n,) must hold: the tracked point's
+        """The Jacobian (m, n_q) of what a configuration q (n_q,) must hold: the tracked point's
         position here; with a locked task, that task's too. Its nullspace is the robot's redundancy."""
         return self.robot.point_jacobian(q, self.tracked_point)
 
@@ -245,8 +246,8 @@ class Problem:
         return np.stack([np.linalg.norm(tracked - v.point, axis=-1).min(axis=-1) for v in self.viapoints], axis=-1)
 
     def within_limits(self, evaluation: Evaluation) -> np.ndarray:
-        """True where every module stays within the robot's stretch limits at every step: (B,) bool."""
-        low, high = self.robot.stretch_limits
+        """True where the robot stays within its limits at every step: (B,) bool."""
+        low, high = self.robot.usage_limits
         return (evaluation.stretch[:, 0] >= low) & (evaluation.stretch[:, 1] <= high)
 
     def contact_free(self, body: np.ndarray) -> np.ndarray:
@@ -258,11 +259,11 @@ class Problem:
 
 
 class TipProblem(Problem):
-    """Section IV-B: the tip (s = n) tracks the via-points; q(t) is the GMR of Ω^q."""
+    """Section IV-B: the tip (s = ``robot.tip_parameter``) tracks the via-points; q(t) is the GMR of Ω^q."""
 
-    def __init__(self, robot: ContinuumRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
+    def __init__(self, robot: TargetRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
                  profile: RewardProfile, context_of: ContextOf | None = None):
-        super().__init__(robot, t, policy, candidates, profile, float(robot.n_modules), context_of)
+        super().__init__(robot, t, policy, candidates, profile, robot.tip_parameter, context_of)
         self._compiled: CompiledTipRollout | None = None
 
     def rollout(self, thetas: np.ndarray, threads: int | None = None) -> Rollout:

@@ -6,7 +6,9 @@ whose fields say how each key is read (:func:`scene_field`); :func:`load_scene` 
 sections it is given, and a study asks for its own with :meth:`Scene.section`.
 
 Positions of via-points and obstacles are in demonstration coordinates (WAM frame 0, metres); a
-study scales them into the continuum robot's frame. Unknown or missing keys are errors.
+study scales them into the target robot's frame (and, for an arm, places them where [robot]
+placement says). [robot] describes a continuum robot (modules, rest_length) or a serial arm from a
+URDF (urdf, tip_frame, placement); unknown or missing keys are errors.
 """
 
 from __future__ import annotations
@@ -194,13 +196,75 @@ class Obstacle:
     radius: float = scene_field(within(positive, 1e-4, 10, "m"))  # m, demonstration coordinates
 
 
+SHIPPED_URDFS = PACKAGE_DIR.parent / "kinematics" / "data"  # a bare name such as "panda" is <name>.urdf here
+
+
+def urdf_path(value, where: str, path: Path) -> Path:
+    """A URDF: a shipped robot's name ("panda", "ur5", "wam7": ``kinematics/data/<name>.urdf``) or a
+    path resolved from the scene file's folder."""
+    if not isinstance(value, str) or not value:
+        raise SceneError(f"{where} must be a shipped robot's name or a URDF path string, got {value!r}")
+    shipped = SHIPPED_URDFS / f"{value}.urdf"
+    if "/" not in value and not value.endswith(".urdf") and shipped.is_file():
+        return shipped
+    resolved = (path.parent / value).resolve()
+    if not resolved.is_file():
+        names = sorted(p.stem for p in SHIPPED_URDFS.glob("*.urdf"))
+        raise SceneError(f"{where} = {value!r}: no such file {resolved} (paths are relative to the scene's folder); "
+                         f"expected a URDF path or one of {names}")
+    return resolved
+
+
+def name_string(value, where: str, path: Path) -> str:
+    """A non-empty string (a frame name)."""
+    if not isinstance(value, str) or not value:
+        raise SceneError(f"{where} must be a non-empty string, got {value!r}")
+    return value
+
+
+def joint_values(value, where: str, path: Path) -> tuple:
+    """A table joint name → value (rad or m): ((name, value), ...)."""
+    if not (isinstance(value, dict) and all(_is_number(v) and np.isfinite(v) for v in value.values())):
+        raise SceneError(f"{where} must be a table of joint name = value (radians or metres), got {value!r}")
+    return tuple((str(k), float(v)) for k, v in value.items())
+
+
+def numbers(value, where: str, path: Path) -> tuple:
+    """A non-empty list of finite numbers (joint values, rad or m)."""
+    if not (isinstance(value, list) and value and all(_is_number(v) and np.isfinite(v) for v in value)):
+        raise SceneError(f"{where} must be a non-empty list of finite numbers (joint values), got {value!r}")
+    return tuple(float(v) for v in value)
+
+
+CONTINUUM_KEYS = ("modules", "rest_length", "min_stretch", "max_stretch")
+ARM_KEYS = ("urdf", "tip_frame", "locked", "start", "placement")
+
+
 @dataclass(frozen=True)
 class Robot:
-    modules: int = scene_field(within(count, 1, 12))
-    rest_length: float = scene_field(within(positive, 1e-3, 10, "m"))  # m
+    """A continuum robot (modules, rest_length[, min_stretch, max_stretch]) or, with ``urdf``, a serial
+    arm (urdf, tip_frame, placement[, locked, start]); body_radius for both."""
+
     body_radius: float = scene_field(within(positive, 1e-4, 1, "m"))  # m
-    min_stretch: float = scene_field(positive, 0.25)  # shortest module arc length a motion may need, in rest lengths
-    max_stretch: float = scene_field(within(positive, 0, 100), 2.5)  # longest, in rest lengths
+    modules: int | None = scene_field(within(count, 1, 12), None)
+    rest_length: float | None = scene_field(within(positive, 1e-3, 10, "m"), None)  # m
+    min_stretch: float | None = scene_field(positive, None)  # shortest module arc length a motion may need, in rest lengths (default 0.25)
+    max_stretch: float | None = scene_field(within(positive, 0, 100), None)  # longest, in rest lengths (default 2.5)
+    urdf: Path | None = scene_field(urdf_path, None)  # an arm: a shipped name ("panda", "ur5") or a URDF path
+    tip_frame: str | None = scene_field(name_string, None)  # the arm's tip frame (a link name)
+    locked: tuple = scene_field(joint_values, ())  # joints held still, {name = value}; joints off the chain default to 0
+    start: tuple | None = scene_field(numbers, None)  # the arm's start configuration, joint values (default: mid-range)
+    placement: tuple | None = scene_field(xyz, None)  # m, the arm's base frame: where the scaled demonstration's centroid goes
+
+    @property
+    def is_arm(self) -> bool:
+        """Whether the section describes an arm (it names a URDF)."""
+        return self.urdf is not None
+
+    @property
+    def stretch_range(self) -> tuple[float, float]:
+        """(min_stretch, max_stretch) with their defaults (0.25, 2.5)."""
+        return (0.25 if self.min_stretch is None else self.min_stretch, 2.5 if self.max_stretch is None else self.max_stretch)
 
 
 @dataclass(frozen=True)
@@ -298,7 +362,20 @@ def _check_common(scene: Scene) -> None:
     if scene.policy.time_steps < needed:
         raise SceneError(f"scene {scene.path}: [policy] time_steps must be at least {needed} "
                          f"({STEPS_PER_COMPONENT} per GMM component), got {scene.policy.time_steps}")
-    if not scene.robot.min_stretch < 1.0 < scene.robot.max_stretch:
+    robot = scene.robot
+    given = {f.name for f in fields(robot) if getattr(robot, f.name) not in (None, ())}
+    if robot.is_arm:
+        wrong, missing = sorted(given & set(CONTINUUM_KEYS)), [k for k in ("tip_frame", "placement") if k not in given]
+        kind = "an arm ([robot] urdf given)"
+    else:
+        wrong, missing = sorted(given & set(ARM_KEYS)), [k for k in ("modules", "rest_length") if k not in given]
+        kind = "a continuum robot (no [robot] urdf)"
+    if wrong:
+        raise SceneError(f"scene {scene.path}: [robot] key(s) {wrong} do not apply to {kind}")
+    if missing:
+        raise SceneError(f"scene {scene.path}: missing key(s) {missing} in [robot] for {kind}")
+    low, high = robot.stretch_range
+    if not robot.is_arm and not low < 1.0 < high:
         raise SceneError(f"scene {scene.path}: [robot] min_stretch < 1 < max_stretch is needed, "
-                         f"got {scene.robot.min_stretch} and {scene.robot.max_stretch}")
+                         f"got {low} and {high}")
 

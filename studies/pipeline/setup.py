@@ -108,13 +108,14 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
 
 
 def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:
-    """Refuse configurations (N, 3n) whose modules leave [min_stretch, max_stretch] rest lengths:
-    ``where`` names the scene key that asked for them."""
-    stretch = robot.stretch(q)
-    low, high = float(stretch.min()), float(stretch.max())
-    if not robot.stretch_limits[0] <= low <= high <= robot.stretch_limits[1]:  # (NaN: refused too)
-        raise SceneError(f"scene {scene.path}: {where} needs module lengths of {low:.2g}–{high:.2g}× the rest length; "
-                         f"[robot] allows {scene.robot.min_stretch:g}–{scene.robot.max_stretch:g}×")
+    """Refuse configurations (N, n_q) beyond the robot's limits (a continuum robot's modules outside
+    [min_stretch, max_stretch] rest lengths, an arm's joints outside their URDF limits): ``where``
+    names the scene key that asked for them."""
+    usage = robot.limit_usage(q)
+    low, high = float(usage.min()), float(usage.max())
+    if not (robot.usage_limits[0] <= low <= high <= robot.usage_limits[1] and np.all(robot.within_limits(q))):  # (NaN: refused too)
+        raise SceneError(f"scene {scene.path}: {where} needs limit usage {low:.2g}–{high:.2g} where the robot allows "
+                         f"{robot.usage_limits[0]:g}–{robot.usage_limits[1]:g} ({robot.limits_description})")
 
 
 def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewards, where: str) -> None:
@@ -146,6 +147,7 @@ class StudySetup:
     settings: RefinementSettings
     demo_sha256: str
     demo_file: Path
+    offset: np.ndarray | None = None  # (3,) m: the robot frame's placement of the scaled demonstration (an arm's), else None
 
     @cached_property
     def demo_return(self) -> float:
@@ -153,6 +155,7 @@ class StudySetup:
         included), evaluated in demonstration coordinates with the WAM's links for contact (computed
         once: the figures and the summary both need it)."""
         demo = self.demo_rewards
-        unscaled = scaled_candidates(self.problem.candidates, 1.0 / self.scale, demo.obstacle.body_radius)
+        shifted = self.problem.candidates if self.offset is None else [c.shifted(-self.offset) for c in self.problem.candidates]
+        unscaled = scaled_candidates(shifted, 1.0 / self.scale, demo.obstacle.body_radius)
         rewards = evaluate_rewards(unscaled, demo.tool, demo.link_points)
         return float(self.problem.weigh(self.demo_tracked, rewards))

@@ -1,9 +1,10 @@
-"""From a WAM demonstration to a reward profile and an initial STIFF-FLOP policy (Sections IV-A, IV-B).
+"""From a WAM demonstration to a reward profile and an initial policy of the target robot (Sections IV-A, IV-B).
 
 1. Pinocchio FK of the demonstration on the shipped URDF: tool path y(t) and link points.
 2. Reward candidates (eq. 4 via-points, binary obstacle) along it → Ω^r (eq. 1) → profile μ̂^r(t) (eq. 2).
-3. Transfer: scale the path by the ratio of robot lengths, least-squares IK with a fixed tip
-   orientation, Ω^q fitted on [t, q] (eq. 1): the initial policy.
+3. Transfer: scale the path by the ratio of robot reaches (and, for an arm, place it in the arm's
+   base frame), the robot's IK along it (a continuum robot: least squares with a fixed tip
+   orientation; an arm: within its joint limits), Ω^q fitted on [t, q] (eq. 1): the initial policy.
 """
 
 from __future__ import annotations
@@ -13,9 +14,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from kinematics import ContinuumRobot, WamArm
+from kinematics.arm_robot import ArmRobot
+from kinematics.target import TargetRobot
 from policy import GMM, GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward, evaluate_rewards
 from studies.pipeline.demo import JointDemonstration
-from studies.errors import DemonstrationError, OptionError
+from studies.errors import DemonstrationError, InputError, OptionError, SceneError
 from studies.pipeline.scene import Scene
 
 MIN_TOOL_TRAVEL = 0.01  # m: a demonstration whose tool moves less than this has nothing to learn from
@@ -26,9 +29,53 @@ def path_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
-def make_robot(scene: Scene) -> ContinuumRobot:
-    return ContinuumRobot(scene.robot.modules, scene.robot.rest_length, scene.robot.body_radius,
-                          (scene.robot.min_stretch, scene.robot.max_stretch))
+def make_robot(scene: Scene) -> TargetRobot:
+    """The target robot that the scene's [robot] describes: a continuum robot, or an arm from a URDF."""
+    robot = scene.robot
+    if robot.urdf is None:
+        assert robot.modules is not None and robot.rest_length is not None  # (the scene checked it)
+        return ContinuumRobot(robot.modules, robot.rest_length, robot.body_radius, robot.stretch_range)
+    assert robot.tip_frame is not None
+    try:
+        return ArmRobot(robot.urdf, robot.tip_frame, robot.body_radius, dict(robot.locked),
+                        None if robot.start is None else np.array(robot.start))
+    except InputError as error:
+        raise SceneError(f"scene {scene.path}: [robot]: {error}") from None
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Demonstration coordinates → the robot's frame: y = scale · x + offset (offset None: 0)."""
+
+    scale: float
+    offset: np.ndarray | None = None  # (3,) m
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """Points (..., 3) in demonstration coordinates → the robot's frame (m)."""
+        scaled = self.scale * points
+        return scaled if self.offset is None else scaled + self.offset
+
+    def inverse(self, points: np.ndarray) -> np.ndarray:
+        """Points (..., 3) in the robot's frame → demonstration coordinates."""
+        return (points if self.offset is None else points - self.offset) / self.scale
+
+    def candidates(self, candidates: list, body_radius: float) -> list:
+        """The candidates in the robot's frame (:func:`scaled_candidates`, then shifted by the offset)."""
+        scaled = scaled_candidates(candidates, self.scale, body_radius)
+        return scaled if self.offset is None else [c.shifted(self.offset) for c in scaled]
+
+    def unplaced_candidates(self, candidates: list, body_radius: float) -> list:
+        """Candidates in the robot's frame back in demonstration coordinates."""
+        shifted = candidates if self.offset is None else [c.shifted(-self.offset) for c in candidates]
+        return scaled_candidates(shifted, 1.0 / self.scale, body_radius)
+
+
+def placement(scene: Scene, scale: float, path: np.ndarray) -> Placement:
+    """How a demonstration path (N, 3) goes into the robot's frame: × scale, and for an arm its
+    centroid moved to [robot] placement."""
+    if scene.robot.placement is None:
+        return Placement(scale)
+    return Placement(scale, np.array(scene.robot.placement) - scale * path.mean(axis=0))
 
 
 def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None, obstacle: tuple | None = None) -> list:
@@ -118,21 +165,49 @@ def fit_policy(t: np.ndarray, q: np.ndarray, components: int, seed: int = 0) -> 
     return GMMPolicy(GMM.fit(np.column_stack([t, q]), components, 1, seed=seed))
 
 
-def context_function(scene: Scene, demo: DemonstrationRewards, t: np.ndarray, scale: float):
+def context_function(scene: Scene, demo: DemonstrationRewards, t: np.ndarray, placed: Placement):
     """For a reward context other than time, a function giving each trial's own contexts (in
-    demonstration units: the robot's paths are scaled back by 1/scale); None for time alone."""
+    demonstration units: the robot's paths are taken back by ``placed.inverse``); None for time alone."""
     if scene.rewards.context == "time":
         return None
     kind, obstacle = scene.rewards.context, demo.obstacle
-    return lambda tracked: reward_context(kind, t, tracked / scale, obstacle)
+    return lambda tracked: reward_context(kind, t, placed.inverse(tracked), obstacle)
+
+
+TRANSFER_TOLERANCE = 1e-6  # m: the transfer's IK brings the tip this close to every point of the scaled path
+
+
+class TransferError(SceneError):
+    """A scaled (and placed) demonstration the target robot cannot follow."""
+
+
+def check_within_reach(scene: Scene, robot: TargetRobot, targets: np.ndarray, s: float | None = None) -> None:
+    """Refuse a path (N, 3) m whose farthest point from the robot's base is beyond its reach (to s)."""
+    distances = np.linalg.norm(targets, axis=1)
+    far = int(np.argmax(distances))
+    reach = robot.reach(s)
+    if distances[far] > reach:
+        raise TransferError(f"scene {scene.path}: the scaled demonstration puts step {far} at {distances[far]:.3f} m from the "
+                            f"robot's base, beyond its reach of {reach:.3f} m; move [robot] placement towards the base")
 
 
 def tip_transfer(
-    robot: ContinuumRobot, demo: DemonstrationRewards, wam_length: float, components: int, seed: int = 0
-) -> tuple[float, np.ndarray, GMMPolicy]:
-    """Step 3 for the tip: scale, least-squares IK (upright tip), Ω^q. Returns scale, q_ik (N, 3n), policy."""
-    scale = robot.total_length / wam_length
-    q_ik, residuals = robot.inverse_kinematics(scale * demo.tool)
-    if residuals.max() > 1e-6:
-        raise RuntimeError(f"transfer IK did not track the scaled demonstration (residual {residuals.max():.2e})")
-    return scale, q_ik, fit_policy(demo.t, q_ik, components, seed)
+    robot: TargetRobot, demo: DemonstrationRewards, wam_length: float, components: int, seed: int = 0,
+    scene: Scene | None = None,
+) -> tuple[Placement, np.ndarray, GMMPolicy]:
+    """Step 3 for the tip: scale (and place: ``scene``'s [robot] placement), the robot's IK, Ω^q.
+    Returns the placement, q_ik (N, n_q) and the policy."""
+    scale = robot.reach() / wam_length
+    placed = Placement(scale) if scene is None else placement(scene, scale, demo.tool)
+    targets = placed(demo.tool)
+    if scene is not None:
+        check_within_reach(scene, robot, targets)
+    q_ik, residuals = robot.follow_tip(targets)
+    if residuals.max() > TRANSFER_TOLERANCE:
+        worst = int(np.argmax(residuals))
+        if scene is None:
+            raise RuntimeError(f"transfer IK did not track the scaled demonstration (residual {residuals.max():.2e})")
+        raise TransferError(f"scene {scene.path}: the robot cannot bring its tip to the scaled demonstration with "
+                            f"{robot.limits_description}: at step {worst} it stays {residuals[worst] * 1e3:.3g} mm from "
+                            f"{np.round(targets[worst], 3).tolist()} m; move [robot] placement or start")
+    return placed, q_ik, fit_policy(demo.t, q_ik, components, seed)

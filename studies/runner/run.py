@@ -121,7 +121,7 @@ def _run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.rando
 def trial_log(study: Study, setup: StudySetup, runs: np.ndarray) -> TrialLog:
     """An empty record of the trials of ``runs``."""
     problem = setup.problem
-    body_points = 1 + problem.robot.n_modules * BODY_POINTS_PER_MODULE
+    body_points = problem.robot.body_point_count(BODY_POINTS_PER_MODULE)
     return TrialLog(runs, setup.settings.iterations, problem.t, body_points, len(problem.candidates),
                     snapshots=study.body_snapshots)
 

@@ -113,7 +113,7 @@ def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
         size = len(population[0])
         trials = problem.evaluate(np.concatenate(population))
         returns = _scores(problem, trials).reshape(settings.runs, size)
-        low, high = problem.robot.stretch_limits
+        low, high = problem.robot.usage_limits
         excess = (np.maximum(low - trials.stretch[:, 0], 0) + np.maximum(trials.stretch[:, 1] - high, 0)).reshape(settings.runs, size)
         f = np.where(np.isfinite(returns), -returns, LIMIT_PENALTY * (1 + excess))
         for es, candidates, values in zip(strategies, population, f):
