@@ -179,6 +179,10 @@ class MidpointSection(LockedSection):
     lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
     tip_position: tuple | None = scene_field(xyz, None)  # (x, y, z) robot frame, metres: the locked tip (default: the start's)
     tip_angles: tuple | None = scene_field(angles, None)  # (θ1, θ2) radians: a continuum robot's locked tip axis (default: the start's)
+    placement: tuple | None = scene_field(xyz, None)  # m, an arm's base frame: the tracked point's scaled path's centroid (default [robot]'s)
+    # robot frame / demonstration frame for the tracked point's path (default: the body's length to it / the
+    # demonstrator's reach); an arm's point with its tip locked moves within much less than its length from the base
+    scale: float | None = scene_field(within(positive, 1e-3, 100), None)
 
 
 def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
@@ -197,7 +201,12 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
                                    obstacle=(m.obstacle_center, m.obstacle_radius), components=spec.reward_components)
     scale = robot.reach(s) / inputs.arm.reach()  # the body's length to the tracked point / WAM reach
-    placed = placement(scene, scale, demo_rewards.tool)
+    scale = scale if getattr(m, "scale", None) is None else m.scale
+    where = getattr(m, "placement", None)  # (a tip-locked study's section may have none)
+    if where is not None and not scene.robot.is_arm:
+        raise SceneError(f"scene {scene.path}: [{section_name}] placement places the path in an arm's frame; a continuum "
+                         f"robot's path is not placed (leave it out)")
+    placed = placement(scene, scale, demo_rewards.tool, where)
     targets = placed(demo_rewards.tool)
     travel = scale * path_length(demo_rewards.tool)
     if travel < MIN_TRACKED_TRAVEL:
@@ -205,7 +214,7 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
                           f"demonstration scaled to it (by s·L0 / reach = {scale:.3g}) travels {travel:.2g} m, less than "
                           f"{MIN_TRACKED_TRAVEL * 1e3:g} mm; choose a point farther along the body")
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
-    if scene.robot.placement is not None:
+    if placed.offset is not None:
         check_within_reach(scene, robot, targets)
     locked = make_lock(robot)
     if locked.dim >= robot.n_q:

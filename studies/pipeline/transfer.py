@@ -70,12 +70,13 @@ class Placement:
         return scaled_candidates(shifted, 1.0 / self.scale, body_radius)
 
 
-def placement(scene: Scene, scale: float, path: np.ndarray) -> Placement:
+def placement(scene: Scene, scale: float, path: np.ndarray, where: tuple | None = None) -> Placement:
     """How a demonstration path (N, 3) goes into the robot's frame: × scale, and for an arm its
-    centroid moved to [robot] placement."""
-    if scene.robot.placement is None:
+    centroid moved to ``where`` (m, the robot's base frame; default [robot] placement)."""
+    where = scene.robot.placement if where is None else where
+    if where is None:
         return Placement(scale)
-    return Placement(scale, np.array(scene.robot.placement) - scale * path.mean(axis=0))
+    return Placement(scale, np.array(where) - scale * path.mean(axis=0))
 
 
 def demo_candidates(scene: Scene, viapoints=None, keep: tuple | None = None, obstacle: tuple | None = None) -> list:
