@@ -170,7 +170,7 @@ def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int
             _discs(axis, body, per_module, problem.robot.body_radius, color, 0.6)
         handles += [lines.Line2D([], [], color=color, lw=2.0, label=f"{label}: tracked point"),
                     lines.Line2D([], [], color=color, lw=0.8, alpha=0.45, marker="o", markerfacecolor="none",
-                                 label=f"{label}: body, module ends")]
+                                 label=f"{label}: body, {problem.robot.segment_name} ends")]
     axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2)
     handles.append(lines.Line2D([], [], color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)"))
     points = np.array([v.point for v in problem.viapoints]).reshape(-1, 3)

@@ -1,0 +1,177 @@
+"""The target-robot interface on both robots, the arm's transfer and locks, and bad arm input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from kinematics import ContinuumRobot
+from kinematics.arm_robot import ArmRobot
+from kinematics.serial_arm import ArmError
+from kinematics.target import TargetRobot
+from nullspace.projection import NullspaceIntegrator
+from nullspace.tasks import LOCKS, TipAxisTask, TipFrameTask, TipPositionTask
+from studies.cli import main
+from studies.errors import InputError
+
+DATA = Path(__file__).resolve().parents[1] / "kinematics" / "data"
+SCENES = Path(__file__).resolve().parents[1] / "studies" / "scenes"
+READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+def panda() -> ArmRobot:
+    return ArmRobot(DATA / "panda.urdf", "panda_hand", 0.04, {"panda_finger_joint1": 0.02}, READY)
+
+
+def robots() -> list[tuple[TargetRobot, np.ndarray]]:
+    """Each robot with a configuration away from its start."""
+    continuum = ContinuumRobot()
+    rng = np.random.default_rng(3)
+    return [(continuum, continuum.start() + 0.02 * rng.normal(size=continuum.n_q)),
+            (panda(), READY + 0.2 * rng.normal(size=7))]
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_interface_points_body_probe_and_jacobians(index):
+    robot, q = robots()[index]
+    tip = robot.tip_parameter
+    body = robot.body_points(q, 4)
+    assert body.shape == (robot.body_point_count(4), 3)
+    assert np.allclose(robot.point(q, tip), robot.tip_position(q), atol=1e-12)  # the tip is s = tip_parameter
+    assert np.allclose(robot.point(q, 0.0), body[0], atol=1e-12)
+    s = 0.4 * tip
+    point, jacobian = robot.point_and_jacobian(q, s)
+    step = 1e-6
+    numeric = np.column_stack([(robot.point(q + step * e, s) - robot.point(q - step * e, s)) / (2 * step)
+                               for e in np.eye(robot.n_q)])
+    assert np.allclose(jacobian, numeric, atol=1e-6)
+    center = point + np.array([0.05, 0.0, 0.0])
+    tracked, distance = robot.probe(q, s, center[None], 4)
+    assert np.allclose(tracked, point, atol=1e-12)
+    starts, ends = body[:-1], body[1:]  # the polyline through body_points(q, 4): its nearest point to the centre
+    along = np.clip(np.sum((center - starts) * (ends - starts), axis=1) / np.sum((ends - starts) ** 2, axis=1), 0, 1)
+    nearest = np.linalg.norm(starts + along[:, None] * (ends - starts) - center, axis=1).min()
+    assert distance[0] == pytest.approx(nearest, abs=1e-12)
+    symbol = ca.SX.sym("q", robot.n_q)
+    position, rotation = robot.symbolic_tip(symbol)
+    evaluate = ca.Function("tip", [symbol], [position, rotation])
+    p, R = (np.array(v) for v in evaluate(q))
+    assert np.allclose(p.ravel(), robot.tip_position(q)) and np.allclose(R, robot.tip_rotation(q))
+    assert bool(robot.within_limits(robot.start()))
+    low, high = robot.usage_limits
+    assert np.all((robot.limit_usage(robot.start()) >= low) & (robot.limit_usage(robot.start()) <= high))
+
+
+def test_arm_limit_usage_is_the_fraction_of_each_range():
+    arm = panda()
+    assert np.allclose(arm.limit_usage(arm.lower), 0) and np.allclose(arm.limit_usage(arm.upper), 1)
+    beyond = arm.upper.copy()
+    beyond[3] += 0.01
+    assert not arm.within_limits(beyond) and arm.limit_usage(beyond)[3] > 1
+
+
+def test_arm_transfer_follows_a_path_within_the_joint_limits():
+    arm = panda()
+    start = arm.tip_position(arm.start())
+    path = start + np.linspace(0, 1, 40)[:, None] * np.array([0.1, 0.25, -0.1])
+    q, residuals = arm.follow_tip(path)
+    assert residuals.max() < 1e-6
+    assert np.all(arm.within_limits(q))
+    assert np.abs(np.diff(q, axis=0)).max() < 0.2  # step by step, no jump between branches
+
+
+@pytest.mark.parametrize("lock", ["tip_position", "tip_pose", "tip_frame"])
+def test_panda_lock_drift_stays_below_a_micrometre(lock):
+    arm = panda()
+    task = LOCKS[lock](arm, None, None)
+    assert isinstance(task, {"tip_position": TipPositionTask, "tip_pose": TipAxisTask, "tip_frame": TipFrameTask}[lock])
+    integrator = NullspaceIntegrator(task)
+    rng = np.random.default_rng(0)
+    velocities = 0.3 * rng.normal(size=(3, 100, arm.n_q))
+    q, errors, refused = integrator.integrate(np.broadcast_to(arm.start(), (3, arm.n_q)), velocities, 0.01)
+    drift = task.drift(errors)
+    assert max(float(v.max()) for v in drift.values()) <= 1e-6
+    assert np.ptp(q[:, :, 0]) > 1e-3  # the arm moved in the lock's nullspace
+
+
+def test_arm_refuses_tilt_angles_and_a_lock_it_cannot_hold():
+    with pytest.raises(InputError, match="leave \\[midpoint\\] tip_angles out"):
+        LOCKS["tip_pose"](panda(), None, np.zeros(2))
+    with pytest.raises(InputError, match="tip angles give its axis only"):
+        LOCKS["tip_frame"](ContinuumRobot(), np.array([0, 0, 0.3]), np.zeros(2))
+
+
+def test_arm_start_outside_the_limits_is_one_line():
+    with pytest.raises(ArmError, match="panda_joint4 = 0 not in") as error:
+        ArmRobot(DATA / "panda.urdf", "panda_hand", 0.04, start=np.zeros(7))
+    assert "\n" not in str(error.value)
+
+
+def scene_text(**replace: str) -> str:
+    text = (SCENES / "ur5.toml").read_text().replace('file = "../data/wam_demo.csv"',
+                                                      f'file = "{SCENES.parent / "data" / "wam_demo.csv"}"')
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
+@pytest.mark.parametrize("replace, message", [
+    ({'tip_frame = "tool0"': 'tip_frame = "tool9"'}, "has no frame 'tool9'"),
+    ({"placement = [0.45, 0.1, 0.3]": "placement = [2.0, 0.1, 0.3]"}, "beyond its reach of 1.329 m"),
+    ({"start = [0.0, -1.571, 1.571, -1.571, -1.571, 0.0]": "start = [0.0, -1.571, 4.0, -1.571, -1.571, 0.0]"},
+     "elbow_joint = 4 not in"),
+    ({"placement = [0.45, 0.1, 0.3]": "placement = [0.45, 0.1, 0.3]\nmodules = 3"}, "do not apply to an arm"),
+])
+def test_bad_arm_scenes_exit_2_with_one_line(tmp_path, capfd, replace, message):
+    scene = tmp_path / "arm.toml"
+    scene.write_text(scene_text(**{k.replace("\\n", "\n"): v for k, v in replace.items()}))
+    status = main(["study", "tip", "--scene", str(scene), "--runs", "2", "--iterations", "2", "--out", str(tmp_path / "out"),
+                   "--no-rrd", "--no-figures", "--quiet"])
+    err = capfd.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and message in err, err
+
+
+def test_a_six_d_lock_on_a_six_joint_arm_is_refused(tmp_path, capfd):
+    scene = tmp_path / "arm.toml"
+    midpoint = (SCENES / "panda.toml").read_text().split("[midpoint]")[1].replace('lock = "tip_position"', 'lock = "tip_frame"')
+    scene.write_text(scene_text() + "\n[midpoint]" + midpoint.replace("point = 3.5", "point = 3.0"))
+    status = main(["study", "midpoint", "--scene", str(scene), "--runs", "2", "--iterations", "2", "--out",
+                   str(tmp_path / "out"), "--no-rrd", "--no-figures", "--quiet"])
+    err = capfd.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "leaving no motion for the tracked point" in err, err
+
+
+TOY_ARM = """<?xml version="1.0"?>
+<robot name="toy3">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="l3"/><link name="hand"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 0 1"/><limit lower="-2.9" upper="2.9" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.05"/>
+    <axis xyz="0 1 0"/><limit lower="-2.0" upper="2.0" effort="1" velocity="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="l3"/><origin xyz="0 0 0.45"/>
+    <axis xyz="0 1 0"/><limit lower="-2.6" upper="2.6" effort="1" velocity="1"/></joint>
+  <joint name="j4" type="revolute"><parent link="l3"/><child link="hand"/><origin xyz="0.4 0 0"/>
+    <axis xyz="0 1 0"/><limit lower="-2.6" upper="2.6" effort="1" velocity="1"/></joint>
+  <link name="tool"/>
+  <joint name="tool_joint" type="fixed"><parent link="hand"/><child link="tool"/><origin xyz="0.1 0 0"/></joint>
+</robot>
+"""
+
+
+@pytest.mark.slow
+def test_an_arm_written_here_runs_the_tip_study_from_a_scene_alone(tmp_path):
+    (tmp_path / "toy.urdf").write_text(TOY_ARM)
+    scene = tmp_path / "toy.toml"
+    scene.write_text(scene_text(**{'urdf = "ur5"': 'urdf = "toy.urdf"', 'tip_frame = "tool0"': 'tip_frame = "tool"',
+                                   "start = [0.0, -1.571, 1.571, -1.571, -1.571, 0.0]": "start = [0.0, 0.3, 1.2, 0.3]",
+                                   "placement = [0.45, 0.1, 0.3]": "placement = [0.5, 0.0, 0.45]"}))
+    out = tmp_path / "out"
+    assert main(["study", "tip", "--scene", str(scene), "--runs", "4", "--iterations", "40", "--out", str(out),
+                 "--no-rrd", "--no-figures", "--quiet"]) == 0
+    import json
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["claims"]["runs_within_limits"] == 4 and summary["claims"]["runs_contact_free"] == 4
