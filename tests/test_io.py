@@ -127,15 +127,15 @@ def test_every_json_the_project_writes_is_strict(tmp_path):
     assert read_json(strict_json({"x": 1.5, "y": None})) == {"x": 1.5, "y": None}
 
 
-def _abort(payload):
-    os.abort()  # as the C++ allocator does when an address-space limit leaves it no memory
+def _killed(payload):
+    os.kill(os.getpid(), signal.SIGKILL)  # as the kernel's OOM killer does
 
 
 def _short_of_memory(payload):
     raise MemoryError
 
 
-@pytest.mark.parametrize("task, message", [(_abort, "the process writing the outputs was killed by SIGABRT"),
+@pytest.mark.parametrize("task, message", [(_killed, "the process writing the outputs was killed by SIGKILL"),
                                            (_short_of_memory, "the memory ran out")])
 def test_a_helper_stopped_by_the_machines_limits_is_a_resource_error_not_a_bug(task, message):
     from studies.resources import ResourceError
