@@ -32,14 +32,24 @@ to regenerate the suite (a test checks every shipped suite scene against the sam
     python -m studies.tools.make_scenes --held-out DIR --random 12 --seed 1  # 12 random recipes that pass
 
 to make scenes the suite never saw, for checking that a rule or a setting chosen on the suite
-holds elsewhere. The checks do not tell whether a scene's claims can be reached at all (that would
+holds elsewhere. With ``--urdf`` (a shipped arm's name such as ``panda`` or ``ur5``, or a URDF path),
+``--tip-frame`` and ``--placement`` (and ``--start``, ``--locked``, ``--body-radius`` as needed), the
+held-out or random recipes are made for that arm instead (:class:`ArmTarget`): the same
+demonstrations and the same checks, against the arm's transferred motion (its chain polyline for
+the body, s along it for the arcs); an arm's scene has the tip study's obstacle and no [midpoint]
+(a tip-locked study on an arm needs a tracked point and a lock chosen for that arm):
+
+    python -m studies.tools.make_scenes --held-out DIR --random 4 --seed 7 --urdf panda --tip-frame panda_hand \
+        --placement 0.45,0,0.35 --start=0,-0.785,0,-2.356,0,1.571,0.785 --locked panda_finger_joint1=0.02
+ The checks do not tell whether a scene's claims can be reached at all (that would
 take a witness policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
 aimed at the claims themselves, is the practical test (docs/record/ has what it found).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,15 +59,41 @@ from kinematics.errors import InputError
 from policy import ObstacleReward
 from studies.tools.make_demo import make_demonstration, write_csv
 from studies.builtin.midpoint import STUDY as MIDPOINT
-from studies.pipeline.scene import PACKAGE_DIR
+from studies.pipeline.scene import PACKAGE_DIR, SHIPPED_URDFS
 from studies.pipeline.setup import StudySpec
 from studies.builtin.tip import STUDY as TIP
+from studies.pipeline.transfer import Placement, make_robot
 
 LINK_RADIUS = 0.04  # m: the WAM links grown for the demonstration's contact check
 OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-point
 MIDPOINT_RADIUS = 0.035  # m: the midpoint study's obstacle (demonstration coordinates)
 CONTACT_STEPS = (4, 20)  # transferred body in contact for this many of the 200 steps (paper.toml: 9)
 ROOM = 1 / 3  # the transferred path passes each relevant via-point at least this share of the demonstration's distance
+
+
+@dataclass(frozen=True)
+class ArmTarget:
+    """A serial arm as the target robot of a recipe: the [robot] keys of its scenes (``studies.pipeline.scene.Robot``)."""
+
+    urdf: str  # a shipped robot's name ("panda", "ur5": kinematics/data/<name>.urdf) or a URDF path
+    tip_frame: str
+    placement: tuple  # (x, y, z) m, the arm's base frame: where the scaled demonstration's centroid goes
+    start: tuple | None = None  # joint values (rad or m); default: the middle of each joint's range
+    locked: tuple = ()  # ((joint name, value), ...): joints off the chain to the tip held still
+    body_radius: float = 0.04  # m: the links' radius around the chain polyline
+
+    @property
+    def shipped(self) -> bool:
+        return "/" not in self.urdf and not self.urdf.endswith(".urdf") and (SHIPPED_URDFS / f"{self.urdf}.urdf").is_file()
+
+    @property
+    def label(self) -> str:
+        """The arm's name in scene names: the shipped name, or the URDF file's stem."""
+        return self.urdf if self.shipped else Path(self.urdf).stem
+
+    def urdf_value(self, scenes: Path) -> str:
+        """[robot] urdf as a scene in ``scenes`` writes it: the shipped name, or the path relative to that folder."""
+        return self.urdf if self.shipped else Path(os.path.relpath(Path(self.urdf).resolve(), scenes.resolve())).as_posix()
 
 
 @dataclass(frozen=True)
@@ -74,6 +110,13 @@ class Recipe:
     modules: int = 3
     rest_length: float = 0.1
     midpoint_contact_at: int = 2
+    arm: ArmTarget | None = None  # the target robot: this arm instead of a continuum robot of ``modules``
+
+
+def for_arm(recipe: Recipe, arm: ArmTarget) -> Recipe:
+    """The same recipe (via-points, demonstration, obstacle radius and timing) with ``arm`` as the target
+    robot, named ``<name>_<arm>`` (a four-module recipe's suffix dropped: modules mean nothing to an arm)."""
+    return replace(recipe, name=f"{recipe.name.removesuffix('_four_modules')}_{arm.label}", arm=arm)
 
 
 RECIPES = (
@@ -129,9 +172,10 @@ def random_recipe(name: str, rng: np.random.Generator) -> Recipe:
                   modules=4 if four else 3, rest_length=0.075 if four else 0.1, midpoint_contact_at=int(rng.integers(2, 4)))
 
 
-def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100) -> list[Path]:
+def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100, arm: ArmTarget | None = None) -> list[Path]:
     """Up to ``count`` scenes from :func:`random_recipe` that pass the checks, written into
-    ``root/scenes`` and ``root/data`` (rejected recipes leave nothing behind), from ``attempts`` draws."""
+    ``root/scenes`` and ``root/data`` (rejected recipes leave nothing behind), from ``attempts`` draws;
+    with ``arm``, for that arm (:func:`for_arm`: the same draws as without it, for the same seed)."""
     if count < 1 or attempts < count:
         raise ValueError(f"need 1 <= count <= attempts, got count {count} and attempts {attempts}")
     rng = np.random.default_rng(seed)
@@ -140,6 +184,8 @@ def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100) -
         if len(made) == count:
             break
         recipe = random_recipe(f"random_{seed}_{attempt}", rng)
+        if arm is not None:
+            recipe = for_arm(recipe, arm)
         try:
             made.append(make_scene(recipe, root))
         except (RuntimeError, InputError) as error:  # a failed check, or a scene a study refuses (module lengths, say)
@@ -157,6 +203,59 @@ def waypoints(recipe: Recipe) -> np.ndarray:
 
 def _list(values) -> str:
     return "[" + ", ".join(f"{v:.4f}" for v in values) + "]"
+
+
+def _arm_robot_text(arm: ArmTarget, scenes: Path) -> str:
+    """An arm's [robot] section, for a scene written into ``scenes``."""
+    lines = ["[robot]", f'urdf = "{arm.urdf_value(scenes)}"', f'tip_frame = "{arm.tip_frame}"']
+    if arm.locked:
+        lines.append("locked = { " + ", ".join(f"{name} = {value!r}" for name, value in arm.locked) + " }")
+    if arm.start is not None:
+        lines.append(f"start = [{', '.join(repr(float(v)) for v in arm.start)}]")
+    lines += [f"placement = {_list(arm.placement)}", f"body_radius = {arm.body_radius!r}"]
+    return "\n".join(lines)
+
+
+def arm_scene_text(recipe: Recipe, obstacle: tuple, scenes: Path) -> str:
+    """The scene TOML of an arm's recipe with the tip study's obstacle ((center, radius),
+    demonstration coordinates), to be written into ``scenes``."""
+    assert recipe.arm is not None
+    viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
+                          for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
+    return f'''# Scene {recipe.name}, made by `python -m studies.tools.make_scenes --urdf ...` (see that module): built like
+# paper.toml for the arm {recipe.arm.label} (tip frame {recipe.arm.tip_frame}), with the tip study's obstacle against
+# the transferred body while the tip passes via-point {recipe.contact_at}.
+name = "{recipe.name}"
+
+[demonstration]
+file = "../data/{recipe.name}.csv"
+link_radius = {LINK_RADIUS}
+
+[rewards]
+alpha = 20.0
+components = 5
+context = "time"
+viapoints = [
+{viapoints}
+]
+
+[obstacle]
+center = {_list(obstacle[0])}
+radius = {obstacle[1]:.4f}
+
+{_arm_robot_text(recipe.arm, scenes)}
+
+[policy]
+time_steps = 200
+components = 3
+
+[refinement]
+best = 10
+initial_exploration = 0.01
+min_exploration = 0.005
+runs = 30
+iterations = 300
+'''
 
 
 def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple) -> str:
@@ -241,7 +340,7 @@ def _placements(setup, evaluation, step: int, arcs: np.ndarray, radius: float):
     speed = [np.linalg.norm(robot.point(q[min(step + 1, len(q) - 1)], s) - robot.point(q[max(step - 1, 0)], s)) for s in arcs]
     for s in np.asarray(arcs)[np.argsort(speed, kind="stable")[::-1]]:
         point = robot.point(q[step], s)
-        tangent = robot.point(q[step], min(s + 0.05, robot.n_modules)) - robot.point(q[step], s - 0.05)
+        tangent = robot.point(q[step], min(s + 0.05, robot.tip_parameter)) - robot.point(q[step], s - 0.05)
         tangent /= np.linalg.norm(tangent)
         motion = robot.point(q[min(step + 1, len(q) - 1)], s) - robot.point(q[max(step - 1, 0)], s)
         motion -= (motion @ tangent) * tangent
@@ -263,9 +362,10 @@ def place_obstacle(path: Path, study, arcs: np.ndarray, radius: float, contact_a
     scaled = radius * setup.scale
     links = setup.demo_rewards.link_points
     body_radius = setup.problem.robot.body_radius
+    placed = Placement(setup.scale, setup.offset)
     for center in _placements(setup, evaluation, step, arcs, scaled):
-        obstacle = (tuple(np.round(center / setup.scale, 4)), radius)
-        in_robot = ObstacleReward(np.array(obstacle[0]) * setup.scale, scaled, body_radius)
+        obstacle = (tuple(np.round(placed.inverse(center), 4)), radius)
+        in_robot = ObstacleReward(placed(np.array(obstacle[0])), scaled, body_radius)
         in_demo = ObstacleReward(np.array(obstacle[0]), radius, LINK_RADIUS)
         contact = np.flatnonzero(in_robot.clearance(setup.problem.body(evaluation)[0]) <= 0)
         if (in_demo.clearance(links).min() > 0 and CONTACT_STEPS[0] <= len(contact) <= CONTACT_STEPS[1]
@@ -301,8 +401,9 @@ def check_study(study, path: Path, contact_at: int, transferred: tuple | None = 
     return problems
 
 
-def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -> list[str]:
-    """Every check of a suite scene; an empty list when it passes."""
+def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int | None = 2) -> list[str]:
+    """Every check of a suite scene; an empty list when it passes. ``midpoint_contact_at`` None: a
+    scene without [midpoint] (an arm's), whose tip study alone is checked."""
     scene = TIP.load_scene(path)
     transferred = _transferred(TIP, path)
     setup = transferred[0]
@@ -314,7 +415,8 @@ def check_scene(path: Path, contact_at: int = 2, midpoint_contact_at: int = 2) -
     for i, d in enumerate(distance[1:], start=2):
         if not 0.02 < d < 0.04:
             problems.append(f"the demonstration passes {d:.3f} m from via-point {i} (expected 0.02–0.04)")
-    return problems + check_study(TIP, path, contact_at, transferred) + check_study(MIDPOINT, path, midpoint_contact_at)
+    problems += check_study(TIP, path, contact_at, transferred)
+    return problems if midpoint_contact_at is None else problems + check_study(MIDPOINT, path, midpoint_contact_at)
 
 
 def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
@@ -326,6 +428,16 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
     write_csv(root / "data" / f"{recipe.name}.csv", t, joints)
     path = root / "scenes" / f"{recipe.name}.toml"
     far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the other obstacle is placed
+    if recipe.arm is not None:
+        path.write_text(arm_scene_text(recipe, far, path.parent))
+        tip = make_robot(TIP.load_scene(path)).tip_parameter  # s of the tip: the arm's chain segments
+        tip_obstacle = place_obstacle(path, TIP, tip * np.array([0.75, 0.7, 0.8, 0.65, 0.85, 0.6, 0.9]), recipe.radius,
+                                      recipe.contact_at)
+        path.write_text(arm_scene_text(recipe, tip_obstacle, path.parent))
+        problems = check_scene(path, recipe.contact_at, None)
+        if problems:
+            raise RuntimeError(f"{recipe.name}: " + "; ".join(problems))
+        return path
     path.write_text(scene_text(recipe, far, far))
     n = recipe.modules
     tip_obstacle = place_obstacle(path, TIP, n * np.array([0.75, 0.7, 0.8, 0.65, 0.85, 0.6, 0.9]), recipe.radius,
@@ -340,6 +452,45 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
     return path
 
 
+def _floats(text: str, what: str, count: int | None = None) -> tuple:
+    """``"a,b,c"`` → (a, b, c), finite; raises ValueError saying what was expected."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or (count is not None and len(values) != count) or not np.all(np.isfinite(values)):
+        raise ValueError(f"{what} must be {count or 'some'} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def _locked(texts: list[str]) -> tuple:
+    """``["name=value", ...]`` → ((name, value), ...)."""
+    pairs = []
+    for text in texts:
+        name, _, value = text.partition("=")
+        if not name.strip() or not value:
+            raise ValueError(f"--locked must be JOINT=VALUE (radians or metres), got {text!r}")
+        pairs.append((name.strip(), _floats(value, f"--locked {name.strip()}", 1)[0]))
+    return tuple(pairs)
+
+
+def arm_from_arguments(args) -> ArmTarget | None:
+    """The :class:`ArmTarget` of ``--urdf`` and its keys, or None without ``--urdf``; raises ValueError."""
+    if args.urdf is None:
+        given = [flag for flag, value in (("--tip-frame", args.tip_frame), ("--placement", args.placement), ("--start", args.start),
+                                          ("--locked", args.locked), ("--body-radius", args.body_radius)) if value]
+        if given:
+            raise ValueError(f"{', '.join(given)} describe an arm: give --urdf too")
+        return None
+    if not args.tip_frame or args.placement is None:
+        raise ValueError("--urdf needs --tip-frame FRAME and --placement X,Y,Z (the arm's base frame, metres)")
+    radius = 0.04 if args.body_radius is None else args.body_radius
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"--body-radius must be a positive length in metres, got {radius}")
+    return ArmTarget(args.urdf, args.tip_frame, _floats(args.placement, "--placement", 3),
+                     None if args.start is None else _floats(args.start, "--start"), _locked(args.locked or []), radius)
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -349,14 +500,29 @@ if __name__ == "__main__":
     parser.add_argument("--random", type=int, metavar="N",
                         help="with --held-out DIR: write N random scenes (random_recipe, checked the same way) instead")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random recipes (default 0)")
+    arm = parser.add_argument_group("an arm as the target robot (with --held-out DIR)")
+    arm.add_argument("--urdf", help="a shipped arm's name (panda, ur5) or a URDF path: the scenes' target robot")
+    arm.add_argument("--tip-frame", help="the arm's tip frame (a link name of the URDF)")
+    arm.add_argument("--placement", metavar="X,Y,Z", help="m, the arm's base frame: where the scaled demonstration's centroid goes")
+    arm.add_argument("--start", metavar="Q1,Q2,...", help="the arm's start configuration (default: mid-range); "
+                                                           "write --start=-0.1,... when it starts with a minus sign")
+    arm.add_argument("--locked", action="append", metavar="JOINT=VALUE", help="a joint off the chain held still (repeat for several)")
+    arm.add_argument("--body-radius", type=float, help="m, the links' radius around the chain polyline (default 0.04)")
     args = parser.parse_args()
+    try:
+        target = arm_from_arguments(args)
+    except ValueError as error:
+        parser.error(str(error))
+    if target is not None and args.held_out is None:
+        parser.error("--urdf needs --held-out DIR: arm scenes are not written into the shipped suite")
     if args.random is not None:
         if args.random < 1:
             parser.error(f"--random N needs a positive number of scenes, got {args.random}")
         if args.held_out is None:
             parser.error("--random N needs --held-out DIR: random scenes are not written into the shipped suite")
-        for path in make_random_scenes(args.held_out, args.random, args.seed):
+        for path in make_random_scenes(args.held_out, args.random, args.seed, arm=target):
             print(f"wrote {path}")
     else:
-        for recipe in HELD_OUT if args.held_out else RECIPES:
+        recipes = HELD_OUT if args.held_out else RECIPES
+        for recipe in recipes if target is None else [for_arm(r, target) for r in recipes]:
             print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")
