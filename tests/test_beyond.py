@@ -168,22 +168,24 @@ def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_
     problem = setup.problem
     objective = ClaimsObjective(setup, "both")
     theta0 = problem.policy.encode()
-    ratio, penetration, free, drift = objective.parts(problem.evaluate(theta0[None]))
+    ratio, penetration, free, beyond, drift = objective.parts(problem.evaluate(theta0[None]))
     relevant = np.flatnonzero(problem.relevant_viapoints())
     demo = problem.viapoint_distances(setup.demo_tracked)[relevant]
     initial = problem.viapoint_distances(problem.evaluate(theta0[None]).tracked)[0, relevant]
     assert ratio[0] == pytest.approx(np.max(initial / np.minimum(demo, initial)), rel=1e-12) and ratio[0] >= 1
-    assert penetration[0] > 0 and not free[0] and drift is None
+    assert penetration[0] > 0 and not free[0] and drift is None and beyond[0] == 0
     from studies.pipeline.refinement import exploration_units
 
     thetas = theta0 + 0.03 * exploration_units(problem) * np.random.default_rng(2).normal(size=(40, len(theta0)))
     trials = problem.evaluate(thetas)
-    ratio, penetration, free, _ = objective.parts(trials)
+    ratio, penetration, free, beyond, _ = objective.parts(trials)
     assert 0 < free.sum() < 40  # both kinds among them
     np.testing.assert_array_equal(penetration == 0, free)
     closest = problem.viapoint_distances(trials.tracked)[:, relevant]
-    expected = np.all(closest < demo, axis=1) & np.all(closest < initial, axis=1) & free
-    np.testing.assert_array_equal(objective.meets(ratio, free, None), expected)
+    within = problem.within_limits(trials)
+    np.testing.assert_array_equal(beyond == 0, within)
+    expected = np.all(closest < demo, axis=1) & np.all(closest < initial, axis=1) & free & within
+    np.testing.assert_array_equal(objective.meets(ratio, free, beyond, None), expected)
     with pytest.raises(OptionError, match="--against must be one of"):
         ClaimsObjective(setup, "nearest")
 
@@ -205,7 +207,8 @@ def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
         trial = problem.evaluate(np.array(restart.theta)[None])
         closest = problem.viapoint_distances(trial.tracked)[0, relevant]
         drift = max(float(np.max(v)) for k, v in trial.drift.items() if k != "refused_steps")
-        holds = bool(problem.contact_free(problem.body(trial))[0] and drift <= 1e-6 and np.all(closest < initial))
+        holds = bool(problem.contact_free(problem.body(trial))[0] and problem.within_limits(trial)[0] and drift <= 1e-6
+                     and np.all(closest < initial))
         assert holds == restart.meets_claims
         np.testing.assert_allclose(closest, restart.closest_m, rtol=1e-12)
         assert restart.rollouts == 150 and (restart.first_meeting_rollout is not None) >= restart.meets_claims

@@ -5,18 +5,23 @@ contact. Where a rule misses a claim, either no policy of the same Θ meets it (
 or the rule does not find one. The probe tells them apart with CMA-ES (the ``cma`` package) on an
 objective made of the claims, from the transferred policy, lexicographic in effect:
 
-    f(Θ) = max_j d*_j(Θ) / d̄_j + [P(Θ) > 0] · (100 + 1000 · P(Θ)) + 10⁶ · max(0, drift(Θ) − 10⁻⁶)
+    f(Θ) = max_j d*_j(Θ) / d̄_j + [P(Θ) > 0] · (100 + 1000 · P(Θ)) + [E(Θ) > 0] · (10⁴ + 10⁵ · E(Θ))
+           + 10⁶ · max(0, drift(Θ) − 10⁻⁶)
 
 - P: the body's penetration of the obstacles, Σ_t Σ_o max(0, −clearance_o(t)) in metres (0 when
   contact-free); any contact costs more than any pass ratio (CMA-ES ranks: every contact-free
   policy ranks above every one in contact), and less penetration is better among those;
+- E: how far the motion goes beyond the robot's limits, the largest excess of its limit usage over
+  the steps (rest lengths of a continuum module's arc length, fractions of an arm joint's range;
+  0 within them); a motion beyond them ranks below every motion within them, as in a study, whose
+  claims count a run only where it stays within the limits;
 - d*_j: the closest approach of the tracked point to relevant via-point j (the claims' measure),
   d̄_j its target: the smaller of the demonstration's and the initial policy's (``against="both"``,
   the tip study's claims) or the initial policy's (``"initial"``, the tip-locked studies' claims);
 - drift: a locked task's largest drift (tip-locked studies only; the claims allow 10⁻⁶).
 
-A policy meets the claims exactly when it is contact-free, within the drift and f < 1 without the
-penalties: every max ratio below 1. Each restart is one CMA-ES run (restarts in lockstep, one
+A policy meets the claims exactly when it is contact-free, within the robot's limits, within the
+drift and f < 1 without the penalties: every max ratio below 1. Each restart is one CMA-ES run (restarts in lockstep, one
 batched evaluation per generation) with its own seed; the probe reports per restart the best
 policy found, whether it meets the claims, and when it first did. A restart that meets them is a
 witness: the claim is within reach of Θ. None meeting them in a long budget (thousands of
@@ -41,6 +46,8 @@ from studies.pipeline.setup import StudySetup
 
 CONTACT_OFFSET = 100.0  # any contact: more than any pass ratio
 CONTACT_WEIGHT = 1e3  # per metre of penetration, among policies in contact
+LIMITS_OFFSET = 1e4  # any motion beyond the robot's limits: more than any contact
+LIMITS_WEIGHT = 1e5  # per unit of limit usage beyond the limits
 DRIFT_LIMIT = 1e-6  # the tip-locked claims' drift bound (m and rad)
 DRIFT_WEIGHT = 1e6
 AGAINST = ("both", "initial", "demo")
@@ -51,6 +58,7 @@ class RestartResult:
     seed: int
     meets_claims: bool
     contact_free: bool
+    within_limits: bool  # the robot within its limits at every step (a witness must be)
     closest_m: list[float]  # (relevant via-points,) closest approach of the best policy found
     ratio: float  # max_j d*_j / d̄_j of that policy
     penetration_m: float
@@ -93,8 +101,9 @@ class ClaimsObjective:
         self.initial = problem.viapoint_distances(problem.evaluate(problem.policy.encode()[None]).tracked)[0, self.relevant]
         self.target = {"both": np.minimum(self.demo, self.initial), "initial": self.initial, "demo": self.demo}[against]
 
-    def parts(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """Per policy (B,): the worst pass ratio, the penetration (m), contact-free, the drift (or None)."""
+    def parts(self, trials: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Per policy (B,): the worst pass ratio, the penetration (m), contact-free, the excess beyond
+        the robot's limits (its limit usage's units; 0 within them), the drift (or None)."""
         problem = self.problem
         closest = problem.viapoint_distances(trials.tracked)[:, self.relevant]
         body = problem.body(trials)
@@ -103,15 +112,19 @@ class ClaimsObjective:
         drift = None
         if trials.drift:  # the largest drift magnitude; names ending in _steps are counts
             drift = np.max([np.asarray(v, dtype=float) for k, v in trials.drift.items() if not k.endswith("_steps")], axis=0)
-        return (closest / self.target).max(axis=1), penetration, problem.contact_free(body), drift
+        low, high = problem.robot.usage_limits
+        excess = np.maximum(low - trials.stretch[:, 0], trials.stretch[:, 1] - high)
+        beyond = np.where(problem.within_limits(trials), 0.0, np.nan_to_num(excess, nan=1.0))  # > 0 beyond (NaN: 1)
+        return (closest / self.target).max(axis=1), penetration, problem.contact_free(body), beyond, drift
 
-    def value(self, ratio: np.ndarray, penetration: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
+    def value(self, ratio: np.ndarray, penetration: np.ndarray, beyond: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
         excess = 0.0 if drift is None else np.maximum(0.0, drift - DRIFT_LIMIT)
-        return ratio + np.where(penetration > 0, CONTACT_OFFSET + CONTACT_WEIGHT * penetration, 0.0) + DRIFT_WEIGHT * excess
+        return (ratio + np.where(penetration > 0, CONTACT_OFFSET + CONTACT_WEIGHT * penetration, 0.0)
+                + np.where(beyond > 0, LIMITS_OFFSET + LIMITS_WEIGHT * beyond, 0.0) + DRIFT_WEIGHT * excess)
 
-    def meets(self, ratio: np.ndarray, free: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
+    def meets(self, ratio: np.ndarray, free: np.ndarray, beyond: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
         within = True if drift is None else drift <= DRIFT_LIMIT
-        return (ratio < 1.0) & free & within
+        return (ratio < 1.0) & free & (beyond == 0) & within
 
 
 def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
@@ -140,9 +153,9 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         population = [np.array(strategies[r].ask()) for r in active]
         sizes = [len(p) for p in population]
         trials = problem.evaluate(np.concatenate(population))
-        ratio, penetration, free, drift = objective.parts(trials)
-        values = objective.value(ratio, penetration, drift)
-        meets = objective.meets(ratio, free, drift)
+        ratio, penetration, free, beyond, drift = objective.parts(trials)
+        values = objective.value(ratio, penetration, beyond, drift)
+        meets = objective.meets(ratio, free, beyond, drift)
         start = 0
         for r, candidates, size in zip(active, population, sizes):
             part = slice(start, start + size)
@@ -157,12 +170,12 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
             used[r] += take
             start += size
     final = problem.evaluate(best_theta)
-    ratio, penetration, free, drift = objective.parts(final)
-    meets = objective.meets(ratio, free, drift)
+    ratio, penetration, free, beyond, drift = objective.parts(final)
+    meets = objective.meets(ratio, free, beyond, drift)
     closest = problem.viapoint_distances(final.tracked)[:, objective.relevant]
     learned = problem.weigh(final.tracked, final.rewards)
     results = [
-        RestartResult(seeds[r], bool(meets[r]), bool(free[r]), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
+        RestartResult(seeds[r], bool(meets[r]), bool(free[r]), bool(beyond[r] == 0), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
                       None if drift is None else float(drift[r]), float(learned[r]), int(used[r]), first_meeting[r],
                       best_theta[r].tolist())
         for r in range(restarts)
@@ -190,10 +203,10 @@ def probe_markdown(result: ProbeResult) -> str:
         f"(against {result.against}; demonstration {mm(result.demo_m)}, initial policy {mm(result.initial_m)}).",
         f"**{result.witnesses} of {len(result.restarts)} restarts met every claim** in {result.rollouts_per_restart} rollouts each.",
         "",
-        "| restart seed | meets the claims | first met at rollout | closest passes (mm) | worst ratio | contact-free | learned return |",
-        "|---|---|---|---|---|---|---|",
+        "| restart seed | meets the claims | first met at rollout | closest passes (mm) | worst ratio | contact-free | within limits | learned return |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in result.restarts:
         lines.append(f"| {r.seed} | {'yes' if r.meets_claims else 'no'} | {r.first_meeting_rollout or '—'} | {mm(r.closest_m)} | "
-                     f"{r.ratio:.3f} | {'yes' if r.contact_free else 'no'} | {r.learned_return:.2f} |")
+                     f"{r.ratio:.3f} | {'yes' if r.contact_free else 'no'} | {'yes' if r.within_limits else 'no'} | {r.learned_return:.2f} |")
     return "\n".join(lines) + "\n"
