@@ -13,14 +13,19 @@ For the tip and midpoint studies at their shipped settings (rerun recording and 
 - the same command with ``--serial-outputs`` (the recording and figures written after the
   refinement, in the study's own process, instead of by the helper forked at its start);
 - ``ctxreward --help``;
+- the Panda (``studies/scenes/panda.toml``) tip and midpoint studies next to the continuum robot's
+  (``paper.toml``) at the same runs × iterations, alternated, the fastest of five each: their study
+  wall times and the ratio arm / continuum, against its target (at most :data:`ARM_RATIO_TARGET`);
 - the size of each study's ``trials.rrd``, against its target: at most 10 MB for the default tip
   study (:data:`RECORDING_TARGET_MB`); the benchmark exits with status 1 when a target is missed.
 
-Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project root).
+Run with ``make bench`` (or ``python -m benchmarks.studies`` from the project root;
+``python -m benchmarks.studies --arms-only`` for the arm table alone).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -124,9 +129,59 @@ def per_step_loop_seconds(function, problem, count: int) -> float:
 
 
 RECORDING_TARGET_MB = {"tip": 10.0}  # the default tip study's recording, at most
+ARM_SCENE = "studies/scenes/panda.toml"
+ARM_RATIO_TARGET = 2.0  # an arm's study wall time, at most this many times the continuum study's of the same runs × iterations
 
 
-def main() -> None:
+def arm_rows(scratch: str, cache: str, repeats: int = 5) -> list[tuple]:
+    """Per study (tip, midpoint): (study, runs, iterations, continuum wall (s), arm wall (s), continuum
+    setup + refinement (s), arm setup + refinement (s)), each the fastest of ``repeats`` warm commands,
+    the continuum and the arm alternated, at the continuum scene's runs × iterations."""
+    rows = []
+    for study in ("tip", "midpoint"):
+        summaries: dict[str, list[dict]] = {"continuum": [], "arm": []}
+        size: list[str] = []
+        for repeat in range(repeats + 1):  # the first of each: filling the cache, not timed
+            for kind, scene in (("continuum", "studies/scenes/paper.toml"), ("arm", ARM_SCENE)):
+                out = f"{scratch}/arms/{study}_{kind}"
+                command(["study", study, "--scene", scene, "--out", out, "--quiet", "--overwrite", *size], cache)
+                with open(f"{out}/summary.json") as handle:
+                    summary = json.load(handle)
+                if not size:  # the arm at the continuum study's runs × iterations
+                    size = ["--runs", str(summary["runs"]), "--iterations", str(summary["iterations"])]
+                if repeat:
+                    summaries[kind].append(summary)
+        fastest = {kind: min(found, key=lambda s: s["wall_time_s"]) for kind, found in summaries.items()}
+        compute = {kind: s["timings_s"]["setup"] + s["timings_s"]["refinement"] for kind, s in fastest.items()}
+        rows.append((study, fastest["arm"]["runs"], fastest["arm"]["iterations"], fastest["continuum"]["wall_time_s"],
+                     fastest["arm"]["wall_time_s"], compute["continuum"], compute["arm"]))
+    return rows
+
+
+def print_arm_rows(rows: list[tuple]) -> list[str]:
+    """The arm table; returns the targets missed."""
+    print(f"| study | runs × iterations | continuum (paper.toml) study wall (s) | Panda ({ARM_SCENE}) study wall (s) | Panda / continuum "
+          f"| setup + refinement: continuum (s) | Panda (s) | Panda / continuum | target |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    missed = []
+    for study, runs, iterations, continuum, arm, continuum_compute, arm_compute in rows:
+        print(f"| {study} | {runs} × {iterations} | {continuum:.2f} | {arm:.2f} | {arm / continuum:.2f}× | {continuum_compute:.2f} "
+              f"| {arm_compute:.2f} | {arm_compute / continuum_compute:.2f}× | ≤ {ARM_RATIO_TARGET:g}× |")
+        if arm > ARM_RATIO_TARGET * continuum:
+            missed.append(f"the Panda {study} study takes {arm / continuum:.2f}× the continuum's, above its {ARM_RATIO_TARGET:g}× target")
+    return missed
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.studies", description=__doc__.splitlines()[0])
+    parser.add_argument("--arms-only", action="store_true", help="only the Panda studies next to the continuum's")
+    args = parser.parse_args(argv)
+    if args.arms_only:
+        with tempfile.TemporaryDirectory() as scratch:
+            missed = print_arm_rows(arm_rows(scratch, f"{scratch}/cache"))
+        if missed:
+            raise SystemExit("targets missed: " + "; ".join(missed))
+        return
     rows, sizes = [], []
     references = {"tip": (reference_tip_batch, 10, naive_tip_rollout, 5), "midpoint": (reference_midpoint_batch, 1, naive_nullspace_rollout, 2)}
     with tempfile.TemporaryDirectory() as scratch:
@@ -156,6 +211,7 @@ def main() -> None:
             parts = summary["timings_s"]
             rows.append((study, summary["runs"], summary["iterations"], cold, warm, study_time, parts, 1e3 * study_time / rollouts,
                          peak, numpy_seconds, loop_seconds))
+        arms = arm_rows(scratch, warm_cache)
     print(f"`ctxreward --help`: {help_seconds:.2f} s")
     print()
     print("| study | command, outputs by the forked helper (s) | command, --serial-outputs (s) | serial vs helper |")
@@ -181,6 +237,8 @@ def main() -> None:
         print(f"| {study} | {runs} × {iterations} | {cold:.1f} | {warm:.1f} | {wall:.2f} | {compute:.2f} | {parts['outputs']:.2f} "
               f"| {per:.2f} | {peak:.0f} | {numpy_seconds:.1f} | {numpy_seconds / wall:.1f}× | {numpy_seconds / compute:.1f}× "
               f"| {loop:.0f} | {loop / wall:.0f}× |")
+    print()
+    missed += print_arm_rows(arms)
     if missed:
         raise SystemExit("targets missed: " + "; ".join(missed))
 
