@@ -41,13 +41,15 @@ the body, s along it for the arcs); an arm's scene has the tip study's obstacle 
 
     python -m studies.tools.make_scenes --held-out DIR --random 4 --seed 7 --urdf panda --tip-frame panda_hand \
         --placement 0.45,0,0.35 --start=0,-0.785,0,-2.356,0,1.571,0.785 --locked panda_finger_joint1=0.02
- The checks do not tell whether a scene's claims can be reached at all (that would
-take a witness policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
+
+The checks do not tell whether a scene's claims can be reached at all (that would take a witness
+policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
 aimed at the claims themselves, is the practical test (docs/record/ has what it found).
 """
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -207,9 +209,9 @@ def _list(values) -> str:
 
 def _arm_robot_text(arm: ArmTarget, scenes: Path) -> str:
     """An arm's [robot] section, for a scene written into ``scenes``."""
-    lines = ["[robot]", f'urdf = "{arm.urdf_value(scenes)}"', f'tip_frame = "{arm.tip_frame}"']
-    if arm.locked:
-        lines.append("locked = { " + ", ".join(f"{name} = {value!r}" for name, value in arm.locked) + " }")
+    lines = ["[robot]", f"urdf = {json.dumps(arm.urdf_value(scenes))}", f"tip_frame = {json.dumps(arm.tip_frame)}"]
+    if arm.locked:  # (a JSON string is a TOML basic string: names and paths quoted as they are)
+        lines.append("locked = { " + ", ".join(f"{json.dumps(name)} = {float(value)!r}" for name, value in arm.locked) + " }")
     if arm.start is not None:
         lines.append(f"start = [{', '.join(repr(float(v)) for v in arm.start)}]")
     lines += [f"placement = {_list(arm.placement)}", f"body_radius = {arm.body_radius!r}"]
