@@ -159,3 +159,20 @@ def test_probe_witnesses_on_an_arm_scene_are_contact_free_and_within_the_joint_l
         assert restart.meets_claims == (free and within and bool(np.all(closest < np.minimum(demo, initial))))
     write_probe(result, tmp_path)
     assert "within limits" in (tmp_path / "probe.md").read_text()
+
+
+def test_a_held_out_recipe_an_arm_cannot_take_is_rejected_in_one_line(tmp_path, monkeypatch, capsys):
+    """The held-out recipes were drawn for the continuum robot: on an arm one may fail a check (the
+    UR5's held_out_j: its transferred path passes via-point 2 at 2.9 mm, no room to get closer),
+    which is said in one line, leaving no file, and the others are still made."""
+    import studies.tools.make_scenes as make_scenes
+
+    def failing(recipe, root):
+        (root / "scenes").mkdir(parents=True, exist_ok=True)
+        (root / "scenes" / f"{recipe.name}.toml").write_text("half made")
+        raise RuntimeError(f"{recipe.name}: tip: the transferred path passes viapoint_2 at 2.9 mm")
+
+    monkeypatch.setattr(make_scenes, "make_scene", failing)
+    assert make_scenes.make_or_reject(for_arm(make_scenes.HELD_OUT[2], PANDA), tmp_path) is None
+    assert capsys.readouterr().out.startswith("rejected held_out_j_panda: ")
+    assert list((tmp_path / "scenes").iterdir()) == []

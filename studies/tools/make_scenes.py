@@ -188,13 +188,22 @@ def make_random_scenes(root: Path, count: int, seed: int, attempts: int = 100, a
         recipe = random_recipe(f"random_{seed}_{attempt}", rng)
         if arm is not None:
             recipe = for_arm(recipe, arm)
-        try:
-            made.append(make_scene(recipe, root))
-        except (RuntimeError, InputError) as error:  # a failed check, or a scene a study refuses (module lengths, say)
-            print(f"rejected {recipe.name}: {error}")
-            for leftover in (root / "scenes" / f"{recipe.name}.toml", root / "data" / f"{recipe.name}.csv"):
-                leftover.unlink(missing_ok=True)
+        path = make_or_reject(recipe, root)
+        if path is not None:
+            made.append(path)
     return made
+
+
+def make_or_reject(recipe: Recipe, root: Path) -> Path | None:
+    """:func:`make_scene`, or None where the recipe fails a check or a study refuses its scene (module
+    lengths, an arm's reach, say): then it says why in one line and leaves no file behind."""
+    try:
+        return make_scene(recipe, root)
+    except (RuntimeError, InputError) as error:
+        print(f"rejected {recipe.name}: {error}")
+        for leftover in (root / "scenes" / f"{recipe.name}.toml", root / "data" / f"{recipe.name}.csv"):
+            leftover.unlink(missing_ok=True)
+        return None
 
 
 def waypoints(recipe: Recipe) -> np.ndarray:
@@ -525,6 +534,11 @@ if __name__ == "__main__":
         for path in make_random_scenes(args.held_out, args.random, args.seed, arm=target):
             print(f"wrote {path}")
     else:
-        recipes = HELD_OUT if args.held_out else RECIPES
-        for recipe in recipes if target is None else [for_arm(r, target) for r in recipes]:
-            print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")
+        if target is None:  # the suite's and the held-out recipes pass their checks: a failure is a bug, with its traceback
+            for recipe in HELD_OUT if args.held_out else RECIPES:
+                print(f"wrote {make_scene(recipe, args.held_out or PACKAGE_DIR)}")
+        else:  # on an arm they may not (they were drawn for the continuum robot): each is made or rejected
+            for recipe in HELD_OUT:
+                written = make_or_reject(for_arm(recipe, target), args.held_out)
+                if written is not None:
+                    print(f"wrote {written}")
