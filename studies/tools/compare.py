@@ -94,7 +94,8 @@ LIMIT_PENALTY = 1e9  # CMA-ES's f of a motion beyond the limits: above every fea
 
 def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
     """CMA-ES minimising −return; a motion beyond the robot's limits is ranked below every motion within
-    them, by how far it goes beyond (f = LIMIT_PENALTY · (1 + excess in limit usage: rest lengths of a module, fractions of an arm joint's range))."""
+    them, by how far it goes beyond (f = LIMIT_PENALTY · (1 + excess), the excess in limit usage: rest
+    lengths of a continuum module, fractions of an arm joint's range)."""
     import cma  # on first use (start-up time)
 
     theta0 = problem.policy.encode()

@@ -130,7 +130,8 @@ class ClaimsObjective:
 def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
           against: str | None = None) -> ProbeResult:
     """CMA-ES on the claims (module docstring): ``restarts`` runs of ``rollouts`` each, from the
-    transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest length, or 1 rad on an arm; durations for t).
+    transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest
+    length, or 1 rad on an arm; durations for t).
     ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones."""
     import cma  # on first use (start-up time)
 
