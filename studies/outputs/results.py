@@ -15,7 +15,7 @@ from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.outputs.io import Helpers, Task
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.pipeline.provenance import source_fingerprint, urdf_sha256
+from studies.pipeline.provenance import robot_urdf_sha256, source_fingerprint, urdf_sha256
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import RefinementResult
 from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
@@ -33,11 +33,12 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
-def summarize_hashes(setup: StudySetup) -> dict[str, str]:
-    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the URDF and the
-    package's source (``studies.pipeline.provenance``), everything that determines the numbers."""
+def summarize_hashes(setup: StudySetup) -> dict[str, str | None]:
+    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF,
+    the target arm's URDF (None: a continuum robot) and the package's source
+    (``studies.pipeline.provenance``), everything that determines the numbers."""
     return {"scene_sha256": setup.scene.sha256, "demo_sha256": setup.demo_sha256, "urdf_sha256": urdf_sha256(setup.spec),
-            "source_sha256": source_fingerprint()}
+            "robot_urdf_sha256": robot_urdf_sha256(setup.scene), "source_sha256": source_fingerprint()}
 
 
 def _finite(value) -> float | None:

@@ -109,7 +109,7 @@ class Summary:
     iterations: int
     scene: str  # scene file
     demo: str  # demonstration file
-    hashes: dict[str, str]  # scene_sha256, demo_sha256
+    hashes: dict[str, str | None]  # scene_sha256, demo_sha256, urdf_sha256, robot_urdf_sha256 (None: a continuum robot), source_sha256
     versions: dict[str, str]  # package versions
     wall_time_s: float
     partial: bool  # an interrupted study: resume it

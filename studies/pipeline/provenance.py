@@ -1,4 +1,5 @@
-"""What produced a study's numbers besides its scene and demonstration: the demonstrator's URDF,
+"""What produced a study's numbers besides its scene and demonstration: the demonstrator's URDF and
+an arm's (the target robot's),
 the package's version and a fingerprint of its source. run.json and summary.json record them; a
 resume refuses, and a sweep runs a cell again, when they differ from the running code's."""
 
@@ -10,11 +11,18 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 from kinematics.wam_urdf import URDF_PATH
+from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySpec
 
 def urdf_sha256(spec: StudySpec) -> str:
     """sha256 of the demonstrator's URDF (the spec's, or the shipped WAM)."""
     return hashlib.sha256((Path(spec.urdf) if spec.urdf is not None else URDF_PATH).read_bytes()).hexdigest()
+
+
+def robot_urdf_sha256(scene: Scene) -> str | None:
+    """sha256 of the target robot's URDF (an arm's ``[robot] urdf``), or None for a continuum robot."""
+    urdf = scene.robot.urdf
+    return None if urdf is None else hashlib.sha256(Path(urdf).read_bytes()).hexdigest()
 
 
 def package_version() -> str:

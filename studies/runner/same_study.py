@@ -21,7 +21,8 @@ from studies.study import Study
 MEANINGS = {
     "study": "the study", "seed": "the seed", "runs": "the runs", "iterations": "the iterations",
     "update_rule": "the update rule's settings", "scene_sha256": "the scene file", "demo_sha256": "the demonstration file",
-    "urdf_sha256": "the URDF file", "source_sha256": "the code of ctxreward", "version": "ctxreward's version",
+    "urdf_sha256": "the URDF file", "robot_urdf_sha256": "the target robot's URDF file",
+    "source_sha256": "the code of ctxreward", "version": "ctxreward's version",
     "study_fields": "the study's own settings (its locked task, its via-points)",
 }
 
