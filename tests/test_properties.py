@@ -130,7 +130,12 @@ def test_any_scene_value_runs_to_finite_numbers_or_is_refused_in_one_line(tmp_pa
     status = main(["study", study, "--scene", str(scene), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
                    "--serial-outputs", "--out", str(out)])
     summary = assert_finite_or_refused(capsys, status, out)
-    assert summary is None or summary["claims"]["runs_within_limits"] in (0, 1)
+    if summary is not None:  # the claims agree with the motion's own extremes: a run is valid only within the limits
+        claims, stretch = summary["claims"], summary["module_stretch"]
+        low, high = stretch["limits"]
+        within = [low <= shortest and longest <= high for shortest, longest in stretch["final"]]
+        assert claims["runs_within_limits"] == sum(within) == sum(stretch["final_within_limits"])
+        assert claims["runs_closer_than_demo"] <= min(claims["runs_contact_free"], claims["runs_within_limits"])
 
 
 # --- update rules --------------------------------------------------------------------------------
@@ -205,7 +210,9 @@ json_values = st.recursive(
 
 @st.composite
 def edited_records(draw, original: dict):
-    """run.json with one key set to any JSON value, a key left out, or not an object at all."""
+    """run.json with one key set to any JSON value, a key left out, or not an object at all; half
+    of the objects with their digest made anew, as if a study had written them, so that what lies
+    behind the digest (the values' types and ranges, the provenance) is reached too."""
     kind = draw(st.sampled_from(["set", "delete", "not an object"]))
     if kind == "not an object":
         return draw(json_values.filter(lambda v: not isinstance(v, dict)))
@@ -215,24 +222,35 @@ def edited_records(draw, original: dict):
         record.pop(key, None)
     else:
         record[key] = draw(json_values)
+    if key != "digest" and draw(st.booleans()):
+        from studies.outputs.schema import digest
+
+        record["digest"] = digest(record)
+        event("digest made anew")
     return record
 
 
 @pytest.mark.slow  # made from a small study
 @EXAMPLES
 @given(data=st.data())
-def test_any_edit_of_run_json_is_refused_in_one_line_and_changes_nothing(interrupted, capsys, data):
-    out, original = interrupted
+def test_any_edit_of_run_json_resumes_to_finite_numbers_or_is_refused_in_one_line(interrupted, tmp_path_factory, capsys, data):
+    """An edit that breaks the digest is refused; one whose digest was made anew is refused for what
+    it changed (a value no study writes, other settings or inputs), or resumes to finite numbers."""
+    import shutil
+
+    kept, original = interrupted
     record = data.draw(edited_records(original))
     assume(json.dumps(record, sort_keys=True) != json.dumps(original, sort_keys=True))
-    path = out / ".checkpoint" / "run.json"
-    path.write_text(json.dumps(record))
-    try:
-        before = snapshot(out)
-        capsys.readouterr()
-        assert_refused_in_one_line(capsys, main(["study", "tip", "--resume", str(out), "--quiet"]), before, out)
-    finally:
-        path.write_text(json.dumps(original, indent=2))
+    out = tmp_path_factory.mktemp("edited") / "out"
+    shutil.copytree(kept, out)  # (a resume that runs changes the directory: each example has its own)
+    (out / ".checkpoint" / "run.json").write_text(json.dumps(record))
+    before = snapshot(out)
+    capsys.readouterr()
+    status = main(["study", "tip", "--resume", str(out), "--quiet"])
+    if status == 0:
+        assert_finite_or_refused(capsys, status, out)
+    else:
+        assert_refused_in_one_line(capsys, status, before, out)
 
 
 # --- demonstration files -----------------------------------------------------------------------
@@ -281,3 +299,28 @@ def test_any_demonstration_file_runs_to_finite_numbers_or_is_refused_in_one_line
     status = main(["study", study, "--demo", str(demo), "--runs", "1", "--iterations", "1", "--no-rrd", "--no-figures", "--quiet",
                    "--serial-outputs", "--out", str(out)])
     assert_finite_or_refused(capsys, status, out)
+
+
+RECORDED_WRONG = {"study": 3, "scene": 3, "demo": 3, "seed": -1, "runs": 0, "iterations": "2", "reward_components": 0,
+                  "urdf": 3, "tool_frame": None, "rule": 3, "options": [], "rrd": "yes", "figures": 1, "chunks": 0, "study_id": 5}
+
+
+@pytest.mark.slow  # made from a small study
+@pytest.mark.parametrize("key", sorted(RECORDED_WRONG))
+def test_a_recorded_value_no_study_writes_is_refused_behind_a_valid_digest(interrupted, tmp_path, capsys, key):
+    """run.json's digest made anew over a value of the wrong type or range: the record's own checks
+    (``RECORD_TYPES``) refuse it in one line, before anything is built."""
+    import shutil
+
+    from studies.outputs.schema import digest
+    from studies.runner.checkpoint import RECORD_TYPES
+
+    assert set(RECORDED_WRONG) == set(RECORD_TYPES)  # every recorded key has its wrong value here
+    kept, original = interrupted
+    out = tmp_path / "out"
+    shutil.copytree(kept, out)
+    record = {**original, key: RECORDED_WRONG[key]}
+    (out / ".checkpoint" / "run.json").write_text(json.dumps({**record, "digest": digest(record)}))
+    before = snapshot(out)
+    capsys.readouterr()
+    assert_refused_in_one_line(capsys, main(["study", "tip", "--resume", str(out), "--quiet"]), before, out)
