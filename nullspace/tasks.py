@@ -5,13 +5,13 @@ differentiation) and a target: ``error(q) = f(q) − target`` and ``jacobian(q) 
 configuration ``(n_q,)`` or a batch ``(B, n_q)``. The locks are written against the robot's tip
 frame: the tilt-angle pose of the paper (:class:`TipPoseTask`, smooth for a tip axis in the upper
 half space), and the errors of ``kinematics.tip_errors``, smooth at every pose (:class:`TipAxisTask`,
-:class:`TipFrameTask`). A new task is a new small class that implements
-:meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.drift`, with
-:meth:`Task.symbolic_drift` its CasADi twin so that a compiled rollout reports it at every step;
-a task that overrides ``drift`` only has it computed from the errors).
+:class:`TipFrameTask`). A new task is a new small :class:`Task` subclass: its ``dim`` and
+:meth:`Task.expression` (and, if its error has a physical reading, :meth:`Task.symbolic_drift`).
 """
 
 from __future__ import annotations
+
+import abc
 
 import casadi as ca
 import numpy as np
@@ -31,26 +31,40 @@ class TaskError(InputError):
     """A redundancy task that cannot be used: it says which task, what is wrong and what is expected."""
 
 
-class Task:
-    """Base class: subclasses set ``self.target`` and implement :meth:`expression`."""
+class Task(abc.ABC):
+    """A redundancy task: f(q) (dim,), a CasADi expression of the robot's configuration, held at a
+    target (dim,).
 
-    name = "task"
-    holds_tip_position = False  # what the figures and the recording draw as locked
-    holds_tip_axis = False
+    A subclass declares ``name`` and ``dim`` and implements :meth:`expression`; where its error has a
+    physical reading, it overrides :meth:`symbolic_drift`. The rest comes with the base: the error
+    and its exact Jacobian, and :meth:`drift`, the same magnitudes as :meth:`symbolic_drift` for a
+    batch of errors (the compiled mid-point rollout reports :meth:`symbolic_drift` at every step).
+    """
+
+    name: str = "task"
+    dim: int  # the entries of f(q)
+    holds_tip_position: bool = False  # what the figures and the recording draw as locked
+    holds_tip_axis: bool = False
 
     def __init__(self, robot: TargetRobot, target: np.ndarray):
+        if not isinstance(getattr(type(self), "dim", None), int) or self.dim < 1:
+            raise TaskError(f"the task {self.name!r} ({type(self).__qualname__}) must declare dim, the entries of its f(q), "
+                            f"as a class attribute (a positive integer)")
         self.robot = robot
         self.target = np.asarray(target, dtype=float)
         if self.target.shape != (self.dim,) or not np.all(np.isfinite(self.target)):
             raise TaskError(f"the task {self.name!r} ({type(self).__qualname__}): its target must be dim = {self.dim} finite "
                             f"numbers, got {target!r:.200}")
         self._compiled: BatchedFunction | None = None
+        self._drift: tuple[list[str], BatchedFunction] | None = None
 
-    dim: int = 0
-
+    @abc.abstractmethod
     def expression(self, q: ca.SX) -> ca.SX:
-        """f(q) (dim,) as a CasADi expression of the symbolic configuration q (3n,)."""
-        raise NotImplementedError
+        """f(q) (dim,) as a CasADi expression of the symbolic configuration q (n_q,)."""
+
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        """How far one error (dim,) has drifted, as named CasADi magnitudes (default: its norm)."""
+        return {"error": ca.norm_2(error)}
 
     def symbolic_error(self, q: ca.SX) -> ca.SX:
         return self.expression(q) - self.target
@@ -67,7 +81,7 @@ class Task:
         return self.error_and_jacobian(q)[0]
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
-        """∂f/∂q: (dim, 3n) or (B, dim, 3n), exact."""
+        """∂f/∂q: (dim, n_q) or (B, dim, n_q), exact."""
         return self.error_and_jacobian(q)[1]
 
     def error_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,22 +90,16 @@ class Task:
         return e, J
 
     def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        """Named magnitudes of errors (..., dim) → (...): how far the task has drifted."""
-        return {"error": np.linalg.norm(error, axis=-1)}
-
-    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
-        """:meth:`drift` of one error (dim,) as CasADi expressions with the same names (a class that
-        overrides one overrides both)."""
-        return {"error": ca.norm_2(error)}
-
-    def compiled_drift(self, error: ca.SX) -> dict[str, ca.SX] | None:
-        """:meth:`symbolic_drift`, for a compiled rollout to report the drift at every step, where
-        it is the twin of :meth:`drift` (both defined by the same class); None where a subclass
-        overrode :meth:`drift` only (then it is computed from the errors in numpy)."""
-        def owner(name: str) -> type:
-            return next(c for c in type(self).__mro__ if name in vars(c))
-
-        return self.symbolic_drift(error) if owner("drift") is owner("symbolic_drift") else None
+        """:meth:`symbolic_drift` of errors (..., dim), each magnitude (...), in one compiled call."""
+        if self._drift is None:
+            e = ca.SX.sym("e", self.dim)
+            magnitudes = self.symbolic_drift(e)
+            symbolic = build_function(f"{self.name}_drift", [e], [ca.vertcat(*magnitudes.values())], ["e"], ["drift"])
+            self._drift = list(magnitudes), BatchedFunction(symbolic)
+        names, compiled = self._drift
+        error = np.asarray(error, dtype=float)
+        values = compiled(error.reshape(-1, self.dim))[0]  # (M, len(names))
+        return {name: values[:, i].reshape(error.shape[:-1]) for i, name in enumerate(names)}
 
 
 class TipPoseTask(Task):
@@ -108,23 +116,14 @@ class TipPoseTask(Task):
         position, rotation = self.robot.symbolic_tip(q)
         return ca.vertcat(position, tip_axis_angles(rotation[:, 2]))
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        """Tip position error (m) and the angle between the tip axis and its target (rad)."""
-        return {
-            "position_m": np.linalg.norm(error[..., :3], axis=-1),
-            "axis_rad": axis_angle_between(error[..., 3:] + self.target[3:], self.target[3:]),
-        }
-
     def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        """Tip position error (m) and the angle between the tip axis and its target (rad)."""
         a, b = symbolic_tip_axis(error[3:] + self.target[3:]), tip_axis(self.target[3:])
         return {"position_m": ca.norm_2(error[:3]), "axis_rad": ca.atan2(ca.norm_2(ca.cross(a, ca.DM(b))), ca.dot(a, ca.DM(b)))}
 
 
 class PositionTask(Task):
     """A task whose error is a position (m): its drift is the distance from the target."""
-
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        return {"position_m": np.linalg.norm(error, axis=-1)}
 
     def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
         return {"position_m": ca.norm_2(error)}
@@ -155,11 +154,6 @@ class BodyPointTask(PositionTask):
         return self.robot.symbolic_point_at(q, self.s)
 
 
-def _arcsin_of_norm(error: np.ndarray) -> np.ndarray:
-    """arcsin(min(|e|, 1)) over the last axis: the angle whose sine an axis or rotation error is."""
-    return np.arcsin(np.minimum(np.linalg.norm(error, axis=-1), 1.0))
-
-
 class TipAxisTask(Task):
     """The tip position and tool axis (5-D, the roll free) held at a target frame (p*, R*), with the
     smooth axis error of :func:`kinematics.tip_errors.axis_error`: zero at every tool axis R* e_z."""
@@ -177,11 +171,8 @@ class TipAxisTask(Task):
         position, rotation = self.robot.symbolic_tip(q)
         return position_axis_error(position, rotation, self.target_position, self.target_rotation)
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        """Tip position error (m) and the tool axis's tilt from its target (rad)."""
-        return {"position_m": np.linalg.norm(error[..., :3], axis=-1), "axis_rad": _arcsin_of_norm(error[..., 3:])}
-
     def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        """Tip position error (m) and the tool axis's tilt from its target (rad): arcsin of the axis error."""
         return {"position_m": ca.norm_2(error[:3]), "axis_rad": ca.asin(ca.fmin(ca.norm_2(error[3:]), 1.0))}
 
 
@@ -196,11 +187,8 @@ class TipFrameTask(TipAxisTask):
         position, rotation = self.robot.symbolic_tip(q)
         return frame_error(position, rotation, self.target_position, self.target_rotation)
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        """Tip position error (m) and the angle of the rotation from the target frame (rad)."""
-        return {"position_m": np.linalg.norm(error[..., :3], axis=-1), "rotation_rad": _arcsin_of_norm(error[..., 3:])}
-
     def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        """Tip position error (m) and the angle of the rotation from the target frame (rad)."""
         return {"position_m": ca.norm_2(error[:3]), "rotation_rad": ca.asin(ca.fmin(ca.norm_2(error[3:]), 1.0))}
 
 
@@ -214,12 +202,6 @@ def tip_axis(angles: np.ndarray) -> np.ndarray:
     """Unit tip axis z (..., 3) of θ = [atan2(z_x, z_z), atan2(z_y, z_z)] (..., 2), z_z > 0."""
     z = np.concatenate([np.tan(angles), np.ones(angles.shape[:-1] + (1,))], axis=-1)
     return z / np.linalg.norm(z, axis=-1, keepdims=True)
-
-
-def axis_angle_between(angles: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """Angle (rad) between the axes of two θ's, accurate for tiny angles: (..., 2) → (...)."""
-    a, b = tip_axis(angles), tip_axis(np.broadcast_to(reference, angles.shape))
-    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1))
 
 
 def tip_pose_lock(robot: TargetRobot, position, angles) -> Task:

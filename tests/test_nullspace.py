@@ -8,7 +8,6 @@ import pytest
 
 from kinematics import ContinuumRobot
 from nullspace import BodyPointTask, NullspaceIntegrator, TipPoseTask, TipPositionTask
-from nullspace.tasks import axis_angle_between
 from studies.runner.run import run_study
 from recount import recount
 from studies.outputs.recording import count_trials
@@ -56,13 +55,16 @@ def test_task_errors_and_exact_jacobians(robot, make):
         np.testing.assert_array_equal(jacobian, robot.point_jacobian(q, 1.5))
 
 
-def test_axis_angle_is_the_angle_between_unit_axes():
+def test_the_tip_poses_axis_drift_is_the_angle_between_unit_axes(robot):
     a, b = np.array([0.3, -0.2]), np.array([0.0, 0.1])
     za = np.array([np.tan(0.3), np.tan(-0.2), 1.0])
     zb = np.array([0.0, np.tan(0.1), 1.0])
     expected = np.arccos(za @ zb / np.linalg.norm(za) / np.linalg.norm(zb))
-    np.testing.assert_allclose(axis_angle_between(a, b), expected, rtol=1e-12)
-    assert axis_angle_between(b + 1e-12, b) < 1e-11
+    task = TipPoseTask(robot, [0.0, 0.0, 0.3], b)
+    drift = task.drift(np.array([[0.003, 0.0, -0.004, *(a - b)], [0.0, 0.0, 0.0, 1e-12, 0.0]]))
+    np.testing.assert_allclose(drift["axis_rad"][0], expected, rtol=1e-12)
+    np.testing.assert_allclose(drift["position_m"][0], 0.005, rtol=1e-14)
+    assert drift["axis_rad"][1] < 1e-11  # accurate for tiny angles (no arccos of a rounded 1)
 
 
 def tip_locked_rollout(robot, integrator, runs=6, steps=150, seed=1):
@@ -205,45 +207,36 @@ def test_settling_the_same_start_again_gives_the_same_numbers_and_a_new_start_ne
 
 
 @pytest.mark.parametrize("make", TASKS)
-def test_symbolic_drift_is_the_numpy_drift(robot, make):
-    import casadi as ca
-
+def test_every_tasks_drift_is_the_closed_form_of_its_error(robot, make):
+    """A position's drift is its norm; the tip pose's the norm of its position part (its axis: above)."""
     task = make(robot)
-    e = ca.SX.sym("e", task.dim)
-    symbolic = task.symbolic_drift(e)
-    function = ca.Function("drift", [e], list(symbolic.values()))
-    errors = np.random.default_rng(3).normal(scale=1e-3, size=(6, task.dim))
-    expected = task.drift(errors)
-    assert list(symbolic) == list(expected)
-    for row, error in enumerate(errors):
-        for value, name in zip(function.call([error]), symbolic):
-            np.testing.assert_allclose(float(value), expected[name][row], rtol=1e-12)
+    errors = np.random.default_rng(3).normal(scale=1e-3, size=(2, 3, task.dim))
+    drift = task.drift(errors)
+    assert drift.keys() == task.symbolic_drift(ca.SX.sym("e", task.dim)).keys() and drift["position_m"].shape == (2, 3)
+    np.testing.assert_allclose(drift["position_m"], np.linalg.norm(errors[..., :3], axis=-1), rtol=1e-14)
 
 
-def test_a_task_with_only_a_numpy_drift_has_no_symbolic_one(robot):
-    import casadi as ca
+def test_a_task_is_a_small_typed_interface(robot):
+    from nullspace.tasks import Task, TaskError
 
-    from nullspace.tasks import Task
+    class NoExpression(Task):
+        name, dim = "no_expression", 3
 
-    class Custom(Task):
-        name, dim = "custom", 3
+    class NoDim(Task):
+        name = "no_dim"
 
         def expression(self, q):
-            return robot.symbolic_point(q, 1, 0.5)
+            return robot.symbolic_point_at(q, 1.5)
 
-    class CustomDrift(Custom):
-        def drift(self, error):
-            return {"sum": np.abs(error).sum(axis=-1)}
+    class Point(NoDim):
+        dim = 3
 
-    class PositionDrift(TipPositionTask):  # a drift of its own on a task that has a symbolic one
-        def drift(self, error):
-            return {"sum": np.abs(error).sum(axis=-1)}
-
-    e = ca.SX.sym("e", 3)
-    assert list(Custom(robot, [0.0, 0.0, 0.15]).compiled_drift(e)) == ["error"]  # the base drift's twin
-    assert CustomDrift(robot, [0.0, 0.0, 0.15]).compiled_drift(e) is None  # numpy only: computed from the errors
-    assert PositionDrift(robot, [0.0, 0.0, 0.3]).compiled_drift(e) is None
-    assert list(TipPositionTask(robot, [0.0, 0.0, 0.3]).compiled_drift(e)) == ["position_m"]
+    with pytest.raises(TypeError, match="abstract method"):
+        NoExpression(robot, np.zeros(3))
+    with pytest.raises(TaskError, match="the task 'no_dim' .* must declare dim"):
+        NoDim(robot, np.zeros(3))
+    errors = np.array([[3e-3, 0.0, 4e-3]])
+    assert Point(robot, np.zeros(3)).drift(errors)["error"] == pytest.approx([5e-3], rel=1e-14)  # the default: the norm
 
 
 class _WrongSize(TipPositionTask):

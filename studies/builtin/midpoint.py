@@ -99,10 +99,10 @@ class NullspaceProblem(Problem):
     @cached_property
     def _probe(self) -> tuple[ca.Function, list[str]]:
         """(q (n_q,), obstacle centres (3k,)) → [tracked point (3); body distance to each centre (k);
-        the locked task's drift measures (its ``compiled_drift``, if any)], and those measures' names."""
+        the locked task's drift measures (its ``symbolic_drift``)], and those measures' names."""
         robot, k = self.robot, len(self.obstacles)
         q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
-        drift = self.locked.compiled_drift(self.locked.symbolic_error(q)) or {}
+        drift = self.locked.symbolic_drift(self.locked.symbolic_error(q))
         tracked, distances = robot.symbolic_probe_at(q, self.tracked_point, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
         name = (f"midpoint_probe_{robot.label}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
                 f"{self.locked.name}_{len(drift)}")

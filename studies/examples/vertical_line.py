@@ -36,8 +36,8 @@ class TipOnVerticalLine(Task):
     def expression(self, q: ca.SX) -> ca.SX:
         return self.robot.symbolic_tip(q)[0][:2]
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        return {"position_m": np.linalg.norm(error, axis=-1)}
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        return {"position_m": ca.norm_2(error)}
 
 
 @dataclass(frozen=True)
