@@ -21,12 +21,11 @@ import hashlib
 import re
 import signal
 import sys
-import threading
 from collections import Counter
 from pathlib import Path
 
 from studies import registry
-from studies.signals import forget, interrupt, raise_received, terminate
+from studies.signals import forget, handling, interrupt, raise_received, terminate
 from studies.runner.checkpoint import read_spec, resumable, spec_from_record
 from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
@@ -298,29 +297,25 @@ def _line(text: object) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # (a signal ignored by whoever started the command, as a shell does for background jobs, stays ignored)
-    ours = {signal.SIGTERM: terminate, signal.SIGINT: interrupt} if threading.current_thread() is threading.main_thread() else {}
-    previous = {number: signal.signal(number, handler) for number, handler in ours.items() if signal.getsignal(number) is not signal.SIG_IGN}
     forget()
     try:
-        problem = current_directory_problem()  # (relative paths, and the worker processes, need it)
-        if problem is not None:
-            sys.stderr.write(f"ctxreward: error: {problem}\n")
-            return 2
-        try:
-            parser = build_parser()  # finds every study, installed plug-ins too
-        except InputError as error:
-            sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
-            return 2
-        return _run(parser.parse_args(argv))
+        with handling({signal.SIGTERM: terminate, signal.SIGINT: interrupt}):
+            problem = current_directory_problem()  # (relative paths, and the worker processes, need it)
+            if problem is not None:
+                sys.stderr.write(f"ctxreward: error: {problem}\n")
+                return 2
+            try:
+                parser = build_parser()  # finds every study, installed plug-ins too
+            except InputError as error:
+                sys.stderr.write(f"ctxreward: error: {_line(error)}\n")
+                return 2
+            return _run(parser.parse_args(argv))
     except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM outside a study (compare, probe, a sweep's wait)
         number = getattr(stopped, "signal_number", signal.SIGINT)
         sys.stderr.write(f"ctxreward: interrupted ({signal.Signals(number).name}); run the command again\n")
         return 128 + int(number)
     finally:
         forget()
-        for number, handler in previous.items():
-            signal.signal(number, handler)
 
 
 def _run(args: argparse.Namespace) -> int:

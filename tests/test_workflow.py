@@ -16,7 +16,7 @@ import pytest
 from kinematics.wam_urdf import URDF_PATH
 from studies.outputs.recording import count_trials
 from studies.pipeline.scene import DEFAULT_SCENE
-from studies.runner.run import CHECKPOINT_EVERY
+from studies.runner.chunks import CHECKPOINT_EVERY
 
 pytestmark = pytest.mark.slow  # every test here runs studies (most in a new process) or a Dask cluster
 

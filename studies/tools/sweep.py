@@ -29,7 +29,8 @@ from joblib import Parallel, delayed, parallel_config
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
-from studies.runner.run import StudyInterrupted, exit_with, run_study
+from studies.runner.orphans import exit_with
+from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import finished_differences
 from studies.errors import InputError, OptionError
