@@ -588,7 +588,7 @@ def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_
     """Ctrl-C as the refinement starts: a partial study of 0 iterations, every output written
     (returns.png with the references only), and a resume runs all of it."""
     from studies.cli import main
-    from studies.runner import run as runner
+    from studies.runner import chunks as runner
 
     class InterruptedAtOnce(runner.Refinement):
         def __init__(self, *args, **kwargs):
