@@ -18,7 +18,7 @@ import numpy as np
 from kinematics.compiled import BatchedFunction, build_function, function_name
 from kinematics.continuum import polyline_distance
 from kinematics.serial_arm import ArmError, SerialArm
-from kinematics.target import TargetRobot, TipTarget
+from kinematics.target import BodyPoint, TargetRobot, TipTarget, point_label
 
 IK_MARGIN = 0.02  # the transfer's IK keeps each joint this fraction of its range inside its limits
 IK_PULL = 1e-3  # weight of the pull towards the start, against the step's own motion (redundant arms)
@@ -75,11 +75,19 @@ class ArmRobot(TargetRobot):
         points = self.arm.chain_points(self._start)
         return np.linalg.norm(np.diff(points, axis=0), axis=1)
 
-    def reach(self, s: float | None = None) -> float:
-        """The chain's reach (:meth:`SerialArm.reach`, m) for the tip; for s, the polyline's length
-        from the root to s at the start configuration."""
-        if s is None:
-            return self.arm.reach()
+    def check_point(self, point: BodyPoint) -> BodyPoint:
+        """s (:meth:`check_parameter`), or the name of a frame on the chain to the tip (:class:`ArmError`
+        naming the chain's frames otherwise): its origin is the point."""
+        if isinstance(point, str):
+            self.arm.chain_frame(point)
+            return point
+        return self.check_parameter(point)
+
+    def reach(self, s: BodyPoint | None = None) -> float:
+        """The chain's reach (:meth:`SerialArm.reach`, m) for the tip, or for a frame's name up to that
+        frame; for s, the polyline's length from the root to s at the start configuration."""
+        if s is None or isinstance(s, str):
+            return self.arm.reach(s)
         segment, fraction = self._locate(self.check_parameter(s))
         lengths = self._segment_lengths()
         return float(lengths[:segment].sum() + fraction * lengths[segment])
@@ -114,7 +122,9 @@ class ArmRobot(TargetRobot):
     def symbolic_tip(self, q: ca.SX) -> tuple[ca.SX, ca.SX]:
         return self.arm.symbolic_tip(q)
 
-    def symbolic_point_at(self, q: ca.SX, s: float) -> ca.SX:
+    def symbolic_point_at(self, q: ca.SX, s: BodyPoint) -> ca.SX:
+        if isinstance(s, str):
+            return self.arm.symbolic_frame(s, q)[0]
         segment, fraction = self._locate(self.check_parameter(s))
         chain = self._chain_of(q)
         start, end = self._vertex(chain, segment), self._vertex(chain, segment + 1)
@@ -130,7 +140,7 @@ class ArmRobot(TargetRobot):
             points += [start + (j / per_segment) * (end - start) for j in range(1, per_segment)] + [end]
         return points
 
-    def symbolic_probe_at(self, q: ca.SX, s: float, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+    def symbolic_probe_at(self, q: ca.SX, s: BodyPoint, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
         chain = self._chain_of(q)
         vertices = [self._vertex(chain, k) for k in range(self._segments + 1)]  # the body's polyline (its points are on it)
         return self.symbolic_point_at(q, s), [polyline_distance(vertices, centers[:, k]) for k in range(centers.shape[1])]
@@ -146,6 +156,10 @@ class ArmRobot(TargetRobot):
             q, kind = self._q, key[0]
             if kind == "tip":
                 function = build_function(f"arm_tip_{self.label}", [q], list(self.symbolic_tip(q)), ["q"], ["p", "R"])
+            elif kind == "frame_point":
+                point = self.arm.symbolic_frame(key[1], q)[0]
+                function = build_function(f"arm_frame_point_{self.label}_{key[1]}", [q], [point, ca.jacobian(point, q)],
+                                          ["q"], ["p", "J"])
             elif kind == "point":
                 fraction = ca.SX.sym("fraction")
                 start, end = self._vertex(self._chain, key[1]), self._vertex(self._chain, key[1] + 1)
@@ -159,7 +173,7 @@ class ArmRobot(TargetRobot):
                 _, s, per_segment, k = key
                 centers = ca.SX.sym("centers", 3, k)
                 tracked, distances = self.symbolic_probe_at(q, s, per_segment, centers)
-                function = build_function(f"arm_probe_{self.label}_{s:g}_{k}", [q, centers],
+                function = build_function(f"arm_probe_{self.label}_{point_label(s)}_{k}", [q, centers],
                                           [tracked, ca.vertcat(*distances, ca.SX(0, 1))], ["q", "centers"], ["p", "d"])
             self._functions[key] = BatchedFunction(function)
         return self._functions[key]
@@ -168,7 +182,11 @@ class ArmRobot(TargetRobot):
         position, rotation = self._function(("tip",))(self.check_configuration(q))
         return position, rotation
 
-    def point_and_jacobian(self, q: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    def point_and_jacobian(self, q: np.ndarray, s: BodyPoint) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(s, str):
+            self.check_point(s)
+            point, jacobian = self._function(("frame_point", s))(self.check_configuration(q))
+            return point, jacobian
         segment, fraction = self._locate(self.check_parameter(s))
         point, jacobian = self._function(("point", segment))(self.check_configuration(q), fraction)
         return point, jacobian
@@ -178,8 +196,8 @@ class ArmRobot(TargetRobot):
             raise ValueError(f"per_segment must be a positive integer, got {per_segment!r}")
         return self._function(("body", int(per_segment)))(self.check_configuration(q))[0]
 
-    def probe(self, q: np.ndarray, s: float, centers: np.ndarray, per_segment: int = 8) -> tuple[np.ndarray, np.ndarray]:
-        s = self.check_parameter(s)
+    def probe(self, q: np.ndarray, s: BodyPoint, centers: np.ndarray, per_segment: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        s = self.check_point(s)
         centers = np.asarray(centers, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(centers)):
             raise ValueError(f"centers must be finite points (k, 3) in metres, got {centers.tolist()}")

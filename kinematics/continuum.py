@@ -18,12 +18,14 @@ one configuration ``(3n,)`` or a batch ``(B, 3n)`` in a single mapped call.
 
 from __future__ import annotations
 
+from typing import cast
+
 import casadi as ca
 import numpy as np
 
 from kinematics.compiled import BatchedFunction, build_function
 from kinematics.least_squares import DampedLeastSquares
-from kinematics.target import TargetRobot, TipTarget
+from kinematics.target import BodyPoint, TargetRobot, TipTarget
 
 # Below this squared bending ratio (ρ/Q3)², the arc functions use their Taylor series: the exact
 # branch is finite there too, but its derivative through √(Q1²+Q2²) is not at ρ = 0.
@@ -301,17 +303,17 @@ class ContinuumRobot(TargetRobot):
         W, J = self._function(("task",))(self.check_configuration(q))
         return W, J
 
-    def point(self, q: np.ndarray, s: float) -> np.ndarray:
+    def point(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
         """Backbone point at arc parameter s ∈ [0, n] (s = n: the tip), (3,) or (B, 3)."""
         return self.point_and_jacobian(q, s)[0]
 
-    def point_jacobian(self, q: np.ndarray, s: float) -> np.ndarray:
+    def point_jacobian(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
         """Exact d point(q, s)/dq, (3, 3n) or (B, 3, 3n)."""
         return self.point_and_jacobian(q, s)[1]
 
-    def point_and_jacobian(self, q: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    def point_and_jacobian(self, q: np.ndarray, s: BodyPoint) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`point` and :meth:`point_jacobian` from one evaluation."""
-        module, fraction = self._check_arc(s)
+        module, fraction = self._check_arc(self._arc_parameter(s))
         point, jacobian = self._function(("point", module))(self.check_configuration(q), fraction)
         return point, jacobian
 
@@ -321,11 +323,11 @@ class ContinuumRobot(TargetRobot):
             raise ValueError(f"per_module must be a positive integer, got {per_module!r}")
         return self._function(("body", int(per_module)))(self.check_configuration(q))[0]
 
-    def probe(self, q: np.ndarray, s: float, centers: np.ndarray, per_module: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    def probe(self, q: np.ndarray, s: BodyPoint, centers: np.ndarray, per_module: int = 8) -> tuple[np.ndarray, np.ndarray]:
         """What scoring a configuration needs, in one compiled call: the backbone point at arc
         parameter s, (3,) or (B, 3), and the distance from each of ``centers`` (k, 3) to the backbone
         polyline through :meth:`body_points` (``per_module``), (k,) or (B, k) metres."""
-        module, fraction, index = self.locate(s, per_module)
+        module, fraction, index = self.locate(self._arc_parameter(s), per_module)
         centers = np.asarray(centers, dtype=float).reshape(-1, 3)
         if not np.all(np.isfinite(centers)):
             raise ValueError(f"centers must be finite points (k, 3) in metres, got {centers.tolist()}")
@@ -365,9 +367,9 @@ class ContinuumRobot(TargetRobot):
         """s = n: the tip."""
         return float(self.n_modules)
 
-    def reach(self, s: float | None = None) -> float:
+    def reach(self, s: BodyPoint | None = None) -> float:
         """Rest arc length (m) from the base to s (default: the tip, n·L0)."""
-        return self.total_length if s is None else float(s) * self.rest_length
+        return self.total_length if s is None else self._arc_parameter(s) * self.rest_length
 
     @property
     def length_scale(self) -> float:
@@ -393,14 +395,20 @@ class ContinuumRobot(TargetRobot):
         self._check_arc(s)
         return float(s)
 
-    def symbolic_point_at(self, q: ca.SX, s: float) -> ca.SX:
+    def _arc_parameter(self, s: BodyPoint) -> float:
+        """s as given (a number: the arc parameter); a frame name refused (:meth:`check_point`)."""
+        if isinstance(s, str):
+            self.check_point(s)
+        return cast(float, s)  # (unchanged: the callers check the number, as before)
+
+    def symbolic_point_at(self, q: ca.SX, s: BodyPoint) -> ca.SX:
         """Backbone point at arc parameter s ∈ [0, n] (3,)."""
-        module, fraction = self._check_arc(s)
+        module, fraction = self._check_arc(self._arc_parameter(s))
         return self.symbolic_point(q, module, fraction)
 
-    def symbolic_probe_at(self, q: ca.SX, s: float, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+    def symbolic_probe_at(self, q: ca.SX, s: BodyPoint, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
         """:meth:`symbolic_probe` at arc parameter s (:meth:`locate`)."""
-        module, fraction, index = self.locate(s, per_segment)
+        module, fraction, index = self.locate(self._arc_parameter(s), per_segment)
         return self.symbolic_probe(q, module, fraction, index, per_segment, centers)
 
     def symbolic_limit_usage(self, q: ca.SX) -> ca.SX:

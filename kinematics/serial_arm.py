@@ -296,16 +296,29 @@ class SerialArm:
         if not (isinstance(q, ca.SX) and q.numel() == self.dof):
             raise ValueError(f"q must be a CasADi SX of {self.dof} entries ({', '.join(self.joint_names)})")
 
+    def chain_frames(self) -> list[str]:
+        """The links (Pinocchio's BODY frames) carried by the root or by a joint of the chain to the
+        tip, root first: the frames a tracked point may name."""
+        on_chain = {0, *self._chain_ids}
+        frames = [frame for frame in self.model.frames if frame.type == pin.FrameType.BODY and frame.parentJoint in on_chain]
+        order = {0: -1, **{joint: k for k, joint in enumerate(self._chain_ids)}}
+        return [frame.name for frame in sorted(frames, key=lambda frame: order[frame.parentJoint])]
+
+    def chain_frame(self, name: str) -> pin.Frame:
+        """Frame ``name``, which must be carried by the root or by a joint of the chain to the tip
+        (:class:`ArmError` naming :meth:`chain_frames` otherwise)."""
+        frame = self.model.frames[self._frame_id(name)]
+        if frame.parentJoint != 0 and frame.parentJoint not in self._chain_ids:
+            raise ArmError(f"frame {name!r} is not on the chain from the root to {self.tip_frame!r} (it moves with joint "
+                           f"{self.model.names[frame.parentJoint]}); expected one of the chain's frames: "
+                           f"{', '.join(self.chain_frames())}")
+        return frame
+
     def symbolic_frame(self, name: str, q: ca.SX) -> tuple[ca.SX, ca.SX]:
         """Placement of frame ``name`` (on the chain from the root to the tip): position (3,) m and
         rotation (3, 3) (columns: the frame's axes), in the root frame."""
         self._check_symbol(q)
-        frame_id = self._frame_id(name)
-        frame = self.model.frames[frame_id]
-        if frame.parentJoint != 0 and frame.parentJoint not in self._chain_ids:
-            raise ArmError(f"frame {name!r} is not on the chain from the root to {self.tip_frame!r} (it moves with joint "
-                           f"{self.model.names[frame.parentJoint]}); expected a frame carried by the root or by one of "
-                           f"{[self.model.names[j] for j in self._chain_ids]}")
+        frame = self.chain_frame(name)
         position, rotation = self._joint_placements(q)[frame.parentJoint]
         return (position + rotation @ ca.SX(np.array(frame.placement.translation)),
                 rotation @ ca.SX(np.array(frame.placement.rotation)))
@@ -330,12 +343,15 @@ class SerialArm:
         return ca.horzcat(*points).T
 
     # ------------------------------------------------------------------ numbers
-    def reach(self) -> float:
+    def reach(self, frame: str | None = None) -> float:
         """Sum of the lengths of the chain polyline's segments (m), each prismatic joint at the end of
         its range that makes its segment longest: no point of the chain is farther from the root.
-        (inf for a prismatic joint without finite limits.)"""
+        (inf for a prismatic joint without finite limits.) With ``frame`` (on the chain): the same sum
+        up to that frame's joint, plus the frame's offset from it."""
+        end_frame = self.model.frames[self._tip_id] if frame is None else self.chain_frame(frame)
+        joints = self._joints[:self._chain_ids.index(end_frame.parentJoint) + 1] if end_frame.parentJoint else []
         total = 0.0
-        for joint in self._joints:
+        for joint in joints:
             if joint.revolute:
                 total += float(np.linalg.norm(joint.translation))
                 continue
@@ -345,7 +361,7 @@ class SerialArm:
                 ends = [joint.multiplier * self.lower[joint.index] + joint.offset,
                         joint.multiplier * self.upper[joint.index] + joint.offset]
             total += max(float(np.linalg.norm(joint.translation + joint.rotation @ (joint.axis * end))) for end in ends)
-        return total + float(np.linalg.norm(self.model.frames[self._tip_id].placement.translation))
+        return total + float(np.linalg.norm(end_frame.placement.translation))
 
     def within_limits(self, q: np.ndarray) -> np.ndarray:
         """Whether every joint is within [lower, upper]: (..., n) → (...) bool (NaN: False). A mimic

@@ -27,6 +27,19 @@ import casadi as ca
 import numpy as np
 
 
+BodyPoint = float | str  # a point of the body: its parameter s, or (an arm) the name of a frame on its chain
+
+
+def point_name(point: BodyPoint) -> str:
+    """A body point in words, for messages: "s = 3.5" or "frame 'panda_link4'"."""
+    return f"frame {point!r}" if isinstance(point, str) else f"s = {point:g}"
+
+
+def point_label(point: BodyPoint) -> str:
+    """A body point as part of a compiled function's name (a frame's name, or s as digits)."""
+    return f"frame_{point}" if isinstance(point, str) else f"{point:g}"
+
+
 @dataclass(frozen=True)
 class TipTarget:
     """Where a lock holds the tip: its position (3,) m, and its orientation as the tilt angles
@@ -65,12 +78,20 @@ class TargetRobot(abc.ABC):
             raise ValueError(f"body parameter s must be a number in [0, {tip:g}] (0: the base, {tip:g}: the tip), got {s!r}")
         return float(s)
 
+    def check_point(self, point: BodyPoint) -> BodyPoint:
+        """A body point (:data:`BodyPoint`) this robot has: s checked by :meth:`check_parameter`; a
+        frame name only on a robot with named frames (an arm), else ValueError."""
+        if isinstance(point, str):
+            raise ValueError(f"frame names are an arm's; this robot's body points are parameters s in "
+                             f"[0, {self.tip_parameter:g}] along its {self.segment_name}s")
+        return self.check_parameter(point)
+
     def body_point_count(self, per_segment: int) -> int:
         """Points of :meth:`body_points` with ``per_segment`` points per segment (the base included)."""
         return 1 + int(round(self.tip_parameter)) * int(per_segment)
 
     @abc.abstractmethod
-    def reach(self, s: float | None = None) -> float:
+    def reach(self, s: BodyPoint | None = None) -> float:
         """Length (m) of the body from its base to s (default: the tip) at its rest or starting
         shape: a demonstration is scaled by reach / the demonstrator's reach."""
 
@@ -98,15 +119,16 @@ class TargetRobot(abc.ABC):
         """Tip position (3,) m and rotation (3, 3) (columns: the tip frame's axes) in the base frame."""
 
     @abc.abstractmethod
-    def symbolic_point_at(self, q: ca.SX, s: float) -> ca.SX:
-        """The body point at s (3,) m; raises ValueError for s outside [0, tip_parameter]."""
+    def symbolic_point_at(self, q: ca.SX, s: BodyPoint) -> ca.SX:
+        """The body point at s (3,) m (or the frame of that name's origin, :meth:`check_point`); raises
+        ValueError for s outside [0, tip_parameter]."""
 
     @abc.abstractmethod
     def symbolic_body(self, q: ca.SX, per_segment: int) -> list[ca.SX]:
         """The body polyline's points (3,) each, base first, ``per_segment`` per segment."""
 
     @abc.abstractmethod
-    def symbolic_probe_at(self, q: ca.SX, s: float, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
+    def symbolic_probe_at(self, q: ca.SX, s: BodyPoint, per_segment: int, centers: ca.SX) -> tuple[ca.SX, list[ca.SX]]:
         """What scoring needs: the point at s (3,) and the distance (m) from each column of
         ``centers`` (3, k) to the body polyline of :meth:`symbolic_body`."""
 
@@ -129,14 +151,14 @@ class TargetRobot(abc.ABC):
         return self.tip_pose(q)[1]
 
     @abc.abstractmethod
-    def point_and_jacobian(self, q: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """The body point at s, (3,) or (B, 3) m, and its exact Jacobian (3, n_q) or (B, 3, n_q)."""
+    def point_and_jacobian(self, q: np.ndarray, s: BodyPoint) -> tuple[np.ndarray, np.ndarray]:
+        """The body point at s (:meth:`check_point`), (3,) or (B, 3) m, and its exact Jacobian (3, n_q) or (B, 3, n_q)."""
 
-    def point(self, q: np.ndarray, s: float) -> np.ndarray:
+    def point(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
         """The body point at s, (3,) or (B, 3) m."""
         return self.point_and_jacobian(q, s)[0]
 
-    def point_jacobian(self, q: np.ndarray, s: float) -> np.ndarray:
+    def point_jacobian(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
         """Exact d point(q, s)/dq, (3, n_q) or (B, 3, n_q)."""
         return self.point_and_jacobian(q, s)[1]
 
@@ -145,7 +167,7 @@ class TargetRobot(abc.ABC):
         """The body polyline, (P, 3) or (B, P, 3) m, P = :meth:`body_point_count`."""
 
     @abc.abstractmethod
-    def probe(self, q: np.ndarray, s: float, centers: np.ndarray, per_segment: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    def probe(self, q: np.ndarray, s: BodyPoint, centers: np.ndarray, per_segment: int = 8) -> tuple[np.ndarray, np.ndarray]:
         """In one compiled call: the point at s, (3,) or (B, 3), and the distance from each of
         ``centers`` (k, 3) to the body polyline, (k,) or (B, k) m."""
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from kinematics.target import TargetRobot
+from kinematics.target import BodyPoint, TargetRobot, point_name
 from kinematics.least_squares import DampedLeastSquares, NoSolutionError
 from nullspace.tasks import Task
 
@@ -34,7 +34,7 @@ def reach_task(robot: TargetRobot, locked: Task, iterations: int = 100, toleranc
     return q
 
 
-def track_in_nullspace(robot: TargetRobot, locked: Task, s: float, targets: np.ndarray, q0: np.ndarray,
+def track_in_nullspace(robot: TargetRobot, locked: Task, s: BodyPoint, targets: np.ndarray, q0: np.ndarray,
                        iterations: int = 20, damping: float = 1e-6) -> np.ndarray:
     """q (N, 3n) holding ``locked`` while the point at arc parameter s follows targets (N, 3) m,
     warm-started from q0 (3n,); ``damping`` is λ (m²) of the point task in the nullspace."""
@@ -58,7 +58,7 @@ REACHED = 1e-6  # m: a start this close to the first target reaches it
 START_ATTEMPTS = 8  # constrained IK starts: the straight pose and bent poses drawn around it (a fixed seed)
 
 
-def _constrained_start(robot: TargetRobot, locked: Task, s: float) -> tuple[ca.Function, tuple[np.ndarray, np.ndarray]]:
+def _constrained_start(robot: TargetRobot, locked: Task, s: BodyPoint) -> tuple[ca.Function, tuple[np.ndarray, np.ndarray]]:
     """IPOPT: min ‖p_s(q) − target‖² subject to the locked task (e = 0) and the robot's limits (its
     ``symbolic_limit_usage`` within ``usage_limits``); parameter: the target (3,) m. Returns it and
     the constraints' bounds (lbg, ubg)."""
@@ -77,7 +77,7 @@ def _constrained_start(robot: TargetRobot, locked: Task, s: float) -> tuple[ca.F
     return solver, bounds
 
 
-def _starts(robot: TargetRobot, locked: Task, s: float, target: np.ndarray):
+def _starts(robot: TargetRobot, locked: Task, s: BodyPoint, target: np.ndarray):
     """Configurations on the locked task to track from, lazily: the start's (:func:`reach_task`),
     then the constrained IK's for the first ``target`` from the start and from poses drawn around it."""
     try:
@@ -93,7 +93,7 @@ def _starts(robot: TargetRobot, locked: Task, s: float, target: np.ndarray):
             yield np.array(solution["x"]).ravel()
 
 
-def track_within_limits(robot: TargetRobot, locked: Task, s: float, targets: np.ndarray) -> np.ndarray:
+def track_within_limits(robot: TargetRobot, locked: Task, s: BodyPoint, targets: np.ndarray) -> np.ndarray:
     """:func:`track_in_nullspace` (N, n_q) of the point at s along targets (N, 3) m, with the robot
     within its limits at every step.
 
@@ -122,5 +122,5 @@ def track_within_limits(robot: TargetRobot, locked: Task, s: float, targets: np.
                  f"limits leaves the point {closest * 1e3:.3g} mm from it")
     else:
         where = f"from every start found, it leaves them at step {furthest} (target {np.round(targets[furthest], 4).tolist()} m)"
-    raise NoSolutionError(f"with the {locked.name} locked, the point at s = {s:g} cannot follow its targets with "
+    raise NoSolutionError(f"with the {locked.name} locked, the point at {point_name(s)} cannot follow its targets with "
                           f"{robot.limits_description}: {where}")

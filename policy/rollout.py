@@ -14,21 +14,22 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from kinematics.target import TargetRobot
+from kinematics.target import BodyPoint, TargetRobot, point_label
 from kinematics.compiled import BatchedFunction, build_function, function_name
 
 
 class CompiledTipRollout:
     """GMR (one time input) → q → tracked point, distances and the robot's limit usage, for mixtures of ``n_components``.
 
-    ``tracked_point``: arc parameter s of the point whose distances to the via-points count;
+    ``tracked_point``: arc parameter s (or an arm's frame name) of the point whose distances to the via-points count;
     ``per_module``: backbone points per module of the polyline the obstacle distances use.
     """
 
-    def __init__(self, robot: TargetRobot, n_components: int, tracked_point: float, per_module: int,
+    def __init__(self, robot: TargetRobot, n_components: int, tracked_point: BodyPoint, per_module: int,
                  n_obstacles: int, n_viapoints: int):
         self.robot, self.n_components = robot, int(n_components)
-        self.tracked_point, self.per_module = float(tracked_point), int(per_module)
+        self.tracked_point = tracked_point if isinstance(tracked_point, str) else float(tracked_point)
+        self.per_module = int(per_module)
         self.n_obstacles, self.n_viapoints = int(n_obstacles), int(n_viapoints)
         O, K = robot.n_q, self.n_components
         t = ca.SX.sym("t")
@@ -53,7 +54,7 @@ class CompiledTipRollout:
         point_distances = [ca.norm_2(tracked - viapoints[:, k]) for k in range(self.n_viapoints)]
         usage = robot.symbolic_limit_usage(q)  # for the limits check
         self.name = function_name(f"tip_rollout_{K}_{robot.label}_{self.per_module}_{self.n_obstacles}_{self.n_viapoints}_"
-                     f"{self.tracked_point * self.per_module:g}")
+                     f"{point_label(self.tracked_point if isinstance(self.tracked_point, str) else self.tracked_point * self.per_module)}")
         self._step = build_function(  # one time step of one policy
             self.name, [params, t, obstacles, viapoints],
             [q, tracked, ca.vertcat(*body_distances, ca.SX(0, 1)), ca.vertcat(*point_distances, ca.SX(0, 1)), usage],

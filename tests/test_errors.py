@@ -112,7 +112,7 @@ CASES = [
     (["study", "tip", "--tool-frame", ""], "expected the name of a frame of the URDF, got an empty name"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected an integer in [1, 100000]"),
     (["study", "generalize", "--viapoints=1e308,0,0;0,0,0;0,0,0"], "--viapoints: point 1 '1e308,0,0' is farther than ±100 m"),
-    (["study", "midpoint", "--point", "abc"], "argument --point"),
+    (["study", "midpoint", "--point", "abc"], "frame names are an arm's; this robot's body points are parameters s in [0, 3]"),
     (["study", "midpoint", "--point", "9"], "the tracked point (--point, or [midpoint] point) must be an arc parameter strictly inside the body, in (0, 3)"),
     (["study", "midpoint", "--point", "3"], "strictly inside the body"),
     (["study", "vertical_line", "--scene", "{repeated}"], "[vertical_line] viapoints must be distinct indices in 1..3, got [2, 2]"),

@@ -10,12 +10,13 @@ import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from kinematics.target import TargetRobot
+from kinematics.target import BodyPoint, TargetRobot, point_label, point_name
 from kinematics.compiled import build_function
 from kinematics.least_squares import NoSolutionError
 from nullspace.ik import track_within_limits
@@ -37,18 +38,18 @@ LockFactory = Callable[[TargetRobot, np.ndarray | None, np.ndarray | None], Task
 
 @dataclass(frozen=True)
 class MidpointOptions:
-    point: float | None = None  # arc parameter s of the tracked point (default: the scene's)
+    point: BodyPoint | None = None  # arc parameter s of the tracked point, or an arm's frame name (default: the scene's)
     lock: str | None = None  # a lock name, as a scene's ``lock`` (default: the scene's)
 
 
 class NullspaceProblem(Problem):
     """q(t) integrated from the GMR velocities of Ω^q, projected into the nullspace of ``locked``;
-    the tracked point is the body point at s = ``tracked_point``."""
+    the tracked point is the body point ``tracked_point`` (s, or an arm's frame name)."""
 
     time_coupled = True  # q(t) integrates the velocities of every earlier step
 
     def __init__(self, robot: TargetRobot, t: np.ndarray, policy: GMMPolicy, candidates: list, profile: RewardProfile,
-                 tracked_point: float, integrator: NullspaceIntegrator, start: np.ndarray, context_of: ContextOf | None = None):
+                 tracked_point: BodyPoint, integrator: NullspaceIntegrator, start: np.ndarray, context_of: ContextOf | None = None):
         super().__init__(robot, t, policy, candidates, profile, tracked_point, context_of)
         self.integrator = integrator
         self.locked = integrator.locked
@@ -104,7 +105,8 @@ class NullspaceProblem(Problem):
         q, centers = ca.SX.sym("q", robot.n_q), ca.SX.sym("centers", 3 * k)
         drift = self.locked.compiled_drift(self.locked.symbolic_error(q)) or {}
         tracked, distances = robot.symbolic_probe_at(q, self.tracked_point, BODY_POINTS_PER_MODULE, ca.reshape(centers, 3, k))
-        name = (f"midpoint_probe_{robot.label}_{BODY_POINTS_PER_MODULE}_{k}_{self.tracked_point * BODY_POINTS_PER_MODULE:g}_"
+        at = self.tracked_point if isinstance(self.tracked_point, str) else self.tracked_point * BODY_POINTS_PER_MODULE
+        name = (f"midpoint_probe_{robot.label}_{BODY_POINTS_PER_MODULE}_{k}_{point_label(at)}_"
                 f"{self.locked.name}_{len(drift)}")
         function = build_function(name, [q, centers], [ca.vertcat(tracked, *distances, *drift.values())], ["q", "centers"], ["values"])
         return function, list(drift)
@@ -151,12 +153,22 @@ def lock_factory(lock: str) -> LockFactory:
 LOCK = checked_string(lock_factory, f"one of {sorted(LOCKS)} or 'package.module:factory'")  # a scene's lock
 
 
+def body_point(value, where: str, path: Path) -> BodyPoint:
+    """A tracked point: an arc parameter s > 0, or (an arm) the name of a frame on its chain (checked
+    against the robot when the study is built)."""
+    if isinstance(value, str):
+        if not value.strip():
+            raise SceneError(f"{where} must be an arc parameter s or a frame name, got an empty string")
+        return value
+    return positive(value, where, path)
+
+
 @dataclass(frozen=True)
 class LockedSection(LockedRefinementKeys):
     """The keys of every tip-locked study's section: the tracked point, its via-points, the pull of
     the nullspace motion, the study's obstacle, and the refinement's (``RefinementKeys``)."""
 
-    point: float = scene_field(positive)  # arc parameter s of the tracked body point
+    point: BodyPoint = scene_field(body_point)  # arc parameter s of the tracked body point, or an arm's frame name
     viapoints: tuple = scene_field(indices)  # 1-based indices of the via-points used as candidates
     tracking_gain: float = scene_field(within(non_negative, 0, 1000, "1/s"))  # 1/s: pull of the nullspace motion towards the policy's configuration
     obstacle_center: tuple = scene_field(xyz)  # (x, y, z) demonstration coordinates: the obstacle of this study (Fig. 6)
@@ -167,7 +179,10 @@ class LockedSection(LockedRefinementKeys):
         n_via = len(scene.rewards.viapoints)
         if not all(1 <= i <= n_via for i in self.viapoints) or len(set(self.viapoints)) != len(self.viapoints):
             raise SceneError(f"scene {scene.path}: [{name}] viapoints must be distinct indices in 1..{n_via}, got {list(self.viapoints)}")
-        if scene.robot.modules is not None and not 0 < self.point < scene.robot.modules:
+        if scene.robot.modules is not None and isinstance(self.point, str):
+            raise SceneError(f"scene {scene.path}: [{name}] point {self.point!r} names a frame; a continuum robot's tracked "
+                             f"point is an arc parameter in (0, {scene.robot.modules})")
+        elif scene.robot.modules is not None and not 0 < float(self.point) < scene.robot.modules:
             raise SceneError(f"scene {scene.path}: [{name}] point must be an arc parameter strictly inside the body, "
                              f"in (0, {scene.robot.modules}), got {self.point}")
 
@@ -185,7 +200,7 @@ class MidpointSection(LockedSection):
     scale: float | None = scene_field(within(positive, 1e-3, 100), None)
 
 
-def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: float | None,
+def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: BodyPoint | None,
                        make_lock: Callable[[TargetRobot], Task]) -> StudySetup:
     """A tip-locked study's setup. The scene section ``section_name`` has the keys point, viapoints,
     obstacle_center, obstacle_radius, tracking_gain and the refinement's (best, runs, iterations,
@@ -195,7 +210,9 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     inputs = load_inputs(spec, scene)
     s = m.point if point_s is None else point_s
     robot = make_robot(scene)
-    if not 0 < s < robot.tip_parameter:
+    if isinstance(s, str):
+        check_tracked_frame(robot, s, section_name)
+    elif not 0 < s < robot.tip_parameter:
         raise OptionError(f"the tracked point (--point, or [{section_name}] point) must be an arc parameter strictly inside "
                           f"the body, in (0, {robot.tip_parameter:g}) (the tip is locked), got {s}")
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, keep=m.viapoints, seed=0,
@@ -210,7 +227,7 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     targets = placed(demo_rewards.tool)
     travel = scale * path_length(demo_rewards.tool)
     if travel < MIN_TRACKED_TRAVEL:
-        raise OptionError(f"the tracked point s = {s:g} (--point, or [{section_name}] point) is too close to the base: the "
+        raise OptionError(f"the tracked point {point_name(s)} (--point, or [{section_name}] point) is too close to the base: the "
                           f"demonstration scaled to it (by s·L0 / reach = {scale:.3g}) travels {travel:.2g} m, less than "
                           f"{MIN_TRACKED_TRAVEL * 1e3:g} mm; choose a point farther along the body")
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
@@ -236,11 +253,29 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
                       inputs.demo_file, placed.offset)
 
 
-def _arc(text: str) -> float:
+def check_tracked_frame(robot: TargetRobot, frame: str, section_name: str) -> None:
+    """Refuse a tracked frame that the robot has not (one line naming the chain's frames), that no joint
+    moves, or that sits at the locked tip."""
+    where = f"the tracked point (--point, or [{section_name}] point) {frame!r}"
+    try:
+        robot.check_point(frame)
+    except ValueError as error:
+        raise OptionError(f"{where}: {error}") from None
+    start = robot.start()
+    point, jacobian = robot.point_and_jacobian(start, frame)
+    if not np.any(np.abs(jacobian) > 1e-12):
+        raise OptionError(f"{where} does not move with any joint; choose a frame farther along the chain")
+    if np.linalg.norm(point - robot.tip_position(start)) < 1e-9:
+        raise OptionError(f"{where} sits at the tip, which the lock holds; choose a frame between the base and the tip")
+
+
+def _arc(text: str) -> BodyPoint:
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an arc parameter (a number in (0, n]), got {text!r}") from None
+        if text.strip() and not text.strip()[0].isdigit():  # a frame's name (an arm's: checked when the study is built)
+            return text.strip()
+        raise argparse.ArgumentTypeError(f"expected an arc parameter (a number in (0, n]) or a frame name, got {text!r}") from None
     if not np.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite arc parameter, got {text!r}")
     return value
@@ -254,7 +289,8 @@ class MidpointStudy(Study):
     body_snapshots = 20  # the locked tip is visible when the body is drawn at many steps
 
     def add_arguments(self, parser: argparse.ArgumentParser) -> None:
-        parser.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point (default: the scene's)")
+        parser.add_argument("--point", type=_arc, help="arc parameter s of the tracked body point, or (an arm) the name of "
+                                                        "a frame on its chain, e.g. panda_link4 (default: the scene's)")
 
     def options_from_arguments(self, args: argparse.Namespace) -> MidpointOptions:
         return MidpointOptions(point=args.point)

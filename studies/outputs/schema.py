@@ -116,7 +116,7 @@ class Summary:
     candidates: list[str]  # reward candidates, in the columns' order
     viapoints: list[list[float]]  # in the robot's frame (scaled), m
     scale: float  # robot frame / demonstration frame
-    tracked_point: float  # arc parameter s of the tracked point
+    tracked_point: float | str  # arc parameter s of the tracked point, or the name of an arm's frame
     reward_profile_max: list[float]  # per candidate
     reward_components: int  # K^r
     reward_context: str

@@ -19,7 +19,7 @@ from functools import cached_property
 
 import numpy as np
 
-from kinematics.target import TargetRobot
+from kinematics.target import BodyPoint, TargetRobot
 from policy import GMMPolicy, ObstacleReward, RewardProfile, ViaPointReward
 from policy.rollout import CompiledTipRollout
 
@@ -59,7 +59,8 @@ class Evaluation:
 class Problem:
     """Shared part: score configurations against the candidates and the profile.
 
-    ``tracked_point``: arc parameter s of the point that passes the via-points. ``context_of``:
+    ``tracked_point``: the point that passes the via-points, its arc parameter s or (an arm) a frame's
+    name (:data:`~kinematics.target.BodyPoint`). ``context_of``:
     for a reward context other than time, the trial's own contexts (default: the demonstration's t).
     ``time_coupled``: whether a configuration depends on the policy at earlier steps (an integrated
     rollout); then a component is credited with the reward to go (PoWER), not the reward of its steps.
@@ -73,10 +74,10 @@ class Problem:
     time_coupled = False
 
     def __init__(self, robot: TargetRobot, t: np.ndarray, policy: GMMPolicy, candidates: list,
-                 profile: RewardProfile, tracked_point: float, context_of: ContextOf | None = None):
+                 profile: RewardProfile, tracked_point: BodyPoint, context_of: ContextOf | None = None):
         self.robot, self.t, self.policy = robot, t, policy
         self.candidates, self.profile = candidates, profile
-        self.tracked_point = float(tracked_point)
+        self.tracked_point = tracked_point if isinstance(tracked_point, str) else float(tracked_point)
         self.context_of = context_of
         self.phase_weights = policy.phase_weights(policy.encode()[None], t)[0]
 
