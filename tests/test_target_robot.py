@@ -175,3 +175,76 @@ def test_an_arm_written_here_runs_the_tip_study_from_a_scene_alone(tmp_path):
     import json
     summary = json.loads((out / "summary.json").read_text())
     assert summary["claims"]["runs_within_limits"] == 4 and summary["claims"]["runs_contact_free"] == 4
+
+
+def test_a_frame_on_the_chain_is_a_tracked_point():
+    """panda_link4 is the elbow's joint origin (vertex 3 of the chain polyline), panda_link5 the wrist's (4)."""
+    arm, q = robots()[1]
+    for frame, s in (("panda_link4", 3.0), ("panda_link5", 4.0)):
+        point, jacobian = arm.point_and_jacobian(q, frame)
+        expected, expected_jacobian = arm.point_and_jacobian(q, s)
+        np.testing.assert_allclose(point, expected, atol=1e-12)
+        np.testing.assert_allclose(jacobian, expected_jacobian, atol=1e-12)
+        assert arm.reach(frame) == pytest.approx(arm.reach(s), abs=1e-12)
+        center = point + np.array([0.0, 0.05, 0.0])
+        tracked, distance = arm.probe(q, frame, center[None])
+        np.testing.assert_allclose(tracked, point, atol=1e-12)
+        assert distance[0] == pytest.approx(arm.probe(q, s, center[None])[1][0], abs=1e-12)
+    with pytest.raises(ArmError, match="expected one of the chain's frames: panda_link0, .*, panda_hand") as error:
+        arm.point(q, "panda_leftfinger")
+    assert "\n" not in str(error.value)
+    with pytest.raises(ValueError, match="frame names are an arm's"):
+        ContinuumRobot().point(ContinuumRobot().start(), "panda_link4")
+
+
+def test_a_tracked_frame_off_the_chain_is_one_line(tmp_path, capfd):
+    scene = tmp_path / "panda.toml"
+    text = (SCENES / "panda.toml").read_text().replace('file = "../data/wam_demo.csv"', f'file = "{SCENES.parent / "data" / "wam_demo.csv"}"')
+    scene.write_text(text.replace("point = 3.5", 'point = "panda_rightfinger"'))
+    status = main(["study", "midpoint", "--scene", str(scene), "--runs", "2", "--iterations", "2", "--out", str(tmp_path / "out"),
+                   "--no-rrd", "--no-figures", "--quiet"])
+    err = capfd.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "'panda_rightfinger' is not on the chain" in err
+    assert "panda_link4, panda_link5" in err, err
+
+
+@pytest.fixture(scope="module")
+def panda_midpoint():
+    from studies.builtin.midpoint import STUDY as MIDPOINT
+    from studies.pipeline.setup import StudySpec
+
+    return MIDPOINT.build_setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
+
+
+@pytest.mark.parametrize("lock", ["tip_position", "tip_pose", "tip_frame"])
+def test_panda_lock_holds_over_the_studys_rollout_of_random_policies(panda_midpoint, lock):
+    """The mid-point study's own rollout (GMR velocities of perturbed policies, the tracking pull,
+    200 steps) with each lock held where the policy starts; the tip measured by Pinocchio."""
+    import pinocchio as pin
+
+    from studies.builtin.midpoint import NullspaceProblem
+
+    problem = panda_midpoint
+    robot, start = problem.robot, problem.start
+    position, rotation = robot.tip_pose(start)
+    task = {"tip_position": lambda: TipPositionTask(robot, position), "tip_pose": lambda: TipAxisTask(robot, position, rotation),
+            "tip_frame": lambda: TipFrameTask(robot, position, rotation)}[lock]()
+    locked = NullspaceProblem(robot, problem.t, problem.policy, problem.candidates, problem.profile, problem.tracked_point,
+                              NullspaceIntegrator(task, tracking_gain=problem.integrator.tracking_gain), start)
+    theta = problem.policy.encode()
+    thetas = theta + 0.05 * np.abs(theta).max() * np.random.default_rng(7).normal(size=(4, theta.size))
+    q = locked.rollout(thetas).q
+    model = pin.buildModelFromUrdf(str(DATA / "panda.urdf"))
+    data, hand = model.createData(), model.getFrameId("panda_hand")
+    full = np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.02, 0.02]
+    worst = np.zeros(3)  # position (m), tool axis (rad), whole rotation (rad)
+    for row in q.reshape(-1, 7):
+        full[:7] = row
+        pin.framesForwardKinematics(model, data, full)
+        frame = data.oMf[hand]
+        axis = np.clip(frame.rotation[:, 2] @ rotation[:, 2], -1.0, 1.0)
+        worst = np.maximum(worst, [np.linalg.norm(frame.translation - position), np.arccos(axis),
+                                   np.linalg.norm(pin.log3(rotation.T @ frame.rotation))])
+    held = {"tip_position": worst[:1], "tip_pose": worst[:2], "tip_frame": worst}[lock]
+    assert held.max() <= 1e-6, worst
+    assert np.abs(q - start).max() > 0.05  # the arm moved in the lock's nullspace
