@@ -249,8 +249,8 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, s, integrator, q_init[0],
                                context_function(scene, demo_rewards, demo_rewards.t, placed))
     settings = refinement_settings(spec, m)
-    return StudySetup(spec, scene, demo_rewards, problem, scale, targets, settings, inputs.demo.sha256,
-                      inputs.demo_file, placed.offset)
+    return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=scale, demo_tracked=targets,
+                      settings=settings, demo_file=inputs.demo_file, offset=placed.offset)
 
 
 def check_tracked_frame(robot: TargetRobot, frame: str, section_name: str) -> None:

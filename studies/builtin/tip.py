@@ -32,8 +32,8 @@ def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = Non
     problem = TipProblem(robot, demo_rewards.t, policy, placed.candidates(candidates, robot.body_radius),
                          demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, placed))
     settings = refinement_settings(spec, scene.section("refinement"))
-    return StudySetup(spec, scene, demo_rewards, problem, placed.scale, placed(demo_rewards.tool), settings, inputs.demo.sha256,
-                      inputs.demo_file, placed.offset)
+    return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=placed.scale,
+                      demo_tracked=placed(demo_rewards.tool), settings=settings, demo_file=inputs.demo_file, offset=placed.offset)
 
 
 class TipStudy(Study):

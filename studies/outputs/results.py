@@ -15,7 +15,7 @@ from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.outputs.io import Helpers, Task
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.pipeline.provenance import robot_urdf_sha256, source_fingerprint, urdf_sha256
+from studies.pipeline.provenance import file_sha256, robot_urdf_sha256, source_fingerprint, urdf_sha256
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import RefinementResult
 from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
@@ -37,7 +37,7 @@ def summarize_hashes(setup: StudySetup) -> dict[str, str | None]:
     """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF,
     the target arm's URDF (None: a continuum robot) and the package's source
     (``studies.pipeline.provenance``), everything that determines the numbers."""
-    return {"scene_sha256": setup.scene.sha256, "demo_sha256": setup.demo_sha256, "urdf_sha256": urdf_sha256(setup.spec),
+    return {"scene_sha256": setup.scene.sha256, "demo_sha256": file_sha256(setup.demo_file), "urdf_sha256": urdf_sha256(setup.spec),
             "robot_urdf_sha256": robot_urdf_sha256(setup.scene), "source_sha256": source_fingerprint()}
 
 

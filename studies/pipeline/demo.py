@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +20,6 @@ class JointDemonstration:
     t: np.ndarray  # (N,) seconds from the first sample, strictly increasing
     joints: np.ndarray  # (N, 7) radians
     path: Path
-    sha256: str
 
     def resampled(self, time_steps: int) -> tuple[np.ndarray, np.ndarray]:
         """Linear interpolation to ``time_steps`` equally spaced times: t (N,), joints (N, 7)."""
@@ -75,4 +73,4 @@ def load_demonstration(path: str | Path, arm: WamArm | None = None) -> JointDemo
     if not MIN_DURATION <= t[-1] <= MAX_DURATION:
         raise DemonstrationError(f"{path}: the demonstration lasts {t[-1]:.3g} s (from t = {data[0, 0]:.6g} to {data[-1, 0]:.6g}); "
                                  f"expected {MIN_DURATION:g} to {MAX_DURATION:g} s, times in seconds")
-    return JointDemonstration(t, data[:, 1:], path.resolve(), hashlib.sha256(raw).hexdigest())
+    return JointDemonstration(t, data[:, 1:], path.resolve())

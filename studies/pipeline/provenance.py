@@ -14,15 +14,19 @@ from kinematics.wam_urdf import URDF_PATH
 from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySpec
 
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's contents."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def urdf_sha256(spec: StudySpec) -> str:
     """sha256 of the demonstrator's URDF (the spec's, or the shipped WAM)."""
-    return hashlib.sha256((Path(spec.urdf) if spec.urdf is not None else URDF_PATH).read_bytes()).hexdigest()
+    return file_sha256(Path(spec.urdf) if spec.urdf is not None else URDF_PATH)
 
 
 def robot_urdf_sha256(scene: Scene) -> str | None:
     """sha256 of the target robot's URDF (an arm's ``[robot] urdf``), or None for a continuum robot."""
-    urdf = scene.robot.urdf
-    return None if urdf is None else hashlib.sha256(Path(urdf).read_bytes()).hexdigest()
+    return None if scene.robot.urdf is None else file_sha256(scene.robot.urdf)
 
 
 def package_version() -> str:

@@ -134,9 +134,10 @@ def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
                               section.initial_exploration, section.min_exploration, rule)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class StudySetup:
-    """Everything a study needs besides the refinement itself."""
+    """Everything a study needs besides the refinement itself (what produced it, its provenance, is
+    ``studies.runner.same_study``'s to say)."""
 
     spec: StudySpec
     scene: Scene
@@ -145,7 +146,6 @@ class StudySetup:
     scale: float  # robot frame / demonstration frame
     demo_tracked: np.ndarray  # (N, 3) the demonstration in the robot's frame (scaled)
     settings: RefinementSettings
-    demo_sha256: str
     demo_file: Path
     offset: np.ndarray | None = None  # (3,) m: the robot frame's placement of the scaled demonstration (an arm's), else None
 
