@@ -276,7 +276,7 @@ def test_a_plugin_that_redeclares_a_built_in_section_is_named(monkeypatch, capsy
     from dataclasses import dataclass
 
     from studies import registry
-    from studies.pipeline.refinement import RefinementKeys
+    from studies.pipeline.refinement_keys import RefinementKeys
     from studies.study import Study
 
     @dataclass(frozen=True, kw_only=True)

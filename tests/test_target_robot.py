@@ -222,7 +222,7 @@ def test_panda_lock_holds_over_the_studys_rollout_of_random_policies(panda_midpo
     200 steps) with each lock held where the policy starts; the tip measured by Pinocchio."""
     import pinocchio as pin
 
-    from studies.builtin.midpoint import NullspaceProblem
+    from studies.builtin.locked import NullspaceProblem
 
     problem = panda_midpoint
     robot, start = problem.robot, problem.start

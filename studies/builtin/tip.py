@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from studies.pipeline.problem import TipProblem
-from studies.pipeline.refinement import RefinementKeys
+from studies.pipeline.refinement_keys import RefinementKeys
 from studies.pipeline.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
                            refinement_settings)
 from studies.study import Study

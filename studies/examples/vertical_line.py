@@ -21,7 +21,7 @@ import numpy as np
 
 from kinematics.target import TargetRobot
 from nullspace.tasks import Task
-from studies.builtin.midpoint import LockedSection, build_locked_setup
+from studies.builtin.locked import LockedSection, build_locked_setup
 from studies.pipeline.scene import plane_point, scene_field
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
