@@ -16,7 +16,7 @@ import pytest
 from kinematics.wam_urdf import URDF_PATH
 from studies.outputs.recording import count_trials
 from studies.pipeline.scene import DEFAULT_SCENE
-from studies.runner.run import CHECKPOINT_EVERY
+from studies.runner.chunks import CHECKPOINT_EVERY
 
 pytestmark = pytest.mark.slow  # every test here runs studies (most in a new process) or a Dask cluster
 
@@ -588,7 +588,7 @@ def test_a_study_interrupted_before_its_first_iteration_writes_every_output_and_
     """Ctrl-C as the refinement starts: a partial study of 0 iterations, every output written
     (returns.png with the references only), and a resume runs all of it."""
     from studies.cli import main
-    from studies.runner import run as runner
+    from studies.runner import chunks as runner
 
     class InterruptedAtOnce(runner.Refinement):
         def __init__(self, *args, **kwargs):

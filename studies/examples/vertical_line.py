@@ -21,7 +21,7 @@ import numpy as np
 
 from kinematics.target import TargetRobot
 from nullspace.tasks import Task
-from studies.builtin.midpoint import LockedSection, build_locked_setup
+from studies.builtin.locked import LockedSection, build_locked_setup
 from studies.pipeline.scene import plane_point, scene_field
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.study import Study
@@ -36,8 +36,8 @@ class TipOnVerticalLine(Task):
     def expression(self, q: ca.SX) -> ca.SX:
         return self.robot.symbolic_tip(q)[0][:2]
 
-    def drift(self, error: np.ndarray) -> dict[str, np.ndarray]:
-        return {"position_m": np.linalg.norm(error, axis=-1)}
+    def symbolic_drift(self, error: ca.SX) -> dict[str, ca.SX]:
+        return {"position_m": ca.norm_2(error)}
 
 
 @dataclass(frozen=True)

@@ -109,14 +109,14 @@ class Summary:
     iterations: int
     scene: str  # scene file
     demo: str  # demonstration file
-    hashes: dict[str, str]  # scene_sha256, demo_sha256
+    hashes: dict[str, str | None]  # scene_sha256, demo_sha256, urdf_sha256, robot_urdf_sha256 (None: a continuum robot), source_sha256
     versions: dict[str, str]  # package versions
     wall_time_s: float
     partial: bool  # an interrupted study: resume it
     candidates: list[str]  # reward candidates, in the columns' order
     viapoints: list[list[float]]  # in the robot's frame (scaled), m
     scale: float  # robot frame / demonstration frame
-    tracked_point: float  # arc parameter s of the tracked point
+    tracked_point: float | str  # arc parameter s of the tracked point, or the name of an arm's frame
     reward_profile_max: list[float]  # per candidate
     reward_components: int  # K^r
     reward_context: str
