@@ -7,7 +7,7 @@ from __future__ import annotations
 import signal
 import sys
 
-from studies.signals import terminate
+from studies.signals import forget, terminate
 
 
 def main() -> int:
@@ -16,6 +16,7 @@ def main() -> int:
     try:
         from studies.cli import main as command
     except KeyboardInterrupt as stopped:
+        forget()  # (answered here)
         number = getattr(stopped, "signal_number", signal.SIGINT)
         sys.stderr.write(f"ctxreward: interrupted ({signal.Signals(number).name}) while starting; nothing was done\n")
         return 128 + int(number)
