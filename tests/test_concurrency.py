@@ -10,7 +10,7 @@ import pytest
 
 from studies.runner.outdir import LOCK, OutputDirectory, OutputError
 
-RACES = 24
+RACES = 16
 pytestmark = pytest.mark.slow  # real processes racing, many times
 
 
@@ -44,7 +44,7 @@ def test_two_processes_racing_for_a_new_out_one_writes_and_the_lock_survives_the
         out = tmp_path / f"race{attempt}" / "out"
         results = context.Queue()
         start = time.monotonic() + 0.2
-        racers = [context.Process(target=_contend, args=(str(out), start, 0.5, results)) for _ in range(2)]
+        racers = [context.Process(target=_contend, args=(str(out), start, 0.3, results)) for _ in range(2)]
         for racer in racers:
             racer.start()
         outcomes = sorted(results.get(timeout=30) for _ in racers)

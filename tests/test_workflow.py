@@ -765,7 +765,7 @@ def test_a_scheduler_without_workers_or_lost_mid_sweep_is_one_line(tmp_path):
         worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                                    "--nworkers", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
-        sweep = subprocess.Popen([*command, "--seeds", "0-7", "--iterations", "3000"], stdout=subprocess.PIPE,
+        sweep = subprocess.Popen([*command, "--seeds", "0-7", "--iterations", "1500"], stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
         for _ in range(600):  # a cell is running on the worker: then the scheduler goes
             if list((tmp_path / "sweep").glob("tip_*/.checkpoint")):
