@@ -217,3 +217,13 @@ def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
     write_probe(result, tmp_path)
     record = json.loads((tmp_path / "probe.json").read_text())
     assert record["witnesses"] == result.witnesses and "restarts met every claim" in (tmp_path / "probe.md").read_text()
+
+
+def test_a_method_reaches_its_own_final_return_whatever_the_rounding_of_its_reevaluation():
+    """CMA-ES's final, evaluated again, was 3e-14 above the last point of its best-so-far curve: it
+    never "reached" its own final (—). A difference of rounding is no difference; a real one is."""
+    from studies.tools.compare import rollouts_to_reach
+
+    curve = np.array([190.0, 200.0, 207.39, 207.39])
+    assert rollouts_to_reach(curve, 207.39 + 3e-14) == 3
+    assert rollouts_to_reach(curve, 207.40) is None and rollouts_to_reach(curve, 199.0) == 2

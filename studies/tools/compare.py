@@ -129,9 +129,13 @@ def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
     return scores, best
 
 
+REACHED = 1e-9  # relative: a return re-evaluated for the final policy differs from its trial's by rounding (3e-14 seen)
+
+
 def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None:
-    """First rollout (1-based) at which the mean best-so-far return reaches ``target``, or None."""
-    reached = np.flatnonzero(best_so_far_mean >= target)
+    """First rollout (1-based) at which the mean best-so-far return reaches ``target`` (to within
+    :data:`REACHED` of it, relative), or None."""
+    reached = np.flatnonzero(best_so_far_mean >= target - REACHED * max(1.0, abs(target)))
     return int(reached[0]) + 1 if reached.size else None
 
 
