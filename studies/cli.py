@@ -6,6 +6,7 @@
         the registry finds (``studies.registry``)
     ctxreward compare [--study tip] [--scene FILE] [--suite] [--methods paper,tip,cma,...] [--runs R] [--iterations I] [--seed S]
     ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo]
+    ctxreward demo --points FILE --out FILE [--duration 8] [--rate 50] [--overwrite]   (or --shipped)
     ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
                     [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd] [--no-figures]
 
@@ -27,6 +28,7 @@ from pathlib import Path
 from studies import registry
 from studies.signals import forget, handling, interrupt, raise_received, terminate
 from studies.runner.checkpoint import read_spec, resumable, spec_from_record
+from studies.tools import make_demo
 from studies.tools.compare import BASELINES, run_compare
 from studies.errors import InputError, OptionError, ResumeError
 from studies.builtin.generalize import parse_viapoints
@@ -218,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
                             "(default: the study's claims: both for tip, initial for tip-locked)")
     probe.add_argument("--out", type=_directory, default=Path("results") / "probe", help="output directory (default: results/probe)")
+    demo = commands.add_parser("demo", help="a WAM demonstration of your own from a tool path (studies.tools.make_demo)")
+    make_demo.add_arguments(demo)
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
     sweep.add_argument("--study", choices=sweepable, default="tip", help="the study of every cell (default: tip)")
     sweep.add_argument("--seeds", type=lambda t: parse_int_list(t, "--seeds", SEED), default=[0], help="seeds, e.g. 0,1,2 or 0-9 (default: 0)")
@@ -320,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        if args.command == "demo":
+            print(f"wrote {make_demo.run(args)}")
+            return 0
         if args.command == "compare":
             scenes = _distinct_scenes((args.scene or []) + (suite_scenes() if args.suite else []))
             specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)

@@ -42,6 +42,12 @@ the body, s along it for the arcs); an arm's scene has the tip study's obstacle 
     python -m studies.tools.make_scenes --held-out DIR --random 4 --seed 7 --urdf panda --tip-frame panda_hand \
         --placement 0.45,0,0.35 --start=0,-0.785,0,-2.356,0,1.571,0.785 --locked panda_finger_joint1=0.02
 
+With ``--demo FILE`` (a demonstration of one's own, e.g. from ``ctxreward demo``), one scene for it:
+the via-points are put on its tool path (:func:`viapoints_for`) instead of the path through them,
+and the obstacles are placed and checked as above:
+
+    python -m studies.tools.make_scenes --demo my_demo.csv --out my_scene.toml
+
 The checks do not tell whether a scene's claims can be reached at all (that would take a witness
 policy). ``ctxreward probe --scene FILE`` (``studies.tools.probe``), a long CMA-ES search
 aimed at the claims themselves, is the practical test (docs/record/ has what it found).
@@ -269,19 +275,21 @@ iterations = 300
 '''
 
 
-def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple) -> str:
-    """The scene TOML of a recipe with its two obstacles ((center, radius), demonstration coordinates)."""
+def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_file: str | None = None) -> str:
+    """The scene TOML of a recipe with its two obstacles ((center, radius), demonstration coordinates);
+    ``demo_file``: its [demonstration] file, relative to the scene's folder (default ``../data/<name>.csv``)."""
+    demo_file = demo_file or f"../data/{recipe.name}.csv"
     n = recipe.modules
     point = 1.5 if n == 3 else 2.0
     viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
                           for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
-    return f'''# Suite scene {recipe.name}, made by `python -m studies.tools.make_scenes` (see that module): built like
+    return f'''# {"Suite scene" if demo_file == f"../data/{recipe.name}.csv" else "Scene"} {recipe.name}, made by `python -m studies.tools.make_scenes` (see that module): built like
 # paper.toml, with the tip study's obstacle against the transferred body while the tip passes
 # via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}.
 name = "{recipe.name}"
 
 [demonstration]
-file = "../data/{recipe.name}.csv"
+file = {json.dumps(demo_file)}
 link_radius = {LINK_RADIUS}
 
 [rewards]
@@ -449,18 +457,80 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
         if problems:
             raise RuntimeError(f"{recipe.name}: " + "; ".join(problems))
         return path
-    path.write_text(scene_text(recipe, far, far))
+    return place_obstacles(recipe, path)
+
+
+def place_obstacles(recipe: Recipe, path: Path, demo_file: str | None = None) -> Path:
+    """Write the scene of a continuum robot's ``recipe`` to ``path`` (its demonstration ``demo_file``,
+    relative to the scene's folder, already written), its two obstacles placed; raises if the checks fail."""
+    far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the other obstacle is placed
+    path.write_text(scene_text(recipe, far, far, demo_file))
     n = recipe.modules
     tip_obstacle = place_obstacle(path, TIP, n * np.array([0.75, 0.7, 0.8, 0.65, 0.85, 0.6, 0.9]), recipe.radius,
                                   recipe.contact_at)
     point = 1.5 if n == 3 else 2.0
     arcs = point + (n - point) * np.array([0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8])
     midpoint_obstacle = place_obstacle(path, MIDPOINT, arcs, MIDPOINT_RADIUS, recipe.midpoint_contact_at)
-    path.write_text(scene_text(recipe, tip_obstacle, midpoint_obstacle))
+    path.write_text(scene_text(recipe, tip_obstacle, midpoint_obstacle, demo_file))
     problems = check_scene(path, recipe.contact_at, recipe.midpoint_contact_at)
     if problems:
         raise RuntimeError(f"{recipe.name}: " + "; ".join(problems))
     return path
+
+
+# Where the relevant via-points of a demonstration of one's own go (shares of its tool path's length),
+# tried in this order, each with the obstacles against the passage of via-point 2, then 3.
+DEMO_PASSAGES = ((0.35, 0.65), (0.3, 0.7), (0.4, 0.6), (0.25, 0.75), (0.45, 0.8), (0.2, 0.55))
+
+
+def viapoints_for(tool: np.ndarray, shares: tuple) -> tuple[tuple, tuple]:
+    """Via-points for a tool path (N, 3) m: the irrelevant one (more than 0.35 m from the path, high
+    up), and two relevant ones OFFSET from the path at ``shares`` of its length, on the outside of
+    its bend (a transferred path, the GMR of a few components, cuts corners: it passes them
+    farther than the demonstration, so that there is room to get closer)."""
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tool, axis=0), axis=1))])
+    relevant = []
+    for share in shares:
+        i = int(np.searchsorted(along, share * along[-1]))
+        before = tool[int(np.searchsorted(along, along[i] - 0.05))]
+        after = tool[min(int(np.searchsorted(along, along[i] + 0.05)), len(tool) - 1)]
+        tangent = (after - before) / np.linalg.norm(after - before)
+        outward = tool[i] - (before + after) / 2
+        outward -= (outward @ tangent) * tangent
+        if np.linalg.norm(outward) < 1e-4:  # straight here: up, off the path
+            outward = np.array([0.0, 0.0, 1.0]) - tangent[2] * tangent
+        relevant.append(tuple(np.round(tool[i] + OFFSET * outward / np.linalg.norm(outward), 4)))
+    centre = tool.mean(axis=0)
+    for direction in ((-1, 0, 1), (0, -1, 1), (0, 1, 1), (-1, -1, 1), (-1, 1, 1), (1, 0, 1), (0, 0, 1), (-1, 0, 0)):
+        irrelevant = centre + 0.5 * np.array(direction, float) / np.linalg.norm(direction)
+        if np.linalg.norm(tool - irrelevant, axis=1).min() > 0.35:
+            return tuple(np.round(irrelevant, 4)), tuple(relevant)
+    raise RuntimeError("no place for the irrelevant via-point 0.35 m from the demonstration")
+
+
+def make_scene_for_demo(demo: Path, out: Path, modules: int = 3, radius: float = 0.04) -> Path:
+    """A scene ``out`` for the demonstration CSV ``demo`` (which it names, relative to ``out``'s folder):
+    via-points from :func:`viapoints_for`, obstacles placed and checked as for the suite's scenes,
+    trying :data:`DEMO_PASSAGES`; raises :class:`InputError` where none passes the checks."""
+    from studies.pipeline.demo import load_demonstration
+
+    arm = WamArm()
+    tool = arm.tool_positions(load_demonstration(demo, arm).joints)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    demo_file = Path(os.path.relpath(demo.resolve(), out.parent.resolve())).as_posix()
+    failures = []
+    for shares in DEMO_PASSAGES:
+        irrelevant, relevant = viapoints_for(tool, shares)
+        for contact_at in (2, 3):
+            recipe = Recipe(out.stem, irrelevant, relevant, ((0, 0, 1), (0, 0, 1)), tuple(tool[0]), tuple(tool[-1]), shares,
+                            contact_at=contact_at, radius=radius, modules=modules, rest_length=0.1 if modules == 3 else 0.075,
+                            midpoint_contact_at=contact_at)
+            try:
+                return place_obstacles(recipe, out, demo_file)
+            except RuntimeError as error:
+                failures.append(f"via-points at {shares[0]:.2f}, {shares[1]:.2f} of the path, obstacle at via-point {contact_at}: {error}")
+    out.unlink(missing_ok=True)
+    raise InputError(f"{demo}: no placement of via-points and obstacles passes the checks; the last: {failures[-1]}")
 
 
 def _floats(text: str, what: str, count: int | None = None) -> tuple:
@@ -504,6 +574,7 @@ def arm_from_arguments(args) -> ArmTarget | None:
 
 if __name__ == "__main__":
     import argparse
+    import sys
 
     parser = argparse.ArgumentParser(prog="python -m studies.tools.make_scenes", description="make the scene suite")
     parser.add_argument("--held-out", type=Path, metavar="DIR",
@@ -511,6 +582,11 @@ if __name__ == "__main__":
     parser.add_argument("--random", type=int, metavar="N",
                         help="with --held-out DIR: write N random scenes (random_recipe, checked the same way) instead")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random recipes (default 0)")
+    own = parser.add_argument_group("a demonstration of one's own")
+    own.add_argument("--demo", type=Path, metavar="FILE",
+                     help="a WAM demonstration CSV (ctxreward demo): write one scene for it, its via-points and obstacles placed")
+    own.add_argument("--out", type=Path, metavar="SCENE.toml", help="with --demo: the scene file to write")
+    own.add_argument("--modules", type=int, choices=(3, 4), default=3, help="with --demo: the continuum robot's modules (default 3)")
     arm = parser.add_argument_group("an arm as the target robot (with --held-out DIR)")
     arm.add_argument("--urdf", help="a shipped arm's name (panda, ur5) or a URDF path: the scenes' target robot")
     arm.add_argument("--tip-frame", help="the arm's tip frame (a link name of the URDF)")
@@ -524,6 +600,20 @@ if __name__ == "__main__":
         target = arm_from_arguments(args)
     except ValueError as error:
         parser.error(str(error))
+    if args.demo is not None:
+        others = [flag for flag, value in (("--held-out", args.held_out), ("--random", args.random), ("--urdf", target)) if value]
+        if others or args.out is None:
+            parser.error("--demo FILE needs --out SCENE.toml" + (f", and not {', '.join(others)}" if others else ""))
+        if args.out.exists():
+            parser.error(f"--out {args.out} exists; remove it or give another file")
+        try:
+            print(f"wrote {make_scene_for_demo(args.demo, args.out, args.modules)}")
+        except InputError as error:
+            print(f"make_scenes: error: {error}", file=sys.stderr)
+            raise SystemExit(2)
+        raise SystemExit(0)
+    if args.out is not None or args.modules != 3:
+        parser.error("--out and --modules go with --demo FILE")
     if target is not None and args.held_out is None:
         parser.error("--urdf needs --held-out DIR: arm scenes are not written into the shipped suite")
     if args.random is not None:
