@@ -71,6 +71,11 @@ class Study:
         """The scene with this study's sections read (other studies' sections are left alone)."""
         return load_scene(path, self.sections, other_sections=True)
 
+    def needed_sections(self, spec: StudySpec) -> tuple[str, ...]:
+        """The scene sections this study reads for ``spec`` (default: every one of :attr:`sections`),
+        checked before its output directory is: a missing one is named first."""
+        return tuple(self.sections)
+
     def build_setup(self, spec: StudySpec) -> StudySetup:
         """Everything the refinement needs, deterministic in ``spec``."""
         raise NotImplementedError

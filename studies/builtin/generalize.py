@@ -63,6 +63,9 @@ class GeneralizeStudy(Study):
     name = "generalize"
     help = "displaced via-points (Section IV-C)"
     sections = {"refinement": RefinementSection, "generalize": GeneralizeSection}
+
+    def needed_sections(self, spec: StudySpec) -> tuple[str, ...]:
+        return ("refinement",) if self.options(spec).sets else tuple(self.sections)
     Options = GeneralizeOptions
     sweepable = False
 

@@ -59,6 +59,9 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
         raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
                           f"give a StudySpec({study.name!r}, ...)")
+    scene = study.load_scene(spec.scene_path)
+    for name in study.needed_sections(spec):  # a scene without this study's section: said before the directory's refusal
+        scene.section(name)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite, inputs=_input_files(study, spec))

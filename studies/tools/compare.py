@@ -158,7 +158,7 @@ def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool =
         rows[method] = {"final_return_mean": float(final_returns.mean()), "final_return_std": float(final_returns.std()),
                         **claims, "seconds": round(time.perf_counter() - start, 2)}
         if not quiet:
-            print(f"{Path(spec.scene_path).stem} {method}: final return {final_returns.mean():.2f} ± {final_returns.std():.2f}, "
+            print(f"{method} on scene {Path(spec.scene_path).stem}: final return {final_returns.mean():.2f} ± {final_returns.std():.2f}, "
                   f"closer than demo {claims['runs_closer_than_demo']}/{settings.runs}")
     cma_final = rows["cma"]["final_return_mean"] if "cma" in rows else None
     for method, curve in curves.items():

@@ -21,6 +21,7 @@ import itertools
 import json
 import logging
 import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -178,16 +179,26 @@ class ClusterError(InputError):
 def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
                quiet: bool) -> list[dict]:
     tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
-    verbose = 0 if quiet else 5
     if scheduler is None:
-        rows = Parallel(n_jobs=jobs, verbose=verbose)(tasks)
+        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), len(specs), quiet)
     else:
-        rows = _run_on_cluster(tasks, len(specs), scheduler, verbose, quiet)
+        rows = _run_on_cluster(tasks, len(specs), scheduler, quiet)
     write_table(rows, out)
     return rows
 
 
-def _run_on_cluster(tasks, count: int, scheduler: str, verbose: int, quiet: bool) -> list[dict]:
+def _gathered(rows: Iterable[dict], count: int, quiet: bool) -> list[dict]:
+    """The cells' rows, in the grid's order, with a line of the sweep's own as each comes (joblib's
+    verbose lines, its backend's name among them, are not the sweep's to print)."""
+    gathered = []
+    for row in rows:
+        gathered.append(row)
+        if not quiet:
+            print(f"sweep: {len(gathered)}/{count} {row['directory']}" + (" failed" if row["error"] else ""), flush=True)
+    return gathered
+
+
+def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict]:
     """The cells on the workers of the Dask ``scheduler``; a scheduler without workers, or lost
     during the sweep, is a :class:`ClusterError` (the client's own log lines silenced)."""
     again = "the finished cells are kept: run the same command again"
@@ -204,7 +215,7 @@ def _run_on_cluster(tasks, count: int, scheduler: str, verbose: int, quiet: bool
             if not quiet:
                 print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
             try:
-                return Parallel(n_jobs=-1, verbose=verbose)(tasks)
+                return _gathered(Parallel(n_jobs=-1, return_as="generator")(tasks), count, quiet)
             except (StudyInterrupted, KeyboardInterrupt):
                 raise
             except Exception as error:
@@ -239,4 +250,8 @@ def write_table(rows: list[dict], out: Path) -> None:
 
 
 def _cell(value) -> str:
-    return f"{value:.3g}" if isinstance(value, float) else str(value)
+    """A table cell: a float with 4 significant digits, a return (hundreds) with 4 decimals, as sweep.csv
+    holds it, so that two different cells never read the same."""
+    if not isinstance(value, float):
+        return str(value)
+    return f"{value:.4f}" if abs(value) >= 1 else f"{value:.4g}"
