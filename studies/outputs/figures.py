@@ -10,6 +10,15 @@ from functools import lru_cache
 import numpy as np
 
 from kinematics.cache import atomic_write
+from studies.outputs import palette
+
+DEMONSTRATION_HEX = palette.hex_color(palette.DEMONSTRATION)
+TRANSFERRED_HEX = palette.hex_color(palette.TRANSFERRED)
+REFINED_HEX = palette.hex_color(palette.REFINED)
+RELEVANT_HEX = palette.hex_color(palette.RELEVANT_VIAPOINT)
+IRRELEVANT_HEX = palette.hex_color(palette.IRRELEVANT_VIAPOINT)
+OBSTACLE_HEX = palette.hex_color(palette.OBSTACLE)
+LOCKED_HEX = palette.hex_color(palette.LOCKED_TIP)
 
 
 @lru_cache(maxsize=1)
@@ -89,8 +98,8 @@ def plot_returns(curve: np.ndarray, path: Path, title: str, initial: float, demo
     axis.plot(iterations, curve.mean(axis=0), color="0.6", lw=0.7, label="sampled trial, mean over runs")
     axis.plot(iterations, mean, color="k", label=f"best so far, mean ± std over {runs} runs")
     axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
-    axis.axhline(initial, color="tab:orange", ls="--", lw=1, label=f"initial (transferred) policy {initial:.2f}")
-    axis.axhline(demo, color="tab:blue", ls=":", lw=1, label=f"demonstration {demo:.2f}")
+    axis.axhline(initial, color=TRANSFERRED_HEX, ls="--", lw=1, label=f"initial (transferred) policy {initial:.2f}")
+    axis.axhline(demo, color=DEMONSTRATION_HEX, ls=":", lw=1, label=f"demonstration {demo:.2f}")
     if count:  # the whole band in view
         low = min(initial, demo, float(np.percentile(curve, 5)), float((mean - std).min()))
         high = max(initial, demo, float(best.max()), float((mean + std).max()))
@@ -117,8 +126,8 @@ def plot_returns_of_sets(curves: list[np.ndarray], initials: list[float], demos:
         mean, std = best.mean(axis=0), best.std(axis=0)
         axis.plot(iterations, mean, color="k", label=f"best so far, mean ± std over {curve.shape[0]} runs")
         axis.fill_between(iterations, mean - std, mean + std, color="0.6", alpha=0.35)
-        axis.axhline(initial, color="tab:orange", ls="--", lw=1, label="initial policy")
-        axis.axhline(demo, color="tab:blue", ls=":", lw=1, label="demonstration")
+        axis.axhline(initial, color=TRANSFERRED_HEX, ls="--", lw=1, label="initial policy")
+        axis.axhline(demo, color=DEMONSTRATION_HEX, ls=":", lw=1, label="demonstration")
         axis.set_title(title, fontsize=9)
         axis.set_xlabel("iteration")
     axes[0, 0].set_ylabel("return R (eq. 3)")
@@ -127,13 +136,13 @@ def plot_returns_of_sets(curves: list[np.ndarray], initials: list[float], demos:
     save_figure(figure, path)
 
 
-def _sphere(axis, center: np.ndarray, radius: float) -> None:
+def _sphere(axis, center: np.ndarray, radius: float, clip: bool = False) -> None:
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 24), np.linspace(0, np.pi, 12))
     axis.plot_surface(center[0] + radius * np.cos(u) * np.sin(v), center[1] + radius * np.sin(u) * np.sin(v),
-                      center[2] + radius * np.cos(v), color="0.5", alpha=0.35, linewidth=0)
+                      center[2] + radius * np.cos(v), color=OBSTACLE_HEX, alpha=0.35, linewidth=0, axlim_clip=clip)
 
 
-def _discs(axis, body: np.ndarray, per_module: int, radius: float, color, alpha: float) -> None:
+def _discs(axis, body: np.ndarray, per_module: int, radius: float, color, alpha: float, clip: bool = False) -> None:
     """The body's cross-section (a circle of ``radius`` m, perpendicular to the backbone) at each
     module end: body (P, 3) backbone points, every ``per_module``-th a module end."""
     angle = np.linspace(0, 2 * np.pi, 25)
@@ -145,68 +154,101 @@ def _discs(axis, body: np.ndarray, per_module: int, radius: float, color, alpha:
         u /= np.linalg.norm(u)
         v = np.cross(tangent, u)
         circles += [body[k] + radius * (np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * v), np.full((1, 3), np.nan)]
-    axis.plot(*np.concatenate(circles).T, color=color, lw=0.9, alpha=alpha)  # one artist: NaN rows separate the circles
+    # one artist: NaN rows separate the circles
+    axis.plot(*np.concatenate(circles).T, color=color, lw=0.9, alpha=alpha, axlim_clip=clip)
 
 
-def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int, snapshots: int = 5) -> None:
-    """Like Figs. 5 and 6, in the paper's colours (demonstration and transferred motion blue, refined
-    black): the robot's body with its cross-section at each module end, drawn to scale, at a few
-    steps of the transferred and the best refined motion, their tracked paths, the scaled
-    demonstration, the via-points (relevant red, irrelevant grey), the obstacle, and what a lock
-    holds of the tip. The view is a cube around the robot and the relevant via-points."""
-    plt = pyplot()
-    lines = pyplot_lines()
+def _cube(points: np.ndarray, margin: float, least: float) -> tuple[np.ndarray, float]:
+    """The centre and half side of a cube around ``points`` (M, 3): ``margin`` × their extent on each
+    side, and at least ``least`` m of half side."""
+    center = (points.min(axis=0) + points.max(axis=0)) / 2
+    return center, max((0.5 + margin) * float(np.ptp(points, axis=0).max()), least)
+
+
+def _frame(axis, center: np.ndarray, half: float) -> None:
+    for setter, c in zip((axis.set_xlim, axis.set_ylim, axis.set_zlim), center):
+        setter(c - half, c + half)
+    axis.set_box_aspect((1, 1, 1), zoom=1.1)  # equal scales: the discs and the obstacle are drawn to scale
+    axis.set_xlabel("x (m)", fontsize=8, labelpad=1)
+    axis.set_ylabel("y (m)", fontsize=8, labelpad=1)
+    axis.set_zlabel("z (m)", fontsize=8, labelpad=1)
+    axis.tick_params(labelsize=7, pad=0)
+    axis.locator_params(nbins=4)
+
+
+def _draw_motion(axis, setup, result, per_module: int, steps: np.ndarray, relevant: np.ndarray, clip: bool) -> None:
+    """One 3-D panel of ``motion.png``: the body at ``steps`` and the tracked path of the transferred
+    and the best refined motion, the demonstration, the via-points, the obstacle, the locked tip."""
     problem = setup.problem
     best = int(np.argmax(result.final.returns))
-    figure = plt.figure(figsize=(6.4, 5.6))
-    axis = figure.add_subplot(projection="3d")
-    steps = np.linspace(0, len(problem.t) - 1, snapshots).round().astype(int)
-    handles = []
-    motions = (("transferred", result.initial, 0, "tab:blue"), ("refined (best run)", result.final, best, "k"))
-    for label, evaluation, b, color in motions:
-        axis.plot(*evaluation.tracked[b].T, color=color, lw=2.0)
+    for evaluation, b, color in ((result.initial, 0, TRANSFERRED_HEX), (result.final, best, REFINED_HEX)):
         for body in problem.body(evaluation, steps)[b]:
-            axis.plot(*body.T, color=color, lw=0.8, alpha=0.45)
-            _discs(axis, body, per_module, problem.robot.body_radius, color, 0.6)
-        handles += [lines.Line2D([], [], color=color, lw=2.0, label=f"{label}: tracked point"),
-                    lines.Line2D([], [], color=color, lw=0.8, alpha=0.45, marker="o", markerfacecolor="none",
-                                 label=f"{label}: body, {problem.robot.segment_name} ends")]
-    axis.plot(*setup.demo_tracked.T, color="tab:blue", ls="--", lw=1.2)
-    handles.append(lines.Line2D([], [], color="tab:blue", ls="--", lw=1.2, label="demonstration (scaled)"))
+            axis.plot(*body.T, color=color, lw=0.8, alpha=0.5, axlim_clip=clip)
+            _discs(axis, body, per_module, problem.robot.body_radius, color, 0.6, clip)
+            axis.scatter(*body[::per_module].T, color=color, s=6, depthshade=False, axlim_clip=clip)  # joints, module ends
+        axis.plot(*evaluation.tracked[b].T, color=color, lw=2.0, axlim_clip=clip)
+    axis.plot(*setup.demo_tracked.T, color=DEMONSTRATION_HEX, ls="--", lw=1.4, axlim_clip=clip)
     points = np.array([v.point for v in problem.viapoints]).reshape(-1, 3)
-    is_relevant = np.asarray(relevant, dtype=bool)
-    view = np.concatenate([problem.body_points(result.initial.q[0]).reshape(-1, 3), problem.body_points(result.final.q[best]).reshape(-1, 3),
-                           points[is_relevant], *[o.center[None] for o in problem.obstacles]])
-    center, half = (view.min(axis=0) + view.max(axis=0)) / 2, 0.55 * np.ptp(view, axis=0).max()
-    inside = np.all(np.abs(points - center) <= half, axis=1)
-    for keep, color, name in ((True, "red", "relevant via-point"), (False, "0.5", "irrelevant via-point")):
-        chosen = (is_relevant == keep) & inside
-        if chosen.any():
-            axis.scatter(*points[chosen].T, color=color, s=40, marker="X", depthshade=False)
-        if (is_relevant == keep).any():
-            outside = "" if chosen.all() or keep else " (outside the view)"
-            handles.append(lines.Line2D([], [], color=color, marker="X", ls="none", label=name + outside))
+    for keep, color in ((True, RELEVANT_HEX), (False, IRRELEVANT_HEX)):
+        if (relevant == keep).any():
+            axis.scatter(*points[relevant == keep].T, color=color, s=45, marker="X", depthshade=False, axlim_clip=clip)
     for obstacle in problem.obstacles:
-        _sphere(axis, obstacle.center, obstacle.radius)
-        handles.append(lines.Line2D([], [], color="0.5", marker="o", ls="none", markersize=9, alpha=0.5,
-                                    label=f"obstacle, radius {obstacle.radius * 1e3:.0f} mm (to scale)"))
+        _sphere(axis, obstacle.center, obstacle.radius, clip)
     locked = problem.locked_tip()
     position, tip_axis = locked if locked is not None else (None, None)
     if position is not None:
         if tip_axis is not None:
-            axis.quiver(*position, *(0.04 * tip_axis), color="tab:purple", lw=2)
-        axis.scatter(*position, color="tab:purple", s=30, depthshade=False)
-        handles.append(lines.Line2D([], [], color="tab:purple", marker="o", lw=2 if tip_axis is not None else 0,
-                                    label="locked tip pose" if tip_axis is not None else "locked tip position"))
-    for setter, c in zip((axis.set_xlim, axis.set_ylim, axis.set_zlim), center):
-        setter(c - half, c + half)
-    axis.set_box_aspect((1, 1, 1))  # equal scales: the discs and the obstacle are drawn to scale
-    axis.set_xlabel("x (m)")
-    axis.set_ylabel("y (m)")
-    axis.set_zlabel("z (m)")
-    axis.set_title(f"{setup.spec.study}: body at {snapshots} steps", fontsize=10)
-    axis.legend(handles=handles, fontsize=6, loc="upper left")
-    margins(figure, left=0.1, right=0.1, bottom=0.1, top=0.35)
+            axis.quiver(*position, *(0.04 * tip_axis), color=LOCKED_HEX, lw=2, axlim_clip=clip)
+        axis.scatter(*position, color=LOCKED_HEX, s=30, depthshade=False, axlim_clip=clip)
+
+
+def plot_motion(setup, result, path: Path, relevant: list[bool], per_module: int, snapshots: int = 5) -> None:
+    """Like Figs. 5 and 6 (colours: :mod:`studies.outputs.palette`): left, the whole robot; right, a
+    close-up of the relevant via-points and the obstacle. Both draw the body with its cross-section at
+    each module end (to scale, equal axes), at a few steps of the transferred and the best refined
+    motion, their tracked paths, the scaled demonstration, the via-points (relevant red, irrelevant
+    grey), the obstacle and what a lock holds of the tip; one legend below the panels."""
+    plt = pyplot()
+    lines = pyplot_lines()
+    problem = setup.problem
+    best = int(np.argmax(result.final.returns))
+    steps = np.linspace(0, len(problem.t) - 1, snapshots).round().astype(int)
+    is_relevant = np.asarray(relevant, dtype=bool)
+    points = np.array([v.point for v in problem.viapoints]).reshape(-1, 3)
+    obstacle_extremes = [o.center + sign * o.radius for o in problem.obstacles for sign in (-1.0, 1.0)]
+    figure = plt.figure(figsize=(10.5, 5.6))
+    overview = figure.add_subplot(1, 2, 1, projection="3d")
+    closeup = figure.add_subplot(1, 2, 2, projection="3d")
+    _draw_motion(overview, setup, result, per_module, steps, is_relevant, clip=False)
+    _draw_motion(closeup, setup, result, per_module, steps, is_relevant, clip=True)
+    robot = np.concatenate([problem.body_points(result.initial.q[0]).reshape(-1, 3),
+                            problem.body_points(result.final.q[best]).reshape(-1, 3)])
+    region = np.concatenate([points[is_relevant], np.reshape(obstacle_extremes, (-1, 3))])
+    _frame(overview, *_cube(np.concatenate([robot, region, points]), 0.02, 0.0))
+    radius = problem.robot.body_radius
+    center, half = _cube(region, 0.25, max(4 * radius, 0.01))
+    _frame(closeup, center, half)
+    overview.set_title(f"{setup.spec.study}: the body at {snapshots} steps", fontsize=9)
+    closeup.set_title(f"close-up: via-points and obstacle ({2 * half * 100:.3g} cm cube)", fontsize=9)
+    segment = problem.robot.segment_name
+    handles = [lines.Line2D([], [], color=DEMONSTRATION_HEX, ls="--", lw=1.4, label="demonstration (scaled)")]
+    for label, color in (("transferred", TRANSFERRED_HEX), ("refined (best run)", REFINED_HEX)):
+        handles += [lines.Line2D([], [], color=color, lw=2.0, label=f"{label}: tracked point"),
+                    lines.Line2D([], [], color=color, lw=0.8, marker="o", markerfacecolor="none",
+                                 label=f"{label}: body, {segment} ends ({radius * 1e3:.0f} mm, to scale)")]
+    for keep, color, name in ((True, RELEVANT_HEX, "relevant via-point"), (False, IRRELEVANT_HEX, "irrelevant via-point")):
+        if (is_relevant == keep).any():
+            handles.append(lines.Line2D([], [], color=color, marker="X", ls="none", label=name))
+    for obstacle in problem.obstacles:
+        handles.append(lines.Line2D([], [], color=OBSTACLE_HEX, marker="o", ls="none", markersize=9, alpha=0.5,
+                                    label=f"obstacle, radius {obstacle.radius * 1e3:.0f} mm (to scale)"))
+    locked = problem.locked_tip()
+    if locked is not None and locked[0] is not None:
+        pose = locked[1] is not None
+        handles.append(lines.Line2D([], [], color=LOCKED_HEX, marker="o", lw=2 if pose else 0,
+                                    label="locked tip pose" if pose else "locked tip position"))
+    figure.legend(handles=handles, fontsize=7.5, loc="lower center", ncol=3, frameon=False)
+    figure.subplots_adjust(left=0.0, right=0.97, bottom=0.16, top=0.95, wspace=0.05)
     save_figure(figure, path)
 
 
@@ -245,17 +287,18 @@ def plot_policy(setup, result, path: Path) -> None:
         if k >= outputs:
             axis.axis("off")
             continue
-        _gaussians(axis, policy.gmm, k, "tab:orange", "Ω^q before")
-        _gaussians(axis, after, k, "tab:green", "Ω^q after")
-        axis.plot(t, result.initial.q[0, :, k], color="tab:orange", lw=1.2, label="q(t) initial")
-        axis.plot(t, result.final.q[best, :, k], color="tab:green", lw=1.2, label="q(t) best run")
+        _gaussians(axis, policy.gmm, k, TRANSFERRED_HEX, "Ω^q before refinement (1-σ)")
+        _gaussians(axis, after, k, REFINED_HEX, "Ω^q after refinement, best run (1-σ)")
+        axis.plot(t, result.initial.q[0, :, k], color=TRANSFERRED_HEX, lw=1.2, label="q(t) initial (transferred)")
+        axis.plot(t, result.final.q[best, :, k], color=REFINED_HEX, lw=1.2, label="q(t) refined (best run)")
         axis.set_ylabel(f"q{k + 1} (m)", fontsize=8)
         axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
-    axes[0, 0].legend(fontsize=6)
+    figure.legend(*axes[0, 0].get_legend_handles_labels(), fontsize=8, loc="upper center", ncol=4, frameon=False,
+                  bbox_to_anchor=(0.5, 1 - 0.3 / figure.get_size_inches()[1]))  # above the panels, clear of the ellipses
     for axis in axes[-1]:
         axis.set_xlabel("t (s)")
     figure.suptitle(f"{setup.spec.study}: policy Ω^q before and after refinement", fontsize=10)
-    margins(figure, left=0.8, top=0.45, between_x=0.95, between_y=0.12)
+    margins(figure, left=0.8, top=0.7, between_x=0.95, between_y=0.12)
     save_figure(figure, path)
 
 
@@ -271,13 +314,13 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
     t = problem.t
     names = [c.name for c in problem.candidates]
     demo = setup.demo_rewards
-    figure, axes = plt.subplots(len(names), 2, figsize=(9, 1.8 * len(names)), sharex=True, squeeze=False)
+    figure, axes = plt.subplots(len(names), 2, figsize=(9, 1.8 * len(names) + 0.7), sharex=True, squeeze=False)
     best = int(np.argmax(result.final.returns))
     for j, name in enumerate(names):
         left, right = axes[j]
         demo_index = [c.name for c in demo.candidates].index(name) if name in [c.name for c in demo.candidates] else None
         if demo_index is not None:
-            left.plot(demo.t, demo.rewards[:, demo_index], color="tab:blue", label="demonstration")
+            left.plot(demo.t, demo.rewards[:, demo_index], color=DEMONSTRATION_HEX, label="demonstration (WAM)")
         left.plot(t, problem.profile.profile[:, j], "-.", color="k", label="profile μ̂ʳ")
         if problem.profile.gmm.n_inputs == 1:
             _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
@@ -290,17 +333,20 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
             grey = [str(0.85 - 0.6 * k / max(len(shown) - 1, 1)) for k in range(len(shown))]
             right.add_collection(collections().LineCollection(segments, colors=grey, linewidths=0.7))
             if j == 0:
-                right.plot([], [], color="0.5", lw=0.7, label=f"best run's trials {shown[0] + 1}–{shown[-1] + 1} (later: darker)")
-        right.plot(t, result.initial.rewards[0, :, j], color="tab:blue", label="before")
-        right.plot(t, result.final.rewards[best, :, j], color="k", label="after (best run)")
+                right.plot([], [], color="0.5", lw=0.7, label="best run's trials " + ", ".join(str(k + 1) for k in np.unique(shown))
+                           + " (later: darker)")
+        right.plot(t, result.initial.rewards[0, :, j], color=TRANSFERRED_HEX, label="before (transferred)")
+        right.plot(t, result.final.rewards[best, :, j], color=REFINED_HEX, label="after (refined, best run)")
         right.set_ylim(-0.05, 1.05)
         for axis in (left, right):
             axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
     axes[0, 0].set_title("demonstration (WAM) and learned profile")
     axes[0, 1].set_title("STIFF-FLOP: before, during and after refinement")
-    axes[0, 0].legend(fontsize=7, loc="upper right")
-    axes[0, 1].legend(fontsize=7, loc="upper right")
     axes[-1, 0].set_xlabel("t (s)")
     axes[-1, 1].set_xlabel("t (s)")
-    margins(figure, left=0.85, top=0.3, between_x=0.45, between_y=0.12)
+    below = 0.7  # inches under the panels: the two legends, clear of every curve
+    for column, anchor in ((0, 0.02), (1, 0.52)):
+        figure.legend(*axes[0, column].get_legend_handles_labels(), fontsize=7.5, loc="lower left", frameon=False,
+                      bbox_to_anchor=(anchor, 0.0), ncol=1)
+    margins(figure, left=0.85, top=0.3, bottom=0.45 + below, between_x=0.45, between_y=0.12)
     save_figure(figure, path)

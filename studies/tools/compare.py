@@ -257,8 +257,9 @@ def _plot(table: dict, path: Path) -> None:
     columns = min(3, len(scenes))
     rows = -(-len(scenes) // columns)
     figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows), squeeze=False)
-    palette = plt.get_cmap("tab20").colors  # 20 distinct colours: no two methods share one
-    style = {name: {"color": palette[(2 * i) % 20 + (2 * i) // 20], "lw": 1.2} for i, name in enumerate(table["methods"])}
+    tab20 = plt.get_cmap("tab20").colors  # the strong ten, then the light ten, reds left out: red is the study rule's
+    palette = [c for c in tab20[0::2] + tab20[1::2] if c not in (tab20[6], tab20[7])]
+    style = {name: {"color": palette[i % len(palette)], "lw": 1.2} for i, name in enumerate(table["methods"])}
     style.get("cma", {}).update(color="black", lw=1.8, ls="--")
     for axis, scene in zip(axes.flat, scenes):
         for method, curve in scene["curves"].items():
@@ -268,7 +269,8 @@ def _plot(table: dict, path: Path) -> None:
             width = {"lw": 2.6, "color": STUDY_RULE_COLOUR} if method == scene.get("study_rule") else {} if key else {"lw": 0.9, "alpha": 0.7}
             axis.plot(np.arange(1, len(curve) + 1), curve, label=method, **{**style.get(method, {}), **width})
         if scene["cma_final_return"] is not None:
-            axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8)  # the goal: CMA-ES's final mean
+            axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8,
+                         label="goal: CMA-ES's final mean return")
         axis.set_title(Path(scene["scene"]).stem, fontsize=9)
         axis.set_xlabel("rollouts per run")
         axis.set_ylabel("mean best return so far (eq. 3)")
