@@ -75,6 +75,9 @@ def test_recorded_returns_are_the_study_returns(small_tip):
         np.testing.assert_allclose(returns, curve[run])
 
 
+THREE_D = {"LineStrips3D", "Points3D", "Ellipsoids3D", "Transform3D"}  # archetypes a 3-D view draws
+
+
 def read_blueprint(path) -> dict:
     """The default blueprint stored in an rrd file, as plain values: ``views`` (each with its kind,
     name, origin, queries, eye and the name of the tab it is in), ``tabs`` (names, in order),
@@ -134,19 +137,24 @@ def test_recording_blueprint_shows_every_entity_in_a_view_of_its_timeline(small_
     """Every query is one rerun 0.41 matches; the timelines are in tabs named after them; every entity
     logged on a timeline is in a view of that timeline's tab, and in no view of another's; every static
     entity (the scene, the demonstration) is in every 3-D view; a 3-D view shows 3-D entities, a time
-    series view scalars; the 3-D views are framed on the robot's workspace."""
+    series view scalars; a text view shows a static hint that names its tab's timeline; the 3-D views are
+    framed on the robot's workspace."""
     out, _ = small_tip
     blueprint = read_blueprint(out / "trials.rrd")
     views = blueprint["views"]
     timelines: dict[str, set] = {}  # entity → the timelines it is logged on (empty: static)
     kinds: dict[str, set] = {}  # entity → its archetypes
     positions = []
+    texts: dict[str, str] = {}  # entity → its text document
     for chunk in RrdReader(out / "trials.rrd").stream():
         if chunk.entity_path.startswith("/__"):
             continue
         timelines.setdefault(chunk.entity_path, set()).update(chunk.timeline_names)
         names = chunk.to_record_batch().schema.names
         kinds.setdefault(chunk.entity_path, set()).update(n.split(":")[0] for n in names if ":" in n)
+        if any(n.startswith("TextDocument:") and n.endswith("text") for n in names):
+            table = chunk.to_record_batch().to_pydict()
+            texts[chunk.entity_path] = str(np.ravel(table[next(n for n in names if n.startswith("TextDocument:") and n.endswith("text"))])[0])
         if chunk.entity_path.startswith("/motion/") and any(n.endswith("strips") for n in names):
             table = chunk.to_record_batch().to_pydict()
             positions += [p for row in table[next(n for n in names if n.endswith("strips"))] for strip in row for p in strip]
@@ -165,11 +173,13 @@ def test_recording_blueprint_shows_every_entity_in_a_view_of_its_timeline(small_
         shown = [e for e in timelines if in_view(view, e)]
         assert shown, view["name"]
         assert all(timelines[e] <= {timeline} for e in shown), (view["name"], [e for e in shown if not timelines[e] <= {timeline}])
-        drawable = [e for e in shown if kinds[e] & ({"Scalars"} if view["kind"] == "TimeSeries" else
-                                                    {"LineStrips3D", "Points3D", "Ellipsoids3D", "Transform3D"})]
+        if view["kind"] == "TextDocument":  # a hint, static, that says which timeline the tab needs
+            assert shown and all(not timelines[e] and f"`{timeline}` timeline" in texts[e] for e in shown), view["name"]
+            continue
+        drawable = [e for e in shown if kinds[e] & ({"Scalars"} if view["kind"] == "TimeSeries" else THREE_D)]
         assert any(timelines[e] for e in drawable), view["name"]  # something of its own timeline to draw
         if view["kind"] == "3D":
-            assert all(in_view(view, e) for e in timelines if not timelines[e]), view["name"]  # the whole scene
+            assert all(in_view(view, e) for e in timelines if not timelines[e] and kinds[e] & THREE_D), view["name"]  # the whole scene
             eye = view["eye"]
             positions_ = np.array(positions)
             assert eye is not None and np.all(np.array(eye["look_target"][0]) >= positions_.min(axis=0) - 0.05)
@@ -177,7 +187,8 @@ def test_recording_blueprint_shows_every_entity_in_a_view_of_its_timeline(small_
     for entity, on in timelines.items():
         for timeline in on:
             assert any(in_view(v, entity) for v in views if v["tab"].split()[0] == timeline), entity
-    assert {v["kind"] for v in views} == {"3D", "TimeSeries"}
+    assert {v["kind"] for v in views} == {"3D", "TimeSeries", "TextDocument"}
+    assert any(v["kind"] == "TextDocument" and v["tab"].startswith("step") for v in views)  # the tab that opens empty says why
     assert not any(e.startswith("/scene") for e in timelines if timelines[e])  # the scene is static
 
 

@@ -7,6 +7,8 @@ recording's dark background). Colours are RGB 0–255 here; :func:`hex_color` gi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 DEMONSTRATION = (31, 119, 180)  # blue
 TRANSFERRED = (235, 130, 20)  # orange: the initial policy, the motion transferred to the target robot
 REFINED = (30, 155, 70)  # green: the best refined policy
@@ -23,6 +25,9 @@ def hex_color(rgb: tuple[int, int, int]) -> str:
     return "#{:02x}{:02x}{:02x}".format(*rgb)
 
 
-def shade(rgb: tuple[int, int, int], amount: float) -> list[int]:
+def shade(rgb: Sequence[int], amount: float) -> list[int]:
     """``rgb`` blended towards white by ``amount`` in [0, 1] (0: itself)."""
     return [round(c + (255 - c) * amount) for c in rgb]
+
+# a colour per reward candidate (profiles, rewards, the return's terms): none of the three motions' colours
+CANDIDATES = ((148, 103, 189), (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (214, 39, 40))

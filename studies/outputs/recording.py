@@ -9,19 +9,23 @@ those it selects, so a 3-D view and a plot may select the same ``runs/**``):
     scene/obstacle                             static: the obstacle (3-D)
     scene/locked_tip                           static, tip-locked studies: what the lock holds of the tip
                                                (the pose: axes; the position only: a point)
+    scene/transferred_path                     static: the transferred (initial) motion's tracked path (3-D)
     demo/tracked                               static: the scaled demonstration (3-D)
+    hints/step                                 static: a text saying that the step tab needs the step timeline
     runs/<b>/tracked       iteration           run b's trial: its tracked-point path (3-D), every trial
     runs/<b>/body          iteration           its backbone at a few time steps, every BODY_EVERY-th trial
     runs/<b>/return        iteration           the trial's return R (eq. 3)
+    trials/best_so_far/tracked   iteration     the tracked path of the best trial so far over every run
     trials/return_mean     iteration           the mean over runs of the trials' returns
     trials/terms/viapoints/<c>, .../obstacle/<c>   iteration   mean over runs of candidate c's share
                                                of R, Σ_t μ̂_tc r_tc
     motion/initial/..., motion/best/...  step  the body (module ends as discs) and the tracked point at
                                                every time step of the transferred policy and of the
                                                best refined one
-    series/profile/<c>, series/<motion>/rewards/<c>, series/<motion>/q/<k>   step
+    series/profile/<c>, series/<motion>/rewards/<c>, series/q/<g>/<motion>/q<k>   step
                                                reward profile μ̂^r(t), rewards r(t) and configuration
                                                q(t) of the initial and best motions, plotted against t
+                                               (q in plots of Q_PER_PLOT: group g holds q_3g-2 … q_3g)
 
 One run's trials are everything under ``runs/<b>/``: hide the others in the blueprint panel, or set
 a view's query to ``runs/<b>/**``. The blueprint keeps the two timelines in two tabs named after
@@ -46,15 +50,21 @@ from kinematics.cache import atomic_write
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE
 from studies.pipeline.refinement import RefinementResult
 from studies.pipeline.setup import StudySetup
+from studies.outputs import palette
 from studies.outputs.trial_log import TrialLog
 
 TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
 BODY_EVERY = 10  # the body of every run's trial at every BODY_EVERY-th iteration (and the last)
 
-RELEVANT_COLOR, IRRELEVANT_COLOR = [220, 40, 40], [150, 150, 150]
-INITIAL_COLOR, BEST_COLOR, DEMO_COLOR = [240, 150, 30], [30, 170, 80], [40, 90, 220]
-RUN_RETURN_COLOR = [170, 170, 170]
-CANDIDATE_COLORS = [[31, 119, 180], [214, 39, 40], [148, 103, 189], [44, 160, 44], [255, 127, 14], [23, 190, 207]]
+RELEVANT_COLOR, IRRELEVANT_COLOR = list(palette.RELEVANT_VIAPOINT), list(palette.IRRELEVANT_VIAPOINT)
+INITIAL_COLOR, BEST_COLOR, DEMO_COLOR = list(palette.TRANSFERRED), list(palette.REFINED), list(palette.DEMONSTRATION)
+RUN_RETURN_COLOR = list(palette.TRIALS)
+Q_PER_PLOT = 3  # q(t) in plots of three (a continuum module's three; an arm's joints three by three)
+STEP_HINT = ("**This tab is on the `step` timeline.** If its views are empty, pick `step` in the timeline menu at the "
+             "bottom left (the time panel shows `iteration` when the recording opens), then scrub or press play.\n\n"
+             "Orange: the transferred (initial) motion; green: the best refined one; blue: the demonstration. In a q(t) "
+             "plot, the lighter a line the lower its index.")
+CANDIDATE_COLORS = [list(c) for c in palette.CANDIDATES]
 
 
 def run_color(b: int, runs: int) -> list[int]:
@@ -76,25 +86,29 @@ class StudyRecording:
     """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``.
 
     ``workspace`` (M, 3) m: points the 3-D views are framed on (the robot, the scene); ``runs``: the
-    study's runs (each has its colour)."""
+    study's runs (each has its colour); ``q_count``: the policy's outputs (q(t) is plotted
+    :data:`Q_PER_PLOT` at a time)."""
 
-    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int):
+    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int, q_count: int):
         self.path = Path(path)
         self.t = t
         # Encoded in memory and written by atomic_write on close: the file is whole or absent, and a full
         # disk is an OSError here (rerun's own file writer only logs it, and can wait for ever).
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
         self._encoded = rr.binary_stream(recording=self.stream)
-        self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float))), make_active=True, make_default=True)
+        self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float)), q_count),
+                                   make_active=True, make_default=True)
+        self.stream.log("hints/step", rr.TextDocument(STEP_HINT, media_type=rr.MediaType.MARKDOWN), static=True)
         self._steps = [rr.TimeColumn("step", sequence=np.arange(len(t)))]
         self.runs = runs
 
     @staticmethod
-    def blueprint(eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
+    def blueprint(eye: rrb.EyeControls3D | None = None, q_count: int = 9) -> rrb.Blueprint:
         scene = ["scene/**", "demo/**"]
         grey = rrb.PlotLegend(visible=False)
         trials = rrb.Horizontal(
-            rrb.Spatial3DView(name="every trial's tracked path, a colour per run", origin="/", contents=scene + ["runs/**"],
+            rrb.Spatial3DView(name="this iteration's trials (a colour per run), best so far (green), initial (orange)", origin="/",
+                              contents=scene + ["runs/**", "trials/best_so_far/**"],
                               eye_controls=eye),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="return per trial: each run (grey), mean (black)", origin="/",
@@ -104,18 +118,24 @@ class StudyRecording:
             ),
             column_shares=[3, 2], name="iteration timeline: every trial",
         )
+        first = range(0, q_count, Q_PER_PLOT)
+        # the legend would cover the lines: the title says which line is which (three shades, light to dark)
+        q_views = [rrb.TimeSeriesView(name=f"q{k + 1} (light) to q{min(k + Q_PER_PLOT, q_count)} (dark), initial and best",
+                                      origin="/series", contents=[f"series/q/{g + 1}/**"], plot_legend=grey) for g, k in enumerate(first)]
         motions = rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(name="initial (transferred) motion", origin="/", contents=scene + ["motion/initial/**"], eye_controls=eye),
-                rrb.Spatial3DView(name="best refined motion", origin="/", contents=scene + ["motion/best/**"], eye_controls=eye),
+                rrb.Spatial3DView(name="initial (orange) and best refined (green) motion, overlaid", origin="/",
+                                  contents=scene + ["motion/**"], eye_controls=eye),
+                rrb.TextDocumentView(name="how to read this tab", origin="/hints/step"),
+                row_shares=[6, 1],
             ),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="reward profile μ̂(t)", origin="/series/profile"),
-                rrb.TimeSeriesView(name="rewards r(t), initial and best", origin="/series",
+                rrb.TimeSeriesView(name="rewards r(t): initial (light), best (full colour)", origin="/series",
                                    contents=["series/initial/rewards/**", "series/best/rewards/**"]),
-                rrb.TimeSeriesView(name="q(t), initial and best", origin="/series", contents=["series/initial/q/**", "series/best/q/**"]),
             ),
-            column_shares=[3, 2], name="step timeline: initial and best motion",
+            rrb.Vertical(*q_views),
+            column_shares=[5, 3, 3], name="step timeline: initial and best motion (pick `step` in the time panel)",
         )
         return rrb.Blueprint(
             rrb.Tabs(trials, motions, active_tab=0),
@@ -146,6 +166,10 @@ class StudyRecording:
                   rr.TransformAxes3D(axis_length=0.03), static=True)
         elif position is not None:  # the position only: a point
             s.log("scene/locked_tip", rr.Points3D([position], radii=0.004, colors=[0, 0, 0], labels=["locked tip"]), static=True)
+
+    def log_transferred_path(self, tracked: np.ndarray) -> None:
+        """The transferred (initial) motion's tracked path (N, 3), static: the reference in every 3-D view."""
+        self.stream.log("scene/transferred_path", rr.LineStrips3D([tracked], colors=INITIAL_COLOR, radii=0.0015), static=True)
 
     def log_series(self, path: str, values: np.ndarray, color, name: str) -> None:
         """A quantity against time (N,), on the ``step`` timeline under ``series/``, named in the legend."""
@@ -181,6 +205,15 @@ class StudyRecording:
         with_body = np.unique(np.r_[np.arange(0, count, BODY_EVERY), count - 1])
         body_index = [rr.TimeColumn("iteration", sequence=with_body)]
         snapshots = log.body.shape[2]
+        # the best trial found so far over every run, at each iteration: where the search has got to
+        returns = log.returns[:, :count]
+        run_of = returns.argmax(axis=0)
+        leading = returns.max(axis=0)
+        arange = np.arange(count)
+        best_iteration = np.maximum.accumulate(np.where(leading >= np.maximum.accumulate(leading), arange, 0))
+        s.send_columns("trials/best_so_far/tracked", indexes=index, columns=rr.LineStrips3D.columns(
+            strips=np.ascontiguousarray(log.tracked[run_of[best_iteration], best_iteration][:, samples])))
+        s.log("trials/best_so_far/tracked", rr.LineStrips3D.from_fields(colors=BEST_COLOR, radii=0.002), static=True)
         s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
         s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.5), static=True)
         # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
@@ -230,7 +263,8 @@ def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log
     """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with a
     log, every trial of every run."""
     spec, problem = setup.spec, setup.problem
-    with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs) as recording:
+    with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs,
+                        result.initial.q.shape[-1]) as recording:
         _log_static(recording, setup, result)
         if log is not None:
             recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates],
@@ -265,6 +299,7 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
     recording.log_scene(np.array([v.point for v in problem.viapoints]), [v.name for v in problem.viapoints],
                         list(problem.relevant_viapoints()),
                         [(o.center, o.radius) for o in problem.obstacles], setup.demo_tracked, problem.locked_tip())
+    recording.log_transferred_path(result.initial.tracked[0])
     best = int(np.argmax(result.final.returns))
     for j, name in enumerate(names):
         recording.log_series(f"profile/{name}", profile[:, j], candidate_color(j), short_name(name))
@@ -273,7 +308,7 @@ def _log_static(recording: StudyRecording, setup: StudySetup, result: Refinement
         for j, name in enumerate(names):  # a colour per candidate, lighter for the initial motion
             recording.log_series(f"{label}/rewards/{name}", evaluation.rewards[b, :, j], candidate_color(j, label == "initial"),
                                  f"{label}/{short_name(name)}")
-        shades = np.linspace(0.45, 1.0, evaluation.q.shape[-1])
-        for k in range(evaluation.q.shape[-1]):
-            recording.log_series(f"{label}/q/q{k + 1}", evaluation.q[b, :, k], (np.array(color) * shades[k]).astype(int).tolist(),
-                                 f"{label}/q{k + 1}")
+        for k in range(evaluation.q.shape[-1]):  # a plot per Q_PER_PLOT outputs, their three shades of the motion's colour
+            shade = (0.55, 0.0, -0.45)[k % Q_PER_PLOT]
+            rgb = palette.shade(color, shade) if shade >= 0 else (np.array(color) * (1 + shade)).astype(int).tolist()
+            recording.log_series(f"q/{k // Q_PER_PLOT + 1}/{label}/q{k + 1}", evaluation.q[b, :, k], rgb, f"{label} q{k + 1}")
