@@ -127,7 +127,7 @@ class StudyRecording:
                 rrb.Spatial3DView(name="initial (orange) and best refined (green) motion, overlaid", origin="/",
                                   contents=scene + ["motion/**"], eye_controls=eye),
                 rrb.TextDocumentView(name="how to read this tab", origin="/hints/step"),
-                row_shares=[6, 1],
+                row_shares=[5, 1],
             ),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="reward profile μ̂(t)", origin="/series/profile"),
