@@ -341,7 +341,7 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
         for axis in (left, right):
             axis.locator_params(nbins=4)  # fewer tick objects: they are most of a small panel's drawing time
     axes[0, 0].set_title("demonstration (WAM) and learned profile")
-    axes[0, 1].set_title("STIFF-FLOP: before, during and after refinement")
+    axes[0, 1].set_title("target robot: before, during and after refinement")
     axes[-1, 0].set_xlabel("t (s)")
     axes[-1, 1].set_xlabel("t (s)")
     below = 0.7  # inches under the panels: the two legends, clear of every curve
