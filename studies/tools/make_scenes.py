@@ -233,59 +233,13 @@ def _arm_robot_text(arm: ArmTarget, scenes: Path) -> str:
     return "\n".join(lines)
 
 
-def arm_scene_text(recipe: Recipe, obstacle: tuple, scenes: Path) -> str:
-    """The scene TOML of an arm's recipe with the tip study's obstacle ((center, radius),
-    demonstration coordinates), to be written into ``scenes``."""
-    assert recipe.arm is not None
+def _scene_document(recipe: Recipe, obstacle: tuple, comment: str, demo_file: str, robot: str, more: str = "") -> str:
+    """A recipe's scene TOML: ``comment`` first, its demonstration file, via-points and tip study's
+    obstacle ((center, radius), demonstration coordinates), the ``robot`` section, the policy and the
+    refinement as paper.toml's, then ``more`` (other study sections)."""
     viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
                           for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
-    return f'''# Scene {recipe.name}, made by `python -m studies.tools.make_scenes --urdf ...` (see that module): built like
-# paper.toml for the arm {recipe.arm.label} (tip frame {recipe.arm.tip_frame}), with the tip study's obstacle against
-# the transferred body while the tip passes via-point {recipe.contact_at}.
-name = "{recipe.name}"
-
-[demonstration]
-file = "../data/{recipe.name}.csv"
-link_radius = {LINK_RADIUS}
-
-[rewards]
-alpha = 20.0
-components = 5
-context = "time"
-viapoints = [
-{viapoints}
-]
-
-[obstacle]
-center = {_list(obstacle[0])}
-radius = {obstacle[1]:.4f}
-
-{_arm_robot_text(recipe.arm, scenes)}
-
-[policy]
-time_steps = 200
-components = 3
-
-[refinement]
-best = 10
-initial_exploration = 0.01
-min_exploration = 0.005
-runs = 30
-iterations = 300
-'''
-
-
-def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_file: str | None = None) -> str:
-    """The scene TOML of a recipe with its two obstacles ((center, radius), demonstration coordinates);
-    ``demo_file``: its [demonstration] file, relative to the scene's folder (default ``../data/<name>.csv``)."""
-    demo_file = demo_file or f"../data/{recipe.name}.csv"
-    n = recipe.modules
-    point = 1.5 if n == 3 else 2.0
-    viapoints = "\n".join(f"    {_list(v)},   # {i + 1}{': irrelevant' if i == 0 else ''}"
-                          for i, v in enumerate((recipe.irrelevant, *recipe.relevant)))
-    return f'''# {"Suite scene" if demo_file == f"../data/{recipe.name}.csv" else "Scene"} {recipe.name}, made by `python -m studies.tools.make_scenes` (see that module): built like
-# paper.toml, with the tip study's obstacle against the transferred body while the tip passes
-# via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}.
+    return f'''{comment}
 name = "{recipe.name}"
 
 [demonstration]
@@ -304,10 +258,7 @@ viapoints = [
 center = {_list(obstacle[0])}
 radius = {obstacle[1]:.4f}
 
-[robot]
-modules = {n}
-rest_length = {recipe.rest_length}
-body_radius = 0.012
+{robot}
 
 [policy]
 time_steps = 200
@@ -319,9 +270,31 @@ initial_exploration = 0.01
 min_exploration = 0.005
 runs = 30
 iterations = 300
+{more}'''
 
+
+def arm_scene_text(recipe: Recipe, obstacle: tuple, scenes: Path) -> str:
+    """The scene TOML of an arm's recipe with the tip study's obstacle ((center, radius),
+    demonstration coordinates), to be written into ``scenes``."""
+    assert recipe.arm is not None
+    comment = f"""# Scene {recipe.name}, made by `python -m studies.tools.make_scenes --urdf ...` (see that module): built like
+# paper.toml for the arm {recipe.arm.label} (tip frame {recipe.arm.tip_frame}), with the tip study's obstacle against
+# the transferred body while the tip passes via-point {recipe.contact_at}."""
+    return _scene_document(recipe, obstacle, comment, f"../data/{recipe.name}.csv", _arm_robot_text(recipe.arm, scenes))
+
+
+def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_file: str | None = None) -> str:
+    """The scene TOML of a recipe with its two obstacles ((center, radius), demonstration coordinates);
+    ``demo_file``: its [demonstration] file, relative to the scene's folder (default ``../data/<name>.csv``)."""
+    shipped = f"../data/{recipe.name}.csv"
+    n = recipe.modules
+    comment = f"""# {"Suite scene" if demo_file in (None, shipped) else "Scene"} {recipe.name}, made by `python -m studies.tools.make_scenes` (see that module): built like
+# paper.toml, with the tip study's obstacle against the transferred body while the tip passes
+# via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}."""
+    robot = f"[robot]\nmodules = {n}\nrest_length = {recipe.rest_length}\nbody_radius = 0.012"
+    midpoint = f"""
 [midpoint]
-point = {point}
+point = {1.5 if n == 3 else 2.0}
 lock = "tip_pose"
 viapoints = [2, 3]
 tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]
@@ -334,7 +307,8 @@ runs = 20
 iterations = 100
 initial_exploration = 0.02
 min_exploration = 0.01
-'''
+"""
+    return _scene_document(recipe, obstacle, comment, demo_file or shipped, robot, midpoint)
 
 
 def _transferred(study, path: Path):
