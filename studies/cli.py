@@ -18,7 +18,6 @@ other error is a bug and shows its traceback (status 1).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import re
 import signal
 import sys
@@ -37,6 +36,7 @@ from studies.resources import current_directory_problem, limit_reached
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED, Setting
+from studies.pipeline.provenance import file_sha256
 from studies.pipeline.rule import OPTIONS, PRESETS, parse_rule
 from studies.runner.run import StudyInterrupted, run_study
 from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
@@ -144,7 +144,7 @@ def _distinct_scenes(scenes: list[Path]) -> list[Path]:
     for path in scenes:
         scene = registry.load_scene(path)
         demo = scene.demonstration.file
-        key = (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else str(demo))
+        key = (scene.sha256, file_sha256(demo) if demo.is_file() else str(demo))
         if key in seen:
             raise OptionError(f"--scene {path} is given more than once (as {seen[key]} too, the same scene and "
                               f"demonstration); give each scene once")

@@ -10,6 +10,7 @@ import errno
 import os
 import resource
 import signal
+from collections.abc import Iterator
 
 from studies.errors import InputError
 
@@ -25,15 +26,25 @@ def killed(exit_code: int, what: str) -> ResourceError:
     """The error for a process (``what``) that ended with a negative ``exit_code``: killed by a signal,
     which for a process that does not signal itself means the memory ran out (or a limit such as
     ``ulimit -v``), or someone killed it."""
-    name = signal.Signals(-exit_code).name if -exit_code in signal.Signals._value2member_map_ else f"signal {-exit_code}"
+    try:
+        name = signal.Signals(-exit_code).name
+    except ValueError:  # a number with no name on this system
+        name = f"signal {-exit_code}"
     return ResourceError(f"{what} was killed by {name} (the memory ran out, or a limit such as ulimit -v, or a kill)")
+
+
+def chain(error: BaseException) -> Iterator[BaseException]:
+    """``error``, then the error it was raised from or while handling, and so on."""
+    seen: BaseException | None = error
+    while seen is not None:
+        yield seen
+        seen = seen.__cause__ or seen.__context__
 
 
 def limit_reached(error: BaseException) -> str | None:
     """The limit of the machine that ``error`` (or an error it was raised while handling) means, in
     words, or None for any other error (a bug)."""
-    seen: BaseException | None = error
-    while seen is not None:
+    for seen in chain(error):
         if isinstance(seen, ResourceError):
             return str(seen)
         if isinstance(seen, MemoryError) or (isinstance(seen, ImportError) and "failed to map segment" in str(seen)):
@@ -45,7 +56,6 @@ def limit_reached(error: BaseException) -> str | None:
             return f"too many open files (this process may open {soft}: ulimit -n); raise the limit, or give fewer --jobs"
         if type(seen).__name__ == "TerminatedWorkerError":  # joblib's: a worker process killed (by the kernel's OOM killer, say)
             return "a worker process was killed (the memory ran out, or a kill)"
-        seen = seen.__cause__ or seen.__context__
     return None
 
 

@@ -26,6 +26,7 @@ from kinematics.compiled import thread_count
 from studies.errors import OptionError, ResumeError
 from studies.outputs.results import StudyOutputs, summarize, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
+from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
 from studies.runner.chunks import merge, run_chunk, run_chunk_in_worker, trial_log
@@ -64,7 +65,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
         scene.section(name)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
-        directory.prepare(resume, overwrite, inputs=_input_files(study, spec))
+        directory.prepare(resume, overwrite, inputs=_input_files(spec, scene))
         parts = study.parts(spec)
         if not parts:
             return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
@@ -94,9 +95,9 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
         return combined
 
 
-def _input_files(study: Study, spec: StudySpec) -> tuple[Path, ...]:
-    """The files a study reads: its scene, demonstration and URDF (None: the shipped one)."""
-    demo = spec.demo_file(study.load_scene(spec.scene_path))
+def _input_files(spec: StudySpec, scene: Scene) -> tuple[Path, ...]:
+    """The files a study reads: its ``scene`` (read already), demonstration and URDF (None: the shipped one)."""
+    demo = spec.demo_file(scene)
     return tuple(Path(path) for path in (spec.scene_path, demo, spec.urdf) if path is not None)
 
 

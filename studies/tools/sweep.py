@@ -33,6 +33,8 @@ from studies.runner import checkpoint
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
+from studies.pipeline.provenance import file_sha256
+from studies.resources import chain
 from studies.runner.same_study import finished_differences
 from studies.errors import InputError, OptionError
 from studies.outputs.schema import Summary, read_summary
@@ -58,7 +60,7 @@ def cell_name(spec: StudySpec) -> str:
     scene = study.load_scene(spec.scene_path)
     demo = spec.demo_file(scene)
     key = hashlib.sha256()
-    for part in (scene.sha256, hashlib.sha256(demo.read_bytes()).hexdigest() if demo.is_file() else "",
+    for part in (scene.sha256, file_sha256(demo) if demo.is_file() else "",
                  json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule_label,
                              study.options_record(spec.options)], default=str)):
         key.update(part.encode())
@@ -229,12 +231,8 @@ def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict
 
 def _lost_connection(error: BaseException) -> bool:
     """Whether ``error`` (or an error it was raised while handling) says the scheduler's connection was lost."""
-    seen: BaseException | None = error
-    while seen is not None:
-        if isinstance(seen, (OSError, asyncio.CancelledError)) or type(seen).__name__ in ("CommClosedError", "FutureCancelledError"):
-            return True
-        seen = seen.__cause__ or seen.__context__
-    return False
+    return any(isinstance(seen, (OSError, asyncio.CancelledError)) or type(seen).__name__ in ("CommClosedError", "FutureCancelledError")
+               for seen in chain(error))
 
 
 def write_table(rows: list[dict], out: Path) -> None:
