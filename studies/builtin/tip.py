@@ -26,7 +26,7 @@ def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = Non
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, seed=0, components=spec.reward_components)
     robot = make_robot(scene)
     check_obstacle_clear_of_demonstration(scene, demo_rewards, "[obstacle] center/radius")
-    placed, q_ik, policy = tip_transfer(robot, demo_rewards, inputs.arm.reach(), scene.policy.components, scene=scene)
+    placed, q_ik, policy = tip_transfer(scene, robot, demo_rewards, inputs.arm.reach(), scene.policy.components)
     check_module_lengths(scene, robot, q_ik, "the scaled demonstration (the transfer's IK)")
     candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, placed.candidates(candidates, robot.body_radius),

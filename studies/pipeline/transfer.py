@@ -64,11 +64,6 @@ class Placement:
         scaled = scaled_candidates(candidates, self.scale, body_radius)
         return scaled if self.offset is None else [c.shifted(self.offset) for c in scaled]
 
-    def unplaced_candidates(self, candidates: list, body_radius: float) -> list:
-        """Candidates in the robot's frame back in demonstration coordinates."""
-        shifted = candidates if self.offset is None else [c.shifted(-self.offset) for c in candidates]
-        return scaled_candidates(shifted, 1.0 / self.scale, body_radius)
-
 
 def placement(scene: Scene, scale: float, path: np.ndarray, where: tuple | None = None) -> Placement:
     """How a demonstration path (N, 3) goes into the robot's frame: × scale, and for an arm its
@@ -193,21 +188,17 @@ def check_within_reach(scene: Scene, robot: TargetRobot, targets: np.ndarray, s:
 
 
 def tip_transfer(
-    robot: TargetRobot, demo: DemonstrationRewards, wam_length: float, components: int, seed: int = 0,
-    scene: Scene | None = None,
+    scene: Scene, robot: TargetRobot, demo: DemonstrationRewards, wam_length: float, components: int, seed: int = 0,
 ) -> tuple[Placement, np.ndarray, GMMPolicy]:
     """Step 3 for the tip: scale (and place: ``scene``'s [robot] placement), the robot's IK, Ω^q.
     Returns the placement, q_ik (N, n_q) and the policy."""
     scale = robot.reach() / wam_length
-    placed = Placement(scale) if scene is None else placement(scene, scale, demo.tool)
+    placed = placement(scene, scale, demo.tool)
     targets = placed(demo.tool)
-    if scene is not None:
-        check_within_reach(scene, robot, targets)
+    check_within_reach(scene, robot, targets)
     q_ik, residuals = robot.follow_tip(targets)
     if residuals.max() > TRANSFER_TOLERANCE:
         worst = int(np.argmax(residuals))
-        if scene is None:
-            raise RuntimeError(f"transfer IK did not track the scaled demonstration (residual {residuals.max():.2e})")
         raise TransferError(f"scene {scene.path}: the robot cannot bring its tip to the scaled demonstration with "
                             f"{robot.limits_description}: at step {worst} it stays {residuals[worst] * 1e3:.3g} mm from "
                             f"{np.round(targets[worst], 3).tolist()} m; move [robot] placement or start")
