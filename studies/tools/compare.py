@@ -129,7 +129,7 @@ def _cma_es(problem: Problem, settings, seeds) -> tuple[np.ndarray, np.ndarray]:
     return scores, best
 
 
-REACHED = 1e-9  # relative: a return re-evaluated for the final policy differs from its trial's by rounding (3e-14 seen)
+REACHED = 1e-9  # relative: a return re-evaluated for the final policy differs from its trial's by rounding only
 
 
 def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None:
