@@ -133,7 +133,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, ca
 
         damaged = tmp_path / "damaged"
         shutil.copytree(out, damaged)
-        sorted((damaged / ".checkpoint").glob("chunk_1.trials_*.npz"))[0].unlink()
+        sorted((damaged / ".checkpoint").glob("chunk_1.trials_*.npy"))[0].unlink()
         before = snapshot(damaged)
         assert main(["study", "tip", "--resume", str(damaged), "--jobs", "1", "--quiet"]) == 2
         assert "(chunk 1), so its recording would lack them" in capsys.readouterr().err and snapshot(damaged) == before
@@ -409,8 +409,8 @@ def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, c
     with monkeypatch.context() as patch:
         patch.setattr(checkpoint, "clear", lambda out: None)
         run_study(registry.get("tip"), StudySpec("tip", runs=1, iterations=iterations, seed=1), out, figures=False, quiet=True)
-    blocks = sorted((out / ".checkpoint").glob("chunk_0.trials_*.npz"))
-    assert [b.name for b in blocks] == ["chunk_0.trials_000000.npz", f"chunk_0.trials_{CHECKPOINT_EVERY:06d}.npz"]
+    blocks = sorted((out / ".checkpoint").glob("chunk_0.trials_*.npy"))
+    assert [b.name for b in blocks] == ["chunk_0.trials_000000.npy", f"chunk_0.trials_{CHECKPOINT_EVERY:06d}.npy"]
     kept = tmp_path / "kept"
     shutil.copytree(out / ".checkpoint", kept)
     for missing, gap in zip(blocks, ((0, CHECKPOINT_EVERY - 1), (CHECKPOINT_EVERY, iterations - 1))):
@@ -421,7 +421,7 @@ def test_a_resume_refuses_a_recording_with_a_block_of_trials_missing(tmp_path, c
         assert f"the recorded trials of iterations {gap[0]}..{gap[1]} are missing" in err and err.count("\n") == 1
         assert snapshot(out) == before
         shutil.copy(kept / missing.name, missing)
-    for damage, message in ((lambda: blocks[1].write_bytes(blocks[1].read_bytes()[:1000]), "is damaged (BadZipFile"),
+    for damage, message in ((lambda: blocks[1].write_bytes(blocks[1].read_bytes()[:1000]), "is damaged (ValueError: cut short"),
                             (lambda: shutil.copy(blocks[0], blocks[1]), "are not those of this study's chunk 0 from iteration 25")):
         damage()  # truncated, or another block copied over it: a recording of the wrong trials
         before = snapshot(out)

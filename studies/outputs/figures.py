@@ -305,10 +305,10 @@ def plot_policy(setup, result, path: Path) -> None:
 INTERMEDIATE_TRIALS = 8  # rewards.png: the best run's trials drawn, evenly spread over the iterations
 
 
-def plot_rewards(setup, result, path: Path, log=None) -> None:
+def plot_rewards(setup, result, path: Path, trials=None) -> None:
     """Like Fig. 3: left, the demonstrated candidates, the learned profile and the Ω^r Gaussians;
-    right, the rewards before and after refinement and, with the study's ``TrialLog``, the best
-    run's trials at a few iterations (the progression)."""
+    right, the rewards before and after refinement and, with the study's recorded ``trials``
+    (``studies.outputs.trial_log.TrialBlocks``), the best run's trials at a few iterations (the progression)."""
     plt = pyplot()
     problem = setup.problem
     t = problem.t
@@ -316,6 +316,10 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
     demo = setup.demo_rewards
     figure, axes = plt.subplots(len(names), 2, figsize=(9, 1.8 * len(names) + 0.7), sharex=True, squeeze=False)
     best = int(np.argmax(result.final.returns))
+    shown_trials = trials is not None and trials.filled > 1 and best in trials.runs  # as the paper: the trials, darker as they come later
+    if shown_trials:
+        shown = np.linspace(0, trials.filled - 1, INTERMEDIATE_TRIALS).round().astype(int)
+        best_rewards = trials.run(best)["rewards"][shown]  # (shown, candidates, samples)
     for j, name in enumerate(names):
         left, right = axes[j]
         demo_index = [c.name for c in demo.candidates].index(name) if name in [c.name for c in demo.candidates] else None
@@ -326,10 +330,8 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
             _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
-        if log is not None and log.filled > 1 and best in log.runs:  # as the paper: the trials, darker as they come later
-            row = int(np.flatnonzero(log.runs == best)[0])
-            shown = np.linspace(0, log.filled - 1, INTERMEDIATE_TRIALS).round().astype(int)
-            segments = np.stack(np.broadcast_arrays(log.reward_times[None], log.rewards[row, shown, j]), axis=-1)
+        if shown_trials:
+            segments = np.stack(np.broadcast_arrays(trials.layout.reward_times[None], best_rewards[:, j]), axis=-1)
             grey = [str(0.85 - 0.6 * k / max(len(shown) - 1, 1)) for k in range(len(shown))]
             right.add_collection(collections().LineCollection(segments, colors=grey, linewidths=0.7))
             if j == 0:

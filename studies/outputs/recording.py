@@ -31,29 +31,36 @@ One run's trials are everything under ``runs/<b>/``: hide the others in the blue
 a view's query to ``runs/<b>/**``. The blueprint keeps the two timelines in two tabs named after
 them (the time cursor is global: a view on the other timeline would be empty).
 
-Trials are collected in a :class:`studies.outputs.trial_log.TrialLog` (decimated, float32) while a
-study runs, and sent with ``send_columns``: one call per entity and run. The file grows with runs ×
-iterations: each trial's path at :data:`TRACKED_POINTS` points, a body every :data:`BODY_EVERY`
+Trials are recorded on disk while a study runs (:class:`studies.outputs.trial_log.TrialBlocks`:
+decimated, float32), read back a few runs at a time and sent with ``send_columns``: one call per entity
+and run. The file is streamed to disk as it is made (rerun's file writer, into a temporary file that
+is renamed once whole), so its size costs no memory. It grows with runs × iterations: each trial's
+path at :data:`~studies.outputs.trial_log.TRACKED_POINTS` points, a body every :data:`BODY_EVERY`
 trials (the measured sizes: docs/record/2026-12-17-limits.md; ``make bench`` checks the target).
 """
 
 from __future__ import annotations
 
+import errno
+import os
+import sys
+from contextlib import ExitStack
 from pathlib import Path
 
-import numpy as np
-import rerun as rr
-import rerun.blueprint as rrb
-from rerun.chunk import RrdReader
+os.environ.setdefault("RUST_LOG", "off")  # before rerun starts: its writer's failure is said in one line here, not logged in three
 
-from kinematics.cache import atomic_write
-from studies.pipeline.problem import BODY_POINTS_PER_MODULE
-from studies.pipeline.refinement import RefinementResult
-from studies.pipeline.setup import StudySetup
-from studies.outputs import palette
-from studies.outputs.trial_log import TrialLog
+import numpy as np  # noqa: E402
+import rerun as rr  # noqa: E402
+import rerun.blueprint as rrb  # noqa: E402
+from rerun.chunk import RrdReader  # noqa: E402
 
-TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
+from kinematics.cache import atomic_path  # noqa: E402
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE  # noqa: E402
+from studies.pipeline.refinement import RefinementResult  # noqa: E402
+from studies.pipeline.setup import StudySetup  # noqa: E402
+from studies.outputs import palette  # noqa: E402
+from studies.outputs.trial_log import TrialBlocks  # noqa: E402
+
 BODY_EVERY = 10  # the body of every run's trial at every BODY_EVERY-th iteration (and the last)
 
 RELEVANT_COLOR, IRRELEVANT_COLOR = list(palette.RELEVANT_VIAPOINT), list(palette.IRRELEVANT_VIAPOINT)
@@ -65,6 +72,8 @@ STEP_HINT = ("**This tab is on the `step` timeline.** If its views are empty, pi
              "Orange: the transferred (initial) motion; green: the best refined one; blue: the demonstration. In a q(t) "
              "plot, the lighter a line the lower its index.")
 CANDIDATE_COLORS = [list(c) for c in palette.CANDIDATES]
+WRITER_WAIT = 120.0  # s: how long the recording waits for rerun's file writer to take what was logged
+FOOTER = b"RRF2FOOT"  # how a whole rrd file ends (then a 4-byte version)
 
 
 def run_color(b: int, runs: int) -> list[int]:
@@ -92,10 +101,12 @@ class StudyRecording:
     def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int, q_count: int):
         self.path = Path(path)
         self.t = t
-        # Encoded in memory and written by atomic_write on close: the file is whole or absent, and a full
-        # disk is an OSError here (rerun's own file writer only logs it, and can wait for ever).
+        # Streamed by rerun's file writer into a temporary file, renamed once whole (kinematics.cache.atomic_path):
+        # the file is whole or absent. The writer only logs a failure (a full disk, say): flush() finds it out.
+        self._file = ExitStack()
+        self.temporary = self._file.enter_context(atomic_path(self.path))
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
-        self._encoded = rr.binary_stream(recording=self.stream)
+        self.stream.save(self.temporary)
         self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float)), q_count),
                                    make_active=True, make_default=True)
         self.stream.log("hints/step", rr.TextDocument(STEP_HINT, media_type=rr.MediaType.MARKDOWN), static=True)
@@ -191,54 +202,96 @@ class StudyRecording:
         self.stream.log(f"motion/{label}/module_ends", rr.Points3D.from_fields(colors=color, radii=0.008), static=True)
         self.stream.log(f"motion/{label}/point", rr.Points3D.from_fields(colors=color, radii=0.004), static=True)
 
-    def log_trials(self, log: "TrialLog", profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
-        """Send every trial of ``log`` (one ``send_columns`` call per entity and run; strips go as one
-        (S, P, 3) array, rerun's fast path); ``profile`` (N, P_c) gives each candidate's share of the
-        returns; ``kinds``: "viapoints" or "obstacle" per candidate (their terms differ by two orders of
-        magnitude: a plot each). The means over runs go first: a viewer shows them while it still reads the trials."""
+    def log_trials(self, trials: TrialBlocks, profile: np.ndarray, names: list[str], kinds: list[str]) -> None:
+        """Send every recorded trial (one ``send_columns`` call per entity and run; strips go as one
+        (S, P, 3) array, rerun's fast path), read a few runs at a time; ``profile`` (N, P_c) gives
+        each candidate's share of the returns; ``kinds``: "viapoints" or "obstacle" per candidate (their
+        terms differ by two orders of magnitude: a plot each). The means over runs go first (a first
+        pass over the trials): a viewer shows them while it still reads the trials."""
         s = self.stream
-        count = log.filled
+        count, layout = trials.filled, trials.layout
         if count == 0:
             return
         index = [rr.TimeColumn("iteration", sequence=np.arange(count))]
-        samples = np.unique(np.linspace(0, log.tracked.shape[2] - 1, TRACKED_POINTS).round().astype(int))
         with_body = np.unique(np.r_[np.arange(0, count, BODY_EVERY), count - 1])
         body_index = [rr.TimeColumn("iteration", sequence=with_body)]
-        snapshots = log.body.shape[2]
+        # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
+        weights = profile[layout.reward_steps].T * (len(self.t) / len(layout.reward_steps))  # (P_c, samples)
+        returns = np.zeros((len(trials.runs), count))
+        terms = np.zeros((count, len(names)))
+        leading = np.full(count, -np.inf)  # each iteration's best return over the runs so far, and its tracked path
+        leading_tracked = np.zeros((count, *layout.dtype["tracked"].shape), np.float32)
+        row = 0
+        for runs, records in trials.groups():
+            returns[row:row + len(runs)] = records["returns"]
+            row += len(runs)
+            terms += np.einsum("ricn,cn->ic", records["rewards"], weights)
+            group_best = records["returns"].argmax(axis=0)
+            better = records["returns"][group_best, np.arange(count)] > leading  # (the first of equal returns, as argmax)
+            leading[better] = records["returns"][group_best, np.arange(count)][better]
+            leading_tracked[better] = records["tracked"][group_best[better], np.flatnonzero(better)]
+        terms /= len(trials.runs)
         # the best trial found so far over every run, at each iteration: where the search has got to
-        returns = log.returns[:, :count]
-        run_of = returns.argmax(axis=0)
-        leading = returns.max(axis=0)
         arange = np.arange(count)
         best_iteration = np.maximum.accumulate(np.where(leading >= np.maximum.accumulate(leading), arange, 0))
         s.send_columns("trials/best_so_far/tracked", indexes=index, columns=rr.LineStrips3D.columns(
-            strips=np.ascontiguousarray(log.tracked[run_of[best_iteration], best_iteration][:, samples])))
+            strips=np.ascontiguousarray(leading_tracked[best_iteration])))
         s.log("trials/best_so_far/tracked", rr.LineStrips3D.from_fields(colors=BEST_COLOR, radii=0.002), static=True)
-        s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[:, :count].mean(axis=0)))
+        s.send_columns("trials/return_mean", indexes=index, columns=rr.Scalars.columns(scalars=returns.mean(axis=0)))
         s.log("trials/return_mean", rr.SeriesLines(colors=[0, 0, 0], names="mean return", widths=2.5), static=True)
-        # Σ_t μ̂_tc r_tc from the recorded samples of r (every len(t)/REWARD_POINTS steps)
-        weights = profile[log.reward_steps].T * (len(self.t) / len(log.reward_steps))  # (P_c, samples)
-        terms = np.einsum("ricn,cn->ric", log.rewards[:, :count], weights).mean(axis=0)  # (count, P_c)
         for c, (name, kind) in enumerate(zip(names, kinds)):
             s.send_columns(f"trials/terms/{kind}/{name}", indexes=index, columns=rr.Scalars.columns(scalars=terms[:, c]))
             s.log(f"trials/terms/{kind}/{name}", rr.SeriesLines(colors=candidate_color(c), names=short_name(name)), static=True)
-        for i, b in enumerate(log.runs):
-            run, color = f"runs/{int(b):02d}", run_color(int(b), self.runs)
-            s.send_columns(f"{run}/tracked", indexes=index,
-                           columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(log.tracked[i, :count][:, samples])))
-            s.log(f"{run}/tracked", rr.LineStrips3D.from_fields(colors=color, radii=0.0008), static=True)
-            s.send_columns(f"{run}/body", indexes=body_index, columns=rr.LineStrips3D.columns(
-                strips=np.ascontiguousarray(log.body[i, with_body].reshape(len(with_body) * snapshots, -1, 3))
-            ).partition(np.full(len(with_body), snapshots)))
-            s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=[*color, 70], radii=0.0005), static=True)
-            s.send_columns(f"{run}/return", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
-            s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {int(b)}", widths=0.5), static=True)
+        for runs, records in trials.groups():
+            for b, record in zip(runs, records):
+                self._log_run(int(b), record, index, with_body, body_index)
+            self.flush()  # what rerun holds of the trials sent, at most a group's
+
+    def _log_run(self, b: int, record: np.ndarray, index: list, with_body: np.ndarray, body_index: list) -> None:
+        """Run ``b``'s trials: ``record`` (iterations,) of the trial layout's fields."""
+        s = self.stream
+        run, color = f"runs/{b:02d}", run_color(b, self.runs)
+        s.send_columns(f"{run}/tracked", indexes=index, columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(record["tracked"])))
+        s.log(f"{run}/tracked", rr.LineStrips3D.from_fields(colors=color, radii=0.0008), static=True)
+        bodies = record["body"][with_body]  # (bodies, snapshots, P, 3)
+        s.send_columns(f"{run}/body", indexes=body_index, columns=rr.LineStrips3D.columns(
+            strips=np.ascontiguousarray(bodies.reshape(-1, *bodies.shape[2:]))).partition(np.full(len(with_body), bodies.shape[1])))
+        s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=[*color, 70], radii=0.0005), static=True)
+        s.send_columns(f"{run}/return", indexes=index, columns=rr.Scalars.columns(scalars=record["returns"]))
+        s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {b}", widths=0.5), static=True)
+
+    def flush(self) -> None:
+        """Wait until rerun's file writer has written what was logged; an OSError if it could not."""
+        try:
+            self.stream.flush(timeout_sec=WRITER_WAIT)
+        except RuntimeError:  # "File-writer thread shut down prematurely": it says why only in its log
+            raise self._write_error() from None
+
+    def _write_error(self) -> OSError:
+        """Why the file writer stopped: writing to its file here meets the same limit (the disk full,
+        the file-size limit) and says which; else an I/O error."""
+        try:
+            with open(self.temporary, "ab") as stream:
+                stream.write(bytes(2**20))
+                stream.flush()
+                os.fsync(stream.fileno())
+        except OSError as error:
+            return OSError(error.errno, error.strerror, str(self.path))
+        return OSError(errno.EIO, "rerun's file writer failed", str(self.path))
 
     def close(self) -> None:
-        """End the stream (its footer written) and write the file."""
-        self.stream.flush()
-        self.stream.disconnect()
-        atomic_write(self.path, self._encoded.read() or b"")
+        """End the stream, its footer written, and put the file in place."""
+        try:
+            self.flush()
+            self.stream.disconnect()  # (the footer is written now, by the same writer)
+            with open(self.temporary, "rb") as stream:
+                stream.seek(max(0, os.path.getsize(self.temporary) - len(FOOTER) - 4))
+                if stream.read(len(FOOTER)) != FOOTER:
+                    raise self._write_error()
+        except BaseException:
+            self._file.__exit__(*sys.exc_info())  # the temporary file removed
+            raise
+        self._file.close()
 
     def __enter__(self) -> "StudyRecording":
         return self
@@ -248,6 +301,7 @@ class StudyRecording:
             self.close()
         else:  # a recording left unfinished is not written
             self.stream.disconnect()
+            self._file.__exit__(kind, error, traceback)
 
 
 def count_trials(path: Path) -> dict[str, int]:
@@ -259,15 +313,15 @@ def count_trials(path: Path) -> dict[str, int]:
     return counts
 
 
-def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log: TrialLog | None) -> None:
-    """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with a
-    log, every trial of every run."""
+def write_recording(path: Path, setup: StudySetup, result: RefinementResult, trials: TrialBlocks | None) -> None:
+    """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with the
+    recorded ``trials``, every trial of every run."""
     spec, problem = setup.spec, setup.problem
     with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs,
                         result.initial.q.shape[-1]) as recording:
         _log_static(recording, setup, result)
-        if log is not None:
-            recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates],
+        if trials is not None:
+            recording.log_trials(trials, problem.profile.profile, [c.name for c in problem.candidates],
                                  ["obstacle" if c in problem.obstacles else "viapoints" for c in problem.candidates])
 
 

@@ -3,20 +3,20 @@ returns.png, rewards.png."""
 
 from __future__ import annotations
 
-import tempfile
+import math
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from kinematics.cache import atomic_write
+from kinematics.cache import atomic_file, atomic_write
 from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.outputs.io import Helpers, Task
-from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
+from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD, Evaluation, Problem
 from studies.pipeline.provenance import file_sha256, robot_urdf_sha256, source_fingerprint, urdf_sha256
-from studies.outputs.trial_log import TrialLog
+from studies.outputs.trial_log import TrialBlocks
 from studies.pipeline.refinement import RefinementResult
 from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
 from studies.pipeline.setup import StudySetup
@@ -59,6 +59,18 @@ def runs_closer(final: np.ndarray, reference: np.ndarray, relevant: np.ndarray) 
     return int(np.sum(np.all(np.asarray(final)[:, relevant] < np.asarray(reference)[relevant], axis=1)))
 
 
+RUNS_AT_ONCE = 100  # the body points of this many runs' rollouts at once (every run's: B × N × P × 3 floats)
+
+
+def contact_free(problem: Problem, evaluation: Evaluation) -> np.ndarray:
+    """Whether each rollout of ``evaluation`` stays clear of every obstacle (B,) bool, a few runs at a time."""
+    q = evaluation.q  # (B, N, n_q)
+    free = []
+    for block in np.array_split(q, math.ceil(len(q) / RUNS_AT_ONCE)):
+        free.append(problem.contact_free(problem.body_points(block.reshape(-1, q.shape[-1])).reshape(*block.shape[:2], -1, 3)))
+    return np.concatenate(free)
+
+
 def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, iterations_done: int,
               study_fields: dict[str, Any] | None = None, timings: dict[str, float] | None = None) -> Summary:
     """The machine-readable record of a study (``docs/results.md``)."""
@@ -72,8 +84,7 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     initial_distance = problem.viapoint_distances(result.initial.tracked)
     final_distance = problem.viapoint_distances(result.final.tracked)
     demo_distance = problem.viapoint_distances(setup.demo_tracked)
-    initial_free = problem.contact_free(problem.body(result.initial))
-    final_free = problem.contact_free(problem.body(result.final))
+    initial_free, final_free = contact_free(problem, result.initial), contact_free(problem, result.final)
     final_within = problem.within_limits(result.final)
     valid = final_free & final_within  # what may count as a success
     viapoint_names = [v.name for v in problem.viapoints]
@@ -123,15 +134,13 @@ class StudyOutputs:
     With ``parallel`` (where the system can fork), a helper process (``studies.outputs.io.Helpers``)
     forked now gets ready (pyplot's and rerun's imports, matplotlib's first drawing) while the
     refinement runs; given the result, it writes the recording, the policy and returns figures and a
-    fork of it the motion and rewards figures, while this process writes the arrays. ``log``: the
-    study's :class:`TrialLog`, made before this (in shared memory, so the helper reads it as it is
-    filled); the recording and rewards.png draw its trials. ``rrd``: write the recording;
-    ``figures``: draw the figures (without either, no helper is forked).
+    fork of it the motion and rewards figures, while this process writes the arrays. The recording
+    and rewards.png draw the trials recorded on disk (:class:`TrialBlocks`, given with the result).
+    ``rrd``: write the recording; ``figures``: draw the figures (without either, no helper is forked).
     """
 
-    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, log: TrialLog | None = None, parallel: bool = True,
-                 figures: bool = True):
-        self.setup, self.out, self.rrd, self.log, self.figures = setup, Path(out), rrd, log, figures
+    def __init__(self, setup: StudySetup, out: Path, rrd: bool = False, parallel: bool = True, figures: bool = True):
+        self.setup, self.out, self.rrd, self.figures = setup, Path(out), rrd, figures
         tasks: list[Task] = [self._recording_policy_returns] if rrd or figures else []
         if figures:
             tasks.append(self._motion_rewards)
@@ -143,40 +152,33 @@ class StudyOutputs:
     def __exit__(self, *exc) -> None:
         self.helpers.cancel()
 
-    def write(self, result: RefinementResult) -> None:
-        """Write every output of ``result`` (each file atomically), with the trials of ``log`` up to its ``filled``."""
-        filled = 0 if self.log is None else self.log.filled
-        self.helpers.run((result, filled), lambda: _write_arrays(self.setup, result, self.out))
+    def write(self, result: RefinementResult, trials: TrialBlocks | None = None) -> None:
+        """Write every output of ``result`` (each file atomically), with the recorded ``trials``."""
+        self.helpers.run((result, trials), lambda: _write_arrays(self.setup, result, self.out))
 
     def _ready(self) -> None:
         if self.figures:
             figures.warm_up()
         if self.rrd:
-            import rerun  # noqa: F401  # its start-up, here rather than when the results are due
+            import studies.outputs.recording  # noqa: F401  # rerun's start-up, here rather than when the results are due
 
-    def _unpacked(self, payload: tuple[RefinementResult, int]) -> tuple[RefinementResult, TrialLog | None]:
-        result, filled = payload
-        if self.log is not None:
-            self.log.filled = filled  # (a helper's copy of the counter; the arrays are shared)
-        return result, self.log
-
-    def _recording_policy_returns(self, payload: tuple[RefinementResult, int]) -> None:
-        result, log = self._unpacked(payload)
+    def _recording_policy_returns(self, payload: tuple[RefinementResult, TrialBlocks | None]) -> None:
+        result, trials = payload
         setup, out = self.setup, self.out
         if self.rrd:
             from studies.outputs.recording import write_recording  # rerun's start-up, only when recording
 
-            write_recording(out / "trials.rrd", setup, result, log)
+            write_recording(out / "trials.rrd", setup, result, trials)
         if self.figures:
             plot_policy(setup, result, out / "policy.png")
             plot_returns(result.curve, out / "returns.png", f"{setup.spec.study}: return per iteration (seed {setup.spec.seed})",
                          float(result.initial.returns[0]), setup.demo_return)
 
-    def _motion_rewards(self, payload: tuple[RefinementResult, int]) -> None:
-        result, log = self._unpacked(payload)
+    def _motion_rewards(self, payload: tuple[RefinementResult, TrialBlocks | None]) -> None:
+        result, trials = payload
         setup, out = self.setup, self.out
         plot_motion(setup, result, out / "motion.png", list(setup.problem.relevant_viapoints()), BODY_POINTS_PER_MODULE)
-        plot_rewards(setup, result, out / "rewards.png", log)
+        plot_rewards(setup, result, out / "rewards.png", trials)
 
 
 def write_summary(out: Path, summary: Summary, figures: bool = True) -> None:
@@ -189,9 +191,9 @@ def write_summary(out: Path, summary: Summary, figures: bool = True) -> None:
 
 def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> None:
     problem = setup.problem
-    with tempfile.TemporaryFile() as buffer:
+    with atomic_file(out / "results.npz") as stream:
         np.savez_compressed(
-            buffer,
+            stream,
             t=problem.t,
             profile=problem.profile.profile,
             demo_rewards=setup.demo_rewards.rewards,
@@ -207,8 +209,6 @@ def _write_arrays(setup: StudySetup, result: RefinementResult, out: Path) -> Non
             curve=result.curve,
             stretch_limits=np.array(problem.robot.usage_limits),
         )
-        buffer.seek(0)
-        atomic_write(out / "results.npz", buffer.read())
 
 
 def drift_text(drift: dict) -> str:

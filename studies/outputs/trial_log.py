@@ -1,79 +1,141 @@
 """What the recording keeps of every trial while a study runs (numpy only; ``studies.outputs.recording``
-writes it to rerun): decimated, float32 arrays per run and iteration, saved in checkpoints."""
+writes it to rerun): a decimated, float32 record per run and iteration.
+
+A chunk of runs holds its trials in memory a block of iterations at a time (:class:`TrialLog`) and
+writes each block to a file of its own (:func:`write_block`; the checkpoint names and stamps them),
+so that a study's memory does not grow with its trials. :class:`TrialBlocks` reads the files back,
+a few runs at a time, for the recording and the figures.
+"""
 
 from __future__ import annotations
 
-import copy
-import mmap
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
+from kinematics.cache import atomic_file
 from studies.pipeline.problem import Evaluation
 
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
+TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
+READ_BYTES = 8 * 2**20  # what TrialBlocks.groups reads at once, at most (unless one run's trials take more)
+MAGIC = b"ctxreward trials "  # a block file's first line, before its stamp
 
 
-class TrialLog:
-    """What the recording keeps of every trial of some runs: arrays (runs, iterations, ...).
+class TrialLayout:
+    """What is kept of one trial: the tracked path at :data:`TRACKED_POINTS` steps (3-D, m), the body
+    at a few snapshot steps (S, P, 3) m, each candidate's reward at :data:`REWARD_POINTS` steps, and
+    the return: the fields of :attr:`dtype`. ``t`` (N,) s: the study's time steps."""
 
-    tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
-    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
-
-    The arrays live in shared memory: a process forked after this log was made (the output helper,
-    ``studies.outputs.io.Helpers``) reads what this one fills, without a copy being sent.
-    """
-
-    def __init__(self, runs: np.ndarray, iterations: int, t: np.ndarray, body_points: int, candidates: int,
-                 snapshots: int = BODY_SNAPSHOTS):
+    def __init__(self, t: np.ndarray, body_points: int, candidates: int, snapshots: int = BODY_SNAPSHOTS):
         N = len(t)
-        self.runs = np.asarray(runs)
+        self.tracked_steps = np.unique(np.linspace(0, N - 1, TRACKED_POINTS).round().astype(int))
         self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
-        R = len(self.runs)
-        self.tracked = _shared_zeros((R, iterations, N, 3), np.float32)
-        self.body = _shared_zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
-        self.rewards = _shared_zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
-        self.returns = _shared_zeros((R, iterations), np.float64)
-        self.filled = 0
+        self.steps = N
+        self.dtype = np.dtype([
+            ("tracked", np.float32, (len(self.tracked_steps), 3)),
+            ("body", np.float32, (len(self.snapshot_steps), body_points, 3)),
+            ("rewards", np.float32, (candidates, len(self.reward_steps))),
+            ("returns", np.float64),
+        ])
+
+
+class TrialLog:
+    """The trials of some runs (R) since the last :meth:`take`: a record (R, iterations held) of
+    :class:`TrialLayout`'s fields, at most ``capacity`` iterations; ``filled``: the iterations logged
+    in all (taken or not)."""
+
+    def __init__(self, runs: np.ndarray, layout: TrialLayout, capacity: int, filled: int = 0):
+        self.runs, self.layout = np.asarray(runs), layout
+        self.records = np.zeros((len(self.runs), capacity), layout.dtype)
+        self.start = self.filled = filled  # the buffer holds iterations [start, filled)
 
     def add(self, iteration: int, trials: Evaluation, body: np.ndarray) -> None:
-        """One trial of every run (an evaluation of R policies): its tracked path, its ``body`` at the
-        snapshot steps (R, snapshots, P, 3), its sampled rewards and its return."""
-        self.tracked[:, iteration] = trials.tracked
-        self.body[:, iteration] = body
-        self.rewards[:, iteration] = trials.rewards[:, self.reward_steps].transpose(0, 2, 1)
-        self.returns[:, iteration] = trials.returns
+        """One trial of every run (an evaluation of R policies, iteration ``filled``): its tracked
+        path, its ``body`` at the snapshot steps (R, snapshots, P, 3), its sampled rewards and return."""
+        if iteration != self.filled:
+            raise ValueError(f"a trial log takes its iterations in order: iteration {iteration} given, {self.filled} expected")
+        record = self.records[:, iteration - self.start]
+        record["tracked"] = trials.tracked[:, self.layout.tracked_steps]
+        record["body"] = body
+        record["rewards"] = trials.rewards[:, self.layout.reward_steps].transpose(0, 2, 1)
+        record["returns"] = trials.returns
         self.filled = iteration + 1
 
-    ARRAYS = ("tracked", "body", "rewards", "returns")
+    @property
+    def full(self) -> bool:
+        return self.filled - self.start == self.records.shape[1]
 
-    def block(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """The trials of iterations [start, stop) of every run, for a checkpoint."""
-        return {name: getattr(self, name)[:, start:stop] for name in self.ARRAYS}
-
-    def fill(self, start: int, block: dict[str, np.ndarray]) -> None:
-        """Put back a :meth:`block` saved earlier."""
-        stop = start + block["returns"].shape[1]
-        for name in self.ARRAYS:
-            getattr(self, name)[:, start:stop] = block[name]
-        self.filled = max(self.filled, stop)
-
-    def part(self, runs: np.ndarray) -> "TrialLog":
-        """The log of some of this log's runs (a contiguous range of them), sharing its arrays."""
-        rows = np.flatnonzero(np.isin(self.runs, runs))
-        start, stop = int(rows[0]), int(rows[-1]) + 1
-        if stop - start != len(runs):
-            raise ValueError(f"a part of a trial log is a contiguous range of its runs, got {list(runs)}")
-        part = copy.copy(self)
-        part.runs = self.runs[start:stop]
-        for name in self.ARRAYS:
-            setattr(part, name, getattr(self, name)[start:stop])
-        return part
+    def take(self) -> tuple[int, np.ndarray]:
+        """The first iteration held and the records (R, L) of the L iterations held; empties the buffer."""
+        start, block = self.start, self.records[:, : self.filled - self.start].copy()
+        self.start = self.filled
+        return start, block
 
 
-def _shared_zeros(shape: tuple[int, ...], dtype: type) -> np.ndarray:
-    """A zero array in anonymous shared memory (seen by processes forked after it was made)."""
-    size = int(np.prod(shape)) * np.dtype(dtype).itemsize
-    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=dtype, count=int(np.prod(shape))).reshape(shape)
+def write_block(path: Path, stamp: str, records: np.ndarray) -> None:
+    """A block file: a line naming ``stamp``, then ``records`` as a .npy array (written atomically)."""
+    with atomic_file(path) as stream:
+        stream.write(MAGIC + stamp.encode() + b"\n")
+        np.lib.format.write_array(stream, np.ascontiguousarray(records), allow_pickle=False)
+
+
+def read_block(path: Path) -> tuple[str, np.ndarray]:
+    """A block file's stamp and its records, memory-mapped (read as they are used); a ValueError for a
+    file that is not a whole block."""
+    with open(path, "rb") as stream:
+        line = stream.readline(1000)
+        if not line.startswith(MAGIC) or not line.endswith(b"\n"):
+            raise ValueError("not a block of recorded trials")
+        version = np.lib.format.read_magic(stream)
+        header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = header(stream)
+        offset = stream.tell()
+    size = int(np.prod(shape)) * dtype.itemsize
+    if fortran or dtype.fields is None or Path(path).stat().st_size != offset + size:
+        raise ValueError(f"cut short or not a record array ({Path(path).stat().st_size} bytes, {offset + size} expected)")
+    records = np.memmap(path, dtype, "r", offset, shape) if size else np.zeros(shape, dtype)
+    return line[len(MAGIC):-1].decode(), records
+
+
+@dataclass
+class TrialBlocks:
+    """The recorded trials of a study on disk: per chunk, its runs and its block files (first
+    iteration, path) in order, read up to iteration ``filled``."""
+
+    layout: TrialLayout
+    chunks: list[tuple[np.ndarray, list[tuple[int, Path]]]]
+    filled: int
+
+    @property
+    def runs(self) -> np.ndarray:
+        return np.concatenate([runs for runs, _ in self.chunks]) if self.chunks else np.zeros(0, int)
+
+    def _read(self, blocks: list[tuple[int, Path]], rows: slice) -> np.ndarray:
+        """The records (G, filled) of some rows of a chunk's blocks."""
+        parts = []
+        for start, path in blocks:
+            if start < self.filled:
+                parts.append(np.array(read_block(path)[1][rows, : self.filled - start]))
+        return np.concatenate(parts, axis=1) if parts else np.zeros((rows.stop - rows.start, 0), self.layout.dtype)
+
+    def groups(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Every run's records, a few runs at a time (about :data:`READ_BYTES`): (runs (G,), records (G, filled))."""
+        size = max(1, READ_BYTES // max(1, self.filled * self.layout.dtype.itemsize))
+        for runs, blocks in self.chunks:
+            for first in range(0, len(runs), size):
+                rows = slice(first, min(first + size, len(runs)))
+                yield runs[rows], self._read(blocks, rows)
+
+    def run(self, b: int) -> np.ndarray:
+        """Run ``b``'s records (filled,)."""
+        for runs, blocks in self.chunks:
+            rows = np.flatnonzero(runs == b)
+            if len(rows):
+                return self._read(blocks, slice(int(rows[0]), int(rows[0]) + 1))[0]
+        raise KeyError(f"run {b} is not among the recorded runs")

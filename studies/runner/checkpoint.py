@@ -4,31 +4,28 @@
 version and a fingerprint of its source, a random ``study_id``, and the ``digest`` of all of it)
 and, per chunk of runs, ``chunk_<k>.pkl`` (the refinement's
 :class:`~studies.pipeline.refinement.Progress`: search state with generator states, returns, with
-the digest of the run.json it belongs to) and ``chunk_<k>.trials_<start>.npz`` blocks of recorded
-trials. Every file is written atomically. ``ctxreward study … --resume OUT`` continues from them
-and ends with exactly the numbers of an uninterrupted run; a finished study removes them. A resume
+the digest of the run.json it belongs to) and ``chunk_<k>.trials_<start>.npy`` blocks of recorded
+trials (``studies.outputs.trial_log``), from which the recording is written. Every file is written
+atomically. ``ctxreward study … --resume OUT`` continues from them and ends with exactly the numbers of an uninterrupted run; a finished study removes them. A resume
 refuses an edited run.json, a checkpoint that names another, a block of recorded trials missing,
 and a change of the inputs or of the code since the study started.
 """
 
 from __future__ import annotations
 
-import io
 import pickle
 import shutil
-import zipfile
 from pathlib import Path
 
 from typing import Any
 
-import numpy as np
 
 from kinematics.cache import atomic_write
 from kinematics.errors import why_not_a_file
 from studies.errors import ResumeError
 from studies.runner.outdir import CHECKPOINT as DIRECTORY
 from studies.outputs.schema import digest, read_json, with_digest
-from studies.outputs.trial_log import TrialLog
+from studies.outputs.trial_log import TrialLog, read_block, write_block
 from studies.pipeline.refinement import Progress
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
 from studies.pipeline.setup import StudySpec
@@ -36,7 +33,7 @@ from studies.pipeline.setup import StudySpec
 
 
 DAMAGED = (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError,
-           zipfile.BadZipFile, RecursionError)  # what a damaged file raises
+           RecursionError)  # what a damaged file raises
 
 
 class ChunkCheckpoint:
@@ -50,16 +47,21 @@ class ChunkCheckpoint:
     def exists(self) -> bool:
         return self.state_path.is_file()
 
-    def save(self, progress: Progress, log: TrialLog | None, since: int, run: str) -> None:
-        """Write the trials of iterations [since, progress.iteration) and then the state, which names
+    def save(self, progress: Progress, log: TrialLog | None, run: str) -> None:
+        """Write the trials ``log`` holds (a block, taken from it) and then the state, which names
         ``run``, the digest of the study's run.json (:func:`studies.outputs.schema.digest`); each block is stamped
         with the study, the chunk and its first iteration, so that no other block passes for it."""
+        if log is not None:
+            self.save_trials(log, run)
         self.directory.mkdir(parents=True, exist_ok=True)
-        if log is not None and progress.iteration > since:
-            buffer = io.BytesIO()
-            np.savez(buffer, stamp=np.array(self._stamp(run, since)), **log.block(since, progress.iteration))  # type: ignore[arg-type]
-            atomic_write(self.directory / f"chunk_{self.chunk}.trials_{since:06d}.npz", buffer.getvalue())
         atomic_write(self.state_path, pickle.dumps({"run": run, "progress": progress}))
+
+    def save_trials(self, log: TrialLog, run: str) -> None:
+        """Write the block of trials ``log`` holds, if any (taken from it)."""
+        if log.filled > log.start:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            start, records = log.take()
+            write_block(self.directory / f"chunk_{self.chunk}.trials_{start:06d}.npy", self._stamp(run, start), records)
 
     def _saved(self) -> dict:
         """The state file: {"run": the digest of its run.json, "progress": Progress}; raises one of
@@ -82,21 +84,12 @@ class ChunkCheckpoint:
         resume checks every chunk so before it refines any."""
         progress = self._progress(run)
         if recorded:
-            self._blocks(progress.iteration, run)
+            self.blocks(progress.iteration, run)
 
-    def load(self, log: TrialLog | None, run: str) -> Progress:
-        """The saved progress of the study whose run.json has the digest ``run``; fills ``log`` with
-        every saved block of trials it covers."""
-        progress = self._progress(run)
-        if log is not None:
-            blocks = self._blocks(progress.iteration, run)
-            try:
-                for start, path in blocks:
-                    with np.load(path) as block:
-                        log.fill(start, {name: block[name] for name in TrialLog.ARRAYS})
-            except DAMAGED as error:
-                raise self._damaged(error) from None
-        return progress
+    def load(self, run: str, recorded: bool) -> Progress:
+        """The saved progress of the study whose run.json has the digest ``run`` (:meth:`check`ed)."""
+        self.check(run, recorded)
+        return self._progress(run)
 
     def _progress(self, run: str) -> Progress:
         try:
@@ -109,18 +102,20 @@ class ChunkCheckpoint:
                               f"it); start again with --overwrite")
         return saved["progress"]
 
-    def _blocks(self, iterations: int, run: str) -> list[tuple[int, Path]]:
+    def blocks(self, iterations: int, run: str) -> list[tuple[int, Path]]:
         """The saved blocks of trials, (first iteration, file) in order, that cover iterations
         [0, iterations) one after the other; a gap is refused (the recording would lack those trials),
         and so is a block stamped for another study, chunk or place (a file copied over another)."""
-        found = sorted((int(path.stem.rsplit("_", 1)[1]), path) for path in self.directory.glob(f"chunk_{self.chunk}.trials_*.npz"))
+        found = sorted((int(path.stem.rsplit("_", 1)[1]), path) for path in self.directory.glob(f"chunk_{self.chunk}.trials_*.npy"))
         blocks, covered = [], 0  # the blocks so far hold iterations [0, covered)
         for start, path in found:
-            if start != covered or start >= iterations:  # (a block from `iterations` on was written just
-                break                                     # before a state that was not saved: it is done again)
+            if start < covered:  # a block of a pass cut short, whose trials a later block holds (the same numbers)
+                continue
+            if start > covered or start >= iterations:  # (a block from `iterations` on was written before
+                break                                    # a state that was not saved: it is done again)
             try:
-                with np.load(path) as block:
-                    stamp, length = str(block["stamp"]), block["returns"].shape[1]
+                stamp, records = read_block(path)
+                length = records.shape[1]
             except DAMAGED as error:
                 raise self._damaged(error) from None
             if stamp != self._stamp(run, start):

@@ -25,11 +25,12 @@ from tqdm import tqdm
 from kinematics.compiled import thread_count
 from studies.errors import OptionError, ResumeError
 from studies.outputs.results import StudyOutputs, summarize, write_summary
+from studies.outputs.trial_log import TrialBlocks
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
-from studies.runner.chunks import merge, run_chunk, run_chunk_in_worker, trial_log
+from studies.runner.chunks import chunk_count, load_chunk, merge, run_chunk_in_worker, run_chunks_here, trial_layout
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import MEANINGS, differences, finished_differences, provenance
 from studies.signals import StudySignals, raise_received
@@ -137,7 +138,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
     set_up = time.perf_counter()
     record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, setup))
     settings = setup.settings
-    chunks = max(1, min(jobs, settings.runs))
+    chunks = chunk_count(settings.runs, jobs)
     if resume:
         saved = checkpoint.read_spec(out)
         _check_resume(out, saved, record)
@@ -156,37 +157,29 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
             if checkpoint.ChunkCheckpoint(out, k).exists():
                 checkpoint.ChunkCheckpoint(out, k).check(run, recorded=rrd)
     workers = max(1, min(jobs, chunks))
-    log = trial_log(study, setup, np.arange(settings.runs)) if rrd else None  # made before the output helper forks
     raise_received()  # a signal lost while the study was built (in CasADi): it stops the study before it refines
-    with StudySignals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel_outputs, figures) as outputs:
-        if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
+    with StudySignals(workers) as signals, StudyOutputs(setup, out, rrd, parallel_outputs, figures) as outputs:
+        if workers == 1:  # one process: the chunks in lockstep (a study of many runs, or a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
-            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run, None if log is None else log.part(part),
-                                 resume, setup=setup, stop=signals.stop, progress_bar=bar if len(parts) == 1 else None)
-                       for k, part in enumerate(parts)]
+            results = run_chunks_here(study, setup, sequences, parts, out, run, rrd, resume, stop=signals.stop, progress_bar=bar)
             if bar is not None:
                 bar.close()
         else:
             try:
                 threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
-                                                  resume, threads, os.getpid())
+                    delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume, threads,
+                                                 os.getpid())
                     for k, part in enumerate(parts)
                 )
-                for chunk in results:  # the trials recorded in the workers, into the study's log
-                    if log is not None and chunk.log is not None:
-                        log.part(chunk.runs).fill(0, chunk.log.block(0, chunk.log.filled))
             except KeyboardInterrupt:
-                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run,
-                                     None if log is None else log.part(part), resume, advance=False, setup=setup)
-                           for k, part in enumerate(parts)]
+                results = [load_chunk(study, setup, [sequences[i] for i in part], part, k, out, run, rrd) for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, done = merge(results)
-        if log is not None:
-            log.filled = done
+        trials = None if not rrd else TrialBlocks(trial_layout(study, setup), [
+            (part, checkpoint.ChunkCheckpoint(out, k).blocks(done, run)) for k, part in enumerate(parts)], done)
         refined = time.perf_counter()
-        outputs.write(result)
+        outputs.write(result, trials)
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
         summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)
