@@ -26,6 +26,7 @@ test-fast: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks.kinematics
 	$(BIN)/python -m benchmarks.studies
+	$(BIN)/python -m benchmarks.scale
 
 clean:
 	rm -rf $(VENV) results

@@ -173,6 +173,8 @@ def _add_common_study_arguments(sub: argparse.ArgumentParser, name: str) -> None
     sub.add_argument("--no-figures", action="store_true",
                      help="do not draw the figures (*.png); report.md says so. Faster, for studies read through summary.json")
     sub.add_argument("--jobs", type=_positive_int, default=1, help="worker processes for the runs")
+    sub.add_argument("--scheduler", type=_scheduler, help="address of a Dask scheduler whose workers refine the runs "
+                     "(tcp://host:8786; docs/cli.md)")
     sub.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_argument("--serial-outputs", action="store_true",
                      help="write the recording and figures here, after the refinement (default: in a helper process "
@@ -208,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.add_argument("--reward-components", type=REWARD_COMPONENTS.argument, help="K^r: a number, 'auto' or 'dirichlet' (default: the scene's)")
     compare.add_argument("--out", type=_directory, default=Path("results") / "compare", help="output directory (default: results/compare)")
     compare.add_argument("--quiet", action="store_true", help="no line per method")
+    compare.add_argument("--scheduler", type=_scheduler, help="address of a Dask scheduler whose workers run the scene × method cells")
     probe = commands.add_parser("probe", help="can the claims be met at all? CMA-ES on the claims themselves (studies.tools.probe)")
     probe.add_argument("--study", choices=sweepable, default="tip", help="the study whose claims are probed (default: tip)")
     probe.add_argument("--scene", type=Path, help="scene file (default: the paper's)")
@@ -220,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
                             "(default: the study's claims: both for tip, initial for tip-locked)")
     probe.add_argument("--out", type=_directory, default=Path("results") / "probe", help="output directory (default: results/probe)")
+    probe.add_argument("--scheduler", type=_scheduler, help="address of a Dask scheduler whose workers run the restarts")
     demo = commands.add_parser("demo", help="a WAM demonstration of your own from a tool path (studies.tools.make_demo)")
     make_demo.add_arguments(demo)
     sweep = commands.add_parser("sweep", help="run a grid of studies (seeds × scenes × settings)")
@@ -272,9 +276,12 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
+    if args.scheduler is not None and args.jobs != 1:
+        raise OptionError("--scheduler runs a chunk of runs per worker thread of the cluster; do not also give --jobs")
     try:
         summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
-                            resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
+                            resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs,
+                            scheduler=args.scheduler)
     except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM while the study (or a part) was built, before its refinement takes them
         raise SetUpInterrupted(f"interrupted while the study was being set up; "
                                + (f"continue with --resume {out}" if resumable(out) else "nothing was kept: run it again"),

@@ -259,7 +259,7 @@ def test_a_server_of_another_kind_at_the_schedulers_address_is_one_line(answer):
     import threading
 
     from studies.errors import OptionError
-    from studies.tools.sweep import connect
+    from studies.runner.cluster import connect
 
     server = socket.create_server(("127.0.0.1", 0))
     kept = []

@@ -22,7 +22,7 @@ from studies.outputs.trial_log import TrialLayout, TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.setup import StudySetup, StudySpec
-from studies.runner import checkpoint
+from studies.runner import checkpoint, cluster
 from studies.runner.orphans import exit_with
 from studies.study import Study
 
@@ -113,15 +113,18 @@ def run_chunks_here(study: Study, setup: StudySetup, sequences: list[np.random.S
 
 def run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int | None,
-                        parent: int | None) -> ChunkResult:
-    """One chunk refined to its end in a worker: a local process (which exits as soon as ``parent``,
-    the study's process, is gone) or a Dask worker (``parent`` None); the setup is made there."""
+                        parent: int | None, stop: str | None = None) -> ChunkResult:
+    """One chunk refined to its end in a worker, where the setup is made: a local process (which exits
+    as soon as ``parent``, the study's process, is gone) or a Dask worker (``parent`` None), which
+    ends early, its progress saved, once the ``stop`` event (``studies.runner.cluster``) is set."""
     if parent is not None:
         exit_with(parent)
     setup = study.build_setup(spec)
     chunk_run = ChunkRun(study, setup, sequences, runs, chunk, out, run, record, resume, threads=threads)
     while not chunk_run.done:
         chunk_run.step()
+        if stop is not None and chunk_run.last_saved == chunk_run.refinement.iteration and cluster.stopped(stop):
+            break  # (asked at each checkpoint: a round trip to the scheduler)
     chunk_run.save()
     return chunk_run.result()
 

@@ -29,7 +29,8 @@ from studies.outputs.trial_log import TrialBlocks
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
-from studies.runner import checkpoint
+from studies.runner import checkpoint, cluster
+from studies.runner.cluster import on_cluster
 from studies.runner.chunks import chunk_count, load_chunk, merge, run_chunk_in_worker, run_chunks_here, trial_layout
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import MEANINGS, differences, finished_differences, provenance
@@ -47,8 +48,12 @@ class StudyInterrupted(Exception):
 
 def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, figures: bool = True, jobs: int = 1,
               quiet: bool = False, resume: bool = False, overwrite: bool = False,
-              parallel_outputs: bool = True) -> Summary | GeneralizeSummary:
+              parallel_outputs: bool = True, scheduler: str | None = None) -> Summary | GeneralizeSummary:
     """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
+
+    ``scheduler``: the address of a Dask scheduler whose workers refine the chunks (one chunk per
+    worker thread, or more for many runs), with the numbers of a local run; ``out`` must be on a
+    file system the workers share. The setup, the outputs and the recording are made here.
 
     ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
     a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
@@ -57,6 +62,16 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     ``parallel_outputs``: write the recording and figures in a helper process forked before the
     refinement (``studies.outputs.io``), so that its start-up overlaps the refinement; False writes
     them here, one after the other."""
+    if scheduler is None:
+        return _run_study(study, spec, Path(out), rrd, figures, jobs, quiet, resume, overwrite, parallel_outputs, False)
+    with on_cluster(scheduler, "the study", f"its checkpoints are kept: continue with --resume {out}",
+                    passing=(StudyInterrupted,)) as client:
+        return _run_study(study, spec, Path(out), rrd, figures, cluster.threads(client), quiet, resume, overwrite, parallel_outputs, True)
+
+
+def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool, resume: bool,
+               overwrite: bool, parallel_outputs: bool, on_dask: bool) -> Summary | GeneralizeSummary:
+    """:func:`run_study`; ``on_dask``: the chunks go to the Dask cluster joblib is configured for (``jobs``: its threads)."""
     out = Path(out)
     if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
         raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
@@ -69,7 +84,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
         directory.prepare(resume, overwrite, inputs=_input_files(spec, scene))
         parts = study.parts(spec)
         if not parts:
-            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
+            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs, on_dask)
         if saved is not None:  # every part writes the outputs the study started with: a part begun after the resume too
             rrd, figures = saved["rrd"], saved["figures"]
         else:
@@ -88,7 +103,7 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
             with OutputDirectory(where) as sub:
                 sub.prepare(part_resume, overwrite=True)
                 try:
-                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs))
+                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs, on_dask))
                 except StudyInterrupted as interrupted:  # resume the whole study, not one part
                     raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         combined = study.combine(out, summaries, figures)
@@ -132,7 +147,7 @@ def _check_finished_part(where: Path, finished: Summary, study: Study, setup: St
 
 
 def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
-                    resume: bool, parallel_outputs: bool) -> Summary:
+                    resume: bool, parallel_outputs: bool, on_dask: bool) -> Summary:
     start = time.perf_counter()
     setup = study.build_setup(spec)
     set_up = time.perf_counter()
@@ -159,20 +174,23 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
     workers = max(1, min(jobs, chunks))
     raise_received()  # a signal lost while the study was built (in CasADi): it stops the study before it refines
     with StudySignals(workers) as signals, StudyOutputs(setup, out, rrd, parallel_outputs, figures) as outputs:
-        if workers == 1:  # one process: the chunks in lockstep (a study of many runs, or a resume with fewer --jobs than chunks)
+        if workers == 1 and not on_dask:  # one process: the chunks in lockstep (many runs, or a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
             results = run_chunks_here(study, setup, sequences, parts, out, run, rrd, resume, stop=signals.stop, progress_bar=bar)
             if bar is not None:
                 bar.close()
         else:
+            stop = cluster.StopEvent() if on_dask else None  # (local workers end with this process instead)
             try:
-                threads = max(1, thread_count() // workers)
-                results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume, threads,
-                                                 os.getpid())
-                    for k, part in enumerate(parts)
-                )
+                # on Dask, a chunk run again (its worker lost) continues from its checkpoint: resume=True
+                tasks = (delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, rrd,
+                                                      resume or on_dask, None if on_dask else max(1, thread_count() // workers),
+                                                      None if on_dask else os.getpid(), None if stop is None else stop.name)
+                         for k, part in enumerate(parts))
+                results = Parallel(n_jobs=-1 if on_dask else workers, verbose=0 if quiet or on_dask else 5)(tasks)
             except KeyboardInterrupt:
+                if stop is not None:
+                    stop.set()  # the chunks still running on the workers save their progress and end
                 results = [load_chunk(study, setup, [sequences[i] for i in part], part, k, out, run, rrd) for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, done = merge(results)

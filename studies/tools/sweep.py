@@ -12,31 +12,28 @@ is marked in the table (``error``) and the others still run.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import csv
 import hashlib
 import io
 import itertools
 import json
-import logging
 import os
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed, parallel_config
+from joblib import Parallel, delayed
 
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
+from studies.runner.cluster import on_cluster
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
 from studies.pipeline.provenance import file_sha256
-from studies.resources import chain
 from studies.runner.same_study import finished_differences
-from studies.errors import InputError, OptionError
+from studies.errors import OptionError
 from studies.outputs.schema import Summary, read_summary
 from studies.pipeline.setup import StudySpec
 
@@ -134,28 +131,6 @@ def headline_row(summary: Summary, directory: Path) -> dict:
     }
 
 
-def connect(scheduler: str, seconds: float = 10.0):
-    """A client of the Dask scheduler at ``scheduler``, else an :class:`OptionError`. A probe comes
-    first, in an event loop of its own that gives up after ``seconds``: a server of another kind at
-    that port leaves a client waiting for ever, or sends bytes it reads as a huge message."""
-    from dask.distributed import Client  # optional dependency (the "cluster" extra)
-
-    async def probe() -> None:
-        client = Client(scheduler, asynchronous=True, timeout=seconds / 2)
-        try:
-            await asyncio.wait_for(client, seconds)
-        finally:  # closed here, or it warns of a coroutine never awaited when it is collected
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(client.close(), 1)
-
-    try:
-        asyncio.run(probe())
-        return Client(scheduler, timeout=seconds / 2)
-    except Exception as error:  # OSError, TimeoutError, a MemoryError from another protocol's bytes, ...
-        reason = f"{type(error).__name__}: {error}" if str(error) else f"no answer in {seconds:g} s" if isinstance(error, TimeoutError) else type(error).__name__
-        raise OptionError(f"--scheduler {scheduler}: cannot reach a Dask scheduler there ({reason[:200]})") from None
-
-
 def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str | None = None, rrd: bool = False,
               figures: bool = True, quiet: bool = False) -> list[dict]:
     """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
@@ -168,14 +143,6 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
                               f"{spec.scene_path} are the same scene; give each scene once")
     with OutputDirectory(out):
         return _run_cells(specs, out, jobs, scheduler, rrd, figures, quiet)
-
-
-WORKERS_WAIT = 10.0  # s: how long a sweep waits for a scheduler's first worker
-
-
-class ClusterError(InputError):
-    """A Dask cluster that cannot run the sweep (no workers, or its scheduler gone): the message says
-    what to do; the finished cells are kept."""
 
 
 def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
@@ -201,38 +168,12 @@ def _gathered(rows: Iterable[dict], count: int, quiet: bool) -> list[dict]:
 
 
 def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict]:
-    """The cells on the workers of the Dask ``scheduler``; a scheduler without workers, or lost
-    during the sweep, is a :class:`ClusterError` (the client's own log lines silenced)."""
-    again = "the finished cells are kept: run the same command again"
-    client = connect(scheduler)
-    logging.disable(logging.ERROR)  # the client's own log (a lost scheduler logs tens of lines with tracebacks)
-    try:
-        with client, parallel_config(backend="dask", wait_for_workers_timeout=WORKERS_WAIT):
-            if not client.scheduler_info().get("workers"):
-                try:
-                    client.wait_for_workers(1, timeout=WORKERS_WAIT)
-                except (TimeoutError, OSError):
-                    raise ClusterError(f"the Dask scheduler at {scheduler} has no workers (none joined within "
-                                       f"{WORKERS_WAIT:g} s): start some with `dask worker {scheduler}` (docs/cli.md)") from None
-            if not quiet:
-                print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
-            try:
-                return _gathered(Parallel(n_jobs=-1, return_as="generator")(tasks), count, quiet)
-            except (StudyInterrupted, KeyboardInterrupt):
-                raise
-            except Exception as error:
-                if client.status == "running" and not _lost_connection(error):
-                    raise  # a bug, in a cell or here
-                raise ClusterError(f"the Dask scheduler at {scheduler} went away during the sweep "
-                                   f"({type(error).__name__}); {again}") from None
-    finally:
-        logging.disable(logging.NOTSET)
-
-
-def _lost_connection(error: BaseException) -> bool:
-    """Whether ``error`` (or an error it was raised while handling) says the scheduler's connection was lost."""
-    return any(isinstance(seen, (OSError, asyncio.CancelledError)) or type(seen).__name__ in ("CommClosedError", "FutureCancelledError")
-               for seen in chain(error))
+    """The cells on the workers of the Dask ``scheduler`` (``studies.runner.cluster``)."""
+    with on_cluster(scheduler, "the sweep", "the finished cells are kept: run the same command again",
+                    passing=(StudyInterrupted,)) as client:
+        if not quiet:
+            print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
+        return _gathered(Parallel(n_jobs=-1, return_as="generator")(tasks), count, quiet)
 
 
 def write_table(rows: list[dict], out: Path) -> None:
