@@ -339,7 +339,7 @@ def _run(args: argparse.Namespace) -> int:
             specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
                      for scene in scenes or [DEFAULT_SCENE]]
             with OutputDirectory(args.out):  # one writer at a time; a file for --out is refused
-                run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
+                run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet, scheduler=args.scheduler)
             print((args.out / "compare.md").read_text(), end="")
             return 0
         if args.command == "probe":
@@ -348,7 +348,7 @@ def _run(args: argparse.Namespace) -> int:
             setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
             raise_received()  # (a signal lost in CasADi while the setup was built)
             with OutputDirectory(args.out):
-                write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
+                write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against, args.scheduler), args.out)
             print((args.out / "probe.md").read_text(), end="")
             return 0
         if args.command == "sweep":

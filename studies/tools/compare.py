@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from joblib import Parallel, delayed
 
 from kinematics.cache import atomic_write
 from studies.outputs.figures import pyplot, save_figure
@@ -37,6 +38,7 @@ from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
 from studies.outputs.schema import strict_json
 from studies.pipeline.setup import StudySetup, StudySpec
+from studies.runner.cluster import on_cluster
 from studies.signals import deferred, raise_received
 from studies.study import Study
 
@@ -142,36 +144,72 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
 def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
     """Every method of ``names`` on the scene of ``spec``: one table entry (JSON values) per method."""
     setup = study.build_setup(spec)
-    problem, settings = setup.problem, setup.settings
-    initial = problem.evaluate(problem.policy.encode()[None])
-    initial_return = float(initial.returns[0])
-    curves, rows = {}, {}
+    cells = []
     for method in names:
         raise_received()  # (a signal lost in CasADi: the comparison stops here)
-        start = time.perf_counter()
-        seeds = np.random.SeedSequence(spec.seed).spawn(settings.runs)
-        if method == "cma":
-            scores, best = _cma_es(problem, settings, seeds)
-        else:
-            scores, best = _reward_weighted_em(setup, "paper" if method == "uniform" else method, seeds, method == "uniform")
-        final = problem.evaluate(best)
-        result_curve = np.maximum.accumulate(np.maximum(scores, initial_return), axis=1)
-        claims = _claims(setup, initial, final, scores)
-        final_returns = problem.weigh(final.tracked, final.rewards)
-        curves[method] = result_curve
-        rows[method] = {"final_return_mean": float(final_returns.mean()), "final_return_std": float(final_returns.std()),
-                        **claims, "seconds": round(time.perf_counter() - start, 2)}
-        if not quiet:
-            print(f"{method} on scene {Path(spec.scene_path).stem}: final return {final_returns.mean():.2f} ± {final_returns.std():.2f}, "
-                  f"closer than demo {claims['runs_closer_than_demo']}/{settings.runs}")
+        cells.append(method_cell(setup, method))
+        _say(spec, method, cells[-1][1], setup.settings.runs, quiet)
+    return scene_entry(setup, dict(zip(names, cells)))
+
+
+def method_cell(setup: StudySetup, method: str) -> tuple[np.ndarray, dict]:
+    """One method on one scene (a cell of the comparison): its best-so-far curve (B, budget) and its
+    table row (JSON values)."""
+    problem, settings = setup.problem, setup.settings
+    initial = problem.evaluate(problem.policy.encode()[None])
+    start = time.perf_counter()
+    seeds = np.random.SeedSequence(setup.spec.seed).spawn(settings.runs)
+    if method == "cma":
+        scores, best = _cma_es(problem, settings, seeds)
+    else:
+        scores, best = _reward_weighted_em(setup, "paper" if method == "uniform" else method, seeds, method == "uniform")
+    final = problem.evaluate(best)
+    curve = np.maximum.accumulate(np.maximum(scores, float(initial.returns[0])), axis=1)
+    final_returns = problem.weigh(final.tracked, final.rewards)
+    return curve, {"final_return_mean": float(final_returns.mean()), "final_return_std": float(final_returns.std()),
+                   **_claims(setup, initial, final, scores), "seconds": round(time.perf_counter() - start, 2)}
+
+
+def _cell_on_worker(study: Study, spec: StudySpec, method: str) -> tuple[np.ndarray, dict]:
+    """:func:`method_cell` on a Dask worker, the setup made there."""
+    return method_cell(study.build_setup(spec), method)
+
+
+def _say(spec: StudySpec, method: str, row: dict, runs: int, quiet: bool) -> None:
+    if not quiet:
+        print(f"{method} on scene {Path(spec.scene_path).stem}: final return {row['final_return_mean']:.2f} ± "
+              f"{row['final_return_std']:.2f}, closer than demo {row['runs_closer_than_demo']}/{runs}")
+
+
+def scene_entry(setup: StudySetup, cells: dict[str, tuple[np.ndarray, dict]]) -> dict:
+    """A scene's table entry from its cells (method → curve, row)."""
+    problem, settings, spec = setup.problem, setup.settings, setup.spec
+    initial_return = float(problem.evaluate(problem.policy.encode()[None]).returns[0])
+    rows = {method: dict(row) for method, (_, row) in cells.items()}
     cma_final = rows["cma"]["final_return_mean"] if "cma" in rows else None
-    for method, curve in curves.items():
+    for method, (curve, _) in cells.items():
         reach = None if cma_final is None else rollouts_to_reach(curve.mean(axis=0), cma_final)
         rows[method]["rollouts_to_cma_final"] = reach
         rows[method]["fraction_of_cma_rollouts"] = None if reach is None else reach / settings.iterations
     return {"scene": str(setup.scene.path), "study": spec.study, "study_rule": settings.rule.label, "seed": spec.seed, "runs": settings.runs,
             "rollouts_per_run": settings.iterations, "initial_return": initial_return, "cma_final_return": cma_final,
-            "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, c in curves.items()}}
+            "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, (c, _) in cells.items()}}
+
+
+def _compare_on_cluster(study: Study, specs: list[StudySpec], names: list[str], scheduler: str, quiet: bool) -> list[dict]:
+    """Every scene × method cell on the workers of the Dask ``scheduler``; the scenes' entries."""
+    cells = [(spec, method) for spec in specs for method in names]
+    with on_cluster(scheduler, "the comparison", "nothing was kept: run the command again"):
+        found = Parallel(n_jobs=-1, return_as="generator")(delayed(_cell_on_worker)(study, spec, method) for spec, method in cells)
+        results = []
+        for (spec, method), cell in zip(cells, found):
+            results.append(cell)
+            _say(spec, method, cell[1], cell[0].shape[0], quiet)
+    scenes = []
+    for k, spec in enumerate(specs):
+        scene_cells = results[k * len(names):(k + 1) * len(names)]
+        scenes.append(scene_entry(study.build_setup(spec), dict(zip(names, scene_cells))))
+    return scenes
 
 
 def _claims(setup: StudySetup, initial, final, scores) -> dict:
@@ -184,12 +222,15 @@ def _claims(setup: StudySetup, initial, final, scores) -> dict:
 
 
 def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str] | None = None,
-                quiet: bool = False) -> dict:
-    """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png."""
+                quiet: bool = False, scheduler: str | None = None) -> dict:
+    """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png.
+    ``scheduler``: a Dask scheduler whose workers run the scene × method cells (the same numbers)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = names or default_methods()
-    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
+    scenes = ([compare_scene(study, spec, names, quiet) for spec in specs] if scheduler is None
+              else _compare_on_cluster(study, specs, names, scheduler, quiet))
+    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": scenes}
     table["summary"] = summarize_scenes(table["scenes"])
     with deferred():  # the three files of one comparison, not a new compare.json beside an old compare.png
         atomic_write(out / "compare.json", strict_json(table, indent=2).encode())

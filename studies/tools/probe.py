@@ -35,14 +35,18 @@ from pathlib import Path
 
 import numpy as np
 
+from joblib import Parallel, delayed
+
 from kinematics.cache import atomic_write
+from studies import registry
+from studies.runner.cluster import on_cluster
 from studies.tools.compare import cma_seed
 from studies.outputs.schema import strict_json
 from studies.errors import OptionError
 from studies.signals import deferred
 from studies.pipeline.problem import Evaluation
 from studies.pipeline.refinement import exploration_units
-from studies.pipeline.setup import StudySetup
+from studies.pipeline.setup import StudySetup, StudySpec
 
 CONTACT_OFFSET = 100.0  # any contact: more than any pass ratio
 CONTACT_WEIGHT = 1e3  # per metre of penetration, among policies in contact
@@ -128,23 +132,54 @@ class ClaimsObjective:
 
 
 def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
-          against: str | None = None) -> ProbeResult:
+          against: str | None = None, scheduler: str | None = None) -> ProbeResult:
     """CMA-ES on the claims (module docstring): ``restarts`` runs of ``rollouts`` each, from the
     transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest
     length, or 1 rad on an arm; durations for t).
-    ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones."""
-    import cma  # on first use (start-up time)
-
+    ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones.
+    ``scheduler``: a Dask scheduler whose workers run the restarts, one task each (the same numbers)."""
     if against is None:
         against = "initial" if setup.problem.locked_tip() is not None else "both"
     if rollouts < 1 or restarts < 1 or not (np.isfinite(step) and step > 0):
         raise OptionError(f"the probe needs rollouts ≥ 1, restarts ≥ 1 and a positive step; got {rollouts}, {restarts}, {step}")
     objective = ClaimsObjective(setup, against)
     problem = objective.problem
-    theta0 = problem.policy.encode()
     seeds = [cma_seed(s) for s in np.random.SeedSequence(seed).spawn(restarts)]
-    strategies = [cma.CMAEvolutionStrategy(theta0, step, {"CMA_stds": exploration_units(problem), "seed": s, "verbose": -9})
-                  for s in seeds]
+    if scheduler is None:
+        best_theta, used, first_meeting = _search(objective, seeds, rollouts, step)
+    else:
+        with on_cluster(scheduler, "the probe", "nothing was kept: run the command again"):
+            found = Parallel(n_jobs=-1)(delayed(_restart_on_worker)(setup.spec, against, s, rollouts, step) for s in seeds)
+        best_theta, used, first_meeting = np.concatenate([f[0] for f in found]), np.concatenate([f[1] for f in found]), \
+            [meeting for f in found for meeting in f[2]]
+    final = problem.evaluate(best_theta)
+    ratio, penetration, free, beyond, drift = objective.parts(final)
+    meets = objective.meets(ratio, free, beyond, drift)
+    closest = problem.viapoint_distances(final.tracked)[:, objective.relevant]
+    learned = problem.weigh(final.tracked, final.rewards)
+    results = [
+        RestartResult(seeds[r], bool(meets[r]), bool(free[r]), bool(beyond[r] == 0), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
+                      None if drift is None else float(drift[r]), float(learned[r]), int(used[r]), first_meeting[r],
+                      best_theta[r].tolist())
+        for r in range(restarts)
+    ]
+    names = [problem.viapoints[j].name for j in objective.relevant]
+    return ProbeResult(str(setup.scene.path), setup.spec.study, against, names, objective.target.tolist(), objective.demo.tolist(),
+                       objective.initial.tolist(), rollouts, results)
+
+
+def _search(objective: ClaimsObjective, seeds: list[int], rollouts: int, step: float) -> tuple[np.ndarray, np.ndarray, list[int | None]]:
+    """One CMA-ES run per seed, in lockstep (one batched evaluation per generation): the best Θ of
+    each (R, dim), its rollouts (R,) and the 1-based rollout at which it first met the claims (or None)."""
+    import cma  # on first use (start-up time)
+
+    problem = objective.problem
+    restarts = len(seeds)
+    theta0 = problem.policy.encode()
+    # each restart its own random stream (numpy's global one, which the option "seed" seeds, would be
+    # shared by the restarts in lockstep: a restart's numbers would depend on the others)
+    strategies = [cma.CMAEvolutionStrategy(theta0, step, {"CMA_stds": exploration_units(problem), "randn": np.random.RandomState(s).randn,
+                                                          "seed": np.nan, "verbose": -9}) for s in seeds]
     used = np.zeros(restarts, dtype=int)
     first_meeting: list[int | None] = [None] * restarts
     best_value = np.full(restarts, np.inf)
@@ -170,20 +205,12 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
                 best_value[r], best_theta[r] = counted[winner], candidates[winner]
             used[r] += take
             start += size
-    final = problem.evaluate(best_theta)
-    ratio, penetration, free, beyond, drift = objective.parts(final)
-    meets = objective.meets(ratio, free, beyond, drift)
-    closest = problem.viapoint_distances(final.tracked)[:, objective.relevant]
-    learned = problem.weigh(final.tracked, final.rewards)
-    results = [
-        RestartResult(seeds[r], bool(meets[r]), bool(free[r]), bool(beyond[r] == 0), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
-                      None if drift is None else float(drift[r]), float(learned[r]), int(used[r]), first_meeting[r],
-                      best_theta[r].tolist())
-        for r in range(restarts)
-    ]
-    names = [problem.viapoints[j].name for j in objective.relevant]
-    return ProbeResult(str(setup.scene.path), setup.spec.study, against, names, objective.target.tolist(), objective.demo.tolist(),
-                       objective.initial.tolist(), rollouts, results)
+    return best_theta, used, first_meeting
+
+
+def _restart_on_worker(spec: StudySpec, against: str, seed: int, rollouts: int, step: float) -> tuple[np.ndarray, np.ndarray, list[int | None]]:
+    """One restart (:func:`_search`) on a Dask worker, the setup made there."""
+    return _search(ClaimsObjective(registry.get(spec.study).build_setup(spec), against), [seed], rollouts, step)
 
 
 def write_probe(result: ProbeResult, out: Path) -> None:
