@@ -1,8 +1,9 @@
 """A Dask distributed cluster for the commands that spread work (a study's chunks, a sweep's cells,
-a comparison's cells, a probe's restarts): :func:`on_cluster` connects to a scheduler, waits for a
-worker, and has joblib's ``Parallel`` run its tasks there; a cluster that cannot (no workers, its
+a comparison's cells, a probe's restarts): :func:`on_cluster` connects to a scheduler and waits for a
+worker, :func:`results` runs the tasks on the workers; a cluster that cannot (no workers, its
 scheduler gone, its workers dying) is a :class:`ClusterError` of one line. Dask is imported only here,
-and only when a command is given ``--scheduler``.
+and only when a command is given ``--scheduler``. (Not through joblib's Dask backend: for a cluster
+of one worker thread, it runs the tasks in the calling process.)
 """
 
 from __future__ import annotations
@@ -11,7 +12,8 @@ import asyncio
 import contextlib
 import logging
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 from studies.errors import InputError, OptionError
 from studies.resources import chain, limit_reached
@@ -48,19 +50,17 @@ def connect(scheduler: str, seconds: float = 10.0):
 
 @contextlib.contextmanager
 def on_cluster(scheduler: str, what: str, kept: str, passing: tuple[type[BaseException], ...] = ()) -> Iterator:
-    """Within, joblib's ``Parallel`` runs on the workers of the Dask ``scheduler``; yields its client.
+    """A client of the Dask ``scheduler`` with a worker at least, for :func:`results`.
 
     ``what`` names the work in messages ("the sweep"), ``kept`` says what is kept and how to go on
     after a failure of the cluster. A scheduler without workers (none within :data:`WORKERS_WAIT`),
     lost during the work, or workers that died running a task again and again, end it with a
     :class:`ClusterError`; ``passing``: exceptions of the work that go through as they are. The
     client's own log lines are silenced (a lost scheduler logs tens of lines with tracebacks)."""
-    from joblib import parallel_config
-
     client = connect(scheduler)
     logging.disable(logging.ERROR)
     try:
-        with client, parallel_config(backend="dask", wait_for_workers_timeout=WORKERS_WAIT):
+        with client:
             if not client.scheduler_info().get("workers"):
                 try:
                     client.wait_for_workers(1, timeout=WORKERS_WAIT)
@@ -83,6 +83,18 @@ def on_cluster(scheduler: str, what: str, kept: str, passing: tuple[type[BaseExc
                                    f"{kept}") from None
     finally:
         logging.disable(logging.NOTSET)
+
+
+def results(client, function: Callable[..., Any], calls: Iterable[tuple]) -> Iterator[Any]:
+    """``function(*call)`` for every call, each a task on the cluster's workers (all submitted at
+    once), the results in the calls' order as they come; leaving early cancels the tasks not begun."""
+    futures = [client.submit(function, *call, pure=False) for call in calls]
+    try:
+        for future in futures:
+            yield future.result()
+    finally:
+        with contextlib.suppress(Exception):
+            client.cancel(futures)
 
 
 class StopEvent:

@@ -16,6 +16,7 @@ import signal
 import time
 import uuid
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,15 +64,16 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     refinement (``studies.outputs.io``), so that its start-up overlaps the refinement; False writes
     them here, one after the other."""
     if scheduler is None:
-        return _run_study(study, spec, Path(out), rrd, figures, jobs, quiet, resume, overwrite, parallel_outputs, False)
+        return _run_study(study, spec, Path(out), rrd, figures, jobs, quiet, resume, overwrite, parallel_outputs, None)
     with on_cluster(scheduler, "the study", f"its checkpoints are kept: continue with --resume {out}",
                     passing=(StudyInterrupted,)) as client:
-        return _run_study(study, spec, Path(out), rrd, figures, cluster.threads(client), quiet, resume, overwrite, parallel_outputs, True)
+        return _run_study(study, spec, Path(out), rrd, figures, cluster.threads(client), quiet, resume, overwrite, parallel_outputs, client)
 
 
 def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool, resume: bool,
-               overwrite: bool, parallel_outputs: bool, on_dask: bool) -> Summary | GeneralizeSummary:
-    """:func:`run_study`; ``on_dask``: the chunks go to the Dask cluster joblib is configured for (``jobs``: its threads)."""
+               overwrite: bool, parallel_outputs: bool, client: Any) -> Summary | GeneralizeSummary:
+    """:func:`run_study`; ``client``: a Dask cluster's (``studies.runner.cluster``), whose workers refine the chunks
+    (``jobs``: its threads), or None."""
     out = Path(out)
     if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
         raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
@@ -84,7 +86,7 @@ def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: boo
         directory.prepare(resume, overwrite, inputs=_input_files(spec, scene))
         parts = study.parts(spec)
         if not parts:
-            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs, on_dask)
+            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs, client)
         if saved is not None:  # every part writes the outputs the study started with: a part begun after the resume too
             rrd, figures = saved["rrd"], saved["figures"]
         else:
@@ -103,7 +105,7 @@ def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: boo
             with OutputDirectory(where) as sub:
                 sub.prepare(part_resume, overwrite=True)
                 try:
-                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs, on_dask))
+                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs, client))
                 except StudyInterrupted as interrupted:  # resume the whole study, not one part
                     raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         combined = study.combine(out, summaries, figures)
@@ -147,7 +149,8 @@ def _check_finished_part(where: Path, finished: Summary, study: Study, setup: St
 
 
 def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
-                    resume: bool, parallel_outputs: bool, on_dask: bool) -> Summary:
+                    resume: bool, parallel_outputs: bool, client: Any) -> Summary:
+    on_dask = client is not None
     start = time.perf_counter()
     setup = study.build_setup(spec)
     set_up = time.perf_counter()
@@ -173,7 +176,8 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                 checkpoint.ChunkCheckpoint(out, k).check(run, recorded=rrd)
     workers = max(1, min(jobs, chunks))
     raise_received()  # a signal lost while the study was built (in CasADi): it stops the study before it refines
-    with StudySignals(workers) as signals, StudyOutputs(setup, out, rrd, parallel_outputs, figures) as outputs:
+    interrupting = max(workers, 2) if on_dask else workers  # a signal interrupts the wait for workers (on Dask, even for one)
+    with StudySignals(interrupting) as signals, StudyOutputs(setup, out, rrd, parallel_outputs, figures) as outputs:
         if workers == 1 and not on_dask:  # one process: the chunks in lockstep (many runs, or a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
             results = run_chunks_here(study, setup, sequences, parts, out, run, rrd, resume, stop=signals.stop, progress_bar=bar)
@@ -183,12 +187,16 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
             stop = cluster.StopEvent() if on_dask else None  # (local workers end with this process instead)
             try:
                 # on Dask, a chunk run again (its worker lost) continues from its checkpoint: resume=True
-                tasks = (delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, rrd,
-                                                      resume or on_dask, None if on_dask else max(1, thread_count() // workers),
-                                                      None if on_dask else os.getpid(), None if stop is None else stop.name)
-                         for k, part in enumerate(parts))
-                results = Parallel(n_jobs=-1 if on_dask else workers, verbose=0 if quiet or on_dask else 5)(tasks)
+                calls = [(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume or on_dask,
+                          None if on_dask else max(1, thread_count() // workers), None if on_dask else os.getpid(),
+                          None if stop is None else stop.name) for k, part in enumerate(parts)]
+                if on_dask:
+                    results = list(cluster.results(client, run_chunk_in_worker, calls))
+                else:
+                    results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(delayed(run_chunk_in_worker)(*call) for call in calls)
             except KeyboardInterrupt:
+                if on_dask and signals.received is None:  # no signal: the Dask client gave up the wait, its scheduler gone
+                    raise ConnectionError("the wait for the workers was cancelled") from None
                 if stop is not None:
                     stop.set()  # the chunks still running on the workers save their progress and end
                 results = [load_chunk(study, setup, [sequences[i] for i in part], part, k, out, run, rrd) for k, part in enumerate(parts)]

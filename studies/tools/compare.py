@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from joblib import Parallel, delayed
 
 from kinematics.cache import atomic_write
 from studies.outputs.figures import pyplot, save_figure
@@ -38,7 +37,7 @@ from studies.pipeline.rule import PRESETS, parse_rule
 from studies.outputs.results import summarize
 from studies.outputs.schema import strict_json
 from studies.pipeline.setup import StudySetup, StudySpec
-from studies.runner.cluster import on_cluster
+from studies.runner.cluster import on_cluster, results
 from studies.signals import deferred, raise_received
 from studies.study import Study
 
@@ -199,15 +198,15 @@ def scene_entry(setup: StudySetup, cells: dict[str, tuple[np.ndarray, dict]]) ->
 def _compare_on_cluster(study: Study, specs: list[StudySpec], names: list[str], scheduler: str, quiet: bool) -> list[dict]:
     """Every scene × method cell on the workers of the Dask ``scheduler``; the scenes' entries."""
     cells = [(spec, method) for spec in specs for method in names]
-    with on_cluster(scheduler, "the comparison", "nothing was kept: run the command again"):
-        found = Parallel(n_jobs=-1, return_as="generator")(delayed(_cell_on_worker)(study, spec, method) for spec, method in cells)
-        results = []
+    with on_cluster(scheduler, "the comparison", "nothing was kept: run the command again") as client:
+        found = results(client, _cell_on_worker, [(study, spec, method) for spec, method in cells])
+        done = []
         for (spec, method), cell in zip(cells, found):
-            results.append(cell)
+            done.append(cell)
             _say(spec, method, cell[1], cell[0].shape[0], quiet)
     scenes = []
     for k, spec in enumerate(specs):
-        scene_cells = results[k * len(names):(k + 1) * len(names)]
+        scene_cells = done[k * len(names):(k + 1) * len(names)]
         scenes.append(scene_entry(study.build_setup(spec), dict(zip(names, scene_cells))))
     return scenes
 

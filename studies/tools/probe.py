@@ -35,11 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from joblib import Parallel, delayed
-
 from kinematics.cache import atomic_write
 from studies import registry
-from studies.runner.cluster import on_cluster
+from studies.runner import cluster
 from studies.tools.compare import cma_seed
 from studies.outputs.schema import strict_json
 from studies.errors import OptionError
@@ -148,8 +146,8 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
     if scheduler is None:
         best_theta, used, first_meeting = _search(objective, seeds, rollouts, step)
     else:
-        with on_cluster(scheduler, "the probe", "nothing was kept: run the command again"):
-            found = Parallel(n_jobs=-1)(delayed(_restart_on_worker)(setup.spec, against, s, rollouts, step) for s in seeds)
+        with cluster.on_cluster(scheduler, "the probe", "nothing was kept: run the command again") as client:
+            found = list(cluster.results(client, _restart_on_worker, [(setup.spec, against, s, rollouts, step) for s in seeds]))
         best_theta, used, first_meeting = np.concatenate([f[0] for f in found]), np.concatenate([f[1] for f in found]), \
             [meeting for f in found for meeting in f[2]]
     final = problem.evaluate(best_theta)

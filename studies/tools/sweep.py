@@ -27,7 +27,7 @@ from joblib import Parallel, delayed
 from kinematics.cache import atomic_write
 from studies import registry
 from studies.runner import checkpoint
-from studies.runner.cluster import on_cluster
+from studies.runner.cluster import on_cluster, results
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
@@ -147,11 +147,12 @@ def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str |
 
 def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
                quiet: bool) -> list[dict]:
-    tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
+    calls = [(spec, out, rrd, figures, os.getpid()) for spec in specs]
     if scheduler is None:
-        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), len(specs), quiet)
+        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(delayed(_run_cell_in_worker)(*call) for call in calls),
+                         len(specs), quiet)
     else:
-        rows = _run_on_cluster(tasks, len(specs), scheduler, quiet)
+        rows = _run_on_cluster(calls, scheduler, quiet)
     write_table(rows, out)
     return rows
 
@@ -167,13 +168,13 @@ def _gathered(rows: Iterable[dict], count: int, quiet: bool) -> list[dict]:
     return gathered
 
 
-def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict]:
+def _run_on_cluster(calls: list[tuple], scheduler: str, quiet: bool) -> list[dict]:
     """The cells on the workers of the Dask ``scheduler`` (``studies.runner.cluster``)."""
     with on_cluster(scheduler, "the sweep", "the finished cells are kept: run the same command again",
                     passing=(StudyInterrupted,)) as client:
         if not quiet:
-            print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
-        return _gathered(Parallel(n_jobs=-1, return_as="generator")(tasks), count, quiet)
+            print(f"sweep of {len(calls)} studies on the Dask cluster at {client.scheduler.address}")
+        return _gathered(results(client, _run_cell_in_worker, calls), len(calls), quiet)
 
 
 def write_table(rows: list[dict], out: Path) -> None:
