@@ -697,6 +697,7 @@ def _limited(resource_name, value):
 @pytest.mark.parametrize("limit, options, message", [
     (("RLIMIT_NOFILE", 16), ["--jobs", "2", "--no-rrd"], "too many open files (this process may open 16: ulimit -n)"),
     (("RLIMIT_FSIZE", 100_000), [], "File too large while writing"),
+    (("RLIMIT_FSIZE", 200_000), ["--no-figures"], "File too large while writing"),  # the recording (~0.6 MB), as rerun's writer streams it
 ])
 def test_a_limit_of_the_machine_is_one_line_and_the_study_resumes(tmp_path, limit, options, message):
     out = tmp_path / "out"
@@ -705,6 +706,7 @@ def test_a_limit_of_the_machine_is_one_line_and_the_study_resumes(tmp_path, limi
     limited = subprocess.run(command, capture_output=True, text=True, timeout=300, preexec_fn=_limited(*limit))
     assert limited.returncode == 2 and limited.stderr.count("\n") == 1 and message in limited.stderr, limited.stderr
     assert f"then --resume {out}" in limited.stderr
+    assert not list(out.glob(".trials.rrd.*")) and not (out / "trials.rrd").exists()  # nothing cut short, under any name
     resumed = subprocess.run([sys.executable, "-m", "studies.cli", "study", "tip", "--resume", str(out), "--quiet"],
                              capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
