@@ -188,7 +188,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
             try:
                 # on Dask, a chunk run again (its worker lost) continues from its checkpoint: resume=True
                 calls = [(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume or on_dask,
-                          None if on_dask else max(1, thread_count() // workers), None if on_dask else os.getpid(),
+                          1 if on_dask else max(1, thread_count() // workers), None if on_dask else os.getpid(),
                           None if stop is None else stop.name) for k, part in enumerate(parts)]
                 if on_dask:
                     results = list(cluster.results(client, run_chunk_in_worker, calls))
