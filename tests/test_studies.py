@@ -75,6 +75,64 @@ def test_recorded_returns_are_the_study_returns(small_tip):
         np.testing.assert_allclose(returns, curve[run])
 
 
+def recorded_means(path) -> dict[str, dict[int, np.ndarray]]:
+    """runs/<b>/mean of a recording: entity → {iteration: dots (M, 3)}."""
+    means: dict[str, dict[int, np.ndarray]] = {}
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path.endswith("/mean") and "iteration" in chunk.timeline_names:
+            table = chunk.to_record_batch().to_pydict()
+            column = next(k for k in table if k.endswith("positions"))
+            for iteration, dots in zip(table["iteration"], table[column], strict=True):
+                means.setdefault(chunk.entity_path, {})[iteration] = np.array(dots)
+    return means
+
+
+@pytest.mark.slow
+def test_recording_draws_the_mean_each_trial_was_sampled_around(small_tip):
+    """runs/<b>/mean at every MEAN_EVERY-th iteration: the path of the rollout of the Θ̂ that iteration's
+    trial was drawn around; at iteration 0 the transferred policy's (every run's), at 10 that of a
+    refinement replayed to before its 11th trial (not after it)."""
+    from studies.outputs.recording import MEAN_DOTS
+    from studies.outputs.trial_log import MEAN_EVERY
+    from studies.pipeline.refinement import Refinement
+
+    out, _ = small_tip
+    means = recorded_means(out / "trials.rrd")
+    assert sorted(means) == [f"/runs/{b:02d}/mean" for b in range(3)]
+    assert MEAN_EVERY == 10 and all(sorted(m) == [0, 10] for m in means.values())
+    initial = np.load(out / "results.npz")["initial_tracked"]
+    dots = np.unique(np.linspace(0, len(initial) - 1, MEAN_DOTS).round().astype(int))
+    setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
+    refinement = Refinement(setup.problem, setup.settings, np.random.SeedSequence(5).spawn(3))
+    for _ in range(10):
+        refinement.step()
+    before = refinement.sampling_mean().tracked[:, dots]
+    refinement.step()
+    after = refinement.sampling_mean().tracked[:, dots]
+    assert np.abs(before - after).max() > 1e-3  # the 11th trial moved a mean: the two can be told apart
+    for b in range(3):
+        np.testing.assert_allclose(means[f"/runs/{b:02d}/mean"][0], initial[dots], atol=1e-6)  # float32
+        np.testing.assert_allclose(means[f"/runs/{b:02d}/mean"][10], before[b], atol=1e-6)
+
+
+def test_trial_log_blocks_put_back_every_mean_whatever_the_blocks_bounds():
+    """Checkpoint blocks of 25 iterations and a last short one: the means (every MEAN_EVERY-th
+    iteration) come back, each once, in their rows."""
+    from studies.outputs.trial_log import MEAN_EVERY, TrialLog
+
+    t = np.linspace(0, 1, 5)
+    log, copy = (TrialLog(np.arange(2), 57, t, body_points=4, candidates=3, snapshots=2) for _ in range(2))
+    rng = np.random.default_rng(0)
+    for iteration in range(57):
+        if log.wants_mean(iteration):
+            log.add_mean(iteration, rng.random((2, 5, 3)))
+    assert list(log.mean_iterations) == list(range(0, 57, MEAN_EVERY))
+    for start in range(0, 57, 25):
+        copy.fill(start, log.block(start, min(start + 25, 57)))
+    np.testing.assert_array_equal(copy.mean_tracked, log.mean_tracked)
+    assert copy.filled == 57 and np.all(log.mean_tracked.any(axis=(2, 3)))
+
+
 THREE_D = {"LineStrips3D", "Points3D", "Ellipsoids3D", "Transform3D"}  # archetypes a 3-D view draws
 
 

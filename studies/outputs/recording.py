@@ -13,6 +13,8 @@ those it selects, so a 3-D view and a plot may select the same ``runs/**``):
     demo/tracked                               static: the scaled demonstration (3-D)
     hints/step                                 static: a text saying that the step tab needs the step timeline
     runs/<b>/tracked       iteration           run b's trial: its tracked-point path (3-D), every trial
+    runs/<b>/mean          iteration           the path of the rollout of the mean Θ̂ its trials are sampled
+                                               around, dotted, every MEAN_EVERY-th iteration (trial_log)
     runs/<b>/body          iteration           its backbone at a few time steps, every BODY_EVERY-th trial
     runs/<b>/return        iteration           the trial's return R (eq. 3)
     trials/best_so_far/tracked   iteration     the tracked path of the best trial so far over every run
@@ -51,19 +53,19 @@ from studies.pipeline.problem import BODY_POINTS_PER_MODULE
 from studies.pipeline.refinement import RefinementResult
 from studies.pipeline.setup import StudySetup
 from studies.outputs import palette
-from studies.outputs.trial_log import TrialLog
+from studies.outputs.trial_log import MEAN_EVERY, TrialLog
 
 TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
+MEAN_DOTS = 20  # the sampling mean's path drawn as this many dots: dotted, where the trials are lines
 BODY_EVERY = 10  # the body of every run's trial at every BODY_EVERY-th iteration (and the last)
 
 RELEVANT_COLOR, IRRELEVANT_COLOR = list(palette.RELEVANT_VIAPOINT), list(palette.IRRELEVANT_VIAPOINT)
 INITIAL_COLOR, BEST_COLOR, DEMO_COLOR = list(palette.TRANSFERRED), list(palette.REFINED), list(palette.DEMONSTRATION)
 RUN_RETURN_COLOR = list(palette.TRIALS)
 Q_PER_PLOT = 3  # q(t) in plots of three (a continuum module's three; an arm's joints three by three)
-STEP_HINT = ("**This tab is on the `step` timeline.** If its views are empty, pick `step` in the timeline menu at the "
-             "bottom left (the time panel shows `iteration` when the recording opens), then scrub or press play.\n\n"
-             "Orange: the transferred (initial) motion; green: the best refined one; blue: the demonstration. In a q(t) "
-             "plot, the lighter a line the lower its index.")
+STEP_HINT = ("**This tab is on the `step` timeline**: if its views are empty, pick `step` in the timeline menu (bottom "
+             "left), then scrub or press play. Orange: the transferred (initial) motion; green: the best refined one; "
+             "blue: the demonstration. In a q(t) plot, the lighter a line, the lower its index.")
 CANDIDATE_COLORS = [list(c) for c in palette.CANDIDATES]
 
 
@@ -107,7 +109,8 @@ class StudyRecording:
         scene = ["scene/**", "demo/**"]
         grey = rrb.PlotLegend(visible=False)
         trials = rrb.Horizontal(
-            rrb.Spatial3DView(name="this iteration's trials (a colour per run), best so far (green), initial (orange)", origin="/",
+            rrb.Spatial3DView(name=f"this iteration: each run's trial (line) and mean (dots, every {MEAN_EVERY}th); "
+                                   "best so far green, initial orange", origin="/",
                               contents=scene + ["runs/**", "trials/best_so_far/**"],
                               eye_controls=eye),
             rrb.Vertical(
@@ -205,6 +208,9 @@ class StudyRecording:
         with_body = np.unique(np.r_[np.arange(0, count, BODY_EVERY), count - 1])
         body_index = [rr.TimeColumn("iteration", sequence=with_body)]
         snapshots = log.body.shape[2]
+        means = int(np.searchsorted(log.mean_iterations, count))  # the means recorded before the trials logged
+        mean_index = [rr.TimeColumn("iteration", sequence=log.mean_iterations[:means])]
+        dots = np.unique(np.linspace(0, log.mean_tracked.shape[2] - 1, MEAN_DOTS).round().astype(int))
         # the best trial found so far over every run, at each iteration: where the search has got to
         returns = log.returns[:, :count]
         run_of = returns.argmax(axis=0)
@@ -227,10 +233,14 @@ class StudyRecording:
             s.send_columns(f"{run}/tracked", indexes=index,
                            columns=rr.LineStrips3D.columns(strips=np.ascontiguousarray(log.tracked[i, :count][:, samples])))
             s.log(f"{run}/tracked", rr.LineStrips3D.from_fields(colors=color, radii=0.0008), static=True)
+            s.send_columns(f"{run}/mean", indexes=mean_index, columns=rr.Points3D.columns(
+                positions=log.mean_tracked[i, :means][:, dots].reshape(-1, 3)).partition(np.full(means, len(dots))))
+            s.log(f"{run}/mean", rr.Points3D.from_fields(colors=color, radii=0.0018), static=True)
             s.send_columns(f"{run}/body", indexes=body_index, columns=rr.LineStrips3D.columns(
                 strips=np.ascontiguousarray(log.body[i, with_body].reshape(len(with_body) * snapshots, -1, 3))
             ).partition(np.full(len(with_body), snapshots)))
-            s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=[*color, 70], radii=0.0005), static=True)
+            # lighter, not translucent: the viewer draws a translucent line darker, not fainter
+            s.log(f"{run}/body", rr.LineStrips3D.from_fields(colors=palette.shade(color, 0.6), radii=0.0005), static=True)
             s.send_columns(f"{run}/return", indexes=index, columns=rr.Scalars.columns(scalars=log.returns[i, :count]))
             s.log(f"{run}/return", rr.SeriesLines(colors=RUN_RETURN_COLOR, names=f"run {int(b)}", widths=0.5), static=True)
 

@@ -12,13 +12,17 @@ from studies.pipeline.problem import Evaluation
 
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
+MEAN_EVERY = 10  # the rollout of each run's sampling mean Θ̂ at every MEAN_EVERY-th iteration (one more
+# evaluation per MEAN_EVERY iterations: at every iteration it would cost as much as the trials)
 
 
 class TrialLog:
     """What the recording keeps of every trial of some runs: arrays (runs, iterations, ...).
 
     tracked (R, I, N, 3); body (R, I, BODY_SNAPSHOTS, P, 3) at a few time steps; rewards
-    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I).
+    (R, I, P_candidates, REWARD_POINTS) sampled along t; returns (R, I); mean_tracked (R, I_mean, N, 3):
+    the tracked path of the rollout of the mean Θ̂ that iteration ``mean_iterations[k]``'s trial was
+    sampled around (eq. 3's Θ̂ before that trial), at every :data:`MEAN_EVERY`-th iteration.
 
     The arrays live in shared memory: a process forked after this log was made (the output helper,
     ``studies.outputs.io.Helpers``) reads what this one fills, without a copy being sent.
@@ -36,6 +40,8 @@ class TrialLog:
         self.body = _shared_zeros((R, iterations, len(self.snapshot_steps), body_points, 3), np.float32)
         self.rewards = _shared_zeros((R, iterations, candidates, len(self.reward_steps)), np.float32)
         self.returns = _shared_zeros((R, iterations), np.float64)
+        self.mean_iterations = np.arange(0, iterations, MEAN_EVERY)
+        self.mean_tracked = _shared_zeros((R, len(self.mean_iterations), N, 3), np.float32)
         self.filled = 0
 
     def add(self, iteration: int, trials: Evaluation, body: np.ndarray) -> None:
@@ -47,17 +53,34 @@ class TrialLog:
         self.returns[:, iteration] = trials.returns
         self.filled = iteration + 1
 
-    ARRAYS = ("tracked", "body", "rewards", "returns")
+    @staticmethod
+    def wants_mean(iteration: int) -> bool:
+        """Whether the rollout of the sampling mean before ``iteration``'s trial is recorded."""
+        return iteration % MEAN_EVERY == 0
+
+    def add_mean(self, iteration: int, tracked: np.ndarray) -> None:
+        """The tracked path (R, N, 3) of the rollout of every run's sampling mean Θ̂ before the trial of
+        ``iteration`` (one that :meth:`wants_mean`)."""
+        self.mean_tracked[:, iteration // MEAN_EVERY] = tracked
+
+    ARRAYS = ("tracked", "body", "rewards", "returns", "mean_tracked")
+
+    @staticmethod
+    def _rows(name: str, start: int, stop: int) -> slice:
+        """The rows of array ``name`` that hold iterations [start, stop)."""
+        if name == "mean_tracked":  # the multiples of MEAN_EVERY in [start, stop)
+            return slice(-(-start // MEAN_EVERY), -(-stop // MEAN_EVERY))
+        return slice(start, stop)
 
     def block(self, start: int, stop: int) -> dict[str, np.ndarray]:
         """The trials of iterations [start, stop) of every run, for a checkpoint."""
-        return {name: getattr(self, name)[:, start:stop] for name in self.ARRAYS}
+        return {name: getattr(self, name)[:, self._rows(name, start, stop)] for name in self.ARRAYS}
 
     def fill(self, start: int, block: dict[str, np.ndarray]) -> None:
         """Put back a :meth:`block` saved earlier."""
         stop = start + block["returns"].shape[1]
         for name in self.ARRAYS:
-            getattr(self, name)[:, start:stop] = block[name]
+            getattr(self, name)[:, self._rows(name, start, stop)] = block[name]
         self.filled = max(self.filled, stop)
 
     def part(self, runs: np.ndarray) -> "TrialLog":

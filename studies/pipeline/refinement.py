@@ -96,6 +96,10 @@ class Refinement:
     def done(self) -> bool:
         return self.iteration >= self.settings.iterations
 
+    def sampling_mean(self) -> Evaluation:
+        """The rollout of every run's Θ̂ (eq. 3), the mean the next :meth:`step` samples its trials around."""
+        return self.problem.evaluate(self.search.mean, self.threads)
+
     def step(self) -> Evaluation:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()

@@ -47,6 +47,8 @@ def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSeque
         progress_bar.update(refinement.iteration)
     last_saved = refinement.iteration
     while advance and not refinement.done and not (stop is not None and stop.is_set()):
+        if log is not None and log.wants_mean(refinement.iteration):
+            log.add_mean(refinement.iteration, refinement.sampling_mean().tracked)
         trials = refinement.step()
         if log is not None:
             log.add(refinement.iteration - 1, trials, problem.body(trials, log.snapshot_steps))
