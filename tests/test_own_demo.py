@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from joblib import delayed
 
 from kinematics import WamArm
 from kinematics.errors import InputError
@@ -17,7 +18,8 @@ from studies.pipeline.scene import DEFAULT_SCENE
 from studies.pipeline.setup import StudySpec
 from studies.runner.run import run_study
 from studies.tools import make_demo
-from studies.tools.sweep import _cell, _gathered
+from studies.runner.parallel import in_parallel
+from studies.tools.sweep import _cell, progress_line
 
 EXAMPLE = Path(make_demo.__file__).resolve().parents[1] / "examples" / "tool_path.csv"
 
@@ -103,9 +105,24 @@ def test_sweep_cells_tell_two_returns_apart():
 
 def test_sweep_prints_its_own_progress_lines_only(capsys):
     rows = [{"directory": "a", "error": ""}, {"directory": "b", "error": "ValueError: x"}]
-    assert _gathered(iter(rows), 2, quiet=False) == rows
-    assert capsys.readouterr().out == "sweep: 1/2 a\nsweep: 2/2 b failed\n"
-    assert _gathered(iter(rows), 2, quiet=True) == rows and capsys.readouterr().out == ""
+    tasks = [delayed(dict)(row) for row in rows]
+    assert in_parallel(tasks, 2, progress_line(2, quiet=False)) == rows
+    captured = capsys.readouterr()
+    assert captured.out == "sweep: 1/2 a\nsweep: 2/2 b failed\n" and "Parallel" not in captured.err
+    assert in_parallel(tasks, 2, progress_line(2, quiet=True)) == rows and capsys.readouterr().out == ""
+
+
+@pytest.mark.slow
+def test_a_study_on_two_jobs_prints_its_own_lines_not_joblibs(tmp_path, capfd):
+    from studies.cli import main
+
+    assert main(["study", "tip", "--runs", "3", "--iterations", "2", "--jobs", "2", "--out", str(tmp_path),
+                 "--no-rrd", "--no-figures"]) == 0
+    captured = capfd.readouterr()
+    lines = (captured.out + captured.err).splitlines()
+    assert not [line for line in lines if "Parallel(" in line or "Backend" in line or "elapsed" in line]
+    assert [line for line in lines if "chunks of runs refined" in line] == [
+        "tip: 1/2 chunks of runs refined (runs 0–1)", "tip: 2/2 chunks of runs refined (run 2)"]
 
 
 def test_compare_names_the_method_and_the_scene_once_each(tmp_path, capsys):

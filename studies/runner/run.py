@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from joblib import Parallel, delayed
+from joblib import delayed
 from tqdm import tqdm
 
 from kinematics.compiled import thread_count
@@ -30,6 +30,7 @@ from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
 from studies.runner.chunks import merge, run_chunk, run_chunk_in_worker, trial_log
+from studies.runner.parallel import in_parallel
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import MEANINGS, differences, finished_differences, provenance
 from studies.signals import StudySignals, raise_received
@@ -130,6 +131,11 @@ def _check_finished_part(where: Path, finished: Summary, study: Study, setup: St
                           f"start again with --overwrite")
 
 
+def _runs(runs: np.ndarray) -> str:
+    """'runs 0–14' of a chunk's runs, or 'run 3'."""
+    return f"runs {runs[0]}–{runs[-1]}" if len(runs) > 1 else f"run {runs[0]}"
+
+
 def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
                     resume: bool, parallel_outputs: bool) -> Summary:
     start = time.perf_counter()
@@ -169,11 +175,11 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
         else:
             try:
                 threads = max(1, thread_count() // workers)
-                results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
-                                                  resume, threads, os.getpid())
-                    for k, part in enumerate(parts)
-                )
+                results = in_parallel(
+                    (delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
+                                                   resume, threads, os.getpid())
+                     for k, part in enumerate(parts)), workers,
+                    None if quiet else lambda done, chunk: f"{spec.study}: {done}/{chunks} chunks of runs refined ({_runs(chunk.runs)})")
                 for chunk in results:  # the trials recorded in the workers, into the study's log
                     if log is not None and chunk.log is not None:
                         log.part(chunk.runs).fill(0, chunk.log.block(0, chunk.log.filled))

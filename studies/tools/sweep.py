@@ -21,11 +21,11 @@ import itertools
 import json
 import logging
 import os
-from collections.abc import Iterable
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed, parallel_config
+from joblib import delayed, parallel_config
 
 from kinematics.cache import atomic_write
 from studies import registry
@@ -33,6 +33,7 @@ from studies.runner import checkpoint
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
+from studies.runner.parallel import in_parallel
 from studies.pipeline.provenance import file_sha256
 from studies.resources import chain
 from studies.runner.same_study import finished_differences
@@ -182,22 +183,18 @@ def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | No
                quiet: bool) -> list[dict]:
     tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
     if scheduler is None:
-        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), len(specs), quiet)
+        rows = in_parallel(tasks, jobs, progress_line(len(specs), quiet))
     else:
         rows = _run_on_cluster(tasks, len(specs), scheduler, quiet)
     write_table(rows, out)
     return rows
 
 
-def _gathered(rows: Iterable[dict], count: int, quiet: bool) -> list[dict]:
-    """The cells' rows, in the grid's order, with a line of the sweep's own as each comes (joblib's
-    verbose lines, its backend's name among them, are not the sweep's to print)."""
-    gathered = []
-    for row in rows:
-        gathered.append(row)
-        if not quiet:
-            print(f"sweep: {len(gathered)}/{count} {row['directory']}" + (" failed" if row["error"] else ""), flush=True)
-    return gathered
+def progress_line(count: int, quiet: bool) -> Callable[[int, dict], str] | None:
+    """The sweep's line as the ``done``-th of its ``count`` cells' rows comes (None: ``quiet``)."""
+    if quiet:
+        return None
+    return lambda done, row: f"sweep: {done}/{count} {row['directory']}" + (" failed" if row["error"] else "")
 
 
 def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict]:
@@ -217,7 +214,7 @@ def _run_on_cluster(tasks, count: int, scheduler: str, quiet: bool) -> list[dict
             if not quiet:
                 print(f"sweep of {count} studies on the Dask cluster at {client.scheduler.address}")
             try:
-                return _gathered(Parallel(n_jobs=-1, return_as="generator")(tasks), count, quiet)
+                return in_parallel(tasks, -1, progress_line(count, quiet))
             except (StudyInterrupted, KeyboardInterrupt):
                 raise
             except Exception as error:
