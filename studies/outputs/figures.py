@@ -287,8 +287,8 @@ def plot_policy(setup, result, path: Path) -> None:
         if k >= outputs:
             axis.axis("off")
             continue
-        _gaussians(axis, policy.gmm, k, TRANSFERRED_HEX, "Ω^q before refinement (1-σ)")
-        _gaussians(axis, after, k, REFINED_HEX, "Ω^q after refinement, best run (1-σ)")
+        _gaussians(axis, policy.gmm, k, TRANSFERRED_HEX, r"$\Omega^q$ before refinement (1-σ)")
+        _gaussians(axis, after, k, REFINED_HEX, r"$\Omega^q$ after refinement, best run (1-σ)")
         axis.plot(t, result.initial.q[0, :, k], color=TRANSFERRED_HEX, lw=1.2, label="q(t) initial (transferred)")
         axis.plot(t, result.final.q[best, :, k], color=REFINED_HEX, lw=1.2, label="q(t) refined (best run)")
         axis.set_ylabel(f"q{k + 1} (m)", fontsize=8)
@@ -297,7 +297,7 @@ def plot_policy(setup, result, path: Path) -> None:
                   bbox_to_anchor=(0.5, 1 - 0.3 / figure.get_size_inches()[1]))  # above the panels, clear of the ellipses
     for axis in axes[-1]:
         axis.set_xlabel("t (s)")
-    figure.suptitle(f"{setup.spec.study}: policy Ω^q before and after refinement", fontsize=10)
+    figure.suptitle(f"{setup.spec.study}: policy $\\Omega^q$ before and after refinement", fontsize=10)
     margins(figure, left=0.8, top=0.7, between_x=0.95, between_y=0.12)
     save_figure(figure, path)
 
@@ -323,7 +323,7 @@ def plot_rewards(setup, result, path: Path, log=None) -> None:
             left.plot(demo.t, demo.rewards[:, demo_index], color=DEMONSTRATION_HEX, label="demonstration (WAM)")
         left.plot(t, problem.profile.profile[:, j], "-.", color="k", label="profile μ̂ʳ")
         if problem.profile.gmm.n_inputs == 1:
-            _gaussians(left, problem.profile.gmm, j, "tab:purple", "Ω^r components")
+            _gaussians(left, problem.profile.gmm, j, "tab:purple", r"$\Omega^r$ components")
         left.set_ylabel(name)
         left.set_ylim(-0.05, 1.05)
         if log is not None and log.filled > 1 and best in log.runs:  # as the paper: the trials, darker as they come later
