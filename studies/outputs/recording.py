@@ -87,32 +87,35 @@ def camera(points: np.ndarray) -> rrb.EyeControls3D:
 class StudyRecording:
     """A ``trials.rrd`` file for one study, closed with its footer by :meth:`close` or ``with``.
 
-    ``workspace`` (M, 3) m: points the 3-D views are framed on (the robot, the scene); ``runs``: the
-    study's runs (each has its colour); ``q_count``: the policy's outputs (q(t) is plotted
-    :data:`Q_PER_PLOT` at a time)."""
+    ``workspace`` (M, 3) m: points the step tab's 3-D view is framed on (the robot, the scene);
+    ``paths`` (M', 3) m: those the iteration tab's is framed on (the tracked paths and what they pass);
+    ``runs``: the study's runs (each has its colour); ``q_count``: the policy's outputs (q(t) is
+    plotted :data:`Q_PER_PLOT` at a time)."""
 
-    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, runs: int, q_count: int):
+    def __init__(self, path: Path, study: str, seed: int, t: np.ndarray, workspace: np.ndarray, paths: np.ndarray, runs: int,
+                 q_count: int):
         self.path = Path(path)
         self.t = t
         # Encoded in memory and written by atomic_write on close: the file is whole or absent, and a full
         # disk is an OSError here (rerun's own file writer only logs it, and can wait for ever).
         self.stream = rr.RecordingStream("ctxreward", recording_id=f"{study}-seed{seed}")
         self._encoded = rr.binary_stream(recording=self.stream)
-        self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float)), q_count),
+        self.stream.send_blueprint(self.blueprint(camera(np.asarray(workspace, float)), q_count, camera(np.asarray(paths, float))),
                                    make_active=True, make_default=True)
         self.stream.log("hints/step", rr.TextDocument(STEP_HINT, media_type=rr.MediaType.MARKDOWN), static=True)
         self._steps = [rr.TimeColumn("step", sequence=np.arange(len(t)))]
         self.runs = runs
 
     @staticmethod
-    def blueprint(eye: rrb.EyeControls3D | None = None, q_count: int = 9) -> rrb.Blueprint:
+    def blueprint(eye: rrb.EyeControls3D | None = None, q_count: int = 9, trials_eye: rrb.EyeControls3D | None = None) -> rrb.Blueprint:
+        """The two tabs; ``eye`` frames the step tab's 3-D view, ``trials_eye`` (default: ``eye``) the iteration tab's."""
         scene = ["scene/**", "demo/**"]
         grey = rrb.PlotLegend(visible=False)
         trials = rrb.Horizontal(
             rrb.Spatial3DView(name=f"this iteration: each run's trial (line) and mean (dots, every {MEAN_EVERY}th); "
                                    "best so far green, initial orange", origin="/",
                               contents=scene + ["runs/**", "trials/best_so_far/**"],
-                              eye_controls=eye),
+                              eye_controls=trials_eye or eye),
             rrb.Vertical(
                 rrb.TimeSeriesView(name="return per trial: each run (grey), mean (black)", origin="/",
                                    contents=["runs/**", "trials/return_mean"], plot_legend=grey),
@@ -273,8 +276,8 @@ def write_recording(path: Path, setup: StudySetup, result: RefinementResult, log
     """The study's ``trials.rrd``: the scene, the profile, the initial and best motions and, with a
     log, every trial of every run."""
     spec, problem = setup.spec, setup.problem
-    with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), setup.settings.runs,
-                        result.initial.q.shape[-1]) as recording:
+    with StudyRecording(path, spec.study, spec.seed, problem.t, workspace(setup, result), tracked_paths(setup, result),
+                        setup.settings.runs, result.initial.q.shape[-1]) as recording:
         _log_static(recording, setup, result)
         if log is not None:
             recording.log_trials(log, problem.profile.profile, [c.name for c in problem.candidates],
@@ -288,6 +291,16 @@ def workspace(setup: StudySetup, result: RefinementResult) -> np.ndarray:
     bodies = [problem.body(result.initial).reshape(-1, 3), problem.body(result.final, np.array([0, len(problem.t) - 1])).reshape(-1, 3)]
     obstacles = [o.center + sign * o.radius for o in problem.obstacles for sign in (-1, 1)]
     return np.vstack([np.zeros((1, 3)), *bodies, setup.demo_tracked, *[v.point[None] for v in problem.viapoints],
+                      np.reshape(obstacles, (-1, 3))])
+
+
+def tracked_paths(setup: StudySetup, result: RefinementResult) -> np.ndarray:
+    """What the trials' 3-D view frames (M, 3) m: the initial and final tracked paths, the demonstration,
+    the relevant via-points and the obstacles' extremes (not the robot's base: the paths would be small)."""
+    problem = setup.problem
+    relevant = [v.point[None] for v, keep in zip(problem.viapoints, problem.relevant_viapoints()) if keep]
+    obstacles = [o.center + sign * o.radius for o in problem.obstacles for sign in (-1, 1)]
+    return np.vstack([result.initial.tracked.reshape(-1, 3), result.final.tracked.reshape(-1, 3), setup.demo_tracked, *relevant,
                       np.reshape(obstacles, (-1, 3))])
 
 

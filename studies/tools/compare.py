@@ -260,7 +260,9 @@ def _plot(table: dict, path: Path) -> None:
     scenes = table["scenes"]
     columns = min(3, len(scenes))
     rows = -(-len(scenes) // columns)
-    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows), squeeze=False)
+    below = rows * columns == len(scenes)  # no empty panel for the legend: it goes below the panels
+    legend_room = 0.1 + 0.17 * -(-(len(table["methods"]) + 1) // 3) if below else 0.0  # inches: rows of three entries
+    figure, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 3.2 * rows + legend_room), squeeze=False)
     tab20 = plt.get_cmap("tab20").colors  # the strong ten, then the light ten, reds left out: red is the study rule's
     palette = [c for c in tab20[0::2] + tab20[1::2] if c not in (tab20[6], tab20[7])]
     style = {name: {"color": palette[i % len(palette)], "lw": 1.2} for i, name in enumerate(table["methods"])}
@@ -275,7 +277,7 @@ def _plot(table: dict, path: Path) -> None:
         if scene["cma_final_return"] is not None:
             axis.axhline(scene["cma_final_return"], color="0.4", ls=":", lw=0.8,
                          label="goal: CMA-ES's final mean return")
-        axis.set_title(Path(scene["scene"]).stem, fontsize=9)
+        axis.set_title(f"scene {Path(scene['scene']).stem}", fontsize=9)
         axis.set_xlabel("rollouts per run")
         axis.set_ylabel("mean best return so far (eq. 3)")
         final = [c[-1] for c in scene["curves"].values()]
@@ -286,7 +288,8 @@ def _plot(table: dict, path: Path) -> None:
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if spare:  # the legend in the empty panels, clear of the curves
         spare[0].legend(handles, labels, loc="upper left", fontsize=8, ncol=2 if len(spare) > 1 else 1, frameon=False)
-    else:
-        axes.flat[0].legend(fontsize=7)
-    figure.tight_layout()
+        figure.tight_layout()
+    else:  # below the panels (inside one, it covered the curves)
+        figure.legend(handles, labels, loc="lower center", fontsize=8, ncol=3, frameon=False)
+        figure.tight_layout(rect=(0, legend_room / figure.get_figheight(), 1, 1))
     save_figure(figure, path)
