@@ -1,4 +1,4 @@
-"""The tools on arm scenes: the scene generator's --urdf, compare and probe (issue 36)."""
+"""The tools on arm scenes: the scene generator's --urdf, compare and probe."""
 
 import argparse
 import shutil

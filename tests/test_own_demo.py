@@ -1,5 +1,6 @@
-"""A demonstration of one's own (``ctxreward demo``, ``make_scenes --demo``), and the small items of issue 39:
-compare's line, sweep.md's digits and progress lines, a missing study section named before the directory."""
+"""A demonstration of one's own (``ctxreward demo``, ``make_scenes --demo``), and what a new user met on the way:
+compare's line, sweep.md's digits, the sweep's and a study's own progress lines (not joblib's), a missing study
+section named before the directory."""
 
 import hashlib
 import shutil
