@@ -88,31 +88,32 @@ def recorded_means(path) -> dict[str, dict[int, np.ndarray]]:
 
 
 @pytest.mark.slow
-def test_recording_draws_the_mean_each_trial_was_sampled_around(small_tip):
+def test_recording_draws_the_mean_each_trial_was_sampled_around(tmp_path):
     """runs/<b>/mean at every MEAN_EVERY-th iteration: the path of the rollout of the Θ̂ that iteration's
-    trial was drawn around; at iteration 0 the transferred policy's (every run's), at 10 that of a
-    refinement replayed to before its 11th trial (not after it)."""
+    trial was drawn around; at iteration 0 the transferred policy's (every run's), at MEAN_EVERY that of
+    a refinement replayed to before that trial (not after it)."""
     from studies.outputs.recording import MEAN_DOTS
     from studies.outputs.trial_log import MEAN_EVERY
     from studies.pipeline.refinement import Refinement
 
-    out, _ = small_tip
-    means = recorded_means(out / "trials.rrd")
-    assert sorted(means) == [f"/runs/{b:02d}/mean" for b in range(3)]
-    assert MEAN_EVERY == 10 and all(sorted(m) == [0, 10] for m in means.values())
-    initial = np.load(out / "results.npz")["initial_tracked"]
+    spec = StudySpec("tip", runs=2, iterations=MEAN_EVERY + 2, seed=5)
+    run_study(spec, tmp_path, rrd=True, figures=False, quiet=True)
+    means = recorded_means(tmp_path / "trials.rrd")
+    assert sorted(means) == [f"/runs/{b:02d}/mean" for b in range(2)]
+    assert all(sorted(m) == [0, MEAN_EVERY] for m in means.values())
+    initial = np.load(tmp_path / "results.npz")["initial_tracked"]
     dots = np.unique(np.linspace(0, len(initial) - 1, MEAN_DOTS).round().astype(int))
-    setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
-    refinement = Refinement(setup.problem, setup.settings, np.random.SeedSequence(5).spawn(3))
-    for _ in range(10):
+    setup = registry.get("tip").build_setup(spec)
+    refinement = Refinement(setup.problem, setup.settings, np.random.SeedSequence(5).spawn(2))
+    for _ in range(MEAN_EVERY):
         refinement.step()
     before = refinement.sampling_mean().tracked[:, dots]
     refinement.step()
     after = refinement.sampling_mean().tracked[:, dots]
-    assert np.abs(before - after).max() > 1e-3  # the 11th trial moved a mean: the two can be told apart
-    for b in range(3):
+    assert np.abs(before - after).max() > 1e-3  # that trial moved a mean: the two can be told apart
+    for b in range(2):
         np.testing.assert_allclose(means[f"/runs/{b:02d}/mean"][0], initial[dots], atol=1e-6)  # float32
-        np.testing.assert_allclose(means[f"/runs/{b:02d}/mean"][10], before[b], atol=1e-6)
+        np.testing.assert_allclose(means[f"/runs/{b:02d}/mean"][MEAN_EVERY], before[b], atol=1e-6)
 
 
 def test_trial_log_blocks_put_back_every_mean_whatever_the_blocks_bounds():

@@ -12,8 +12,8 @@ from studies.pipeline.problem import Evaluation
 
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
-MEAN_EVERY = 10  # the rollout of each run's sampling mean Θ̂ at every MEAN_EVERY-th iteration (one more
-# evaluation per MEAN_EVERY iterations: at every iteration it would cost as much as the trials)
+MEAN_EVERY = 20  # the rollout of each run's sampling mean Θ̂ at every MEAN_EVERY-th iteration: one more
+# evaluation per MEAN_EVERY trials (at every 10th, the midpoint study's refinement took about 10 % longer)
 
 
 class TrialLog:
