@@ -176,3 +176,36 @@ def test_a_held_out_recipe_an_arm_cannot_take_is_rejected_in_one_line(tmp_path, 
     assert make_scenes.make_or_reject(for_arm(make_scenes.HELD_OUT[2], PANDA), tmp_path) is None
     assert capsys.readouterr().out.startswith("rejected held_out_j_panda: ")
     assert list((tmp_path / "scenes").iterdir()) == []
+
+
+@pytest.mark.slow
+def test_an_arm_scene_of_the_generator_gets_a_midpoint_study_that_holds_the_hand(tmp_path):
+    """The paper-like recipe on the Panda: the generator's [midpoint] tracks the first point with 70 %
+    of the chain's length (s = 3.5, between elbow and wrist), holds the hand's position, centres
+    the scaled path in that point's hand-held workspace; its obstacle touches the transferred
+    body around the passage of via-point 3 (the generator's checks), and the transferred policy
+    holds the hand (Pinocchio) within the joint limits."""
+    import pinocchio as pin
+
+    from studies.builtin.midpoint import STUDY as MIDPOINT
+    from studies.tools.make_scenes import add_arm_midpoint, check_study
+
+    recipe = replace(for_arm(PAPER, PANDA), midpoint_contact_at=3)
+    path = _written(tmp_path, recipe)
+    assert add_arm_midpoint(recipe, path, PAPER_OBSTACLE)
+    midpoint = tomllib.loads(path.read_text())["midpoint"]
+    assert midpoint["point"] == 3.5 and midpoint["lock"] == "tip_position" and midpoint["viapoints"] == [2, 3]
+    assert check_study(MIDPOINT, path, 3) == []
+    setup = MIDPOINT.build_setup(StudySpec("midpoint", scene_path=path, runs=2, iterations=2))
+    np.testing.assert_allclose(setup.demo_tracked.mean(axis=0), midpoint["placement"], atol=1e-12)
+    np.testing.assert_allclose(setup.scale, midpoint["scale"])
+    problem = setup.problem
+    q = problem.evaluate(problem.policy.encode()[None]).q[0]
+    assert problem.robot.within_limits(q).all()
+    model = pin.buildModelFromUrdf(str(SHIPPED_URDFS / "panda.urdf"))
+    data, hand = model.createData(), model.getFrameId("panda_hand")
+    pin.framesForwardKinematics(model, data, np.r_[PANDA.start, 0.02, 0.02])
+    held = data.oMf[hand].translation.copy()
+    for step in q[::10]:
+        pin.framesForwardKinematics(model, data, np.r_[step, 0.02, 0.02])
+        assert np.linalg.norm(data.oMf[hand].translation - held) <= 1e-6

@@ -248,3 +248,55 @@ def test_panda_lock_holds_over_the_studys_rollout_of_random_policies(panda_midpo
     held = {"tip_position": worst[:1], "tip_pose": worst[:2], "tip_frame": worst}[lock]
     assert held.max() <= 1e-6, worst
     assert np.abs(q - start).max() > 0.05  # the arm moved in the lock's nullspace
+
+
+def test_tracking_beyond_the_plain_branch_keeps_the_limits_and_the_lock_and_comes_as_close_as_they_allow():
+    """The Panda's hand held, its forearm point (s = 3.5) sent first along places it reaches (where
+    the plain nullspace tracking takes it on a short move), then on a straight line to a place it
+    reaches only with a joint beyond its URDF limits: the constrained tracking (IPOPT at every step)
+    keeps every joint within the limits and the hand where it was (checked by Pinocchio), reaches
+    the reachable targets, misses the last one by no more than the nearest of 200 hand-held
+    configurations sampled within the limits, and is refused for missing by so much."""
+    import pinocchio as pin
+    from scipy.optimize import least_squares
+
+    from kinematics.least_squares import NoSolutionError
+    from nullspace.ik import MAX_MISS, track_constrained, track_in_nullspace, track_within_limits
+
+    robot = panda()
+    hand = robot.tip_position(READY)
+    task = TipPositionTask(robot, hand)
+    rng = np.random.default_rng(0)
+    jacobian = lambda x: robot.point_and_jacobian(x, robot.tip_parameter)[1]  # noqa: E731
+    within, beyond = [], []  # where the point goes with the hand held: within the limits, and only beyond them
+    for bounds in ((robot.lower, robot.upper), (-np.inf, np.inf)):
+        for _ in range(200):
+            held = least_squares(lambda x: robot.tip_position(x) - hand, rng.uniform(robot.lower, robot.upper), jac=jacobian,
+                                 bounds=bounds)
+            if np.linalg.norm(held.fun) < 1e-6:
+                (within if robot.within_limits(held.x) else beyond).append(robot.point(held.x, 3.5))
+    within, beyond = np.array(within), np.array(beyond)
+    start = robot.point(READY, 3.5)
+    towards = within[np.argmin(np.abs(np.linalg.norm(within - start, axis=1) - 0.05))]  # a place 5 cm away
+    short = track_in_nullspace(robot, task, 3.5, start + np.linspace(0, 1, 20)[:, None] * (towards - start), READY)
+    assert robot.within_limits(short).all()
+    near = np.array([robot.point(step, 3.5) for step in short])  # reachable by construction
+    outside = beyond[np.argmax([np.linalg.norm(within - b, axis=1).min() for b in beyond])]
+    targets = np.vstack([near, near[-1] + np.linspace(0.05, 1, 20)[:, None] * (outside - near[-1])])
+    q = track_constrained(robot, task, 3.5, targets, READY)
+    assert robot.within_limits(q).all()
+    model = pin.buildModelFromUrdf(str(DATA / "panda.urdf"))
+    data, frame = model.createData(), model.getFrameId("panda_hand")
+    for step in q[::5]:
+        pin.framesForwardKinematics(model, data, np.r_[step, 0.02, 0.02])
+        assert np.linalg.norm(data.oMf[frame].translation - hand) <= 1e-8
+    misses = np.linalg.norm(np.array([robot.point(step, 3.5) for step in q]) - targets, axis=1)
+    assert misses[:len(near)].max() <= 1e-6
+    nearest_within = np.linalg.norm(targets[-1] - within, axis=1).min()
+    assert 0.01 < misses[-1] <= nearest_within + 1e-3, (misses[-1], nearest_within)
+    spread = np.sqrt(np.mean(np.sum((targets - targets.mean(axis=0)) ** 2, axis=1)))
+    if misses.max() > MAX_MISS * spread:
+        with pytest.raises(NoSolutionError, match="kept within them at every step, it misses target"):
+            track_within_limits(robot, task, 3.5, targets)
+    else:
+        np.testing.assert_allclose(track_within_limits(robot, task, 3.5, targets)[len(near):], q[len(near):], atol=1e-6)

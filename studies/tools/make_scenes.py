@@ -36,8 +36,11 @@ holds elsewhere. With ``--urdf`` (a shipped arm's name such as ``panda`` or ``ur
 ``--tip-frame`` and ``--placement`` (and ``--start``, ``--locked``, ``--body-radius`` as needed), the
 held-out or random recipes are made for that arm instead (:class:`ArmTarget`): the same
 demonstrations and the same checks, against the arm's transferred motion (its chain polyline for
-the body, s along it for the arcs); an arm's scene has the tip study's obstacle and no [midpoint]
-(a tip-locked study on an arm needs a tracked point and a lock chosen for that arm):
+the body, s along it for the arcs). An arm's scene has a [midpoint] where one passes the checks
+(:func:`add_arm_midpoint`: the hand's position locked, the point with 70 % of the chain's length
+tracked, the demonstration centred where that point can go and scaled by the first of
+:data:`MIDPOINT_SCALES` that works); else it
+has the tip study alone, and says why:
 
     python -m studies.tools.make_scenes --held-out DIR --random 4 --seed 7 --urdf panda --tip-frame panda_hand \
         --placement 0.45,0,0.35 --start=0,-0.785,0,-2.356,0,1.571,0.785 --locked panda_finger_joint1=0.02
@@ -61,8 +64,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import least_squares
 
 from kinematics import WamArm
+from kinematics.arm_robot import ArmRobot
 from kinematics.errors import InputError
 from policy import ObstacleReward
 from studies.tools.make_demo import make_demonstration, write_csv
@@ -77,6 +82,8 @@ OFFSET = 0.03  # m: the demonstration passes this far from each relevant via-poi
 MIDPOINT_RADIUS = 0.035  # m: the midpoint study's obstacle (demonstration coordinates)
 CONTACT_STEPS = (4, 20)  # transferred body in contact for this many of the 200 steps (paper.toml: 9)
 ROOM = 1 / 3  # the transferred path passes each relevant via-point at least this share of the demonstration's distance
+TRACKED_SHARE = 0.7  # an arm's midpoint study tracks the first point (s on a 0.1 grid) this share of its chain's length out
+MIDPOINT_SCALES = (0.4, 0.3, 0.5, 0.25)  # an arm's tracked path / the demonstration, tried in this order
 
 
 @dataclass(frozen=True)
@@ -273,14 +280,41 @@ iterations = 300
 {more}'''
 
 
-def arm_scene_text(recipe: Recipe, obstacle: tuple, scenes: Path) -> str:
+@dataclass(frozen=True)
+class ArmMidpoint:
+    """An arm's [midpoint]: the hand's position locked (3-D), the point ``point`` (s along the chain)
+    following the demonstration scaled by ``scale`` and centred at ``placement`` (m, base frame)."""
+
+    point: float
+    placement: tuple
+    scale: float
+
+
+def _midpoint_section(point: float, lock: str, keys: list[str], obstacle: tuple) -> str:
+    """A [midpoint] section: the tracked ``point`` and the ``lock``, the relevant via-points, the
+    study's own ``keys`` (lines), then its obstacle ((center, radius), demonstration coordinates)
+    and the tip-locked refinement of paper.toml."""
+    return "\n".join(["", "[midpoint]", f"point = {float(point)!r}", f"lock = {json.dumps(lock)}", "viapoints = [2, 3]", *keys,
+                      "tracking_gain = 5.0", f"obstacle_center = {_list(obstacle[0])}", f"obstacle_radius = {obstacle[1]:.4f}",
+                      "best = 3", "runs = 20", "iterations = 100", "initial_exploration = 0.02", "min_exploration = 0.01", ""])
+
+
+def arm_scene_text(recipe: Recipe, obstacle: tuple, scenes: Path, midpoint: tuple[ArmMidpoint, tuple] | None = None) -> str:
     """The scene TOML of an arm's recipe with the tip study's obstacle ((center, radius),
-    demonstration coordinates), to be written into ``scenes``."""
+    demonstration coordinates), to be written into ``scenes``; with ``midpoint`` (its keys and
+    obstacle), a [midpoint] section too."""
     assert recipe.arm is not None
     comment = f"""# Scene {recipe.name}, made by `python -m studies.tools.make_scenes --urdf ...` (see that module): built like
 # paper.toml for the arm {recipe.arm.label} (tip frame {recipe.arm.tip_frame}), with the tip study's obstacle against
-# the transferred body while the tip passes via-point {recipe.contact_at}."""
-    return _scene_document(recipe, obstacle, comment, f"../data/{recipe.name}.csv", _arm_robot_text(recipe.arm, scenes))
+# the transferred body while the tip passes via-point {recipe.contact_at}"""
+    more = ""
+    if midpoint is not None:
+        keys, midpoint_obstacle = midpoint
+        comment += (f",\n# and the midpoint study's (the hand's position locked, s = {keys.point:g} along the chain tracked) "
+                    f"while its tracked point passes via-point {recipe.midpoint_contact_at}")
+        more = _midpoint_section(keys.point, "tip_position", [f"placement = {_list(keys.placement)}", f"scale = {keys.scale:g}"],
+                                 midpoint_obstacle)
+    return _scene_document(recipe, obstacle, comment + ".", f"../data/{recipe.name}.csv", _arm_robot_text(recipe.arm, scenes), more)
 
 
 def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_file: str | None = None) -> str:
@@ -292,22 +326,8 @@ def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_f
 # paper.toml, with the tip study's obstacle against the transferred body while the tip passes
 # via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}."""
     robot = f"[robot]\nmodules = {n}\nrest_length = {recipe.rest_length}\nbody_radius = 0.012"
-    midpoint = f"""
-[midpoint]
-point = {1.5 if n == 3 else 2.0}
-lock = "tip_pose"
-viapoints = [2, 3]
-tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]
-tip_angles = [0.0, 0.0]
-tracking_gain = 5.0
-obstacle_center = {_list(midpoint_obstacle[0])}
-obstacle_radius = {midpoint_obstacle[1]:.4f}
-best = 3
-runs = 20
-iterations = 100
-initial_exploration = 0.02
-min_exploration = 0.01
-"""
+    midpoint = _midpoint_section(1.5 if n == 3 else 2.0, "tip_pose",
+                                 [f"tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]", "tip_angles = [0.0, 0.0]"], midpoint_obstacle)
     return _scene_document(recipe, obstacle, comment, demo_file or shipped, robot, midpoint)
 
 
@@ -430,8 +450,65 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
         problems = check_scene(path, recipe.contact_at, None)
         if problems:
             raise RuntimeError(f"{recipe.name}: " + "; ".join(problems))
+        add_arm_midpoint(recipe, path, tip_obstacle)
         return path
     return place_obstacles(recipe, path)
+
+
+def arm_tracked_point(path: Path, samples: int = 100) -> tuple[float, tuple]:
+    """An arm's tracked point for its midpoint study (scene ``path``) and where its path goes: the
+    first s on a 0.1 grid out along the chain with :data:`TRACKED_SHARE` of its length, and the
+    centroid (m, base frame) of the places it reaches with the hand held where it starts and every
+    joint within its limits (``samples`` configurations drawn uniformly in the limits, each brought
+    onto the held hand by bounded least squares; a fixed seed)."""
+    robot = make_robot(TIP.load_scene(path))
+    assert isinstance(robot, ArmRobot)
+    grid = np.round(np.arange(0.1, robot.tip_parameter, 0.1), 1)
+    point = float(next(s for s in grid if robot.reach(s) >= TRACKED_SHARE * robot.reach()))
+    hand = robot.tip_position(robot.start())
+    low, high = np.where(np.isfinite(robot.lower), robot.lower, -np.pi), np.where(np.isfinite(robot.upper), robot.upper, np.pi)
+    rng = np.random.default_rng(0)
+    reached = []
+    for _ in range(samples):
+        held = least_squares(lambda q: robot.tip_position(q) - hand, rng.uniform(low, high),
+                             jac=lambda q: robot.point_and_jacobian(q, robot.tip_parameter)[1], bounds=(robot.lower, robot.upper))
+        if np.linalg.norm(held.fun) < 1e-6:
+            reached.append(robot.point(held.x, point))
+    if not reached:
+        raise RuntimeError(f"no configuration within the limits holds the hand at {np.round(hand, 3).tolist()} m")
+    centroid = np.array(reached).mean(axis=0)
+    return point, tuple(round(float(v), 3) for v in centroid)
+
+
+def add_arm_midpoint(recipe: Recipe, path: Path, tip_obstacle: tuple) -> bool:
+    """Give the arm scene ``path`` (its tip study's obstacle placed) a [midpoint]: the tracked point of
+    :func:`arm_tracked_point`, its path centred where that point starts and scaled by the first of
+    :data:`MIDPOINT_SCALES` whose obstacle (placed as the continuum robot's, on the body beyond the
+    tracked point) passes the checks. Where none does, the scene keeps its tip study alone, and one
+    line says why; returns whether it has a [midpoint]."""
+    far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the obstacle is placed
+    try:
+        point, placement = arm_tracked_point(path)
+    except RuntimeError as error:
+        print(f"{recipe.name}: no [midpoint] ({error})")
+        return False
+    tip = make_robot(TIP.load_scene(path)).tip_parameter
+    arcs = point + (tip - point) * np.array([0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8])
+    problems: list[str] = []
+    for scale in MIDPOINT_SCALES:
+        keys = ArmMidpoint(point, placement, scale)
+        path.write_text(arm_scene_text(recipe, tip_obstacle, path.parent, (keys, far)))
+        try:
+            obstacle = place_obstacle(path, MIDPOINT, arcs, MIDPOINT_RADIUS, recipe.midpoint_contact_at)
+            path.write_text(arm_scene_text(recipe, tip_obstacle, path.parent, (keys, obstacle)))
+            problems = check_study(MIDPOINT, path, recipe.midpoint_contact_at)
+        except (RuntimeError, InputError) as error:
+            problems = [str(error)]
+        if not problems:
+            return True
+    path.write_text(arm_scene_text(recipe, tip_obstacle, path.parent))
+    print(f"{recipe.name}: no [midpoint] (at scale {MIDPOINT_SCALES[-1]:g}: {'; '.join(problems)})")
+    return False
 
 
 def place_obstacles(recipe: Recipe, path: Path, demo_file: str | None = None) -> Path:
