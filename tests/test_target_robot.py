@@ -300,3 +300,40 @@ def test_tracking_beyond_the_plain_branch_keeps_the_limits_and_the_lock_and_come
             track_within_limits(robot, task, 3.5, targets)
     else:
         np.testing.assert_allclose(track_within_limits(robot, task, 3.5, targets)[len(near):], q[len(near):], atol=1e-6)
+
+
+def test_a_transferred_policy_beyond_the_joint_limits_is_refused_before_anything_runs(tmp_path, capfd, monkeypatch):
+    """The Panda mid-point scene with one joint's URDF upper limit moved between the highest value
+    the transfer's tracking gives that joint and the highest its transferred policy's rollout (Ω^q
+    fitted to the tracking, integrated as every trial is) gives it: the tracking still holds, the
+    policy does not, and the study is refused in one line naming the transferred policy, before
+    any directory is made."""
+    import re
+
+    import studies.builtin.locked as locked
+    from studies.builtin.midpoint import STUDY as MIDPOINT
+    from studies.pipeline.setup import StudySpec
+
+    tracked = []
+    track = locked.track_within_limits
+    monkeypatch.setattr(locked, "track_within_limits", lambda *args: tracked.append(track(*args)) or tracked[-1])
+    problem = MIDPOINT.build_setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
+    monkeypatch.undo()
+    rollout = problem.rollout(problem.policy.encode()[None]).q[0]
+    beyond = rollout.max(axis=0) - tracked[0].max(axis=0)
+    joint = int(np.argmax(beyond))
+    assert beyond[joint] > 1e-4  # the policy's rollout goes a little beyond the tracking somewhere
+    upper = (rollout[:, joint].max() + tracked[0][:, joint].max()) / 2
+    urdf = (DATA / "panda.urdf").read_text()
+    at = urdf.index(f'<joint name="panda_joint{joint + 1}"')
+    limit = re.compile(r'upper="([-0-9.]+)"').search(urdf, at)
+    assert limit is not None
+    (tmp_path / "panda.urdf").write_text(urdf[:limit.start(1)] + f"{upper:.6f}" + urdf[limit.end(1):])
+    scene = (SCENES / "panda.toml").read_text().replace('urdf = "panda"', f'urdf = "{tmp_path / "panda.urdf"}"')
+    scene = scene.replace('file = "../data/wam_demo.csv"', f'file = "{SCENES.parent / "data" / "wam_demo.csv"}"')
+    (tmp_path / "tight.toml").write_text(scene)
+    out = tmp_path / "out"
+    status = main(["study", "midpoint", "--scene", str(tmp_path / "tight.toml"), "--out", str(out), "--quiet", "--no-rrd"])
+    err = capfd.readouterr().err
+    assert status == 2 and err.count("\n") == 1 and "the transferred policy" in err, err
+    assert not out.exists()

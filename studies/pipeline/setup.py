@@ -107,6 +107,11 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     return Inputs(scene, arm, load_demonstration(spec.demo_file(scene), arm))
 
 
+# What a study checks last: the initial policy (the GMR of the transfer's configurations, rolled out as every
+# trial is) within the limits, so that every run has a feasible trial from the start.
+TRANSFERRED_POLICY = "the transferred policy (the rollout of Ω^q fitted to the transfer's configurations)"
+
+
 def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:
     """Refuse configurations (N, n_q) beyond the robot's limits (a continuum robot's modules outside
     [min_stretch, max_stretch] rest lengths, an arm's joints outside their URDF limits): ``where``
