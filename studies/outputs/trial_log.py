@@ -21,14 +21,19 @@ from studies.pipeline.problem import Evaluation
 BODY_SNAPSHOTS = 6  # backbone drawn at this many time steps per trial
 REWARD_POINTS = 100  # samples of each reward curve per trial
 TRACKED_POINTS = 50  # samples of each trial's tracked path (the paths are smooth: 200 steps drawn at 50)
+MEAN_EVERY = 20  # the rollout of each run's sampling mean Θ̂ at every MEAN_EVERY-th iteration: one more
+# evaluation per MEAN_EVERY trials (at every 10th, the midpoint study's refinement took about 10 % longer)
+MEAN_DOTS = 20  # the sampling mean's path kept (and drawn) at this many steps: dotted, where the trials are lines
 READ_BYTES = 8 * 2**20  # what TrialBlocks.groups reads at once, at most (unless one run's trials take more)
 MAGIC = b"ctxreward trials "  # a block file's first line, before its stamp
 
 
 class TrialLayout:
     """What is kept of one trial: the tracked path at :data:`TRACKED_POINTS` steps (3-D, m), the body
-    at a few snapshot steps (S, P, 3) m, each candidate's reward at :data:`REWARD_POINTS` steps, and
-    the return: the fields of :attr:`dtype`. ``t`` (N,) s: the study's time steps."""
+    at a few snapshot steps (S, P, 3) m, each candidate's reward at :data:`REWARD_POINTS` steps, the
+    return, and at every :data:`MEAN_EVERY`-th iteration the tracked path (at :data:`MEAN_DOTS`
+    steps) of the rollout of the mean Θ̂ the trial was sampled around (eq. 3's Θ̂ before that trial;
+    zeros at the other iterations): the fields of :attr:`dtype`. ``t`` (N,) s: the study's time steps."""
 
     def __init__(self, t: np.ndarray, body_points: int, candidates: int, snapshots: int = BODY_SNAPSHOTS):
         N = len(t)
@@ -36,12 +41,13 @@ class TrialLayout:
         self.snapshot_steps = np.linspace(0, N - 1, min(snapshots, N)).round().astype(int)
         self.reward_steps = np.linspace(0, N - 1, min(REWARD_POINTS, N)).round().astype(int)
         self.reward_times = t[self.reward_steps].astype(np.float32)
-        self.steps = N
+        self.mean_steps = np.unique(np.linspace(0, N - 1, MEAN_DOTS).round().astype(int))
         self.dtype = np.dtype([
             ("tracked", np.float32, (len(self.tracked_steps), 3)),
             ("body", np.float32, (len(self.snapshot_steps), body_points, 3)),
             ("rewards", np.float32, (candidates, len(self.reward_steps))),
             ("returns", np.float64),
+            ("mean", np.float32, (len(self.mean_steps), 3)),
         ])
 
 
@@ -66,6 +72,20 @@ class TrialLog:
         record["rewards"] = trials.rewards[:, self.layout.reward_steps].transpose(0, 2, 1)
         record["returns"] = trials.returns
         self.filled = iteration + 1
+        if self.filled - self.start < self.records.shape[1]:
+            self.records[:, self.filled - self.start] = 0  # (a mean of the next iteration goes in a clean record)
+
+    @staticmethod
+    def wants_mean(iteration: int) -> bool:
+        """Whether the rollout of the sampling mean before ``iteration``'s trial is recorded."""
+        return iteration % MEAN_EVERY == 0
+
+    def add_mean(self, iteration: int, tracked: np.ndarray) -> None:
+        """The tracked path (R, N, 3) of the rollout of every run's sampling mean Θ̂ before the trial of
+        ``iteration`` (iteration ``filled``, one that :meth:`wants_mean`), before :meth:`add` takes that trial."""
+        if iteration != self.filled:
+            raise ValueError(f"the mean before iteration {iteration}'s trial given, before {self.filled}'s expected")
+        self.records[:, iteration - self.start]["mean"] = tracked[:, self.layout.mean_steps]
 
     @property
     def full(self) -> bool:
@@ -75,6 +95,7 @@ class TrialLog:
         """The first iteration held and the records (R, L) of the L iterations held; empties the buffer."""
         start, block = self.start, self.records[:, : self.filled - self.start].copy()
         self.start = self.filled
+        self.records[:, 0] = 0
         return start, block
 
 

@@ -70,6 +70,8 @@ class ChunkRun:
     def step(self) -> None:
         """One iteration, its trials logged; a checkpoint every CHECKPOINT_EVERY iterations, and a
         block of trials whenever the log is full."""
+        if self.log is not None and self.log.wants_mean(self.refinement.iteration):
+            self.log.add_mean(self.refinement.iteration, self.refinement.sampling_mean().tracked)
         trials = self.refinement.step()
         iteration = self.refinement.iteration
         if self.log is not None:

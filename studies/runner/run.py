@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from joblib import Parallel, delayed
+from joblib import delayed
 from tqdm import tqdm
 
 from kinematics.compiled import thread_count
@@ -33,6 +33,7 @@ from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint, cluster
 from studies.runner.cluster import on_cluster
 from studies.runner.chunks import chunk_count, load_chunk, merge, run_chunk_in_worker, run_chunks_here, trial_layout
+from studies.runner.parallel import gathered, in_parallel
 from studies.runner.outdir import OutputDirectory
 from studies.runner.same_study import MEANINGS, differences, finished_differences, provenance
 from studies.signals import StudySignals, raise_received
@@ -148,6 +149,11 @@ def _check_finished_part(where: Path, finished: Summary, study: Study, setup: St
                           f"start again with --overwrite")
 
 
+def _runs(runs: np.ndarray) -> str:
+    """'runs 0–14' of a chunk's runs, or 'run 3'."""
+    return f"runs {runs[0]}–{runs[-1]}" if len(runs) > 1 else f"run {runs[0]}"
+
+
 def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
                     resume: bool, parallel_outputs: bool, client: Any) -> Summary:
     on_dask = client is not None
@@ -190,10 +196,11 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                 calls = [(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume or on_dask,
                           1 if on_dask else max(1, thread_count() // workers), None if on_dask else os.getpid(),
                           None if stop is None else stop.name) for k, part in enumerate(parts)]
+                line = None if quiet else lambda done, chunk: f"{spec.study}: {done}/{chunks} chunks of runs refined ({_runs(chunk.runs)})"
                 if on_dask:
-                    results = list(cluster.results(client, run_chunk_in_worker, calls))
+                    results = gathered(cluster.results(client, run_chunk_in_worker, calls), line)
                 else:
-                    results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(delayed(run_chunk_in_worker)(*call) for call in calls)
+                    results = in_parallel((delayed(run_chunk_in_worker)(*call) for call in calls), workers, line)
             except KeyboardInterrupt:
                 if on_dask and signals.received is None:  # no signal: the Dask client gave up the wait, its scheduler gone
                     raise ConnectionError("the wait for the workers was cancelled") from None

@@ -18,11 +18,11 @@ import io
 import itertools
 import json
 import os
-from collections.abc import Iterable
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from joblib import Parallel, delayed
+from joblib import delayed
 
 from kinematics.cache import atomic_write
 from studies import registry
@@ -31,6 +31,7 @@ from studies.runner.cluster import on_cluster, results
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
+from studies.runner.parallel import gathered, in_parallel
 from studies.pipeline.provenance import file_sha256
 from studies.runner.same_study import finished_differences
 from studies.errors import OptionError
@@ -149,23 +150,18 @@ def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | No
                quiet: bool) -> list[dict]:
     calls = [(spec, out, rrd, figures, os.getpid()) for spec in specs]
     if scheduler is None:
-        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(delayed(_run_cell_in_worker)(*call) for call in calls),
-                         len(specs), quiet)
+        rows = in_parallel((delayed(_run_cell_in_worker)(*call) for call in calls), jobs, progress_line(len(specs), quiet))
     else:
         rows = _run_on_cluster(calls, scheduler, quiet)
     write_table(rows, out)
     return rows
 
 
-def _gathered(rows: Iterable[dict], count: int, quiet: bool) -> list[dict]:
-    """The cells' rows, in the grid's order, with a line of the sweep's own as each comes (joblib's
-    verbose lines, its backend's name among them, are not the sweep's to print)."""
-    gathered = []
-    for row in rows:
-        gathered.append(row)
-        if not quiet:
-            print(f"sweep: {len(gathered)}/{count} {row['directory']}" + (" failed" if row["error"] else ""), flush=True)
-    return gathered
+def progress_line(count: int, quiet: bool) -> Callable[[int, dict], str] | None:
+    """The sweep's line as the ``done``-th of its ``count`` cells' rows comes (None: ``quiet``)."""
+    if quiet:
+        return None
+    return lambda done, row: f"sweep: {done}/{count} {row['directory']}" + (" failed" if row["error"] else "")
 
 
 def _run_on_cluster(calls: list[tuple], scheduler: str, quiet: bool) -> list[dict]:
@@ -174,7 +170,7 @@ def _run_on_cluster(calls: list[tuple], scheduler: str, quiet: bool) -> list[dic
                     passing=(StudyInterrupted,)) as client:
         if not quiet:
             print(f"sweep of {len(calls)} studies on the Dask cluster at {client.scheduler.address}")
-        return _gathered(results(client, _run_cell_in_worker, calls), len(calls), quiet)
+        return gathered(results(client, _run_cell_in_worker, calls), progress_line(len(calls), quiet))
 
 
 def write_table(rows: list[dict], out: Path) -> None:

@@ -1,0 +1,29 @@
+"""joblib's workers without joblib's lines: a command's tasks run in parallel, their results in order,
+and the command's own progress line as each comes (joblib's verbose lines, its backend's name among
+them, are not the command's to print). The study's chunks and the sweep's cells both run so, on local
+processes (:func:`in_parallel`) or on a Dask cluster (:func:`gathered` of ``studies.runner.cluster.results``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import TypeVar
+
+from joblib import Parallel
+
+Result = TypeVar("Result")
+
+
+def in_parallel(tasks: Iterable, jobs: int, line: Callable[[int, Result], str] | None = None) -> list[Result]:
+    """The results of joblib's ``delayed`` tasks on ``jobs`` local workers, in the tasks' order;
+    ``line(done, result)``: the line printed as the ``done``-th result comes (None: nothing printed)."""
+    return gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), line)
+
+
+def gathered(results: Iterable[Result], line: Callable[[int, Result], str] | None = None) -> list[Result]:
+    """``results`` as they come, with ``line(done, result)`` printed for each (None: nothing printed)."""
+    done: list[Result] = []
+    for result in results:
+        done.append(result)
+        if line is not None:
+            print(line(len(done), result), flush=True)
+    return done
