@@ -45,20 +45,30 @@ def _reporting(task: Task, errors) -> Task:
     return run
 
 
+def _get_ready(ready: Callable[[], None]) -> None:
+    """``ready()`` on CPU time the parent leaves idle: in a thread of the lowest priority (on Linux a
+    thread's own; elsewhere the process's), so that the tasks, run by the main thread once the
+    payload comes, are not slowed by it (a process cannot raise its priority again)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id() if sys.platform == "linux" else 0, 19)
+        ready()
+    except Exception:  # (the memory short, say) only a head start: the tasks get ready again, and report what fails
+        pass
+
+
 def _helper(tasks: list[Task], ready: Callable[[], None] | None, reader, writer) -> None:
     writer.close()  # the parent's end: with it closed here, the parent's exit ends the wait below
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides, and sends partial results
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler
-    if ready is not None:
-        os.nice(19)  # get ready on CPU time the parent leaves idle
-        try:
-            ready()
-        except Exception:  # (the memory short, say) only a head start: the tasks get ready again, and report what fails
-            pass
+    warming = threading.Thread(target=_get_ready, args=(ready,), name="ctxreward-ready") if ready is not None else None
+    if warming is not None:
+        warming.start()
     try:
         message = reader.recv_bytes()
     except EOFError:  # the parent ended (or cancelled) without sending results
         os._exit(0)
+    if warming is not None:
+        warming.join()
     payload = pickle.loads(message)
     context = multiprocessing.get_context("fork")  # forks of this process are ready too: no second start-up
     others = [context.Process(target=task, args=(payload,), name="ctxreward-outputs") for task in tasks[1:]]
