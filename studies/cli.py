@@ -5,7 +5,7 @@
         tip, generalize [--viapoints "x,y,z;x,y,z;x,y,z"], midpoint [--point 1.5], and every study
         the registry finds (``studies.registry``)
     ctxreward compare [--study tip] [--scene FILE] [--suite] [--methods paper,tip,cma,...] [--runs R] [--iterations I] [--seed S]
-    ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo]
+    ctxreward probe [--study tip] [--scene FILE] [--rollouts 5000] [--restarts 3] [--seed S] [--against both|initial|demo] [--objective claims|return]
     ctxreward demo --points FILE --out FILE [--duration 8] [--rate 50] [--overwrite]   (or --shipped)
     ctxreward sweep --study tip --seeds 0,1,2 [--scene A.toml --scene B.toml] [--runs 10,30] [--iterations 100,300]
                     [--jobs N | --scheduler ADDRESS] [--out DIR] [--rrd] [--no-figures]
@@ -33,7 +33,7 @@ from studies.errors import InputError, OptionError, ResumeError
 from studies.builtin.generalize import parse_viapoints
 from studies.runner.outdir import OutputDirectory
 from studies.resources import current_directory_problem, limit_reached
-from studies.tools.probe import AGAINST, probe, write_probe
+from studies.tools.probe import AGAINST, OBJECTIVES, probe, write_probe
 from studies.outputs.results import headline
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED, Setting
 from studies.pipeline.provenance import file_sha256
@@ -219,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     probe.add_argument("--against", choices=AGAINST,
                        help="targets: the smaller of the demonstration's and the initial policy's passes (both), or one "
                             "(default: the study's claims: both for tip, initial for tip-locked)")
+    probe.add_argument("--objective", choices=OBJECTIVES, default="claims",
+                       help="what CMA-ES aims at: the claims (default), or the learned return (does its optimum meet the claims?)")
     probe.add_argument("--out", type=_directory, default=Path("results") / "probe", help="output directory (default: results/probe)")
     demo = commands.add_parser("demo", help="a WAM demonstration of your own from a tool path (studies.tools.make_demo)")
     make_demo.add_arguments(demo)
@@ -341,7 +343,7 @@ def _run(args: argparse.Namespace) -> int:
             setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
             raise_received()  # (a signal lost in CasADi while the setup was built)
             with OutputDirectory(args.out):
-                write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)
+                write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against, args.objective), args.out)
             print((args.out / "probe.md").read_text(), end="")
             return 0
         if args.command == "sweep":

@@ -227,3 +227,28 @@ def test_a_method_reaches_its_own_final_return_whatever_the_rounding_of_its_reev
     curve = np.array([190.0, 200.0, 207.39, 207.39])
     assert rollouts_to_reach(curve, 207.39 + 3e-14) == 3
     assert rollouts_to_reach(curve, 207.40) is None and rollouts_to_reach(curve, 199.0) == 2
+
+
+def test_the_return_probe_maximises_the_learned_return_and_checks_its_best_against_the_claims(tmp_path):
+    """The paper's tip scene, whose transferred body touches the obstacle: the probe on the learned
+    return ends contact-free (contact ranks below any return) with a higher return than the initial
+    policy's, and its verdict on the claims is the independent check's."""
+    from studies.tools.probe import probe, write_probe
+
+    setup = TIP.build_setup(StudySpec("tip", runs=2, iterations=2))
+    problem = setup.problem
+    initial = problem.evaluate(problem.policy.encode()[None])
+    assert not problem.contact_free(problem.body(initial))[0]
+    result = probe(setup, rollouts=120, restarts=1, seed=2, objective="return")
+    restart = result.restarts[0]
+    trial = problem.evaluate(np.array(restart.theta)[None])
+    assert restart.contact_free and problem.contact_free(problem.body(trial))[0] and problem.within_limits(trial)[0]
+    assert restart.learned_return == pytest.approx(float(trial.returns[0]), rel=1e-12) and restart.learned_return > initial.returns[0]
+    relevant = np.flatnonzero(problem.relevant_viapoints())
+    target = np.minimum(problem.viapoint_distances(setup.demo_tracked)[relevant], problem.viapoint_distances(initial.tracked)[0, relevant])
+    assert restart.meets_claims == bool(np.all(problem.viapoint_distances(trial.tracked)[0, relevant] < target))
+    claims = probe(setup, rollouts=120, restarts=1, seed=2)
+    assert claims.objective == "claims" and claims.restarts[0].theta != restart.theta  # the aim changed, not only the label
+    write_probe(result, tmp_path)
+    assert json.loads((tmp_path / "probe.json").read_text())["objective"] == "return"
+    assert "maximised the learned return" in (tmp_path / "probe.md").read_text()

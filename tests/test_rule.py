@@ -94,7 +94,7 @@ def test_nullspace_exploration_must_be_in_its_range(gamma):
 
 def test_the_presets_are_eq3_and_the_two_documented_defaults():
     """Every setting of each preset, spelled out as summary.json records it (docs/method.md)."""
-    common = {"beta": 10.0, "pass_credit": 0.0, "limits": True}  # every preset keeps the robot's limits
+    common = {"beta": 10.0, "pass_credit": 0.0, "limits": True, "contact": False}  # every preset keeps the robot's limits
     assert PRESETS["paper"].settings() == {"name": "paper", "label": "paper", **common, "weighting": "proportional", "per_phase": False, "mean_every": 0,
                                            "mirror": False, "adapt_floor": False, "relative": False, "credit_power": 0.0,
                                            "pass_guard": 0.0, "nullspace_exploration": 1.0}
@@ -190,3 +190,26 @@ def test_the_command_line_takes_a_rule_with_options_and_refuses_a_bad_one(tmp_pa
         main(["study", "tip", "--rule", "tip+gamma=3", "--out", str(tmp_path / "b")])
     assert exit.value.code == 2 and "unknown update-rule option(s) ['gamma']" in capsys.readouterr().err
     assert not (tmp_path / "b").exists()
+
+
+def test_contact_as_feasibility_marks_exactly_the_trials_whose_body_touches_the_obstacle():
+    """``contact=true``: a trial is feasible only where the body clears the obstacle at every step,
+    counted from the polyline's distances by ``Problem.contact_free`` (a second implementation), and
+    within the limits as before; without either option every trial may be preferred (eq. 3)."""
+    from studies import registry
+    from studies.pipeline.setup import StudySpec
+
+    problem = registry.get("tip").build_setup(StudySpec("tip")).problem
+    rng = np.random.default_rng(4)
+    thetas = problem.policy.encode() + rng.normal(scale=3e-3, size=(24, problem.policy.dim))
+    trials = problem.evaluate(thetas)
+    free = problem.contact_free(problem.body(trials))
+    assert 0 < free.sum() < len(free)  # some trials touch the obstacle (the transferred body does): both cases
+    within = problem.within_limits(trials)
+    assert list(Ranking(contact=True).feasible(problem, trials)) == list(free & within)
+    assert list(Ranking(contact=True, limits=False).feasible(problem, trials)) == list(free)
+    assert list(Ranking().feasible(problem, trials)) == list(within)
+    assert Ranking(limits=False).feasible(problem, trials) is None
+    assert parse_rule("paper+limits=false").ranking.contact is False  # eq. 3 exactly: contact only lowers the return
+    with pytest.raises(OptionError, match="contact must be true or false"):
+        parse_rule("tip+contact=1")

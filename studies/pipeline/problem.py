@@ -255,6 +255,12 @@ class Problem:
         low, high = self.robot.usage_limits
         return (evaluation.stretch[:, 0] >= low) & (evaluation.stretch[:, 1] <= high)
 
+    def contact_free_trials(self, evaluation: Evaluation) -> np.ndarray:
+        """True where no obstacle candidate's reward is 0 at any step, i.e. where the body touches no
+        obstacle (the candidate is :meth:`contact_free`'s test at each step): (B,) bool."""
+        columns = [j for j, c in enumerate(self.candidates) if isinstance(c, ObstacleReward)]
+        return np.all(evaluation.rewards[..., columns] > 0, axis=(1, 2))
+
     def contact_free(self, body: np.ndarray) -> np.ndarray:
         """True where no body point touches any obstacle at any step: (..., N, P, 3) → (...)."""
         free = np.ones(body.shape[:-3], dtype=bool)

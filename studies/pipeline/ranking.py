@@ -72,6 +72,9 @@ class Ranking:
         is infeasible: it ranks below every trial within them, whatever its value, and is a run's
         final policy only if the run found no feasible one (``RewardWeightedEM.tell``'s
         ``feasible``). False: the limits are ignored, as in the paper.
+    contact : True: a trial whose body touches an obstacle at any step (an obstacle candidate's reward
+        is 0 at some step) is infeasible in the same way, below every contact-free trial whatever its
+        value. False: contact only lowers the return through the obstacle candidate (eq. 3).
     """
 
     relative: bool = False
@@ -79,9 +82,10 @@ class Ranking:
     pass_credit: float = 0.0
     pass_guard: float = 0.0
     limits: bool = True
+    contact: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("relative", "limits"):
+        for name in ("relative", "limits", "contact"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if not _is_credit_power(self.credit_power):
@@ -96,8 +100,16 @@ class Ranking:
                 raise ValueError(f"{name} adds terms to the relative credit: it needs relative = true")
 
     def feasible(self, problem: Problem, trials: Evaluation) -> np.ndarray | None:
-        """Which trials (B,) the search may prefer: those within the robot's limits, or None (all)."""
-        return problem.within_limits(trials) if self.limits else None
+        """Which trials (B,) the search may prefer: those within the robot's limits (``limits``) and
+        free of contact (``contact``), or None (all)."""
+        if not (self.limits or self.contact):
+            return None
+        feasible = np.ones(len(trials.returns), dtype=bool)
+        if self.limits:
+            feasible &= problem.within_limits(trials)
+        if self.contact:
+            feasible &= problem.contact_free_trials(trials)
+        return feasible
 
     @property
     def counts_passes(self) -> bool:

@@ -26,6 +26,13 @@ batched evaluation per generation) with its own seed; the probe reports per rest
 policy found, whether it meets the claims, and when it first did. A restart that meets them is a
 witness: the claim is within reach of Θ. None meeting them in a long budget (thousands of
 rollouts, against the refinement's hundreds) is evidence, not proof, that it is not.
+
+``objective="return"`` probes the learned return instead: the same search with −R(Θ)/R(Θ₀) (eq. 3,
+relative to the transferred policy's) in place of the pass ratio, the same penalties for contact,
+limits and drift, so it looks for the best contact-free return within the limits, and reports
+whether that policy meets the claims. Where the claims probe finds witnesses and the return probe's
+best policies miss the claims, the learned return's own optimum does not meet them: no rule that
+maximises it can, however long it runs.
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ LIMITS_WEIGHT = 1e5  # per unit of limit usage beyond the limits
 DRIFT_LIMIT = 1e-6  # the tip-locked claims' drift bound (m and rad)
 DRIFT_WEIGHT = 1e6
 AGAINST = ("both", "initial", "demo")
+OBJECTIVES = ("claims", "return")
 
 
 @dataclass
@@ -73,6 +81,7 @@ class RestartResult:
 class ProbeResult:
     scene: str
     study: str
+    objective: str  # what CMA-ES minimised: "claims" (f of the module docstring) or "return"
     against: str
     relevant_viapoints: list[str]
     target_m: list[float]  # d̄_j
@@ -89,10 +98,14 @@ class ProbeResult:
 class ClaimsObjective:
     """f(Θ) of the module docstring, on a study's problem; batched: (B, dim) → (B,)."""
 
-    def __init__(self, setup: StudySetup, against: str):
+    def __init__(self, setup: StudySetup, against: str, objective: str = "claims"):
         if against not in AGAINST:
             raise OptionError(f"--against must be one of {', '.join(AGAINST)}, got {against!r}")
+        if objective not in OBJECTIVES:
+            raise OptionError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
         problem = setup.problem
+        self.objective = objective
+        self.initial_return = float(problem.evaluate(problem.policy.encode()[None]).returns[0])
         self.problem = problem
         self.relevant = np.flatnonzero(problem.relevant_viapoints())
         if not len(self.relevant):
@@ -117,9 +130,12 @@ class ClaimsObjective:
         beyond = np.where(problem.within_limits(trials), 0.0, np.nan_to_num(excess, nan=1.0))  # > 0 beyond (NaN: 1)
         return (closest / self.target).max(axis=1), penetration, problem.contact_free(body), beyond, drift
 
-    def value(self, ratio: np.ndarray, penetration: np.ndarray, beyond: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
+    def value(self, trials: Evaluation, ratio: np.ndarray, penetration: np.ndarray, beyond: np.ndarray,
+              drift: np.ndarray | None) -> np.ndarray:
+        """f (B,): the worst pass ratio, or −R/R(Θ₀) for the return, plus the penalties."""
         excess = 0.0 if drift is None else np.maximum(0.0, drift - DRIFT_LIMIT)
-        return (ratio + np.where(penetration > 0, CONTACT_OFFSET + CONTACT_WEIGHT * penetration, 0.0)
+        aim = ratio if self.objective == "claims" else -trials.returns / self.initial_return
+        return (aim + np.where(penetration > 0, CONTACT_OFFSET + CONTACT_WEIGHT * penetration, 0.0)
                 + np.where(beyond > 0, LIMITS_OFFSET + LIMITS_WEIGHT * beyond, 0.0) + DRIFT_WEIGHT * excess)
 
     def meets(self, ratio: np.ndarray, free: np.ndarray, beyond: np.ndarray, drift: np.ndarray | None) -> np.ndarray:
@@ -128,8 +144,8 @@ class ClaimsObjective:
 
 
 def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
-          against: str | None = None) -> ProbeResult:
-    """CMA-ES on the claims (module docstring): ``restarts`` runs of ``rollouts`` each, from the
+          against: str | None = None, objective: str = "claims") -> ProbeResult:
+    """CMA-ES on the claims, or on the learned return (``objective``; module docstring): ``restarts`` runs of ``rollouts`` each, from the
     transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest
     length, or 1 rad on an arm; durations for t).
     ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones."""
@@ -139,7 +155,7 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         against = "initial" if setup.problem.locked_tip() is not None else "both"
     if rollouts < 1 or restarts < 1 or not (np.isfinite(step) and step > 0):
         raise OptionError(f"the probe needs rollouts ≥ 1, restarts ≥ 1 and a positive step; got {rollouts}, {restarts}, {step}")
-    objective = ClaimsObjective(setup, against)
+    objective = ClaimsObjective(setup, against, objective)
     problem = objective.problem
     theta0 = problem.policy.encode()
     seeds = [cma_seed(s) for s in np.random.SeedSequence(seed).spawn(restarts)]
@@ -155,7 +171,7 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         sizes = [len(p) for p in population]
         trials = problem.evaluate(np.concatenate(population))
         ratio, penetration, free, beyond, drift = objective.parts(trials)
-        values = objective.value(ratio, penetration, beyond, drift)
+        values = objective.value(trials, ratio, penetration, beyond, drift)
         meets = objective.meets(ratio, free, beyond, drift)
         start = 0
         for r, candidates, size in zip(active, population, sizes):
@@ -182,7 +198,7 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         for r in range(restarts)
     ]
     names = [problem.viapoints[j].name for j in objective.relevant]
-    return ProbeResult(str(setup.scene.path), setup.spec.study, against, names, objective.target.tolist(), objective.demo.tolist(),
+    return ProbeResult(str(setup.scene.path), setup.spec.study, objective.objective, against, names, objective.target.tolist(), objective.demo.tolist(),
                        objective.initial.tolist(), rollouts, results)
 
 
@@ -198,8 +214,11 @@ def write_probe(result: ProbeResult, out: Path) -> None:
 def probe_markdown(result: ProbeResult) -> str:
     mm = lambda values: ", ".join(f"{1000 * v:.2f}" for v in values)  # noqa: E731
     lines = [
-        f"# claims probe: {result.study} study, `{result.scene}`",
+        f"# {'claims' if result.objective == 'claims' else 'learned-return'} probe: {result.study} study, `{result.scene}`",
         "",
+        *([] if result.objective == "claims" else
+          ["CMA-ES maximised the learned return (contact-free and within the limits first); the rows say whether "
+           "the best policy of each restart meets the claims.", ""]),
         f"Relevant via-points {', '.join(result.relevant_viapoints)}: targets {mm(result.target_m)} mm "
         f"(against {result.against}; demonstration {mm(result.demo_m)}, initial policy {mm(result.initial_m)}).",
         f"**{result.witnesses} of {len(result.restarts)} restarts met every claim** in {result.rollouts_per_restart} rollouts each.",
