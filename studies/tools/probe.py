@@ -145,8 +145,8 @@ class ClaimsObjective:
 
 def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int = 0, step: float = 0.02,
           against: str | None = None, objective: str = "claims") -> ProbeResult:
-    """CMA-ES on the claims, or on the learned return (``objective``; module docstring): ``restarts`` runs of ``rollouts`` each, from the
-    transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest
+    """CMA-ES on the claims, or on the learned return (``objective``; module docstring): ``restarts``
+    runs of ``rollouts`` each, from the transferred policy, initial step ``step`` in exploration units (the robot's q_scale for q: a rest
     length, or 1 rad on an arm; durations for t).
     ``against`` (default: the study's claims): "both" for the tip studies, "initial" for tip-locked ones."""
     import cma  # on first use (start-up time)
@@ -155,8 +155,8 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         against = "initial" if setup.problem.locked_tip() is not None else "both"
     if rollouts < 1 or restarts < 1 or not (np.isfinite(step) and step > 0):
         raise OptionError(f"the probe needs rollouts ≥ 1, restarts ≥ 1 and a positive step; got {rollouts}, {restarts}, {step}")
-    objective = ClaimsObjective(setup, against, objective)
-    problem = objective.problem
+    goal = ClaimsObjective(setup, against, objective)
+    problem = goal.problem
     theta0 = problem.policy.encode()
     seeds = [cma_seed(s) for s in np.random.SeedSequence(seed).spawn(restarts)]
     strategies = [cma.CMAEvolutionStrategy(theta0, step, {"CMA_stds": exploration_units(problem), "seed": s, "verbose": -9})
@@ -170,9 +170,9 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
         population = [np.array(strategies[r].ask()) for r in active]
         sizes = [len(p) for p in population]
         trials = problem.evaluate(np.concatenate(population))
-        ratio, penetration, free, beyond, drift = objective.parts(trials)
-        values = objective.value(trials, ratio, penetration, beyond, drift)
-        meets = objective.meets(ratio, free, beyond, drift)
+        ratio, penetration, free, beyond, drift = goal.parts(trials)
+        values = goal.value(trials, ratio, penetration, beyond, drift)
+        meets = goal.meets(ratio, free, beyond, drift)
         start = 0
         for r, candidates, size in zip(active, population, sizes):
             part = slice(start, start + size)
@@ -187,9 +187,9 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
             used[r] += take
             start += size
     final = problem.evaluate(best_theta)
-    ratio, penetration, free, beyond, drift = objective.parts(final)
-    meets = objective.meets(ratio, free, beyond, drift)
-    closest = problem.viapoint_distances(final.tracked)[:, objective.relevant]
+    ratio, penetration, free, beyond, drift = goal.parts(final)
+    meets = goal.meets(ratio, free, beyond, drift)
+    closest = problem.viapoint_distances(final.tracked)[:, goal.relevant]
     learned = problem.weigh(final.tracked, final.rewards)
     results = [
         RestartResult(seeds[r], bool(meets[r]), bool(free[r]), bool(beyond[r] == 0), closest[r].tolist(), float(ratio[r]), float(penetration[r]),
@@ -197,9 +197,9 @@ def probe(setup: StudySetup, rollouts: int = 5000, restarts: int = 3, seed: int 
                       best_theta[r].tolist())
         for r in range(restarts)
     ]
-    names = [problem.viapoints[j].name for j in objective.relevant]
-    return ProbeResult(str(setup.scene.path), setup.spec.study, objective.objective, against, names, objective.target.tolist(), objective.demo.tolist(),
-                       objective.initial.tolist(), rollouts, results)
+    names = [problem.viapoints[j].name for j in goal.relevant]
+    return ProbeResult(str(setup.scene.path), setup.spec.study, goal.objective, against, names, goal.target.tolist(), goal.demo.tolist(),
+                       goal.initial.tolist(), rollouts, results)
 
 
 def write_probe(result: ProbeResult, out: Path) -> None:
