@@ -209,6 +209,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                 results = [load_chunk(study, setup, [sequences[i] for i in part], part, k, out, run, rrd) for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, done = merge(results)
+        del results  # (each chunk's arrays, now in the merged result: not held twice while the outputs are written)
         trials = None if not rrd else TrialBlocks(trial_layout(study, setup), [
             (part, checkpoint.ChunkCheckpoint(out, k).blocks(done, run)) for k, part in enumerate(parts)], done)
         refined = time.perf_counter()
