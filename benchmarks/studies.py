@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> None:
             summary = min(summaries, key=lambda s: s["wall_time_s"])
             study_time = summary["wall_time_s"]
             rollouts = summary["runs"] * summary["iterations"]
-            problem = registry.get(study).build_setup(StudySpec(study)).problem
+            problem = registry.get(study).setup(StudySpec(study)).problem
             numpy_seconds = seconds_per_rollout(batch, problem, summary["runs"], repeats) * rollouts
             loop_seconds = per_step_loop_seconds(naive, problem, count) * rollouts
             parts = summary["timings_s"]

@@ -36,10 +36,10 @@ from studies.resources import current_directory_problem, limit_reached
 from studies.tools.probe import AGAINST, probe, write_probe
 from studies.outputs.results import headline
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED, Setting
-from studies.pipeline.provenance import file_sha256
+from studies.pipeline.provenance import readable_sha256
 from studies.pipeline.rule import OPTIONS, PRESETS, parse_rule
 from studies.runner.run import StudyInterrupted, run_study
-from studies.pipeline.scene import DEFAULT_SCENE, suite_scenes
+from studies.pipeline.scene import DEFAULT_SCENE, Scene, suite_scenes
 from studies.outputs.schema import GeneralizeSummary, Summary
 from studies.pipeline.setup import StudySpec
 from studies.tools.sweep import grid, run_sweep
@@ -137,18 +137,20 @@ def _methods(text: str) -> list[str]:
     return methods
 
 
-def _distinct_scenes(scenes: list[Path]) -> list[Path]:
-    """``scenes``, each read and checked (every section); refused if two are the same scene: the same
-    file by two paths, or copies whose demonstrations are the same too (a study run twice)."""
+def _distinct_scenes(paths: list[Path]) -> list[Scene]:
+    """The scenes of ``paths``, each read and checked (every section); refused if two are the same
+    scene: the same file by two paths, or copies whose demonstrations are the same too (a study run twice)."""
     seen: dict[tuple[str, str], Path] = {}
-    for path in scenes:
+    scenes = []
+    for path in paths:
         scene = registry.load_scene(path)
         demo = scene.demonstration.file
-        key = (scene.sha256, file_sha256(demo) if demo.is_file() else str(demo))
+        key = (scene.sha256, readable_sha256(demo) or str(demo))
         if key in seen:
             raise OptionError(f"--scene {path} is given more than once (as {seen[key]} too, the same scene and "
                               f"demonstration); give each scene once")
         seen[key] = path
+        scenes.append(scene)
     return scenes
 
 
@@ -246,10 +248,11 @@ def _scheduler(text: str) -> str:
 
 
 def run_sweep_command(args: argparse.Namespace) -> list[dict]:
-    scenes = _distinct_scenes(args.scene or [DEFAULT_SCENE])  # a bad scene fails here, before any study starts
-    specs = grid(args.study, scenes, args.seeds, args.runs or [None], args.iterations or [None])
-    return run_sweep(specs, args.out, jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd,
-                     figures=not args.no_figures, quiet=args.quiet)
+    paths = args.scene or [DEFAULT_SCENE]
+    scenes = _distinct_scenes(paths)  # a bad scene fails here, before any study starts
+    return run_sweep(grid(args.study, paths, args.seeds, args.runs or [None], args.iterations or [None]), args.out,
+                     jobs=args.jobs, scheduler=args.scheduler, rrd=args.rrd, figures=not args.no_figures, quiet=args.quiet,
+                     scenes=scenes)
 
 
 def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, Path]:
@@ -264,16 +267,16 @@ def run_command(args: argparse.Namespace) -> tuple[Summary | GeneralizeSummary, 
         record = read_spec(args.resume)
         if record["study"] != args.study:
             raise ResumeError(f"--resume {args.resume}: that directory holds a {record['study']!r} study, not {args.study!r}")
-        spec, out = spec_from_record(record, study.options_from_record(record["options"])), args.resume
+        spec, out, scene = spec_from_record(record, study.options_from_record(record["options"])), args.resume, None
     else:
-        scene = args.scene or DEFAULT_SCENE
-        registry.load_scene(scene)  # every section checked, not only this study's
-        spec = StudySpec(args.study, scene, args.demo, args.seed or 0, args.runs, args.iterations,
+        path = args.scene or DEFAULT_SCENE
+        scene = registry.load_scene(path)  # every section checked, not only this study's
+        spec = StudySpec(args.study, path, args.demo, args.seed or 0, args.runs, args.iterations,
                          reward_components=args.reward_components, urdf=args.urdf, tool_frame=args.tool_frame or "tool",
                          options=study.options_from_arguments(args), rule=args.rule)
         out = args.out or Path("results") / args.study
     try:
-        summary = run_study(study, spec, out, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
+        summary = run_study(study, spec, out, scene=scene, rrd=not args.no_rrd, figures=not args.no_figures, jobs=args.jobs, quiet=args.quiet,
                             resume=args.resume is not None, overwrite=args.overwrite, parallel_outputs=not args.serial_outputs)
     except KeyboardInterrupt as stopped:  # Ctrl-C or SIGTERM while the study (or a part) was built, before its refinement takes them
         raise SetUpInterrupted(f"interrupted while the study was being set up; "
@@ -328,17 +331,17 @@ def _run(args: argparse.Namespace) -> int:
             print(f"wrote {make_demo.run(args)}")
             return 0
         if args.command == "compare":
-            scenes = _distinct_scenes((args.scene or []) + (suite_scenes() if args.suite else []))
-            specs = [StudySpec(args.study, scene, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
-                     for scene in scenes or [DEFAULT_SCENE]]
+            paths = (args.scene or []) + (suite_scenes() if args.suite else []) or [DEFAULT_SCENE]
+            scenes = _distinct_scenes(paths)
+            specs = [StudySpec(args.study, path, None, args.seed, args.runs, args.iterations, reward_components=args.reward_components)
+                     for path in paths]
             with OutputDirectory(args.out):  # one writer at a time; a file for --out is refused
-                run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet)
+                run_compare(registry.get(args.study), specs, args.out, args.methods, quiet=args.quiet, scenes=scenes)
             print((args.out / "compare.md").read_text(), end="")
             return 0
         if args.command == "probe":
-            scene = args.scene or DEFAULT_SCENE
-            registry.load_scene(scene)
-            setup = registry.get(args.study).build_setup(StudySpec(args.study, scene))
+            path = args.scene or DEFAULT_SCENE
+            setup = registry.get(args.study).build_setup(StudySpec(args.study, path), registry.load_scene(path))
             raise_received()  # (a signal lost in CasADi while the setup was built)
             with OutputDirectory(args.out):
                 write_probe(probe(setup, args.rollouts, args.restarts, args.seed, args.step, args.against), args.out)

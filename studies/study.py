@@ -8,7 +8,8 @@ A study is a :class:`Study` subclass with
   displaced via-points, ...), with :meth:`add_arguments` / :meth:`options_from_arguments` for the
   command line and :meth:`options_record` / :meth:`options_from_record` for ``run.json``;
 - :meth:`build_setup`: scene + demonstration → reward profile → transfer → problem and settings;
-- :meth:`summary_fields`: top-level keys it adds to ``summary.json``;
+- :meth:`summary_fields`: top-level keys it adds to ``summary.json`` (part of its provenance:
+  ``studies.runner.same_study``);
 - for a study made of several refinements (the generalisation), :meth:`parts` and :meth:`combine`.
 
 ``studies.registry`` finds the studies; ``studies.runner.run.run_study`` runs any of them, and the
@@ -23,8 +24,11 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from studies.errors import OptionError
+from studies.pipeline.refinement import RefinementSettings
+from studies.pipeline.refinement_keys import RefinementKeys
 from studies.pipeline.scene import Scene, load_scene
 from studies.outputs.schema import GeneralizeSummary, Summary
+from studies.pipeline.rule import UpdateRule
 from studies.pipeline.setup import StudySetup, StudySpec
 
 
@@ -76,15 +80,34 @@ class Study:
         checked before its output directory is: a missing one is named first."""
         return tuple(self.sections)
 
-    def build_setup(self, spec: StudySpec) -> StudySetup:
-        """Everything the refinement needs, deterministic in ``spec``."""
+    def build_setup(self, spec: StudySpec, scene: Scene) -> StudySetup:
+        """Everything the refinement needs, deterministic in ``spec`` and its ``scene`` (read already:
+        :meth:`load_scene` of ``spec.scene_path``)."""
         raise NotImplementedError
 
-    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
-        """Top-level keys this study adds to summary.json."""
+    def setup(self, spec: StudySpec) -> StudySetup:
+        """:meth:`build_setup` with the spec's scene read here (for a caller that has not read it)."""
+        return self.build_setup(spec, self.load_scene(spec.scene_path))
+
+    @property
+    def refinement_section(self) -> str:
+        """The name of this study's section with the refinement's keys (``RefinementKeys``)."""
+        return next(name for name, cls in self.sections.items() if issubclass(cls, RefinementKeys))
+
+    def settings(self, spec: StudySpec, scene: Scene) -> RefinementSettings:
+        """The refinement's settings: the spec's, else those of its :attr:`refinement_section`."""
+        section = scene.section(self.refinement_section)
+        return RefinementSettings(section.runs if spec.runs is None else spec.runs,
+                                  section.iterations if spec.iterations is None else spec.iterations, section.best,
+                                  section.initial_exploration, section.min_exploration,
+                                  spec.rule if isinstance(spec.rule, UpdateRule) else section.rule)
+
+    def summary_fields(self, spec: StudySpec, scene: Scene) -> dict[str, Any]:
+        """Top-level keys this study adds to summary.json: what its own options make of the scene,
+        found without building the setup (they are part of its provenance)."""
         return {}
 
-    def parts(self, spec: StudySpec) -> dict[str, StudySpec]:
+    def parts(self, spec: StudySpec, scene: Scene) -> dict[str, StudySpec]:
         """The refinements a study is made of, by sub-directory name; empty (the default): one
         refinement, in the output directory itself."""
         return {}

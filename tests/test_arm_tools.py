@@ -11,7 +11,7 @@ import pytest
 
 from studies import registry
 from studies.builtin.tip import STUDY as TIP
-from studies.pipeline.scene import PACKAGE_DIR, SHIPPED_URDFS
+from studies.pipeline.scene import DEFAULT_SCENE, PACKAGE_DIR, SHIPPED_URDFS
 from studies.pipeline.setup import StudySpec
 from studies.tools.make_scenes import (ArmTarget, Recipe, arm_from_arguments, arm_scene_text, check_scene, for_arm,
                                        random_recipe)
@@ -45,7 +45,7 @@ def test_an_arm_scene_of_the_generator_loads_and_its_tip_study_builds(tmp_path):
     assert robot == {"urdf": "panda", "tip_frame": "panda_hand", "locked": {"panda_finger_joint1": 0.02},
                      "start": list(PANDA.start), "placement": [0.45, 0.0, 0.35], "body_radius": 0.04}
     assert "[midpoint]" not in path.read_text()
-    setup = TIP.build_setup(StudySpec("tip", scene_path=path, runs=2, iterations=2))
+    setup = TIP.setup(StudySpec("tip", scene_path=path, runs=2, iterations=2))
     robot_model = setup.problem.robot
     assert robot_model.n_q == 7 and robot_model.segment_name == "link"
     np.testing.assert_allclose(setup.demo_tracked.mean(axis=0), PANDA.placement, atol=1e-12)
@@ -98,8 +98,9 @@ def test_the_generator_reads_an_arm_from_its_flags_and_refuses_half_of_one():
 
 def test_ur5_generalize_has_the_papers_displaced_sets():
     study = registry.get("generalize")
-    parts = study.parts(StudySpec("generalize", scene_path=PACKAGE_DIR / "scenes" / "ur5.toml"))
-    paper = study.parts(StudySpec("generalize"))
+    ur5 = PACKAGE_DIR / "scenes" / "ur5.toml"
+    parts = study.parts(StudySpec("generalize", scene_path=ur5), study.load_scene(ur5))
+    paper = study.parts(StudySpec("generalize"), study.load_scene(DEFAULT_SCENE))
     assert list(parts) == ["set_1", "set_2", "set_3"]
     assert [p.options.viapoints for p in parts.values()] == [p.options.viapoints for p in paper.values()]
 
@@ -141,7 +142,7 @@ def test_probe_witnesses_on_an_arm_scene_are_contact_free_and_within_the_joint_l
     within its URDF limits at every step (the robot's own check on q)."""
     from studies.tools.probe import probe, write_probe
 
-    setup = TIP.build_setup(StudySpec("tip", scene_path=PACKAGE_DIR / "scenes" / "ur5.toml", runs=2, iterations=2))
+    setup = TIP.setup(StudySpec("tip", scene_path=PACKAGE_DIR / "scenes" / "ur5.toml", runs=2, iterations=2))
     result = probe(setup, rollouts=60, restarts=2, seed=1)
     problem = setup.problem
     relevant = np.flatnonzero(problem.relevant_viapoints())

@@ -32,7 +32,7 @@ def test_compare_runs_every_method_on_the_same_budget(tmp_path):
         np.testing.assert_allclose(entry["final_return_mean"], np.mean(study.returns.final), rtol=1e-12)
         assert entry["runs_closer_than_demo"] == study.claims.runs_closer_than_demo
     for scene in table["scenes"]:
-        assert scene["study_rule"] == TIP.build_setup(spec).settings.rule.label == "tip"  # the one the figure draws thick
+        assert scene["study_rule"] == TIP.setup(spec).settings.rule.label == "tip"  # the one the figure draws thick
         cma_curve = scene["curves"]["cma"]
         assert scene["methods"]["cma"]["rollouts_to_cma_final"] == 1 + int(np.flatnonzero(np.array(cma_curve) >= scene["cma_final_return"])[0])
         for method in scene["methods"].values():
@@ -102,7 +102,7 @@ def test_reward_components_from_the_data_on_the_default_scene(tmp_path, method):
 
     spec = StudySpec("tip", runs=2, iterations=3, reward_components=method)
     s = run_study(TIP, spec, tmp_path, rrd=False, figures=False, quiet=True)
-    setup = TIP.build_setup(spec)
+    setup = TIP.setup(spec)
     assert setup.scene.rewards.context == "time"
     data = np.column_stack([setup.demo_rewards.t, setup.demo_rewards.rewards])
     assert data.shape == (200, 5)
@@ -136,7 +136,7 @@ def test_study_with_a_two_dimensional_context(tmp_path):
     s = run_study(TIP, spec, tmp_path / "out", rrd=False, figures=False, quiet=True)
     assert s.reward_context == "time+obstacle_distance" and s.claims.runs_improved == 3
 
-    setup = TIP.build_setup(spec)
+    setup = TIP.setup(spec)
     problem = setup.problem
     assert problem.profile.gmm.n_inputs == 2
     trials = problem.evaluate(problem.policy.encode()[None])
@@ -164,7 +164,7 @@ def test_claims_objective_is_zero_penetration_exactly_when_contact_free_and_its_
     the claims exactly when it is closer than both on every relevant via-point and contact-free."""
     from studies.tools.probe import ClaimsObjective
 
-    setup = TIP.build_setup(StudySpec("tip", runs=2, iterations=2))
+    setup = TIP.setup(StudySpec("tip", runs=2, iterations=2))
     problem = setup.problem
     objective = ClaimsObjective(setup, "both")
     theta0 = problem.policy.encode()
@@ -197,7 +197,7 @@ def test_probe_finds_a_witness_that_an_independent_check_confirms(tmp_path):
     initial policy to every relevant via-point; the same seed gives the same policies."""
     from studies.tools.probe import probe, write_probe
 
-    setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2))
+    setup = registry.get("midpoint").setup(StudySpec("midpoint", runs=2, iterations=2))
     result = probe(setup, rollouts=150, restarts=2, seed=3)
     assert result.against == "initial" and result.witnesses >= 1
     problem = setup.problem

@@ -47,7 +47,7 @@ class Eq3:
 @pytest.mark.parametrize("rule", ["paper+limits=false", "paper"])
 def test_the_paper_rule_is_eq3_at_every_iteration(rule):
     spec = StudySpec("tip", runs=3, iterations=30, seed=4, rule=rule)
-    setup = registry.get("tip").build_setup(spec)
+    setup = registry.get("tip").setup(spec)
     problem, settings = setup.problem, setup.settings
     limits = settings.rule.ranking.limits
     initial = problem.evaluate(problem.policy.encode()[None])

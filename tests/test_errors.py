@@ -181,7 +181,7 @@ def test_a_bug_is_not_reported_as_bad_input(tmp_path, monkeypatch, bug):
     """Only InputError exits 2; anything else keeps its traceback (exit status 1 from Python)."""
     from studies import registry
 
-    def broken(spec):
+    def broken(spec, scene):
         raise bug
 
     monkeypatch.setattr(registry.get("tip"), "build_setup", broken)

@@ -144,4 +144,4 @@ def test_a_demonstration_that_does_not_move_the_tool_is_an_error(tmp_path):
     path = tmp_path / "still.csv"
     path.write_text("t,q1,q2,q3,q4,q5,q6,q7\n0,0,0,0,1.5,0,0,0\n1,0,0,0,1.5,0,0,0\n2,0.0001,0,0,1.5,0,0,0\n")
     with pytest.raises(DemonstrationError, match=r"the tool moves 0\.\d mm in all"):
-        STUDY.build_setup(StudySpec("tip", demo_path=path))
+        STUDY.setup(StudySpec("tip", demo_path=path))

@@ -162,7 +162,7 @@ def test_custom_lock_example(tmp_path):
 def test_fused_midpoint_scoring_matches_scoring_the_rollout_afterwards():
     """The probe inside the integration's compiled call gives what robot.probe of the integrated
     configurations gives (the tracked point, obstacle distances, rewards, returns)."""
-    problem = MIDPOINT.build_setup(StudySpec("midpoint")).problem
+    problem = MIDPOINT.setup(StudySpec("midpoint")).problem
     thetas = problem.policy.encode() + np.random.default_rng(4).normal(scale=0.01, size=(3, problem.policy.dim))
     fused, separate = problem.evaluate(thetas), problem.score(problem.rollout(thetas))
     np.testing.assert_array_equal(fused.q, separate.q)

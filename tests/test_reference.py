@@ -16,7 +16,7 @@ from studies.pipeline.scene import DEFAULT_SCENE
 
 def test_numpy_reference_gives_the_projects_returns():
     for scene in ("paper.toml", "suite_f_four_modules.toml"):
-        problem = registry.get("tip").build_setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
+        problem = registry.get("tip").setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
         rng = np.random.default_rng(0)
         thetas = problem.policy.encode() + rng.normal(scale=2e-3, size=(12, problem.policy.dim))
         priors, means, covariances = problem.policy.decode(thetas)
@@ -34,7 +34,7 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
     """TipProblem.evaluate (GMR, FK, distances and module arc lengths in one compiled call) against
     Problem.evaluate (numpy GMR, then the robot's probe and numpy arc lengths), on a 3- and a 4-module scene."""
     for scene in ("paper.toml", "suite_f_four_modules.toml"):
-        problem = registry.get("tip").build_setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
+        problem = registry.get("tip").setup(StudySpec("tip", DEFAULT_SCENE.parent / scene)).problem
         thetas = problem.policy.encode() + np.random.default_rng(1).normal(scale=2e-3, size=(9, problem.policy.dim))
         fused, generic = problem.evaluate(thetas), Problem.evaluate(problem, thetas)
         np.testing.assert_allclose(fused.q, generic.q, atol=1e-15)
@@ -50,7 +50,7 @@ def test_fused_tip_rollout_gives_the_generic_rollout_and_scoring():
 def test_numpy_reference_gives_the_projects_tip_locked_rollouts():
     """The midpoint study's nullspace integration and returns against the reference's (numerical
     Jacobians, numpy pseudo-inverses, the paper's steps one after the other)."""
-    problem = registry.get("midpoint").build_setup(StudySpec("midpoint")).problem
+    problem = registry.get("midpoint").setup(StudySpec("midpoint")).problem
     thetas = problem.policy.encode() + np.random.default_rng(2).normal(scale=1e-3, size=(3, problem.policy.dim))
     evaluation = problem.evaluate(thetas)
     position, axis = problem.locked_tip()
@@ -65,7 +65,7 @@ def test_numpy_reference_gives_the_projects_tip_locked_rollouts():
 
 
 def test_fused_and_generic_scoring_without_obstacles_or_without_via_points():
-    problem = registry.get("tip").build_setup(StudySpec("tip")).problem
+    problem = registry.get("tip").setup(StudySpec("tip")).problem
     thetas = problem.policy.encode() + np.random.default_rng(3).normal(scale=1e-3, size=(3, problem.policy.dim))
     for keep in ("viapoints", "obstacles"):
         columns = [j for j, c in enumerate(problem.candidates) if (c in problem.obstacles) == (keep == "obstacles")]
@@ -82,7 +82,7 @@ def test_reward_terms_split_the_return_and_the_phase_credit_by_candidate():
     R_j = Σ_t μ̂_tj r_tj; per phase Σ_t h_i(t) μ̂_tj r_tj for the tip study, and for the tip-locked
     study the reward to go, summed here the other way round: Σ_t' μ̂_t'j r_t'j Σ_(t ≤ t') h_i(t)."""
     for study in ("tip", "midpoint"):
-        problem = registry.get(study).build_setup(StudySpec(study)).problem
+        problem = registry.get(study).setup(StudySpec(study)).problem
         thetas = problem.policy.encode() + np.random.default_rng(3).normal(scale=2e-3, size=(4, problem.policy.dim))
         evaluation = problem.evaluate(thetas)
         weighted = problem.profile.profile * evaluation.rewards  # (B, N, P)

@@ -165,10 +165,10 @@ def test_a_scene_sets_the_rule_and_a_bad_one_names_its_key(tmp_path):
     tuned = tmp_path / "tuned.toml"
     tuned.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "tip+nullspace_exploration=1+beta=2"\n'))
     tip = registry.get("tip")
-    rule = tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule
+    rule = tip.setup(StudySpec("tip", scene_path=tuned)).settings.rule
     assert rule.label == "tip+beta=2.0+nullspace_exploration=1.0"
-    assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == PRESETS["paper"]  # the command line wins
-    assert registry.get("midpoint").build_setup(StudySpec("midpoint", scene_path=tuned)).settings.rule == PRESETS["tip_locked"]
+    assert tip.setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == PRESETS["paper"]  # the command line wins
+    assert registry.get("midpoint").setup(StudySpec("midpoint", scene_path=tuned)).settings.rule == PRESETS["tip_locked"]
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "tip+pass_credit=-1"\n'))
     with pytest.raises(SceneError, match=r"\[refinement\] rule: .*pass_credit must be a weight"):

@@ -15,19 +15,19 @@ SPEC = StudySpec("tip", runs=1, iterations=2, seed=3)
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
-    """A finished tip study's summary and the setup that made it."""
+    """A finished tip study's summary and its scene."""
     from studies.runner.run import run_study
 
     study = registry.get("tip")
     summary = run_study(study, SPEC, tmp_path_factory.mktemp("tip") / "out", rrd=False, figures=False, quiet=True,
                         parallel_outputs=False)
-    return study, summary, study.build_setup(SPEC)
+    return study, summary, study.load_scene(SPEC.scene_path)
 
 
-def test_a_finished_summary_is_the_study_its_setup_makes(finished):
-    study, summary, setup = finished
-    assert finished_differences(summary, study, setup) == []
-    assert of_summary(summary) == provenance(study, setup)
+def test_a_finished_summary_is_the_study_its_spec_makes(finished):
+    study, summary, scene = finished
+    assert finished_differences(summary, study, SPEC, scene) == []
+    assert of_summary(summary) == provenance(study, SPEC, scene)
 
 
 @pytest.mark.parametrize("changes, meaning", [
@@ -35,18 +35,18 @@ def test_a_finished_summary_is_the_study_its_setup_makes(finished):
     (dict(rule="paper"), "the update rule's settings"), (dict(rule="tip+beta=5"), "the update rule's settings"),
 ])
 def test_a_setting_that_changes_the_numbers_is_a_difference(finished, changes, meaning):
-    study, summary, _ = finished
-    assert finished_differences(summary, study, study.build_setup(SPEC.with_(**changes))) == [meaning]
+    study, summary, scene = finished
+    assert finished_differences(summary, study, SPEC.with_(**changes), scene) == [meaning]
 
 
 def test_every_input_hash_and_the_code_are_differences(finished):
-    study, summary, setup = finished
-    now = provenance(study, setup)
+    study, summary, scene = finished
+    now = provenance(study, SPEC, scene)
     for key in ("scene_sha256", "demo_sha256", "urdf_sha256", "source_sha256", "version"):
         assert differences({**now, key: "0" * 64}, now) == [MEANINGS[key]]
     assert differences({**now, "study_fields": {"locked_task": "tip_position"}}, now) == [MEANINGS["study_fields"]]
     partial = replace(summary, partial=True, iterations_done=1)
-    assert finished_differences(partial, study, setup) == ["its iterations (it is partial)"]
+    assert finished_differences(partial, study, SPEC, scene) == ["its iterations (it is partial)"]
 
 
 def test_a_resume_is_refused_naming_what_changed(finished, tmp_path):
@@ -55,8 +55,8 @@ def test_a_resume_is_refused_naming_what_changed(finished, tmp_path):
     from studies.runner import checkpoint
     from studies.runner.run import _check_resume
 
-    study, _, setup = finished
-    record = {**checkpoint.spec_record(SPEC, study.options_record(None), provenance(study, setup)), "chunks": 1, "study_id": "x"}
+    study, _, scene = finished
+    record = {**checkpoint.spec_record(SPEC, study.options_record(None), provenance(study, SPEC, scene)), "chunks": 1, "study_id": "x"}
     _check_resume(tmp_path, json.loads(json.dumps(record)), record)  # the same: accepted
     with pytest.raises(ResumeError, match="since the study started, the demonstration file changed"):
         _check_resume(tmp_path, {**record, "demo_sha256": "0" * 64}, record)

@@ -30,6 +30,31 @@ def test_a_spec_holds_its_rule_parsed_once():
     assert StudySpec("tip").rule is None and StudySpec("tip").rule_label is None
 
 
+def test_a_scene_and_the_options_hold_the_rule_and_the_lock_parsed_once():
+    """The strings of the edges (TOML, run.json) are read into typed objects where they are read: a
+    scene's rule and lock, and MidpointOptions' lock (whose run.json form is its name again)."""
+    import pickle
+
+    from nullspace.tasks import LOCKS
+    from studies import registry
+    from studies.builtin.midpoint import MidpointOptions
+    from studies.pipeline.locks import Lock, parse_lock
+
+    scene = registry.load_scene()
+    assert scene.section("refinement").rule == parse_rule("tip") and scene.section("midpoint").rule == parse_rule("tip_locked")
+    lock = scene.section("midpoint").lock
+    assert isinstance(lock, Lock) and lock == parse_lock("tip_pose") and lock.factory is LOCKS["tip_pose"]
+    assert pickle.loads(pickle.dumps(lock)).factory is lock.factory  # (to a worker process: by its import path)
+    midpoint = registry.get("midpoint")
+    options = MidpointOptions(point=1.5, lock="studies.examples.custom_lock:vertical_line_lock")
+    assert isinstance(options.lock, Lock) and options.lock.factory.__name__ == "vertical_line_lock"
+    record = midpoint.options_record(options)
+    assert record == {"point": 1.5, "lock": "studies.examples.custom_lock:vertical_line_lock"}
+    assert midpoint.options_from_record(record) == options and midpoint.options_record(None) == {"point": None, "lock": None}
+    with pytest.raises(OptionError, match="unknown lock 'nope'"):
+        MidpointOptions(lock="nope")
+
+
 @given(st.one_of(st.integers(-10, 200_000), st.floats(allow_nan=True), st.sampled_from(["auto", "dirichlet", "x", ""]),
                  st.booleans(), st.none()))
 def test_every_edge_accepts_exactly_what_the_table_accepts(value):

@@ -258,15 +258,34 @@ def test_console_command_reports_bad_input_in_one_line(tmp_path):
 
 def test_demonstration_return_uses_the_study_candidates():
     from policy import ViaPointReward, evaluate_rewards
-    tip = registry.get("tip").build_setup(StudySpec("tip"))
+    tip = registry.get("tip").setup(StudySpec("tip"))
     np.testing.assert_allclose(tip.demo_return, tip.problem.profile.weigh(tip.demo_rewards.rewards), rtol=1e-12)
     displaced = ((-0.10, -0.30, 0.95), (0.36, -0.10, 0.74), (0.30, 0.22, 0.64))
-    moved = registry.get("generalize").build_setup(StudySpec("generalize", options=GeneralizeOptions(viapoints=displaced)))
+    moved = registry.get("generalize").setup(StudySpec("generalize", options=GeneralizeOptions(viapoints=displaced)))
     demo = moved.demo_rewards
     candidates = [ViaPointReward(np.array(p), 20.0) for p in displaced] + [demo.candidates[-1]]
     expected = moved.problem.profile.weigh(evaluate_rewards(candidates, demo.tool, demo.link_points))
     np.testing.assert_allclose(moved.demo_return, expected, rtol=1e-12)
     assert abs(moved.demo_return - tip.demo_return) > 0.5
+
+
+def test_the_refinement_loop_tells_its_callbacks_every_iteration_and_checkpoint():
+    """Refinement.run: the trials of every iteration in order (the curve's columns), the progress every
+    k iterations and once more where it ends (with the iteration of the one before), and a stop asked
+    before each iteration."""
+    from studies.pipeline.refinement import Refinement
+
+    setup = registry.get("tip").setup(StudySpec("tip", runs=2, iterations=12, seed=1))
+    refinement, told, saved = Refinement(setup.problem, setup.settings, np.random.SeedSequence(1).spawn(2)), [], []
+    refinement.run(lambda iteration, trials: told.append((iteration, trials.returns)),
+                   lambda progress, since: saved.append((since, progress.iteration)), checkpoint_every=5,
+                   stop=lambda: refinement.iteration >= 7)
+    assert [iteration for iteration, _ in told] == list(range(7)) and saved == [(0, 5), (5, 7)]
+    np.testing.assert_array_equal(np.stack([returns for _, returns in told], axis=1), refinement.curve[:, :7])
+    refinement.run(checkpoint=lambda progress, since: saved.append((since, progress.iteration)), checkpoint_every=5)
+    assert saved[2:] == [(7, 12)] and refinement.done  # (12 - 7 < 5: only the last)
+    refinement.run(checkpoint=lambda progress, since: saved.append((since, progress.iteration)))
+    assert len(saved) == 3  # nothing done, nothing saved
 
 
 @pytest.mark.parametrize("rule", ["paper+weighting=exponential+relative=true", "tip", "tip_locked"])
@@ -277,18 +296,16 @@ def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
 
     from studies.pipeline.refinement import Refinement
 
-    setup = registry.get("tip").build_setup(StudySpec("tip", runs=3, iterations=12, seed=5))
+    setup = registry.get("tip").setup(StudySpec("tip", runs=3, iterations=12, seed=5))
     settings = replace(setup.settings, rule=parse_rule(rule))
     seeds = np.random.SeedSequence(5).spawn(3)
     straight = Refinement(setup.problem, settings, seeds)
-    while not straight.done:
-        straight.step()
-    first = Refinement(setup.problem, settings, seeds)
-    for _ in range(6):
-        first.step()
-    resumed = Refinement(setup.problem, settings, seeds, progress=first.progress())
-    while not resumed.done:
-        resumed.step()
+    straight.run()
+    first, saved = Refinement(setup.problem, settings, seeds), []
+    first.run(checkpoint=lambda progress, since: saved.append(progress), stop=lambda: first.iteration >= 6)
+    assert [progress.iteration for progress in saved] == [6]  # stopped: its progress handed out once, as it ends
+    resumed = Refinement(setup.problem, settings, seeds, progress=saved[0])
+    resumed.run()
     np.testing.assert_array_equal(resumed.curve, straight.curve)
     np.testing.assert_array_equal(resumed.search.best[0], straight.search.best[0])
     # and the ranking is not the return: the best trial by relative credit is what a run keeps
@@ -302,7 +319,7 @@ def test_relative_rules_continue_bit_for_bit_from_a_checkpoint(rule):
 def test_pass_terms_are_the_closest_approach_reward_times_the_profile_mass(study):
     """A straight path past via-point 2 at h = 4 mm, closest at step 60: its pass term is
     m_2 exp(−α h) in closed form, and the phase whose window holds step 60 has m_i2 exp(−α h)."""
-    setup = registry.get(study).build_setup(StudySpec(study, runs=2, iterations=2, seed=1))
+    setup = registry.get(study).setup(StudySpec(study, runs=2, iterations=2, seed=1))
     problem = setup.problem
     via = problem.viapoints[1]
     n = len(problem.t)
@@ -333,7 +350,7 @@ def test_pass_credit_ranks_by_the_terms_and_the_closest_passes(rule):
     from studies.pipeline.ranking import relative_credit
     from studies.pipeline.refinement import Refinement
 
-    setup = registry.get("tip").build_setup(StudySpec("tip", runs=4, iterations=3, seed=2))
+    setup = registry.get("tip").setup(StudySpec("tip", runs=4, iterations=3, seed=2))
     refinement = Refinement(setup.problem, replace(setup.settings, rule=parse_rule(rule)), np.random.SeedSequence(2).spawn(4))
     trials = refinement.step()
     problem, power = setup.problem, parse_rule(rule).ranking.credit_power
@@ -363,7 +380,7 @@ def test_pass_guard_ranks_by_the_terms_and_the_passes_capped_at_the_initial_poli
     from studies.pipeline.refinement import Refinement
 
     rule = parse_rule("tip_locked+pass_guard=2+nullspace_exploration=1")
-    setup = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=4, iterations=3, seed=2))
+    setup = registry.get("midpoint").setup(StudySpec("midpoint", runs=4, iterations=3, seed=2))
     problem = setup.problem
     refinement = Refinement(problem, replace(setup.settings, rule=rule), np.random.SeedSequence(2).spawn(4))
     trials = refinement.step()
@@ -405,7 +422,7 @@ def test_exploration_shape_widens_only_the_tracked_points_redundant_directions()
     from studies.pipeline.exploration import Exploration, exploration_units
     from studies.pipeline.refinement import Refinement
 
-    setup = registry.get("tip").build_setup(StudySpec("tip", runs=2, iterations=2, seed=1))
+    setup = registry.get("tip").setup(StudySpec("tip", runs=2, iterations=2, seed=1))
     problem, gamma = setup.problem, parse_rule("tip").exploration.nullspace
     policy = problem.policy
     O, D = policy.n_outputs, policy.n_dims
@@ -437,7 +454,7 @@ def test_a_locked_studys_redundant_directions_leave_the_lock_and_the_tracked_poi
     the one direction left (the SVD nullspace of both stacked) by γ."""
     from studies.pipeline.exploration import Exploration
 
-    problem = registry.get("midpoint").build_setup(StudySpec("midpoint", runs=2, iterations=2, seed=1)).problem
+    problem = registry.get("midpoint").setup(StudySpec("midpoint", runs=2, iterations=2, seed=1)).problem
     policy = problem.policy
     O, D = policy.n_outputs, policy.n_dims
     shape = Exploration(7.0).shape(problem)

@@ -213,7 +213,7 @@ def panda_midpoint():
     from studies.builtin.midpoint import STUDY as MIDPOINT
     from studies.pipeline.setup import StudySpec
 
-    return MIDPOINT.build_setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
+    return MIDPOINT.setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
 
 
 @pytest.mark.parametrize("lock", ["tip_position", "tip_pose", "tip_frame"])

@@ -221,9 +221,9 @@ def test_a_resume_refuses_an_edited_run_json_and_a_checkpoint_of_another_study(u
 
 def test_a_resume_refuses_after_the_code_changed(unfinished, capsys, monkeypatch):
     from studies.cli import main
-    from studies.outputs import results
+    from studies.pipeline import provenance
 
-    monkeypatch.setattr(results, "source_fingerprint", lambda: "0" * 64)
+    monkeypatch.setattr(provenance, "source_fingerprint", lambda: "0" * 64)
     assert main(["study", "tip", "--resume", str(unfinished), "--quiet"]) == 2
     assert "the code of ctxreward changed" in capsys.readouterr().err
 
@@ -279,13 +279,20 @@ def test_a_server_of_another_kind_at_the_schedulers_address_is_one_line(answer):
     server.close()
 
 
-def test_sweep_skips_finished_studies(tmp_path):
+def test_sweep_skips_finished_studies(tmp_path, monkeypatch):
+    """A finished cell is read back, checked by the provenance its summary holds: no setup is built for it."""
+    from studies import registry
     from studies.tools.sweep import grid, run_sweep
 
     specs = grid("tip", [DEFAULT_SCENE], seeds=[3], runs=[2], iterations=[5])
     first = run_sweep(specs, tmp_path, figures=False, quiet=True)
     summary = tmp_path / first[0]["directory"] / "summary.json"
     stamp = summary.stat().st_mtime_ns
+
+    def unbuilt(spec, scene):
+        raise AssertionError("a finished cell's setup was built")
+
+    monkeypatch.setattr(registry.get("tip"), "build_setup", unbuilt)
     again = run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert again == first and summary.stat().st_mtime_ns == stamp
     assert not list(summary.parent.glob("*.png"))  # figures=False
@@ -319,9 +326,9 @@ def test_sweep_runs_a_damaged_or_foreign_cell_again_and_marks_a_failing_one(tmp_
     copy.write_bytes(DEFAULT_SCENE.read_bytes())
     with pytest.raises(OptionError, match="the sweep holds the same study twice"):
         sweep.run_sweep(sweep.grid("tip", [DEFAULT_SCENE, copy], seeds=[3], runs=[2], iterations=[5]), tmp_path / "twice", quiet=True)
-    from studies.outputs import results
+    from studies.pipeline import provenance
 
-    monkeypatch.setattr(results, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
+    monkeypatch.setattr(provenance, "source_fingerprint", lambda: "0" * 64)  # as if the code had changed
     sweep.run_sweep(specs, tmp_path, figures=False, quiet=True)
     assert "made with other settings than this cell's (the code of ctxreward)" in capsys.readouterr().out
     monkeypatch.undo()
@@ -618,13 +625,13 @@ def test_a_signal_swallowed_while_the_study_is_built_still_stops_it(tmp_path, ca
     tip = registry.get("tip")
     build = tip.build_setup
 
-    def swallowing(spec):
+    def swallowing(spec, scene):
         try:
             os.kill(os.getpid(), sig)
             time.sleep(5)  # not reached: the handler raises at once
         except BaseException:  # as CasADi's conversion does
             pass
-        return build(spec)
+        return build(spec, scene)
 
     monkeypatch.setattr(tip, "build_setup", swallowing)
     out = tmp_path / "new"
@@ -655,7 +662,7 @@ def test_a_signal_while_a_study_is_built_is_one_line_and_keeps_nothing(tmp_path,
     from studies import registry
     from studies.cli import main
 
-    def interrupted(spec):
+    def interrupted(spec, scene):
         os.kill(os.getpid(), sig)  # (SIGINT: Python's KeyboardInterrupt; SIGTERM: the command's handler)
         time.sleep(5)  # not reached: the handler raises at once
 

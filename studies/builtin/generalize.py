@@ -80,18 +80,21 @@ class GeneralizeStudy(Study):
         options = super().options_from_record(record)
         return GeneralizeOptions(_as_tuples(options.sets), _as_tuples(options.viapoints))
 
-    def build_setup(self, spec: StudySpec) -> StudySetup:
-        options = self.options(spec)
-        if options.viapoints is None:
+    def build_setup(self, spec: StudySpec, scene: Scene) -> StudySetup:
+        return build_tip_setup(self, spec, scene, viapoints=self._viapoints(spec))
+
+    def _viapoints(self, spec: StudySpec) -> tuple:
+        """The displaced via-points of one set's study."""
+        viapoints = self.options(spec).viapoints
+        if viapoints is None:
             raise OptionError("a generalisation set needs its displaced via-points (GeneralizeOptions.viapoints)")
-        return build_tip_setup(self, spec, viapoints=options.viapoints)
+        return viapoints
 
-    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
-        return {"displaced_viapoints": [list(p) for p in self.options(setup.spec).viapoints]}
+    def summary_fields(self, spec: StudySpec, scene: Scene) -> dict[str, Any]:
+        return {"displaced_viapoints": [list(p) for p in self._viapoints(spec)]}
 
-    def parts(self, spec: StudySpec) -> dict[str, StudySpec]:
+    def parts(self, spec: StudySpec, scene: Scene) -> dict[str, StudySpec]:
         """One tip study per via-point set (the spec's, else the scene's), in ``set_<k>``."""
-        scene = self.load_scene(spec.scene_path)
         sets = self.options(spec).sets or scene.section("generalize").viapoint_sets
         for k, viapoints in enumerate(sets):
             if len(viapoints) != len(scene.rewards.viapoints):

@@ -4,10 +4,10 @@ and ``studies/examples/vertical_line.py`` are built on it."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -23,7 +23,7 @@ from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement_keys import LockedRefinementKeys
 from studies.pipeline.scene import Scene, indices, non_negative, positive, scene_field, within, xyz
-from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs, refinement_settings
+from studies.pipeline.setup import StudySetup, StudySpec, check_obstacle_clear_of_demonstration, load_inputs
 from studies.pipeline.transfer import (check_within_reach, context_function, extract_rewards, fit_policy, make_robot, path_length,
                                        placement)
 from studies.study import Study
@@ -135,15 +135,33 @@ class LockedSection(LockedRefinementKeys):
                              f"in (0, {scene.robot.modules}), got {self.point}")
 
 
-def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s: BodyPoint | None,
-                       make_lock: Callable[[TargetRobot], Task]) -> StudySetup:
-    """A tip-locked study's setup. The scene section ``section_name`` has the keys point, viapoints,
-    obstacle_center, obstacle_radius, tracking_gain and the refinement's (best, runs, iterations,
-    initial_exploration, min_exploration); ``make_lock(robot)`` gives the locked task."""
-    scene = study.load_scene(spec.scene_path)
+class LockedStudy(Study):
+    """A tip-locked study: its section (the one of :attr:`sections` with the keys of :class:`LockedSection`)
+    and its locked task (:meth:`lock`); the setup and the ``locked_task`` of summary.json come from here."""
+
+    def lock(self, spec: StudySpec, scene: Scene, robot: TargetRobot) -> Task:
+        """The locked task on ``robot``."""
+        raise NotImplementedError
+
+    def tracked_point(self, spec: StudySpec, scene: Scene) -> BodyPoint:
+        """The tracked body point (default: the section's ``point``)."""
+        return scene.section(self.refinement_section).point
+
+    def build_setup(self, spec: StudySpec, scene: Scene) -> StudySetup:
+        return build_locked_setup(self, spec, scene)
+
+    def summary_fields(self, spec: StudySpec, scene: Scene) -> dict[str, Any]:
+        return {"locked_task": self.lock(spec, scene, make_robot(scene)).name}
+
+
+def build_locked_setup(study: LockedStudy, spec: StudySpec, scene: Scene) -> StudySetup:
+    """A tip-locked study's setup. Its scene section has the keys point, viapoints, obstacle_center,
+    obstacle_radius, tracking_gain and the refinement's (best, runs, iterations, initial_exploration,
+    min_exploration); ``study.lock`` gives the locked task, ``study.tracked_point`` the tracked point."""
+    section_name = study.refinement_section
     m = scene.section(section_name)
     inputs = load_inputs(spec, scene)
-    s = m.point if point_s is None else point_s
+    s = study.tracked_point(spec, scene)
     robot = make_robot(scene)
     if isinstance(s, str):
         check_tracked_frame(robot, s, section_name)
@@ -168,7 +186,7 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     check_obstacle_clear_of_demonstration(scene, demo_rewards, f"[{section_name}] obstacle_center/obstacle_radius")
     if placed.offset is not None:
         check_within_reach(scene, robot, targets)
-    locked = make_lock(robot)
+    locked = study.lock(spec, scene, robot)
     check_task(locked, robot.start())
     if locked.dim >= robot.n_q:
         raise LockError(f"scene {scene.path}: [{section_name}] the {locked.name} lock holds {locked.dim} coordinates of a robot "
@@ -183,9 +201,8 @@ def build_locked_setup(study: Study, spec: StudySpec, section_name: str, point_s
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)
     problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, s, integrator, q_init[0],
                                context_function(scene, demo_rewards, demo_rewards.t, placed))
-    settings = refinement_settings(spec, m)
     return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=scale, demo_tracked=targets,
-                      settings=settings, demo_file=inputs.demo_file, offset=placed.offset)
+                      settings=study.settings(spec, scene), offset=placed.offset)
 
 
 def check_tracked_frame(robot: TargetRobot, frame: str, section_name: str) -> None:

@@ -9,26 +9,29 @@ from typing import Any
 
 import numpy as np
 
-from kinematics.target import BodyPoint
-from studies.builtin.locked import LockedSection, NullspaceProblem, build_locked_setup
-from studies.pipeline.locks import LOCK, lock_factory
-from studies.pipeline.scene import angles, positive, scene_field, within, xyz
-from studies.pipeline.setup import StudySetup, StudySpec
-from studies.study import Study
+from kinematics.target import BodyPoint, TargetRobot
+from nullspace.tasks import Task
+from studies.builtin.locked import LockedSection, LockedStudy
+from studies.pipeline.locks import LOCK, Lock, parse_lock
+from studies.pipeline.scene import Scene, angles, positive, scene_field, within, xyz
+from studies.pipeline.setup import StudySpec
 
 
 @dataclass(frozen=True)
 class MidpointOptions:
     point: BodyPoint | None = None  # arc parameter s of the tracked point, or an arm's frame name (default: the scene's)
-    lock: str | None = None  # a lock name, as a scene's ``lock`` (default: the scene's)
+    lock: Lock | None = None  # the locked task, or its name as a scene's ``lock`` (read once, here) (default: the scene's)
 
+    def __post_init__(self) -> None:
+        if isinstance(self.lock, str):
+            object.__setattr__(self, "lock", parse_lock(self.lock))
 
 
 @dataclass(frozen=True)
 class MidpointSection(LockedSection):
     """``[midpoint]``: the locked tip and the keys of every tip-locked study (:class:`LockedSection`)."""
 
-    lock: str = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
+    lock: Lock = scene_field(LOCK)  # the locked task: "tip_pose" (5-D, the paper's), "tip_position" (3-D), or "package.module:factory"
     tip_position: tuple | None = scene_field(xyz, None)  # (x, y, z) robot frame, metres: the locked tip (default: the start's)
     tip_angles: tuple | None = scene_field(angles, None)  # (θ1, θ2) radians: a continuum robot's locked tip axis (default: the start's)
     placement: tuple | None = scene_field(xyz, None)  # m, an arm's base frame: the tracked point's scaled path's centroid (default [robot]'s)
@@ -49,7 +52,7 @@ def _arc(text: str) -> BodyPoint:
     return value
 
 
-class MidpointStudy(Study):
+class MidpointStudy(LockedStudy):
     name = "midpoint"
     help = "tip-locked nullspace mid-point (Section IV-D)"
     sections = {"midpoint": MidpointSection}
@@ -63,18 +66,19 @@ class MidpointStudy(Study):
     def options_from_arguments(self, args: argparse.Namespace) -> MidpointOptions:
         return MidpointOptions(point=args.point)
 
-    def build_setup(self, spec: StudySpec) -> StudySetup:
-        options = self.options(spec)
-        m = self.load_scene(spec.scene_path).section("midpoint")
-        factory = lock_factory(m.lock if options.lock is None else options.lock)
-        return build_locked_setup(self, spec, "midpoint", options.point,
-                                  lambda robot: factory(robot, None if m.tip_position is None else np.array(m.tip_position),
-                                                        None if m.tip_angles is None else np.array(m.tip_angles)))
+    def options_record(self, options: Any) -> dict[str, Any]:
+        options = options if options is not None else self.Options()
+        return {"point": options.point, "lock": None if options.lock is None else options.lock.name}
 
-    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
-        problem = setup.problem
-        assert isinstance(problem, NullspaceProblem)
-        return {"locked_task": problem.locked.name}
+    def tracked_point(self, spec: StudySpec, scene: Scene) -> BodyPoint:
+        point = self.options(spec).point
+        return super().tracked_point(spec, scene) if point is None else point
+
+    def lock(self, spec: StudySpec, scene: Scene, robot: TargetRobot) -> Task:
+        """The options' lock, else the scene's, at the scene's tip position and angles (None: the start's)."""
+        m, lock = scene.section("midpoint"), self.options(spec).lock
+        return (m.lock if lock is None else lock).task(robot, None if m.tip_position is None else np.array(m.tip_position),
+                                                       None if m.tip_angles is None else np.array(m.tip_angles))
 
 
 STUDY = MidpointStudy()

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 from studies.pipeline.problem import TipProblem
 from studies.pipeline.refinement_keys import RefinementKeys
-from studies.pipeline.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs,
-                           refinement_settings)
+from studies.pipeline.scene import Scene
+from studies.pipeline.setup import StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration, load_inputs
 from studies.study import Study
 from studies.pipeline.transfer import context_function, demo_candidates, extract_rewards, make_robot, tip_transfer
 
@@ -19,9 +19,8 @@ class RefinementSection(RefinementKeys):
     ``studies.pipeline.refinement.RefinementKeys``)."""
 
 
-def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = None) -> StudySetup:
+def build_tip_setup(study: Study, spec: StudySpec, scene: Scene, viapoints: tuple | None = None) -> StudySetup:
     """The tip study's setup, refined against ``viapoints`` (demonstration coordinates; default the scene's)."""
-    scene = study.load_scene(spec.scene_path)
     inputs = load_inputs(spec, scene)
     demo_rewards = extract_rewards(scene, inputs.demo, inputs.arm, seed=0, components=spec.reward_components)
     robot = make_robot(scene)
@@ -31,9 +30,8 @@ def build_tip_setup(study: Study, spec: StudySpec, viapoints: tuple | None = Non
     candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, placed.candidates(candidates, robot.body_radius),
                          demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, placed))
-    settings = refinement_settings(spec, scene.section("refinement"))
     return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=placed.scale,
-                      demo_tracked=placed(demo_rewards.tool), settings=settings, demo_file=inputs.demo_file, offset=placed.offset)
+                      demo_tracked=placed(demo_rewards.tool), settings=study.settings(spec, scene), offset=placed.offset)
 
 
 class TipStudy(Study):
@@ -41,8 +39,8 @@ class TipStudy(Study):
     help = "tip via-points (Sections IV-A, IV-B)"
     sections = {"refinement": RefinementSection}
 
-    def build_setup(self, spec: StudySpec) -> StudySetup:
-        return build_tip_setup(self, spec)
+    def build_setup(self, spec: StudySpec, scene: Scene) -> StudySetup:
+        return build_tip_setup(self, spec, scene)
 
 
 STUDY = TipStudy()

@@ -21,6 +21,7 @@ from nullspace.tasks import Task
 from studies.builtin.midpoint import STUDY as MIDPOINT, MidpointOptions
 from studies.examples.vertical_line import TipOnVerticalLine
 from studies.outputs.schema import Summary
+from studies.pipeline.locks import parse_lock
 from studies.pipeline.scene import PACKAGE_DIR
 from studies.pipeline.setup import StudySpec
 from studies.runner.run import StudyInterrupted, run_study
@@ -36,7 +37,7 @@ def vertical_line_lock(robot: ContinuumRobot, position: np.ndarray, angles: np.n
 
 def main(out: str | Path = "results/custom_lock", runs: int = 20, iterations: int = 100, **options) -> Summary:
     spec = StudySpec("midpoint", scene_path=FOUR_MODULES, runs=runs, iterations=iterations,
-                     options=MidpointOptions(point=2.0, lock=LOCK))
+                     options=MidpointOptions(point=2.0, lock=parse_lock(LOCK)))
     summary = run_study(MIDPOINT, spec, Path(out), **options)
     assert isinstance(summary, Summary)
     return summary

@@ -14,17 +14,15 @@ correction come with it.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from kinematics.target import TargetRobot
 from nullspace.tasks import Task
-from studies.builtin.locked import LockedSection, build_locked_setup
-from studies.pipeline.scene import plane_point, scene_field
-from studies.pipeline.setup import StudySetup, StudySpec
-from studies.study import Study
+from studies.builtin.locked import LockedSection, LockedStudy
+from studies.pipeline.scene import Scene, plane_point, scene_field
+from studies.pipeline.setup import StudySpec
 
 
 class TipOnVerticalLine(Task):
@@ -45,22 +43,14 @@ class VerticalLineSection(LockedSection):  # point, viapoints, tracking_gain, ob
     line_xy: tuple = scene_field(plane_point)  # (x, y) m, robot frame: where the vertical line of the tip is
 
 
-class VerticalLineStudy(Study):
+class VerticalLineStudy(LockedStudy):  # its setup and summary.json's locked_task come with the base
     name = "vertical_line"
     help = "tip held on a vertical line, a body point passes the via-points (example of a new study)"
     sections = {"vertical_line": VerticalLineSection}
     body_snapshots = 20
 
-    def build_setup(self, spec: StudySpec) -> StudySetup:
-        line = np.array(self.load_scene(spec.scene_path).section("vertical_line").line_xy)
-
-        def lock(robot: TargetRobot) -> Task:
-            return TipOnVerticalLine(robot, line)
-
-        return build_locked_setup(self, spec, "vertical_line", None, lock)
-
-    def summary_fields(self, setup: StudySetup) -> dict[str, Any]:
-        return {"locked_task": TipOnVerticalLine.name}
+    def lock(self, spec: StudySpec, scene: Scene, robot: TargetRobot) -> Task:
+        return TipOnVerticalLine(robot, np.array(scene.section("vertical_line").line_xy))
 
 
 STUDY = VerticalLineStudy()

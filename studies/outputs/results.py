@@ -15,7 +15,7 @@ from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.outputs.io import Helpers, Task
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.pipeline.provenance import file_sha256, robot_urdf_sha256, source_fingerprint, urdf_sha256
+from studies.pipeline.provenance import input_hashes
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import RefinementResult
 from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
@@ -31,14 +31,6 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             versions[name] = "not installed"
     return versions
-
-
-def summarize_hashes(setup: StudySetup) -> dict[str, str | None]:
-    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF,
-    the target arm's URDF (None: a continuum robot) and the package's source
-    (``studies.pipeline.provenance``), everything that determines the numbers."""
-    return {"scene_sha256": setup.scene.sha256, "demo_sha256": file_sha256(setup.demo_file), "urdf_sha256": urdf_sha256(setup.spec),
-            "robot_urdf_sha256": robot_urdf_sha256(setup.scene), "source_sha256": source_fingerprint()}
 
 
 def _finite(value) -> float | None:
@@ -93,8 +85,8 @@ def summarize(setup: StudySetup, result: RefinementResult, wall_time: float, ite
     drift = result.drift
     return Summary(
         study=spec.study, seed=spec.seed, runs=runs, iterations=setup.settings.iterations,
-        scene=str(setup.scene.path), demo=str(setup.demo_file),
-        hashes=summarize_hashes(setup),
+        scene=str(setup.scene.path), demo=str(spec.demo_file(setup.scene)),
+        hashes=input_hashes(spec, setup.scene),
         versions=package_versions(), wall_time_s=round(wall_time, 3),
         timings_s={k: round(v, 3) for k, v in (timings or {}).items()}, partial=iterations_done < setup.settings.iterations,
         candidates=names, viapoints=_list([v.point for v in problem.viapoints]), scale=setup.scale,

@@ -19,14 +19,31 @@ def file_sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def urdf_sha256(spec: StudySpec) -> str:
+def readable_sha256(path: Path) -> str | None:
+    """sha256 of a file's contents, or None where it cannot be read (a demonstration removed since a
+    study finished: a difference from the study that recorded its hash; building the study says why)."""
+    try:
+        return file_sha256(path)
+    except OSError:
+        return None
+
+
+def urdf_sha256(spec: StudySpec) -> str | None:
     """sha256 of the demonstrator's URDF (the spec's, or the shipped WAM)."""
-    return file_sha256(Path(spec.urdf) if spec.urdf is not None else URDF_PATH)
+    return readable_sha256(Path(spec.urdf) if spec.urdf is not None else URDF_PATH)
 
 
 def robot_urdf_sha256(scene: Scene) -> str | None:
     """sha256 of the target robot's URDF (an arm's ``[robot] urdf``), or None for a continuum robot."""
     return None if scene.robot.urdf is None else file_sha256(scene.robot.urdf)
+
+
+def input_hashes(spec: StudySpec, scene: Scene) -> dict[str, str | None]:
+    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF,
+    the target arm's URDF (None: a continuum robot) and the package's source, everything that
+    determines the numbers besides the settings."""
+    return {"scene_sha256": scene.sha256, "demo_sha256": readable_sha256(spec.demo_file(scene)), "urdf_sha256": urdf_sha256(spec),
+            "robot_urdf_sha256": robot_urdf_sha256(scene), "source_sha256": source_fingerprint()}
 
 
 def package_version() -> str:

@@ -1,8 +1,14 @@
 """The self-refinement loop of a study: B runs of reward-weighted EM (eq. 3, with the study's
-update rule, ``studies.pipeline.rule``) in lockstep, one trial per run per iteration."""
+update rule, ``studies.pipeline.rule``) in lockstep, one trial per run per iteration.
+
+:meth:`Refinement.run` is a plain ask/tell loop (as pycma's); what a study does besides the method
+(record the trials, save checkpoints, stop on a request) it is given as callbacks, so that this
+module knows nothing of files or signals.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,6 +113,26 @@ class Refinement:
             self.drift = {k: _accumulate(k, v, drift[k]) for k, v in self.drift.items()}
         self.iteration += 1
         return trials
+
+    def run(self, trials: Callable[[int, Evaluation], None] | None = None,
+            checkpoint: Callable[[Progress, int], None] | None = None, checkpoint_every: int = 25,
+            stop: Callable[[], bool] | None = None) -> None:
+        """Iterate until every iteration is done or ``stop()`` says to stop (it is asked before each).
+
+        ``trials(iteration, evaluation)`` is told the trials of each iteration as it ends;
+        ``checkpoint(progress, since)`` is given the progress every ``checkpoint_every`` iterations
+        and once more when the loop ends, with ``since``, the iteration of the one before it (the
+        iterations [since, progress.iteration) are new); not when no iteration was done."""
+        saved = self.iteration
+        while not self.done and not (stop is not None and stop()):
+            evaluation = self.step()
+            if trials is not None:
+                trials(self.iteration - 1, evaluation)
+            if checkpoint is not None and self.iteration - saved >= checkpoint_every and not self.done:
+                checkpoint(self.progress(), saved)
+                saved = self.iteration
+        if checkpoint is not None and self.iteration > saved:
+            checkpoint(self.progress(), saved)
 
     def progress(self) -> Progress:
         return Progress(self.iteration, self.search.state(), self.curve.copy(),

@@ -6,11 +6,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from studies.pipeline.rule import PRESETS, parse_rule
-from studies.pipeline.scene import StudySection, checked_string, scene_field
+from studies.pipeline.rule import PRESETS, UpdateRule, parse_rule
+from studies.pipeline.scene import StudySection, parsed_string, scene_field
 from studies.pipeline.settings import BEST, EXPLORATION, ITERATIONS, RUNS
 
-RULE = checked_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
+RULE = parsed_string(parse_rule, f"PRESET[+OPTION=VALUE...] with PRESET one of {list(PRESETS)}")  # a scene's rule
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -23,11 +23,11 @@ class RefinementKeys(StudySection):
     iterations: int = scene_field(ITERATIONS.scene_key)
     initial_exploration: float = scene_field(EXPLORATION.scene_key)  # std of the first samples, in rest lengths (q) and durations (t)
     min_exploration: float = scene_field(EXPLORATION.scene_key)  # std of Σ0, same units
-    rule: str = scene_field(RULE, "tip")  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
+    rule: UpdateRule = scene_field(RULE, PRESETS["tip"])  # update rule PRESET[+OPTION=VALUE...] (studies.pipeline.rule); optional
 
 
 @dataclass(frozen=True, kw_only=True)
 class LockedRefinementKeys(RefinementKeys):
     """The same keys for a tip-locked study, whose default rule is the ``tip_locked`` preset."""
 
-    rule: str = scene_field(RULE, "tip_locked")
+    rule: UpdateRule = scene_field(RULE, PRESETS["tip_locked"])

@@ -147,16 +147,15 @@ def one_of(choices) -> Reader:
     return read
 
 
-def checked_string(check: Callable[[str], Any], expected: str) -> Reader:
-    """A string that ``check`` accepts (``check`` raises an :class:`InputError` saying why not)."""
-    def read(value, where: str, path: Path) -> str:
+def parsed_string(parse: Callable[[str], Any], expected: str) -> Reader:
+    """A string read by ``parse`` into what it names (``parse`` raises an :class:`InputError` saying why not)."""
+    def read(value, where: str, path: Path):
         if not isinstance(value, str):
             raise SceneError(f"{where} must be a string, {expected}, got {value!r}")
         try:
-            check(value)
+            return parse(value)
         except InputError as error:
             raise SceneError(f"{where}: {error}") from None
-        return value
     return read
 
 

@@ -84,10 +84,6 @@ class Inputs:
     arm: WamArm
     demo: JointDemonstration
 
-    @property
-    def demo_file(self) -> Path:
-        return self.demo.path
-
 
 def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     """The demonstrator (URDF) and the demonstration of ``spec`` (default: the scene's file)."""
@@ -126,14 +122,6 @@ def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewar
                          f"{int(inside.sum())} of {len(inside)} steps; the demonstration must pass outside it")
 
 
-def refinement_settings(spec: StudySpec, section) -> RefinementSettings:
-    """Runs, iterations, the update rule (the spec's, else the section's), M and exploration of a study section."""
-    rule = spec.rule if isinstance(spec.rule, UpdateRule) else parse_rule(section.rule)
-    return RefinementSettings(section.runs if spec.runs is None else spec.runs,
-                              section.iterations if spec.iterations is None else spec.iterations, section.best,
-                              section.initial_exploration, section.min_exploration, rule)
-
-
 @dataclass(kw_only=True)
 class StudySetup:
     """Everything a study needs besides the refinement itself (what produced it, its provenance, is
@@ -146,7 +134,6 @@ class StudySetup:
     scale: float  # robot frame / demonstration frame
     demo_tracked: np.ndarray  # (N, 3) the demonstration in the robot's frame (scaled)
     settings: RefinementSettings
-    demo_file: Path
     offset: np.ndarray | None = None  # (3,) m: the robot frame's placement of the scaled demonstration (an arm's), else None
 
     @cached_property

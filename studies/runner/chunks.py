@@ -13,6 +13,7 @@ import numpy as np
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.pipeline.refinement import Refinement, RefinementResult
+from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint
 from studies.runner.orphans import exit_with
@@ -29,45 +30,42 @@ class ChunkResult:
     iterations_done: int
 
 
-def run_chunk(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int,
-              out: Path, run: str, log: TrialLog | None, resume: bool, *, advance: bool = True, setup: StudySetup | None = None,
-              threads: int | None = None, stop: threading.Event | None = None, progress_bar=None) -> ChunkResult:
+def run_chunk(setup: StudySetup, sequences: list[np.random.SeedSequence], runs: np.ndarray, chunk: int, out: Path, run: str,
+              log: TrialLog | None, resume: bool, *, advance: bool = True, threads: int | None = None,
+              stop: threading.Event | None = None, progress_bar=None) -> ChunkResult:
     """Refine (or, with ``advance=False``, only load) the given runs of a study, checkpointing as it goes.
 
     ``run``: the digest of the study's run.json, which every checkpoint names. ``log``: where to
-    record the runs' trials, or None. ``setup``: the study's, if built in this process. ``threads``:
-    what the compiled rollouts may use (in a worker: the machine's CPUs shared among the workers).
-    ``stop``: once set, the chunk saves its progress and returns."""
-    setup = setup or study.build_setup(spec)
+    record the runs' trials, or None. ``threads``: what the compiled rollouts may use (in a worker:
+    the machine's CPUs shared among the workers). ``stop``: once set, the chunk saves its progress
+    and returns."""
     problem = setup.problem
     saved = checkpoint.ChunkCheckpoint(out, chunk)
     progress = saved.load(log, run) if (resume or not advance) and saved.exists() else None
     refinement = Refinement(problem, setup.settings, sequences, progress, threads=threads)
     if progress_bar is not None:
         progress_bar.update(refinement.iteration)
-    last_saved = refinement.iteration
-    while advance and not refinement.done and not (stop is not None and stop.is_set()):
-        trials = refinement.step()
+
+    def record(iteration: int, trials: Evaluation) -> None:
         if log is not None:
-            log.add(refinement.iteration - 1, trials, problem.body(trials, log.snapshot_steps))
+            log.add(iteration, trials, problem.body(trials, log.snapshot_steps))
         if progress_bar is not None:
             progress_bar.update(1)
-        if refinement.iteration - last_saved >= CHECKPOINT_EVERY and not refinement.done:
-            saved.save(refinement.progress(), log, last_saved, run)
-            last_saved = refinement.iteration
-    if advance and refinement.iteration > last_saved:
-        saved.save(refinement.progress(), log, last_saved, run)
+
+    if advance:
+        refinement.run(record, lambda progress, since: saved.save(progress, log, since, run), CHECKPOINT_EVERY,
+                       None if stop is None else stop.is_set)
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
-def run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
-                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int, parent: int) -> ChunkResult:
-    """:func:`run_chunk` in a worker process: the setup and, with ``record``, the trial log made there.
-    The worker exits as soon as ``parent`` (the study's process) is gone."""
+def run_chunk_in_worker(study: Study, spec: StudySpec, scene: Scene, sequences: list[np.random.SeedSequence], runs: np.ndarray,
+                        chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int, parent: int) -> ChunkResult:
+    """:func:`run_chunk` in a worker process: the setup (of ``spec`` and its ``scene``) and, with
+    ``record``, the trial log made there. The worker exits as soon as ``parent`` (the study's process) is gone."""
     exit_with(parent)
-    setup = study.build_setup(spec)
+    setup = study.build_setup(spec, scene)
     log = trial_log(study, setup, runs) if record else None
-    return run_chunk(study, spec, sequences, runs, chunk, out, run, log, resume, setup=setup, threads=threads)
+    return run_chunk(setup, sequences, runs, chunk, out, run, log, resume, threads=threads)
 
 
 def trial_log(study: Study, setup: StudySetup, runs: np.ndarray) -> TrialLog:

@@ -27,7 +27,7 @@ from studies.errors import OptionError, ResumeError
 from studies.outputs.results import StudyOutputs, summarize, write_summary
 from studies.outputs.schema import GeneralizeSummary, Summary, digest, read_summary
 from studies.pipeline.scene import Scene
-from studies.pipeline.setup import StudySetup, StudySpec
+from studies.pipeline.setup import StudySpec
 from studies.runner import checkpoint
 from studies.runner.chunks import merge, run_chunk, run_chunk_in_worker, trial_log
 from studies.runner.outdir import OutputDirectory
@@ -44,12 +44,13 @@ class StudyInterrupted(Exception):
         self.summary, self.signal_number = summary, signal_number
 
 
-def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, figures: bool = True, jobs: int = 1,
-              quiet: bool = False, resume: bool = False, overwrite: bool = False,
+def run_study(study: Study, spec: StudySpec, out: Path, *, scene: Scene | None = None, rrd: bool = True, figures: bool = True,
+              jobs: int = 1, quiet: bool = False, resume: bool = False, overwrite: bool = False,
               parallel_outputs: bool = True) -> Summary | GeneralizeSummary:
     """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
 
-    ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
+    ``scene``: the spec's scene if the caller has read it (``Study.load_scene``), else it is read
+    here: once for the whole study. ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
     a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
     (``trials.rrd``); ``figures``: draw the figures (``*.png``); a resume writes the outputs its
     study started with, whatever these say. ``jobs``: worker processes for the runs.
@@ -60,15 +61,15 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
         raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
                           f"give a StudySpec({study.name!r}, ...)")
-    scene = study.load_scene(spec.scene_path)
+    scene = study.load_scene(spec.scene_path) if scene is None else scene
     for name in study.needed_sections(spec):  # a scene without this study's section: said before the directory's refusal
         scene.section(name)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite, inputs=_input_files(spec, scene))
-        parts = study.parts(spec)
+        parts = study.parts(spec, scene)
         if not parts:
-            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
+            return _run_refinement(study, spec, scene, out, rrd, figures, jobs, quiet, resume, parallel_outputs)
         if saved is not None:  # every part writes the outputs the study started with: a part begun after the resume too
             rrd, figures = saved["rrd"], saved["figures"]
         else:
@@ -80,14 +81,15 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
             if resume and (where / "summary.json").is_file() and not (where / checkpoint.DIRECTORY).exists():
                 finished = read_summary(where / "summary.json")
                 assert isinstance(finished, Summary)
-                _check_finished_part(where, finished, study, study.build_setup(part), rrd)
+                _check_finished_part(where, finished, study, part, scene, rrd)
                 summaries.append(finished)
                 continue
             part_resume = resume and checkpoint.resumable(where)
             with OutputDirectory(where) as sub:
                 sub.prepare(part_resume, overwrite=True)
                 try:
-                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs))
+                    summaries.append(_run_refinement(study, part, scene, where, rrd, figures, jobs, quiet, part_resume,
+                                                     parallel_outputs))
                 except StudyInterrupted as interrupted:  # resume the whole study, not one part
                     raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         combined = study.combine(out, summaries, figures)
@@ -119,10 +121,10 @@ def _check_resume(out: Path, saved: dict, record: dict) -> None:
                           f"and the version of ctxreward that started it, or start again with --overwrite")
 
 
-def _check_finished_part(where: Path, finished: Summary, study: Study, setup: StudySetup, rrd: bool) -> None:
+def _check_finished_part(where: Path, finished: Summary, study: Study, spec: StudySpec, scene: Scene, rrd: bool) -> None:
     """Refuse to combine a part finished before a resume with parts made from other inputs, code or
     settings (a summary copied from another part or study, say), or one whose recording is gone."""
-    changed = finished_differences(finished, study, setup)
+    changed = finished_differences(finished, study, spec, scene)
     changed += ["its recording (trials.rrd is missing)"] if rrd and not (where / "trials.rrd").is_file() else []
     if changed:
         raise ResumeError(f"cannot resume: the finished part {where} differs from what the study would make now in "
@@ -130,12 +132,12 @@ def _check_finished_part(where: Path, finished: Summary, study: Study, setup: St
                           f"start again with --overwrite")
 
 
-def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
+def _run_refinement(study: Study, spec: StudySpec, scene: Scene, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
                     resume: bool, parallel_outputs: bool) -> Summary:
     start = time.perf_counter()
-    setup = study.build_setup(spec)
+    setup = study.build_setup(spec, scene)
     set_up = time.perf_counter()
-    record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, setup))
+    record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, spec, scene))
     settings = setup.settings
     chunks = max(1, min(jobs, settings.runs))
     if resume:
@@ -161,8 +163,8 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
     with StudySignals(workers) as signals, StudyOutputs(setup, out, rrd, log, parallel_outputs, figures) as outputs:
         if workers == 1:  # one process: the chunks one after the other (a resume with fewer --jobs than chunks)
             bar = None if quiet else tqdm(total=settings.iterations, desc=f"{spec.study} ({settings.runs} runs)", unit="it", leave=False)
-            results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run, None if log is None else log.part(part),
-                                 resume, setup=setup, stop=signals.stop, progress_bar=bar if len(parts) == 1 else None)
+            results = [run_chunk(setup, [sequences[i] for i in part], part, k, out, run, None if log is None else log.part(part),
+                                 resume, stop=signals.stop, progress_bar=bar if len(parts) == 1 else None)
                        for k, part in enumerate(parts)]
             if bar is not None:
                 bar.close()
@@ -170,7 +172,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
             try:
                 threads = max(1, thread_count() // workers)
                 results = Parallel(n_jobs=workers, verbose=0 if quiet else 5)(
-                    delayed(run_chunk_in_worker)(study, spec, [sequences[i] for i in part], part, k, out, run, log is not None,
+                    delayed(run_chunk_in_worker)(study, spec, scene, [sequences[i] for i in part], part, k, out, run, log is not None,
                                                   resume, threads, os.getpid())
                     for k, part in enumerate(parts)
                 )
@@ -178,8 +180,8 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
                     if log is not None and chunk.log is not None:
                         log.part(chunk.runs).fill(0, chunk.log.block(0, chunk.log.filled))
             except KeyboardInterrupt:
-                results = [run_chunk(study, spec, [sequences[i] for i in part], part, k, out, run,
-                                     None if log is None else log.part(part), resume, advance=False, setup=setup)
+                results = [run_chunk(setup, [sequences[i] for i in part], part, k, out, run,
+                                     None if log is None else log.part(part), resume, advance=False)
                            for k, part in enumerate(parts)]
         signals.defer()  # from here a signal waits until the outputs are complete
         result, done = merge(results)
@@ -189,7 +191,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
         outputs.write(result)
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
-        summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)
+        summary = summarize(setup, result, written - start, done, record["study_fields"], timings)
         write_summary(out, summary, figures)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)

@@ -1,6 +1,7 @@
 """Is this the same study? One record of what makes a study's numbers what they are, and one
 comparison, for a resume (run.json against the spec now), a generalisation's finished part and a
-sweep's finished cell (summary.json against the setup now).
+sweep's finished cell (summary.json against the spec and scene now). The record is made from the
+spec, its scene and the input files, without building the study's setup.
 
 A difference means the inputs, the code or a setting changed since the record was written (or the
 file is another study's): the resume is refused, the part refused, the cell run again.
@@ -11,10 +12,10 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from studies.outputs.results import summarize_hashes
 from studies.outputs.schema import Summary
-from studies.pipeline.provenance import package_version
-from studies.pipeline.setup import StudySetup
+from studies.pipeline.provenance import input_hashes, package_version
+from studies.pipeline.scene import Scene
+from studies.pipeline.setup import StudySpec
 from studies.study import Study
 
 # Every key of a provenance record, with what a difference in it means.
@@ -27,12 +28,12 @@ MEANINGS = {
 }
 
 
-def provenance(study: Study, setup: StudySetup) -> dict[str, Any]:
-    """The provenance record of the study ``setup`` builds, as JSON values (lists, not tuples)."""
-    spec, settings = setup.spec, setup.settings
+def provenance(study: Study, spec: StudySpec, scene: Scene) -> dict[str, Any]:
+    """The provenance record of the study ``spec`` makes of ``scene``, as JSON values (lists, not tuples)."""
+    settings = study.settings(spec, scene)
     record = {"study": spec.study, "seed": spec.seed, "runs": settings.runs, "iterations": settings.iterations,
-              "update_rule": settings.rule.settings(), **summarize_hashes(setup), "version": package_version(),
-              "study_fields": study.summary_fields(setup)}
+              "update_rule": settings.rule.settings(), **input_hashes(spec, scene), "version": package_version(),
+              "study_fields": study.summary_fields(spec, scene)}
     return json.loads(json.dumps(record))
 
 
@@ -48,7 +49,8 @@ def differences(recorded: dict[str, Any], now: dict[str, Any]) -> list[str]:
     return [meaning for key, meaning in MEANINGS.items() if recorded.get(key) != now.get(key)]
 
 
-def finished_differences(summary: Summary, study: Study, setup: StudySetup) -> list[str]:
-    """Why a finished study's ``summary`` is not the finished study ``setup`` would make now (empty: it is)."""
+def finished_differences(summary: Summary, study: Study, spec: StudySpec, scene: Scene) -> list[str]:
+    """Why a finished study's ``summary`` is not the finished study ``spec`` would make of ``scene``
+    now (empty: it is)."""
     unfinished = ["its iterations (it is partial)"] if summary.partial or summary.iterations_done != summary.iterations else []
-    return differences(of_summary(summary), provenance(study, setup)) + unfinished
+    return differences(of_summary(summary), provenance(study, spec, scene)) + unfinished

@@ -30,10 +30,11 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from studies.outputs.figures import pyplot, save_figure
-from studies.pipeline.problem import Problem
+from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.exploration import exploration_units
 from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.rule import PRESETS, parse_rule
+from studies.pipeline.scene import Scene
 from studies.outputs.results import summarize
 from studies.outputs.schema import strict_json
 from studies.pipeline.setup import StudySetup, StudySpec
@@ -78,9 +79,11 @@ def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> t
     settings = replace(setup.settings, rule=parse_rule(rule))
     refinement = Refinement(search_problem, settings, seeds)
     scores = np.empty((settings.runs, settings.iterations))
-    while not refinement.done:
-        trials = refinement.step()
-        scores[:, refinement.iteration - 1] = _scores(problem, trials, settings.rule.ranking.limits)
+
+    def score(iteration: int, trials: Evaluation) -> None:
+        scores[:, iteration] = _scores(problem, trials, settings.rule.ranking.limits)
+
+    refinement.run(score)
     return scores, refinement.search.best[0]
 
 
@@ -139,9 +142,9 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
     return int(reached[0]) + 1 if reached.size else None
 
 
-def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
-    """Every method of ``names`` on the scene of ``spec``: one table entry (JSON values) per method."""
-    setup = study.build_setup(spec)
+def compare_scene(study: Study, spec: StudySpec, scene: Scene, names: list[str], quiet: bool = True) -> dict:
+    """Every method of ``names`` on the ``scene`` of ``spec``: one table entry (JSON values) per method."""
+    setup = study.build_setup(spec, scene)
     problem, settings = setup.problem, setup.settings
     initial = problem.evaluate(problem.policy.encode()[None])
     initial_return = float(initial.returns[0])
@@ -184,12 +187,15 @@ def _claims(setup: StudySetup, initial, final, scores) -> dict:
 
 
 def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str] | None = None,
-                quiet: bool = False) -> dict:
-    """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png."""
+                quiet: bool = False, scenes: list[Scene] | None = None) -> dict:
+    """Compare the methods on every scene of ``specs`` (``scenes``: those scenes, if read already);
+    writes compare.json, compare.md and compare.png."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = names or default_methods()
-    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": [compare_scene(study, spec, names, quiet) for spec in specs]}
+    scenes = scenes or [study.load_scene(spec.scene_path) for spec in specs]
+    table: dict[str, Any] = {"study": study.name, "methods": names,
+                             "scenes": [compare_scene(study, spec, scene, names, quiet) for spec, scene in zip(specs, scenes)]}
     table["summary"] = summarize_scenes(table["scenes"])
     with deferred():  # the three files of one comparison, not a new compare.json beside an old compare.png
         atomic_write(out / "compare.json", strict_json(table, indent=2).encode())

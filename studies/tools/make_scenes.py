@@ -313,7 +313,7 @@ min_exploration = 0.01
 
 def _transferred(study, path: Path):
     """Setup and the transferred policy's evaluation (B = 1) of a study on a scene file."""
-    setup = study.build_setup(StudySpec(study.name, scene_path=path))
+    setup = study.setup(StudySpec(study.name, scene_path=path))
     problem = setup.problem
     return setup, problem.evaluate(problem.policy.encode()[None])
 

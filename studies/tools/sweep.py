@@ -33,11 +33,12 @@ from studies.runner import checkpoint
 from studies.runner.orphans import exit_with
 from studies.runner.run import StudyInterrupted, run_study
 from studies.runner.outdir import OutputDirectory
-from studies.pipeline.provenance import file_sha256
+from studies.pipeline.provenance import readable_sha256
 from studies.resources import chain
 from studies.runner.same_study import finished_differences
 from studies.errors import InputError, OptionError
 from studies.outputs.schema import Summary, read_summary
+from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySpec
 
 COLUMNS = (
@@ -52,15 +53,24 @@ def grid(study: str, scenes: list[Path], seeds: list[int], runs: list[int | None
     return [StudySpec(study, Path(scene), None, seed, r, i) for scene, seed, r, i in itertools.product(scenes, seeds, runs, iterations)]
 
 
-def cell_name(spec: StudySpec) -> str:
-    """``<study>_<scene>_seed<S>_runs<R>_it<I>_<hash>``: the hash covers the inputs' contents."""
+def scenes_of(specs: list[StudySpec], read: list[Scene] | None = None) -> list[Scene]:
+    """The scene of each spec, each file read once (``read``: scenes read already)."""
+    by_path = {scene.path: scene for scene in read or []}
+    for spec in specs:
+        path = Path(spec.scene_path).resolve()
+        if path not in by_path:
+            by_path[path] = registry.get(spec.study).load_scene(path)
+    return [by_path[Path(spec.scene_path).resolve()] for spec in specs]
+
+
+def cell_name(spec: StudySpec, scene: Scene) -> str:
+    """``<study>_<scene>_seed<S>_runs<R>_it<I>_<hash>``: the hash covers the inputs' contents (``scene``: the spec's)."""
     runs = "default" if spec.runs is None else spec.runs
     iterations = "default" if spec.iterations is None else spec.iterations
     study = registry.get(spec.study)
-    scene = study.load_scene(spec.scene_path)
     demo = spec.demo_file(scene)
     key = hashlib.sha256()
-    for part in (scene.sha256, file_sha256(demo) if demo.is_file() else "",
+    for part in (scene.sha256, readable_sha256(demo) or "",
                  json.dumps([spec.study, spec.seed, spec.runs, spec.iterations, spec.reward_components, spec.rule_label,
                              study.options_record(spec.options)], default=str)):
         key.update(part.encode())
@@ -68,7 +78,7 @@ def cell_name(spec: StudySpec) -> str:
     return f"{spec.study}_{stem}_seed{spec.seed}_runs{runs}_it{iterations}_{key.hexdigest()[:10]}"
 
 
-def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, str]:
+def finished_summary(directory: Path, spec: StudySpec, scene: Scene) -> tuple[Summary | None, str]:
     """A cell's finished summary, or None with the reason it must run (again): damaged or edited
     (its digest), or made with anything other than what the cell would use now (``studies.runner.same_study``:
     another cell's copy, another rule, demonstration, URDF, lock, or other code)."""
@@ -83,25 +93,24 @@ def finished_summary(directory: Path, spec: StudySpec) -> tuple[Summary | None, 
         return None, f"its summary.json is damaged ({type(error).__name__}: {str(error)[:200]})"
     if summary.partial:
         return None, ""
-    study = registry.get(spec.study)
-    differ = finished_differences(summary, study, study.build_setup(spec))
+    differ = finished_differences(summary, registry.get(spec.study), spec, scene)
     if differ:
         return None, f"its summary.json was made with other settings than this cell's ({', '.join(differ)})"
     return summary, ""
 
 
-def run_cell(spec: StudySpec, out: Path, rrd: bool, figures: bool = True) -> dict:
-    """One study of the grid (in whatever process joblib or Dask gives it): its headline row; a
-    failure is reported in the row's ``error``, not raised."""
-    directory = Path(out) / cell_name(spec)
+def run_cell(spec: StudySpec, scene: Scene, out: Path, rrd: bool, figures: bool = True) -> dict:
+    """One study of the grid (in whatever process joblib or Dask gives it), of ``scene``: its headline
+    row; a failure is reported in the row's ``error``, not raised."""
+    directory = Path(out) / cell_name(spec, scene)
     try:
-        summary, again = finished_summary(directory, spec)
+        summary, again = finished_summary(directory, spec, scene)
         if summary is not None:
             return headline_row(summary, directory)
         if again:
             print(f"sweep: running {directory.name} again: {again}")
         resume = not again and checkpoint.resumable(directory)  # an interrupted cell continues
-        result = run_study(registry.get(spec.study), spec, directory, rrd=rrd, figures=figures, quiet=True, resume=resume, overwrite=not resume)
+        result = run_study(registry.get(spec.study), spec, directory, scene=scene, rrd=rrd, figures=figures, quiet=True, resume=resume, overwrite=not resume)
     except StudyInterrupted:  # the sweep was asked to stop
         raise
     except Exception as error:  # one failing cell must not stop the others
@@ -111,10 +120,10 @@ def run_cell(spec: StudySpec, out: Path, rrd: bool, figures: bool = True) -> dic
     return headline_row(result, directory)
 
 
-def _run_cell_in_worker(spec: StudySpec, out: Path, rrd: bool, figures: bool, parent: int) -> dict:
+def _run_cell_in_worker(spec: StudySpec, scene: Scene, out: Path, rrd: bool, figures: bool, parent: int) -> dict:
     """:func:`run_cell` where joblib runs it: a local worker exits as soon as the sweep's process is gone."""
     exit_with(parent)
-    return run_cell(spec, out, rrd, figures)
+    return run_cell(spec, scene, out, rrd, figures)
 
 
 def headline_row(summary: Summary, directory: Path) -> dict:
@@ -157,17 +166,20 @@ def connect(scheduler: str, seconds: float = 10.0):
 
 
 def run_sweep(specs: list[StudySpec], out: Path, jobs: int = 1, scheduler: str | None = None, rrd: bool = False,
-              figures: bool = True, quiet: bool = False) -> list[dict]:
-    """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write the table."""
+              figures: bool = True, quiet: bool = False, scenes: list[Scene] | None = None) -> list[dict]:
+    """Run every study (``jobs`` local processes, or every worker of the Dask ``scheduler``) and write
+    the table. ``scenes``: the specs' scenes, if read already (each file is read once)."""
     out = Path(out)
+    cells = list(zip(specs, scenes_of(specs, scenes)))
     first: dict[str, StudySpec] = {}
-    for spec in specs:  # the same study twice would be one cell, run by two workers at once
-        other = first.setdefault(cell_name(spec), spec)
+    for spec, scene in cells:  # the same study twice would be one cell, run by two workers at once
+        name = cell_name(spec, scene)
+        other = first.setdefault(name, spec)
         if other is not spec:
-            raise OptionError(f"the sweep holds the same study twice, cell {cell_name(spec)}: {other.scene_path} and "
+            raise OptionError(f"the sweep holds the same study twice, cell {name}: {other.scene_path} and "
                               f"{spec.scene_path} are the same scene; give each scene once")
     with OutputDirectory(out):
-        return _run_cells(specs, out, jobs, scheduler, rrd, figures, quiet)
+        return _run_cells(cells, out, jobs, scheduler, rrd, figures, quiet)
 
 
 WORKERS_WAIT = 10.0  # s: how long a sweep waits for a scheduler's first worker
@@ -178,13 +190,13 @@ class ClusterError(InputError):
     what to do; the finished cells are kept."""
 
 
-def _run_cells(specs: list[StudySpec], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
+def _run_cells(cells: list[tuple[StudySpec, Scene]], out: Path, jobs: int, scheduler: str | None, rrd: bool, figures: bool,
                quiet: bool) -> list[dict]:
-    tasks = (delayed(_run_cell_in_worker)(spec, out, rrd, figures, os.getpid()) for spec in specs)
+    tasks = (delayed(_run_cell_in_worker)(spec, scene, out, rrd, figures, os.getpid()) for spec, scene in cells)
     if scheduler is None:
-        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), len(specs), quiet)
+        rows = _gathered(Parallel(n_jobs=jobs, return_as="generator")(tasks), len(cells), quiet)
     else:
-        rows = _run_on_cluster(tasks, len(specs), scheduler, quiet)
+        rows = _run_on_cluster(tasks, len(cells), scheduler, quiet)
     write_table(rows, out)
     return rows
 
