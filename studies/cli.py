@@ -83,22 +83,7 @@ def _repeated(values: list):
 _positive_int = Setting("count", 1, 1_000_000).argument  # --jobs, --rollouts, --restarts
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _step(text: str) -> float:
-    """CMA-ES's initial step: a positive number in [1e-6, 10] (rest lengths and durations)."""
-    value = _positive_float(text)
-    if not 1e-6 <= value <= 10:
-        raise argparse.ArgumentTypeError(f"expected a step in [1e-6, 10] rest lengths, got {text!r}")
-    return value
+_step = Setting("step", 1e-6, 10, integer=False, unit="rest lengths").argument  # CMA-ES's initial step (probe --step)
 
 
 def _frame(text: str) -> str:

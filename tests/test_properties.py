@@ -19,7 +19,10 @@ from studies.pipeline.scene import DEFAULT_SCENE
 
 DEMO = DEFAULT_SCENE.parent.parent / "data" / "wam_demo.csv"
 
-EXAMPLES = settings(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # capsys: read per example
+# Each example runs a whole (small) study through the command line: a quarter of the profile's examples
+# (10 of the repeatable 40; HYPOTHESIS_PROFILE=wide still searches 75 new ones per property).
+EXAMPLES = settings(deadline=None, max_examples=max(10, settings.default.max_examples // 4),
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # capsys: read per example
 
 
 # --- values -----------------------------------------------------------------------------------
