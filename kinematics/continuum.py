@@ -282,37 +282,22 @@ class ContinuumRobot(TargetRobot):
         return module, float(s) - module
 
     # ------------------------------------------------------------------ public evaluation
-    def tip_position(self, q: np.ndarray) -> np.ndarray:
-        """Tip position y, (3,) or (B, 3) metres."""
-        return self._function(("tip",))(self.check_configuration(q))[0]
-
-    def tip_rotation(self, q: np.ndarray) -> np.ndarray:
-        """Tip rotation R_0n, (3, 3) or (B, 3, 3)."""
-        return self._function(("tip",))(self.check_configuration(q))[1]
-
     def task(self, q: np.ndarray) -> np.ndarray:
         """Task vector W = [y, θ1, θ2], (5,) or (B, 5): metres and radians."""
-        return self._function(("task",))(self.check_configuration(q))[0]
+        return self.task_and_jacobian(q)[0]
 
     def task_jacobian(self, q: np.ndarray) -> np.ndarray:
         """Exact dW/dq, (5, 3n) or (B, 5, 3n)."""
-        return self._function(("task",))(self.check_configuration(q))[1]
+        return self.task_and_jacobian(q)[1]
 
     def task_and_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """W and dW/dq from one evaluation (the fast path of loops that need both)."""
         W, J = self._function(("task",))(self.check_configuration(q))
         return W, J
 
-    def point(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
-        """Backbone point at arc parameter s ∈ [0, n] (s = n: the tip), (3,) or (B, 3)."""
-        return self.point_and_jacobian(q, s)[0]
-
-    def point_jacobian(self, q: np.ndarray, s: BodyPoint) -> np.ndarray:
-        """Exact d point(q, s)/dq, (3, 3n) or (B, 3, 3n)."""
-        return self.point_and_jacobian(q, s)[1]
-
     def point_and_jacobian(self, q: np.ndarray, s: BodyPoint) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`point` and :meth:`point_jacobian` from one evaluation."""
+        """The backbone point at arc parameter s ∈ [0, n] (s = n: the tip), (3,) or (B, 3), and its
+        exact Jacobian, (3, 3n) or (B, 3, 3n), from one evaluation."""
         module, fraction = self._check_arc(self._arc_parameter(s))
         point, jacobian = self._function(("point", module))(self.check_configuration(q), fraction)
         return point, jacobian

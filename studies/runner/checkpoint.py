@@ -140,19 +140,12 @@ def spec_record(spec: StudySpec, options: dict[str, Any], provenance: dict[str, 
     """run.json: what is needed to resume: the spec, with the study's own ``options`` as JSON
     values, and its ``provenance`` (``studies.runner.same_study``: the settled runs, iterations and
     rule, the input hashes, the code) that a resume checks."""
-    record = {
-        "study": spec.study,
-        "scene": str(Path(spec.scene_path).resolve()),
-        "demo": None if spec.demo_path is None else str(Path(spec.demo_path).resolve()),
-        "seed": spec.seed,
-        "runs": spec.runs,
-        "iterations": spec.iterations,
-        "reward_components": spec.reward_components,
-        "urdf": None if spec.urdf is None else str(Path(spec.urdf).resolve()),
-        "tool_frame": spec.tool_frame,
-        "rule": spec.rule_label,
-        "options": options,
-    }
+    def resolved(path: Path | None) -> str | None:
+        return None if path is None else str(Path(path).resolve())
+
+    record = {"study": spec.study, "scene": resolved(spec.scene_path), "demo": resolved(spec.demo_path), "seed": spec.seed,
+              "runs": spec.runs, "iterations": spec.iterations, "reward_components": spec.reward_components,
+              "urdf": resolved(spec.urdf), "tool_frame": spec.tool_frame, "rule": spec.rule_label, "options": options}
     if provenance is not None:
         record.update(provenance, rule=provenance["update_rule"]["label"])
     return record
@@ -213,17 +206,14 @@ RECORD_TYPES = {  # what a study writes in run.json, key by key
 }
 
 
-RECORD_KEYS = ("study", "scene", "demo", "seed", "runs", "iterations", "reward_components", "urdf", "tool_frame", "rule", "options",
-               "rrd", "figures", "digest")
+RECORD_KEYS = (*(key for key in RECORD_TYPES if key not in ("chunks", "study_id")), "digest")  # (a study of parts writes
+# no chunks and no study id at its top: its parts do)
 
 
 def spec_from_record(record: dict, options: Any) -> StudySpec:
     """The StudySpec of a run.json, with the study's options already read back."""
-    return StudySpec(
-        record["study"], Path(record["scene"]), None if record["demo"] is None else Path(record["demo"]), record["seed"],
-        record["runs"], record["iterations"], record["reward_components"],
-        None if record["urdf"] is None else Path(record["urdf"]), record["tool_frame"], options, record["rule"],
-    )
+    return StudySpec(record["study"], record["scene"], record["demo"], record["seed"], record["runs"], record["iterations"],
+                     record["reward_components"], record["urdf"], record["tool_frame"], options, record["rule"])  # (paths: made Path by the spec)
 
 
 def clear(out: Path) -> None:
