@@ -115,20 +115,22 @@ class Refinement:
         return trials
 
     def run(self, trials: Callable[[int, Evaluation], None] | None = None,
-            checkpoint: Callable[[Progress, int], None] | None = None, checkpoint_every: int = 25,
+            checkpoint: Callable[[Progress, int], None] | None = None, checkpoint_every: int | None = None,
             stop: Callable[[], bool] | None = None) -> None:
         """Iterate until every iteration is done or ``stop()`` says to stop (it is asked before each).
 
         ``trials(iteration, evaluation)`` is told the trials of each iteration as it ends;
         ``checkpoint(progress, since)`` is given the progress every ``checkpoint_every`` iterations
-        and once more when the loop ends, with ``since``, the iteration of the one before it (the
-        iterations [since, progress.iteration) are new); not when no iteration was done."""
+        (None: never in between) and once more when the loop ends, with ``since``, the iteration of
+        the one before it (the iterations [since, progress.iteration) are new); not when no
+        iteration was done."""
         saved = self.iteration
         while not self.done and not (stop is not None and stop()):
             evaluation = self.step()
             if trials is not None:
                 trials(self.iteration - 1, evaluation)
-            if checkpoint is not None and self.iteration - saved >= checkpoint_every and not self.done:
+            if (checkpoint is not None and checkpoint_every is not None and self.iteration - saved >= checkpoint_every
+                    and not self.done):
                 checkpoint(self.progress(), saved)
                 saved = self.iteration
         if checkpoint is not None and self.iteration > saved:
