@@ -50,8 +50,9 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, scene: Scene | None =
     """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
 
     ``scene``: the spec's scene if the caller has read it (``Study.load_scene``), else it is read
-    here: once for the whole study. ``out`` is locked while the study writes. ``resume``: continue the interrupted study there; else
-    a new study needs ``out`` empty, or ``overwrite`` to clear it first. ``rrd``: record every trial
+    here: once for the whole study. ``out`` is locked while the study writes. ``resume``: continue
+    the interrupted study there; else a new study needs ``out`` empty, or ``overwrite`` to clear it
+    first. ``rrd``: record every trial
     (``trials.rrd``); ``figures``: draw the figures (``*.png``); a resume writes the outputs its
     study started with, whatever these say. ``jobs``: worker processes for the runs.
     ``parallel_outputs``: write the recording and figures in a helper process forked before the
