@@ -109,8 +109,18 @@ def snapshot(directory):
     return sorted((str(p.relative_to(directory)), p.stat().st_size, p.stat().st_mtime_ns) for p in directory.rglob("*") if p.name != ".ctxreward.lock")
 
 
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """summary.json of the study that ``start_study`` runs, uninterrupted (the same for every signal and --jobs)."""
+    reference = tmp_path_factory.mktemp("straight") / "reference"
+    process = start_study(reference, "--no-rrd", "--no-figures")
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 0, stderr
+    return json.loads((reference / "summary.json").read_text())
+
+
 @pytest.mark.parametrize("sig, jobs", [(signal.SIGTERM, "1"), (signal.SIGINT, "2")])
-def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, capsys, sig, jobs):
+def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, capsys, sig, jobs, straight):
     out = tmp_path / "interrupted"
     process = start_study(out, "--jobs", jobs, "--no-figures")  # (the resume keeps to it)
     # well past the first checkpoint (what a fixed sleep used to hope for): the resume then reads more than
@@ -143,11 +153,7 @@ def test_interrupted_study_is_valid_and_resumes_to_the_same_numbers(tmp_path, ca
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0, resumed.stderr
     assert resumed.stdout.splitlines()[-1] == f"results in {out}/"  # where the resumed study is, not results/tip/
-    reference = tmp_path / "reference"
-    straight = start_study(reference, "--no-rrd", "--no-figures")
-    straight.communicate(timeout=120)
-    assert straight.returncode == 0
-    a, b = (json.loads((d / "summary.json").read_text()) for d in (out, reference))
+    a, b = json.loads((out / "summary.json").read_text()), straight
     assert a["partial"] is False and a["iterations_done"] == ITERATIONS
     for key in ("return", "viapoint_distance", "contact_free", "claims"):
         assert a[key] == b[key]

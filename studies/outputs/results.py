@@ -4,7 +4,6 @@ returns.png, rewards.png."""
 from __future__ import annotations
 
 import tempfile
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -15,22 +14,15 @@ from studies.outputs import figures
 from studies.outputs.figures import plot_motion, plot_policy, plot_returns, plot_rewards
 from studies.outputs.io import Helpers, Task
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, RELEVANCE_THRESHOLD
-from studies.pipeline.provenance import input_hashes
+from studies.pipeline.provenance import input_hashes, package_version
 from studies.outputs.trial_log import TrialLog
 from studies.pipeline.refinement import RefinementResult
 from studies.outputs.schema import Claims, ContactFree, ModuleStretch, Returns, Summary, ViapointDistance
 from studies.pipeline.setup import StudySetup
 
 
-
 def package_versions() -> dict[str, str]:
-    versions = {}
-    for name in ("ctxreward", "casadi", "pin", "rerun-sdk", "numpy", "scikit-learn"):
-        try:
-            versions[name] = version(name)
-        except PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
+    return {name: package_version(name) for name in ("ctxreward", "casadi", "pin", "rerun-sdk", "numpy", "scikit-learn")}
 
 
 def _finite(value) -> float | None:

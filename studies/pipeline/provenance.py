@@ -46,9 +46,10 @@ def input_hashes(spec: StudySpec, scene: Scene) -> dict[str, str | None]:
             "robot_urdf_sha256": robot_urdf_sha256(scene), "source_sha256": source_fingerprint()}
 
 
-def package_version() -> str:
+def package_version(name: str = "ctxreward") -> str:
+    """An installed package's version (summary.json's ``versions``; ctxreward's is provenance)."""
     try:
-        return version("ctxreward")
+        return version(name)
     except PackageNotFoundError:
         return "not installed"
 

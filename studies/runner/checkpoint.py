@@ -33,8 +33,6 @@ from studies.pipeline.refinement import Progress
 from studies.pipeline.settings import ITERATIONS, REWARD_COMPONENTS, RUNS, SEED
 from studies.pipeline.setup import StudySpec
 
-
-
 DAMAGED = (pickle.UnpicklingError, EOFError, TypeError, ValueError, KeyError, OSError, AttributeError,
            zipfile.BadZipFile, RecursionError)  # what a damaged file raises
 
