@@ -64,3 +64,10 @@ def test_a_resume_is_refused_naming_what_changed(finished, tmp_path):
         _check_resume(tmp_path, {**record, "update_rule": {**record["update_rule"], "beta": 1.0}}, record)
     with pytest.raises(ResumeError, match=r"lacks \['study_fields'\]"):
         _check_resume(tmp_path, {k: v for k, v in record.items() if k != "study_fields"}, record)
+
+
+def test_an_input_gone_since_the_study_finished_is_a_difference_not_a_crash(finished, tmp_path):
+    """A finished part's demonstration or URDF removed before the resume: the part differs (one line), no traceback."""
+    study, summary, scene = finished
+    assert finished_differences(summary, study, SPEC.with_(demo_path=tmp_path / "gone.csv"), scene) == [MEANINGS["demo_sha256"]]
+    assert finished_differences(summary, study, SPEC.with_(urdf=tmp_path / "gone.urdf"), scene) == [MEANINGS["urdf_sha256"]]

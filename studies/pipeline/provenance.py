@@ -1,7 +1,7 @@
-"""What produced a study's numbers besides its scene and demonstration: the demonstrator's URDF and
-an arm's (the target robot's),
-the package's version and a fingerprint of its source. run.json and summary.json record them; a
-resume refuses, and a sweep runs a cell again, when they differ from the running code's."""
+"""What produced a study's numbers besides its settings: the hashes of its scene, demonstration,
+the demonstrator's URDF and an arm's (the target robot's), the package's version and a fingerprint
+of its source. run.json and summary.json record them; a resume refuses, and a sweep runs a cell
+again, when they differ from the running code's."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 from kinematics.wam_urdf import URDF_PATH
 from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySpec
+
 
 def file_sha256(path: Path) -> str:
     """sha256 of a file's contents."""
@@ -28,22 +29,14 @@ def readable_sha256(path: Path) -> str | None:
         return None
 
 
-def urdf_sha256(spec: StudySpec) -> str | None:
-    """sha256 of the demonstrator's URDF (the spec's, or the shipped WAM)."""
-    return readable_sha256(Path(spec.urdf) if spec.urdf is not None else URDF_PATH)
-
-
-def robot_urdf_sha256(scene: Scene) -> str | None:
-    """sha256 of the target robot's URDF (an arm's ``[robot] urdf``), or None for a continuum robot."""
-    return None if scene.robot.urdf is None else file_sha256(scene.robot.urdf)
-
-
 def input_hashes(spec: StudySpec, scene: Scene) -> dict[str, str | None]:
-    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF,
-    the target arm's URDF (None: a continuum robot) and the package's source, everything that
-    determines the numbers besides the settings."""
-    return {"scene_sha256": scene.sha256, "demo_sha256": readable_sha256(spec.demo_file(scene)), "urdf_sha256": urdf_sha256(spec),
-            "robot_urdf_sha256": robot_urdf_sha256(scene), "source_sha256": source_fingerprint()}
+    """summary.json's ``hashes``: the sha256 of the scene, the demonstration, the demonstrator's URDF
+    (the spec's, or the shipped WAM), the target arm's URDF (``[robot] urdf``; None: a continuum
+    robot) and the package's source, everything that determines the numbers besides the settings."""
+    return {"scene_sha256": scene.sha256, "demo_sha256": readable_sha256(spec.demo_file(scene)),
+            "urdf_sha256": readable_sha256(Path(spec.urdf) if spec.urdf is not None else URDF_PATH),
+            "robot_urdf_sha256": None if scene.robot.urdf is None else file_sha256(scene.robot.urdf),
+            "source_sha256": source_fingerprint()}
 
 
 def package_version(name: str = "ctxreward") -> str:
