@@ -102,6 +102,10 @@ class Refinement:
     def done(self) -> bool:
         return self.iteration >= self.settings.iterations
 
+    def sampling_mean(self) -> Evaluation:
+        """The rollout of every run's Θ̂ (eq. 3), the mean the next :meth:`step` samples its trials around."""
+        return self.problem.evaluate(self.search.mean, self.threads)
+
     def step(self) -> Evaluation:
         """One iteration: sample a policy per run, roll it out, update each run (eq. 3)."""
         thetas = self.search.ask()
@@ -116,16 +120,19 @@ class Refinement:
 
     def run(self, trials: Callable[[int, Evaluation], None] | None = None,
             checkpoint: Callable[[Progress, int], None] | None = None, checkpoint_every: int | None = None,
-            stop: Callable[[], bool] | None = None) -> None:
+            stop: Callable[[], bool] | None = None, before: Callable[[int], None] | None = None) -> None:
         """Iterate until every iteration is done or ``stop()`` says to stop (it is asked before each).
 
-        ``trials(iteration, evaluation)`` is told the trials of each iteration as it ends;
-        ``checkpoint(progress, since)`` is given the progress every ``checkpoint_every`` iterations
-        (None: never in between) and once more when the loop ends, with ``since``, the iteration of
-        the one before it (the iterations [since, progress.iteration) are new); not when no
-        iteration was done."""
+        ``before(iteration)`` is called as each iteration begins (the search's Θ̂ is the one its
+        trials are sampled around); ``trials(iteration, evaluation)`` is told the trials of each
+        iteration as it ends; ``checkpoint(progress, since)`` is given the progress every
+        ``checkpoint_every`` iterations (None: never in between) and once more when the loop ends,
+        with ``since``, the iteration of the one before it (the iterations [since,
+        progress.iteration) are new); not when no iteration was done."""
         saved = self.iteration
         while not self.done and not (stop is not None and stop()):
+            if before is not None:
+                before(self.iteration)
             evaluation = self.step()
             if trials is not None:
                 trials(self.iteration - 1, evaluation)

@@ -46,6 +46,10 @@ def run_chunk(setup: StudySetup, sequences: list[np.random.SeedSequence], runs: 
     if progress_bar is not None:
         progress_bar.update(refinement.iteration)
 
+    def mean(iteration: int) -> None:  # (the log keeps the sampling mean of some iterations)
+        if log is not None and log.wants_mean(iteration):
+            log.add_mean(iteration, refinement.sampling_mean().tracked)
+
     def record(iteration: int, trials: Evaluation) -> None:
         if log is not None:
             log.add(iteration, trials, problem.body(trials, log.snapshot_steps))
@@ -53,8 +57,8 @@ def run_chunk(setup: StudySetup, sequences: list[np.random.SeedSequence], runs: 
             progress_bar.update(1)
 
     if advance:
-        refinement.run(record, lambda progress, since: saved.save(progress, log, since, run), CHECKPOINT_EVERY,
-                       None if stop is None else stop.is_set)
+        refinement.run(trials=record, checkpoint=lambda progress, since: saved.save(progress, log, since, run),
+                       checkpoint_every=CHECKPOINT_EVERY, stop=None if stop is None else stop.is_set, before=mean)
     return ChunkResult(np.asarray(runs), refinement.result(), log, refinement.iteration)
 
 
