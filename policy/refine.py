@@ -241,10 +241,10 @@ class RewardWeightedEM:
         self._factor: np.ndarray | None = None  # Cholesky factors of the covariances, kept where they did not change
         self.elite_thetas = np.zeros((runs, blocks, self.n_best, self.block_dim))
         self.elite_returns = np.full((runs, blocks, self.n_best), -np.inf)
-        self.elite_feasible = np.zeros((runs, blocks, self.n_best), dtype=bool)
+        self.elite_feasible = np.zeros((runs, blocks, self.n_best), dtype=np.int64)  # feasibility tiers (tell's ``feasible``)
         self.best_theta = self.mean.copy()
         self.best_return = np.full(runs, -np.inf)
-        self.best_feasible = np.zeros(runs, dtype=bool)
+        self.best_feasible = np.zeros(runs, dtype=np.int64)
         self.rngs = _spawn(seeds, runs)
         self.iterations = 0
         # mirrored sampling: each run's last exploration step per phase, and whether the next trial mirrors it
@@ -301,7 +301,8 @@ class RewardWeightedEM:
         A per-phase search also needs ``phase_returns`` (B, K): each phase's share of the return.
         ``feasible`` (B,) bool, default all: an infeasible policy ranks below every feasible one,
         whatever its return (among the elites and as a run's best), so it is kept only while fewer
-        feasible policies are known; with every policy feasible, this is eq. 3 exactly."""
+        feasible policies are known; with every policy feasible, this is eq. 3 exactly. Non-negative
+        integers instead are tiers of feasibility: a policy ranks below every one of a higher tier."""
         thetas = np.asarray(thetas, dtype=float)
         returns = np.asarray(returns, dtype=float)
         if thetas.shape != (self.runs, self.dim) or returns.shape != (self.runs,):
@@ -322,18 +323,21 @@ class RewardWeightedEM:
                 f"returns must be finite{' and non-negative (eq. 3 weighs by them)' if self.options.weighting == 'proportional' else ''}; "
                 f"run {run} got {returns[run]} ({ranking[run].tolist()} per phase)"
             )
-        feasible = np.ones(self.runs, dtype=bool) if feasible is None else np.asarray(feasible, dtype=bool)
-        if feasible.shape != (self.runs,):
-            raise ValueError(f"feasible must be ({self.runs},) booleans, got shape {feasible.shape}")
+        feasible = np.ones(self.runs, dtype=np.int64) if feasible is None else np.asarray(feasible)
+        if feasible.shape != (self.runs,) or not (feasible.dtype == bool or np.issubdtype(feasible.dtype, np.integer)) \
+                or np.any(feasible < 0):
+            raise ValueError(f"feasible must be ({self.runs},) booleans or non-negative integer tiers, got "
+                             f"{feasible.dtype} of shape {feasible.shape}")
+        feasible = feasible.astype(np.int64)
         improved = (feasible > self.best_feasible) | ((feasible == self.best_feasible) & (returns > self.best_return))
         self.best_theta[improved], self.best_return[improved] = thetas[improved], returns[improved]
-        self.best_feasible |= feasible
+        self.best_feasible = np.maximum(self.best_feasible, feasible)
         blocks = thetas.reshape(self.runs, self.blocks, 1, self.block_dim)
         all_thetas = np.concatenate([self.elite_thetas, blocks], axis=2)
         all_returns = np.concatenate([self.elite_returns, ranking[:, :, None]], axis=2)
         all_feasible = np.concatenate([self.elite_feasible, np.broadcast_to(feasible[:, None, None], (self.runs, self.blocks, 1))], axis=2)
-        # feasible first, then by return; a stable sort, so with every trial feasible it is eq. 3's order
-        order = np.lexsort((-all_returns, ~all_feasible), axis=2)[:, :, : self.n_best]
+        # the highest tier first, then by return; a stable sort, so with every trial feasible it is eq. 3's order
+        order = np.lexsort((-all_returns, -all_feasible), axis=2)[:, :, : self.n_best]
         self.elite_returns = np.take_along_axis(all_returns, order, axis=2)
         self.elite_thetas = np.take_along_axis(all_thetas, order[..., None], axis=2)
         self.elite_feasible = np.take_along_axis(all_feasible, order, axis=2)

@@ -36,6 +36,37 @@ def test_the_symbolic_arc_length_is_the_arc_of_each_module():
     np.testing.assert_allclose(robot.module_lengths(np.array([2 * r, 0, 1e-15] * 3)), np.pi * r, rtol=1e-9)
 
 
+def test_feasibility_tiers_rank_before_returns_and_two_tiers_are_the_booleans():
+    """Trials told with tiers 0, 1, 2 (the lower the tier, the larger its return): the elites are
+    ordered by tier, then by return, and a run's best is of the highest tier it has seen; told as
+    booleans, a search goes exactly as one told the tiers 0 and 1."""
+    rng = np.random.default_rng(1)
+    make = lambda: RewardWeightedEM(np.zeros(3), initial_std=np.ones(3), min_std=0.1 * np.ones(3), n_best=4,  # noqa: E731
+                                    runs=2, seeds=3)
+    search, as_booleans, as_integers = make(), make(), make()
+    seen = np.zeros(2, dtype=int)  # the highest tier told so far, per run
+    for _ in range(25):
+        thetas = search.ask()
+        tiers = rng.integers(0, 3, size=2)
+        search.tell(thetas, rng.uniform(0, 1, size=2) + 10.0 * (2 - tiers), feasible=tiers)
+        seen = np.maximum(seen, tiers)
+        for run in range(2):
+            kept_tiers, kept_returns = search.elite_feasible[run, 0], search.elite_returns[run, 0]
+            assert list(kept_tiers) == sorted(kept_tiers, reverse=True)
+            for tier in set(kept_tiers):
+                told = kept_returns[(kept_tiers == tier) & np.isfinite(kept_returns)]  # (empty slots: −inf)
+                assert np.all(np.diff(told) <= 0)
+        np.testing.assert_array_equal(search.best_feasible, seen)
+        flags = rng.random(2) < 0.5
+        returns = rng.uniform(0, 1, size=2) + 5.0 * ~flags
+        for other, feasible in ((as_booleans, flags), (as_integers, flags.astype(int))):
+            other.tell(other.ask(), returns, feasible=feasible)
+    np.testing.assert_array_equal(as_booleans.mean, as_integers.mean)
+    np.testing.assert_array_equal(as_booleans.best[0], as_integers.best[0])
+    with pytest.raises(ValueError, match="non-negative integer tiers"):
+        search.tell(search.ask(), np.ones(2), feasible=np.array([-1, 1]))
+
+
 def test_an_infeasible_trial_never_outranks_a_feasible_one():
     rng = np.random.default_rng(0)
     search = RewardWeightedEM(np.zeros(4), initial_std=np.ones(4), min_std=0.1 * np.ones(4), n_best=3, runs=2, seeds=1)
@@ -51,7 +82,7 @@ def test_an_infeasible_trial_never_outranks_a_feasible_one():
             returns_in = search.elite_returns[run, 0]
             # feasible first; an infeasible elite only where fewer than M feasible trials are known
             assert list(elites) == sorted(elites, reverse=True)
-            assert np.all(np.diff(returns_in[elites]) <= 0)
+            assert np.all(np.diff(returns_in[elites.astype(bool)]) <= 0)
         assert np.all(search.best_feasible)
         assert np.all(search.best[1] >= best_before) and np.all(search.best[1] < 10)  # never an infeasible best
     with pytest.raises(ValueError, match=r"feasible must be \(2,\) booleans"):

@@ -194,8 +194,9 @@ def test_the_command_line_takes_a_rule_with_options_and_refuses_a_bad_one(tmp_pa
 
 def test_contact_as_feasibility_marks_exactly_the_trials_whose_body_touches_the_obstacle():
     """``contact=true``: a trial is feasible only where the body clears the obstacle at every step,
-    counted from the polyline's distances by ``Problem.contact_free`` (a second implementation), and
-    within the limits as before; without either option every trial may be preferred (eq. 3)."""
+    counted from the polyline's distances by ``Problem.contact_free`` (a second implementation); with
+    the limits too, in three tiers (contact-free within the limits, in contact within them, beyond
+    them); without either option every trial may be preferred (eq. 3)."""
     from studies import registry
     from studies.pipeline.setup import StudySpec
 
@@ -206,7 +207,8 @@ def test_contact_as_feasibility_marks_exactly_the_trials_whose_body_touches_the_
     free = problem.contact_free(problem.body(trials))
     assert 0 < free.sum() < len(free)  # some trials touch the obstacle (the transferred body does): both cases
     within = problem.within_limits(trials)
-    assert list(Ranking(contact=True).feasible(problem, trials)) == list(free & within)
+    tiers = [2 if f and w else 1 if w else 0 for f, w in zip(free, within)]  # contact-free, in contact, beyond the limits
+    assert list(Ranking(contact=True).feasible(problem, trials)) == tiers
     assert list(Ranking(contact=True, limits=False).feasible(problem, trials)) == list(free)
     assert list(Ranking().feasible(problem, trials)) == list(within)
     assert Ranking(limits=False).feasible(problem, trials) is None

@@ -74,7 +74,9 @@ class Ranking:
         ``feasible``). False: the limits are ignored, as in the paper.
     contact : True: a trial whose body touches an obstacle at any step (an obstacle candidate's reward
         is 0 at some step) is infeasible in the same way, below every contact-free trial whatever its
-        value. False: contact only lowers the return through the obstacle candidate (eq. 3).
+        value; with ``limits`` too, a trial in contact within the limits still ranks above one beyond
+        them (:meth:`feasible`'s tiers). False: contact only lowers the return through the obstacle
+        candidate (eq. 3).
     """
 
     relative: bool = False
@@ -100,16 +102,17 @@ class Ranking:
                 raise ValueError(f"{name} adds terms to the relative credit: it needs relative = true")
 
     def feasible(self, problem: Problem, trials: Evaluation) -> np.ndarray | None:
-        """Which trials (B,) the search may prefer: those within the robot's limits (``limits``) and
-        free of contact (``contact``), or None (all)."""
+        """How feasible each trial (B,) is, for the search to prefer the higher: with ``limits``,
+        within the robot's limits; with ``contact``, free of contact; with both, three tiers (2: both,
+        1: within the limits in contact, 0: beyond the limits: a motion the robot cannot make is worse
+        than one that touches); None with neither (all alike)."""
         if not (self.limits or self.contact):
             return None
-        feasible = np.ones(len(trials.returns), dtype=bool)
-        if self.limits:
-            feasible &= problem.within_limits(trials)
-        if self.contact:
-            feasible &= problem.contact_free_trials(trials)
-        return feasible
+        within = problem.within_limits(trials) if self.limits else np.ones(len(trials.returns), dtype=bool)
+        if not self.contact:
+            return within
+        free = problem.contact_free_trials(trials)
+        return within.astype(np.int64) * (1 + free) if self.limits else free
 
     @property
     def counts_passes(self) -> bool:
