@@ -107,8 +107,8 @@ CASES = [
     (["compare", "--scene", str(DEFAULT_SCENE), "--scene", "{twin}"], "the same scene and demonstration"),  # a copy of both
     (["compare", "--scene", "{copied}", "--scene", "{tmp}/copied/../copied/paper.toml"], "is given more than once"),
     (["compare", "--methods", "paper,cma,paper"], "method 'paper' is listed more than once"),
-    (["probe", "--step", "1e300"], "expected a step in [1e-6, 10] rest lengths"),
-    (["probe", "--step", "1e-300"], "expected a step in [1e-6, 10] rest lengths"),
+    (["probe", "--step", "1e300"], "expected a number in [1e-06, 10] rest lengths, got '1e300'"),
+    (["probe", "--step", "1e-300"], "expected a number in [1e-06, 10] rest lengths, got '1e-300'"),
     (["study", "tip", "--tool-frame", ""], "expected the name of a frame of the URDF, got an empty name"),
     (["study", "tip", "--iterations", "ten"], "argument --iterations: expected an integer in [1, 100000]"),
     (["study", "generalize", "--viapoints=1e308,0,0;0,0,0;0,0,0"], "--viapoints: point 1 '1e308,0,0' is farther than ±100 m"),
@@ -131,7 +131,7 @@ CASES = [
     (["sweep", "--seeds", "a,b"], "--seeds must be integers"),
     (["study", "nothing"], "invalid choice"),
     (["probe", "--rollouts", "0"], "argument --rollouts: expected an integer in [1, 1000000], got '0'"),
-    (["probe", "--step", "-1"], "argument --step: expected a positive number, got '-1'"),
+    (["probe", "--step", "-1"], "argument --step: expected a number in [1e-06, 10] rest lengths, got '-1'"),
     (["probe", "--scene", "{scene}"], "unknown key(s) ['alfa'] in [rewards]"),
     (["probe", "--rollouts", "1", "--restarts", "1", "--out", "{scene}"], "is a file, not a directory"),
     (["compare", "--runs", "1", "--iterations", "1", "--methods", "paper", "--out", "{scene}"], "is a file, not a directory"),
@@ -181,7 +181,7 @@ def test_a_bug_is_not_reported_as_bad_input(tmp_path, monkeypatch, bug):
     """Only InputError exits 2; anything else keeps its traceback (exit status 1 from Python)."""
     from studies import registry
 
-    def broken(spec):
+    def broken(spec, scene):
         raise bug
 
     monkeypatch.setattr(registry.get("tip"), "build_setup", broken)

@@ -165,10 +165,10 @@ def test_a_scene_sets_the_rule_and_a_bad_one_names_its_key(tmp_path):
     tuned = tmp_path / "tuned.toml"
     tuned.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "tip+nullspace_exploration=1+beta=2"\n'))
     tip = registry.get("tip")
-    rule = tip.build_setup(StudySpec("tip", scene_path=tuned)).settings.rule
+    rule = tip.setup(StudySpec("tip", scene_path=tuned)).settings.rule
     assert rule.label == "tip+beta=2.0+nullspace_exploration=1.0"
-    assert tip.build_setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == PRESETS["paper"]  # the command line wins
-    assert registry.get("midpoint").build_setup(StudySpec("midpoint", scene_path=tuned)).settings.rule == PRESETS["tip_locked"]
+    assert tip.setup(StudySpec("tip", scene_path=tuned, rule="paper")).settings.rule == PRESETS["paper"]  # the command line wins
+    assert registry.get("midpoint").setup(StudySpec("midpoint", scene_path=tuned)).settings.rule == PRESETS["tip_locked"]
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace("[refinement]\n", '[refinement]\nrule = "tip+pass_credit=-1"\n'))
     with pytest.raises(SceneError, match=r"\[refinement\] rule: .*pass_credit must be a weight"):
@@ -194,19 +194,21 @@ def test_the_command_line_takes_a_rule_with_options_and_refuses_a_bad_one(tmp_pa
 
 def test_contact_as_feasibility_marks_exactly_the_trials_whose_body_touches_the_obstacle():
     """``contact=true``: a trial is feasible only where the body clears the obstacle at every step,
-    counted from the polyline's distances by ``Problem.contact_free`` (a second implementation), and
-    within the limits as before; without either option every trial may be preferred (eq. 3)."""
+    counted from the polyline's distances by ``Problem.contact_free`` (a second implementation); with
+    the limits too, in three tiers (contact-free within the limits, in contact within them, beyond
+    them); without either option every trial may be preferred (eq. 3)."""
     from studies import registry
     from studies.pipeline.setup import StudySpec
 
-    problem = registry.get("tip").build_setup(StudySpec("tip")).problem
+    problem = registry.get("tip").setup(StudySpec("tip")).problem
     rng = np.random.default_rng(4)
     thetas = problem.policy.encode() + rng.normal(scale=3e-3, size=(24, problem.policy.dim))
     trials = problem.evaluate(thetas)
     free = problem.contact_free(problem.body(trials))
     assert 0 < free.sum() < len(free)  # some trials touch the obstacle (the transferred body does): both cases
     within = problem.within_limits(trials)
-    assert list(Ranking(contact=True).feasible(problem, trials)) == list(free & within)
+    tiers = [2 if f and w else 1 if w else 0 for f, w in zip(free, within)]  # contact-free, in contact, beyond the limits
+    assert list(Ranking(contact=True).feasible(problem, trials)) == tiers
     assert list(Ranking(contact=True, limits=False).feasible(problem, trials)) == list(free)
     assert list(Ranking().feasible(problem, trials)) == list(within)
     assert Ranking(limits=False).feasible(problem, trials) is None

@@ -213,7 +213,7 @@ def panda_midpoint():
     from studies.builtin.midpoint import STUDY as MIDPOINT
     from studies.pipeline.setup import StudySpec
 
-    return MIDPOINT.build_setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
+    return MIDPOINT.setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
 
 
 @pytest.mark.parametrize("lock", ["tip_position", "tip_pose", "tip_frame"])
@@ -317,7 +317,7 @@ def test_a_transferred_policy_beyond_the_joint_limits_is_refused_before_anything
     tracked = []
     track = locked.track_within_limits
     monkeypatch.setattr(locked, "track_within_limits", lambda *args: tracked.append(track(*args)) or tracked[-1])
-    problem = MIDPOINT.build_setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
+    problem = MIDPOINT.setup(StudySpec("midpoint", scene_path=SCENES / "panda.toml")).problem
     monkeypatch.undo()
     rollout = problem.rollout(problem.policy.encode()[None]).q[0]
     beyond = rollout.max(axis=0) - tracked[0].max(axis=0)

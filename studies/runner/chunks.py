@@ -21,6 +21,7 @@ import numpy as np
 from studies.outputs.trial_log import TrialLayout, TrialLog
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, Evaluation
 from studies.pipeline.refinement import Refinement, RefinementResult
+from studies.pipeline.scene import Scene
 from studies.pipeline.setup import StudySetup, StudySpec
 from studies.runner import checkpoint, cluster
 from studies.runner.orphans import exit_with
@@ -113,15 +114,16 @@ def run_chunks_here(study: Study, setup: StudySetup, sequences: list[np.random.S
     return [chunk.result() for chunk in chunks]
 
 
-def run_chunk_in_worker(study: Study, spec: StudySpec, sequences: list[np.random.SeedSequence], runs: np.ndarray,
+def run_chunk_in_worker(study: Study, spec: StudySpec, scene: Scene, sequences: list[np.random.SeedSequence], runs: np.ndarray,
                         chunk: int, out: Path, run: str, record: bool, resume: bool, threads: int | None,
                         parent: int | None, stop: str | None = None) -> ChunkResult:
-    """One chunk refined to its end in a worker, where the setup is made: a local process (which exits
-    as soon as ``parent``, the study's process, is gone) or a Dask worker (``parent`` None), which
-    ends early, its progress saved, once the ``stop`` event (``studies.runner.cluster``) is set."""
+    """One chunk refined to its end in a worker, where the setup (of ``spec`` and its ``scene``) is
+    made: a local process (which exits as soon as ``parent``, the study's process, is gone) or a Dask
+    worker (``parent`` None), which ends early, its progress saved, once the ``stop`` event
+    (``studies.runner.cluster``) is set."""
     if parent is not None:
         exit_with(parent)
-    setup = study.build_setup(spec)
+    setup = study.build_setup(spec, scene)
     chunk_run = ChunkRun(study, setup, sequences, runs, chunk, out, run, record, resume, threads=threads)
     while not chunk_run.done:
         chunk_run.step()

@@ -48,11 +48,13 @@ class StudyInterrupted(Exception):
         self.summary, self.signal_number = summary, signal_number
 
 
-def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, figures: bool = True, jobs: int = 1,
-              quiet: bool = False, resume: bool = False, overwrite: bool = False,
+def run_study(study: Study, spec: StudySpec, out: Path, *, scene: Scene | None = None, rrd: bool = True, figures: bool = True,
+              jobs: int = 1, quiet: bool = False, resume: bool = False, overwrite: bool = False,
               parallel_outputs: bool = True, scheduler: str | None = None) -> Summary | GeneralizeSummary:
     """Run a study end to end into ``out``; returns its summary (also ``out/summary.json``).
 
+    ``scene``: the spec's scene if the caller has read it (``Study.load_scene``), else it is read
+    here: once for the whole study.
     ``scheduler``: the address of a Dask scheduler whose workers refine the chunks (one chunk per
     worker thread, or more for many runs), with the numbers of a local run; ``out`` must be on a
     file system the workers share. The setup, the outputs and the recording are made here.
@@ -65,13 +67,14 @@ def run_study(study: Study, spec: StudySpec, out: Path, *, rrd: bool = True, fig
     refinement (``studies.outputs.io``), so that its start-up overlaps the refinement; False writes
     them here, one after the other."""
     if scheduler is None:
-        return _run_study(study, spec, Path(out), rrd, figures, jobs, quiet, resume, overwrite, parallel_outputs, None)
+        return _run_study(study, spec, Path(out), scene, rrd, figures, jobs, quiet, resume, overwrite, parallel_outputs, None)
     with on_cluster(scheduler, "the study", f"its checkpoints are kept: continue with --resume {out}",
                     passing=(StudyInterrupted,)) as client:
-        return _run_study(study, spec, Path(out), rrd, figures, cluster.threads(client), quiet, resume, overwrite, parallel_outputs, client)
+        return _run_study(study, spec, Path(out), scene, rrd, figures, cluster.threads(client), quiet, resume, overwrite,
+                          parallel_outputs, client)
 
 
-def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool, resume: bool,
+def _run_study(study: Study, spec: StudySpec, out: Path, scene: Scene | None, rrd: bool, figures: bool, jobs: int, quiet: bool, resume: bool,
                overwrite: bool, parallel_outputs: bool, client: Any) -> Summary | GeneralizeSummary:
     """:func:`run_study`; ``client``: a Dask cluster's (``studies.runner.cluster``), whose workers refine the chunks
     (``jobs``: its threads), or None."""
@@ -79,15 +82,15 @@ def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: boo
     if spec.study != study.name:  # (its summary would name the one and hold the numbers of the other)
         raise OptionError(f"run_study was given the {study.name!r} study with a spec of the {spec.study!r} study; "
                           f"give a StudySpec({study.name!r}, ...)")
-    scene = study.load_scene(spec.scene_path)
+    scene = study.load_scene(spec.scene_path) if scene is None else scene
     for name in study.needed_sections(spec):  # a scene without this study's section: said before the directory's refusal
         scene.section(name)
     with OutputDirectory(out) as directory:
         saved = checkpoint.read_spec(out) if resume else None  # a clear error when there is nothing to resume
         directory.prepare(resume, overwrite, inputs=_input_files(spec, scene))
-        parts = study.parts(spec)
+        parts = study.parts(spec, scene)
         if not parts:
-            return _run_refinement(study, spec, out, rrd, figures, jobs, quiet, resume, parallel_outputs, client)
+            return _run_refinement(study, spec, scene, out, rrd, figures, jobs, quiet, resume, parallel_outputs, client)
         if saved is not None:  # every part writes the outputs the study started with: a part begun after the resume too
             rrd, figures = saved["rrd"], saved["figures"]
         else:
@@ -99,14 +102,15 @@ def _run_study(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: boo
             if resume and (where / "summary.json").is_file() and not (where / checkpoint.DIRECTORY).exists():
                 finished = read_summary(where / "summary.json")
                 assert isinstance(finished, Summary)
-                _check_finished_part(where, finished, study, study.build_setup(part), rrd)
+                _check_finished_part(where, finished, study, part, scene, rrd)
                 summaries.append(finished)
                 continue
             part_resume = resume and checkpoint.resumable(where)
             with OutputDirectory(where) as sub:
                 sub.prepare(part_resume, overwrite=True)
                 try:
-                    summaries.append(_run_refinement(study, part, where, rrd, figures, jobs, quiet, part_resume, parallel_outputs, client))
+                    summaries.append(_run_refinement(study, part, scene, where, rrd, figures, jobs, quiet, part_resume,
+                                                     parallel_outputs, client))
                 except StudyInterrupted as interrupted:  # resume the whole study, not one part
                     raise StudyInterrupted(interrupted.summary, interrupted.signal_number, out) from None
         combined = study.combine(out, summaries, figures)
@@ -138,10 +142,10 @@ def _check_resume(out: Path, saved: dict, record: dict) -> None:
                           f"and the version of ctxreward that started it, or start again with --overwrite")
 
 
-def _check_finished_part(where: Path, finished: Summary, study: Study, setup: StudySetup, rrd: bool) -> None:
+def _check_finished_part(where: Path, finished: Summary, study: Study, spec: StudySpec, scene: Scene, rrd: bool) -> None:
     """Refuse to combine a part finished before a resume with parts made from other inputs, code or
     settings (a summary copied from another part or study, say), or one whose recording is gone."""
-    changed = finished_differences(finished, study, setup)
+    changed = finished_differences(finished, study, spec, scene)
     changed += ["its recording (trials.rrd is missing)"] if rrd and not (where / "trials.rrd").is_file() else []
     if changed:
         raise ResumeError(f"cannot resume: the finished part {where} differs from what the study would make now in "
@@ -154,13 +158,13 @@ def _runs(runs: np.ndarray) -> str:
     return f"runs {runs[0]}–{runs[-1]}" if len(runs) > 1 else f"run {runs[0]}"
 
 
-def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
+def _run_refinement(study: Study, spec: StudySpec, scene: Scene, out: Path, rrd: bool, figures: bool, jobs: int, quiet: bool,
                     resume: bool, parallel_outputs: bool, client: Any) -> Summary:
     on_dask = client is not None
     start = time.perf_counter()
-    setup = study.build_setup(spec)
+    setup = study.build_setup(spec, scene)
     set_up = time.perf_counter()
-    record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, setup))
+    record = checkpoint.spec_record(spec, study.options_record(spec.options), provenance(study, spec, scene))
     settings = setup.settings
     chunks = chunk_count(settings.runs, jobs)
     if resume:
@@ -193,7 +197,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
             stop = cluster.StopEvent() if on_dask else None  # (local workers end with this process instead)
             try:
                 # on Dask, a chunk run again (its worker lost) continues from its checkpoint: resume=True
-                calls = [(study, spec, [sequences[i] for i in part], part, k, out, run, rrd, resume or on_dask,
+                calls = [(study, spec, scene, [sequences[i] for i in part], part, k, out, run, rrd, resume or on_dask,
                           1 if on_dask else max(1, thread_count() // workers), None if on_dask else os.getpid(),
                           None if stop is None else stop.name) for k, part in enumerate(parts)]
                 line = None if quiet else lambda done, chunk: f"{spec.study}: {done}/{chunks} chunks of runs refined ({_runs(chunk.runs)})"
@@ -216,7 +220,7 @@ def _run_refinement(study: Study, spec: StudySpec, out: Path, rrd: bool, figures
         outputs.write(result, trials)
         written = time.perf_counter()
         timings = {"setup": set_up - start, "refinement": refined - set_up, "outputs": written - refined}
-        summary = summarize(setup, result, written - start, done, study.summary_fields(setup), timings)
+        summary = summarize(setup, result, written - start, done, record["study_fields"], timings)
         write_summary(out, summary, figures)
         if summary.partial:
             raise StudyInterrupted(summary, signals.received or signal.SIGINT, out)

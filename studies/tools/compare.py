@@ -30,10 +30,11 @@ import numpy as np
 
 from kinematics.cache import atomic_write
 from studies.outputs.figures import pyplot, save_figure
-from studies.pipeline.problem import Problem
+from studies.pipeline.problem import Evaluation, Problem
 from studies.pipeline.exploration import exploration_units
 from studies.pipeline.refinement import Refinement, RefinementResult
 from studies.pipeline.rule import PRESETS, parse_rule
+from studies.pipeline.scene import Scene
 from studies.outputs.results import summarize
 from studies.outputs.schema import strict_json
 from studies.pipeline.setup import StudySetup, StudySpec
@@ -79,9 +80,11 @@ def _reward_weighted_em(setup: StudySetup, rule: str, seeds, ablated: bool) -> t
     settings = replace(setup.settings, rule=parse_rule(rule))
     refinement = Refinement(search_problem, settings, seeds)
     scores = np.empty((settings.runs, settings.iterations))
-    while not refinement.done:
-        trials = refinement.step()
-        scores[:, refinement.iteration - 1] = _scores(problem, trials, settings.rule.ranking.limits)
+
+    def score(iteration: int, trials: Evaluation) -> None:
+        scores[:, iteration] = _scores(problem, trials, settings.rule.ranking.limits)
+
+    refinement.run(score)
     return scores, refinement.search.best[0]
 
 
@@ -140,9 +143,9 @@ def rollouts_to_reach(best_so_far_mean: np.ndarray, target: float) -> int | None
     return int(reached[0]) + 1 if reached.size else None
 
 
-def compare_scene(study: Study, spec: StudySpec, names: list[str], quiet: bool = True) -> dict:
-    """Every method of ``names`` on the scene of ``spec``: one table entry (JSON values) per method."""
-    setup = study.build_setup(spec)
+def compare_scene(study: Study, spec: StudySpec, scene: Scene, names: list[str], quiet: bool = True) -> dict:
+    """Every method of ``names`` on the ``scene`` of ``spec``: one table entry (JSON values) per method."""
+    setup = study.build_setup(spec, scene)
     cells = []
     for method in names:
         raise_received()  # (a signal lost in CasADi: the comparison stops here)
@@ -169,9 +172,9 @@ def method_cell(setup: StudySetup, method: str) -> tuple[np.ndarray, dict]:
                    **_claims(setup, initial, final, scores), "seconds": round(time.perf_counter() - start, 2)}
 
 
-def _cell_on_worker(study: Study, spec: StudySpec, method: str) -> tuple[np.ndarray, dict]:
+def _cell_on_worker(study: Study, spec: StudySpec, scene: Scene, method: str) -> tuple[np.ndarray, dict]:
     """:func:`method_cell` on a Dask worker, the setup made there."""
-    return method_cell(study.build_setup(spec), method)
+    return method_cell(study.build_setup(spec, scene), method)
 
 
 def _say(spec: StudySpec, method: str, row: dict, runs: int, quiet: bool) -> None:
@@ -195,20 +198,17 @@ def scene_entry(setup: StudySetup, cells: dict[str, tuple[np.ndarray, dict]]) ->
             "methods": rows, "curves": {m: c.mean(axis=0).tolist() for m, (c, _) in cells.items()}}
 
 
-def _compare_on_cluster(study: Study, specs: list[StudySpec], names: list[str], scheduler: str, quiet: bool) -> list[dict]:
+def _compare_on_cluster(study: Study, specs: list[StudySpec], scenes: list[Scene], names: list[str], scheduler: str,
+                        quiet: bool) -> list[dict]:
     """Every scene × method cell on the workers of the Dask ``scheduler``; the scenes' entries."""
-    cells = [(spec, method) for spec in specs for method in names]
+    cells = [(spec, scene, method) for spec, scene in zip(specs, scenes) for method in names]
     with on_cluster(scheduler, "the comparison", "nothing was kept: run the command again") as client:
-        found = results(client, _cell_on_worker, [(study, spec, method) for spec, method in cells])
         done = []
-        for (spec, method), cell in zip(cells, found):
+        for (spec, _, method), cell in zip(cells, results(client, _cell_on_worker, [(study, *cell) for cell in cells])):
             done.append(cell)
             _say(spec, method, cell[1], cell[0].shape[0], quiet)
-    scenes = []
-    for k, spec in enumerate(specs):
-        scene_cells = done[k * len(names):(k + 1) * len(names)]
-        scenes.append(scene_entry(study.build_setup(spec), dict(zip(names, scene_cells))))
-    return scenes
+    return [scene_entry(study.build_setup(spec, scene), dict(zip(names, done[k * len(names):(k + 1) * len(names)])))
+            for k, (spec, scene) in enumerate(zip(specs, scenes))]
 
 
 def _claims(setup: StudySetup, initial, final, scores) -> dict:
@@ -221,15 +221,17 @@ def _claims(setup: StudySetup, initial, final, scores) -> dict:
 
 
 def run_compare(study: Study, specs: list[StudySpec], out: Path, names: list[str] | None = None,
-                quiet: bool = False, scheduler: str | None = None) -> dict:
-    """Compare the methods on every scene of ``specs``; writes compare.json, compare.md and compare.png.
-    ``scheduler``: a Dask scheduler whose workers run the scene × method cells (the same numbers)."""
+                quiet: bool = False, scenes: list[Scene] | None = None, scheduler: str | None = None) -> dict:
+    """Compare the methods on every scene of ``specs`` (``scenes``: those scenes, if read already);
+    writes compare.json, compare.md and compare.png. ``scheduler``: a Dask scheduler whose workers
+    run the scene × method cells (the same numbers)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = names or default_methods()
-    scenes = ([compare_scene(study, spec, names, quiet) for spec in specs] if scheduler is None
-              else _compare_on_cluster(study, specs, names, scheduler, quiet))
-    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": scenes}
+    scenes = scenes or [study.load_scene(spec.scene_path) for spec in specs]
+    entries = ([compare_scene(study, spec, scene, names, quiet) for spec, scene in zip(specs, scenes)] if scheduler is None
+               else _compare_on_cluster(study, specs, scenes, names, scheduler, quiet))
+    table: dict[str, Any] = {"study": study.name, "methods": names, "scenes": entries}
     table["summary"] = summarize_scenes(table["scenes"])
     with deferred():  # the three files of one comparison, not a new compare.json beside an old compare.png
         atomic_write(out / "compare.json", strict_json(table, indent=2).encode())

@@ -333,7 +333,7 @@ def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_f
 
 def _transferred(study, path: Path):
     """Setup and the transferred policy's evaluation (B = 1) of a study on a scene file."""
-    setup = study.build_setup(StudySpec(study.name, scene_path=path))
+    setup = study.setup(StudySpec(study.name, scene_path=path))
     problem = setup.problem
     return setup, problem.evaluate(problem.policy.encode()[None])
 

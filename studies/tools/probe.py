@@ -225,7 +225,7 @@ def _search(goal: ClaimsObjective, seeds: list[int], rollouts: int, step: float)
 def _restart_on_worker(spec: StudySpec, against: str, objective: str, seed: int, rollouts: int,
                        step: float) -> tuple[np.ndarray, np.ndarray, list[int | None]]:
     """One restart (:func:`_search`) on a Dask worker, the setup made there."""
-    return _search(ClaimsObjective(registry.get(spec.study).build_setup(spec), against, objective), [seed], rollouts, step)
+    return _search(ClaimsObjective(registry.get(spec.study).setup(spec), against, objective), [seed], rollouts, step)
 
 
 def write_probe(result: ProbeResult, out: Path) -> None:
