@@ -23,8 +23,8 @@ from studies.errors import OptionError, SceneError
 from studies.pipeline.problem import BODY_POINTS_PER_MODULE, ContextOf, Evaluation, Problem, Rollout
 from studies.pipeline.refinement_keys import LockedRefinementKeys
 from studies.pipeline.scene import Scene, indices, non_negative, positive, scene_field, within, xyz
-from studies.pipeline.setup import (TRANSFERRED_POLICY, StudySetup, StudySpec, check_module_lengths,
-                                    check_obstacle_clear_of_demonstration, load_inputs)
+from studies.pipeline.setup import (StudySetup, StudySpec, check_obstacle_clear_of_demonstration, check_transferred_policy,
+                                    load_inputs)
 from studies.pipeline.transfer import (check_within_reach, context_function, extract_rewards, fit_policy, make_robot, path_length,
                                        placement)
 from studies.study import Study
@@ -202,7 +202,7 @@ def build_locked_setup(study: LockedStudy, spec: StudySpec, scene: Scene) -> Stu
     integrator = NullspaceIntegrator(locked, tracking_gain=m.tracking_gain)
     problem = NullspaceProblem(robot, demo_rewards.t, policy, candidates, demo_rewards.profile, s, integrator, q_init[0],
                                context_function(scene, demo_rewards, demo_rewards.t, placed))
-    check_module_lengths(scene, robot, problem.rollout(policy.encode()[None]).q[0], TRANSFERRED_POLICY)
+    check_transferred_policy(scene, problem)
     return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=scale, demo_tracked=targets,
                       settings=study.settings(spec, scene), offset=placed.offset)
 

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from studies.pipeline.problem import TipProblem
 from studies.pipeline.refinement_keys import RefinementKeys
 from studies.pipeline.scene import Scene
-from studies.pipeline.setup import (TRANSFERRED_POLICY, StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration,
-                                    load_inputs)
+from studies.pipeline.setup import (StudySetup, StudySpec, check_module_lengths, check_obstacle_clear_of_demonstration,
+                                    check_transferred_policy, load_inputs)
 from studies.study import Study
 from studies.pipeline.transfer import context_function, demo_candidates, extract_rewards, make_robot, tip_transfer
 
@@ -31,7 +31,7 @@ def build_tip_setup(study: Study, spec: StudySpec, scene: Scene, viapoints: tupl
     candidates = demo_rewards.candidates if viapoints is None else demo_candidates(scene, viapoints=viapoints)
     problem = TipProblem(robot, demo_rewards.t, policy, placed.candidates(candidates, robot.body_radius),
                          demo_rewards.profile, context_function(scene, demo_rewards, demo_rewards.t, placed))
-    check_module_lengths(scene, robot, problem.rollout(policy.encode()[None]).q[0], TRANSFERRED_POLICY)
+    check_transferred_policy(scene, problem)
     return StudySetup(spec=spec, scene=scene, demo_rewards=demo_rewards, problem=problem, scale=placed.scale,
                       demo_tracked=placed(demo_rewards.tool), settings=study.settings(spec, scene), offset=placed.offset)
 

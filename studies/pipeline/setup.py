@@ -103,11 +103,6 @@ def load_inputs(spec: StudySpec, scene: Scene) -> Inputs:
     return Inputs(scene, arm, load_demonstration(spec.demo_file(scene), arm))
 
 
-# What a study checks last: the initial policy (the GMR of the transfer's configurations, rolled out as every
-# trial is) within the limits, so that every run has a feasible trial from the start.
-TRANSFERRED_POLICY = "the transferred policy (the rollout of Ω^q fitted to the transfer's configurations)"
-
-
 def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None:
     """Refuse configurations (N, n_q) beyond the robot's limits (a continuum robot's modules outside
     [min_stretch, max_stretch] rest lengths, an arm's joints outside their URDF limits): ``where``
@@ -117,6 +112,14 @@ def check_module_lengths(scene: Scene, robot, q: np.ndarray, where: str) -> None
     if not (robot.usage_limits[0] <= low <= high <= robot.usage_limits[1] and np.all(robot.within_limits(q))):  # (NaN: refused too)
         raise SceneError(f"scene {scene.path}: {where} needs limit usage {low:.2g}–{high:.2g} where the robot allows "
                          f"{robot.usage_limits[0]:g}–{robot.usage_limits[1]:g} ({robot.limits_description})")
+
+
+def check_transferred_policy(scene: Scene, problem) -> None:
+    """Refuse a transferred policy (Ω^q fitted to the transfer's configurations) whose rollout, made as
+    every trial's is, leaves the robot's limits: every run then has a feasible trial from the start."""
+    q = problem.rollout(problem.policy.encode()[None]).q[0]
+    check_module_lengths(scene, problem.robot, q, "the transferred policy (the rollout of Ω^q fitted to the transfer's "
+                         "configurations)")
 
 
 def check_obstacle_clear_of_demonstration(scene: Scene, demo: DemonstrationRewards, where: str) -> None:
