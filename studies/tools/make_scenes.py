@@ -327,7 +327,8 @@ def scene_text(recipe: Recipe, obstacle: tuple, midpoint_obstacle: tuple, demo_f
 # via-point {recipe.contact_at}, and the midpoint study's while its tracked point passes via-point {recipe.midpoint_contact_at}."""
     robot = f"[robot]\nmodules = {n}\nrest_length = {recipe.rest_length}\nbody_radius = 0.012"
     midpoint = _midpoint_section(1.5 if n == 3 else 2.0, "tip_pose",
-                                 [f"tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]", "tip_angles = [0.0, 0.0]"], midpoint_obstacle)
+                                 [f"tip_position = [0.0, 0.0, {n * recipe.rest_length:.4f}]", "tip_angles = [0.0, 0.0]"],
+                                 midpoint_obstacle)
     return _scene_document(recipe, obstacle, comment, demo_file or shipped, robot, midpoint)
 
 
@@ -455,14 +456,12 @@ def make_scene(recipe: Recipe, root: Path = PACKAGE_DIR) -> Path:
     return place_obstacles(recipe, path)
 
 
-def arm_tracked_point(path: Path, samples: int = 100) -> tuple[float, tuple]:
-    """An arm's tracked point for its midpoint study (scene ``path``) and where its path goes: the
-    first s on a 0.1 grid out along the chain with :data:`TRACKED_SHARE` of its length, and the
-    centroid (m, base frame) of the places it reaches with the hand held where it starts and every
-    joint within its limits (``samples`` configurations drawn uniformly in the limits, each brought
-    onto the held hand by bounded least squares; a fixed seed)."""
-    robot = make_robot(TIP.load_scene(path))
-    assert isinstance(robot, ArmRobot)
+def arm_tracked_point(robot: ArmRobot, samples: int = 100) -> tuple[float, tuple]:
+    """An arm's tracked point for its midpoint study and where its path goes: the first s on a 0.1
+    grid out along the chain with :data:`TRACKED_SHARE` of its length, and the centroid (m, base
+    frame) of the places it reaches with the hand held where it starts and every joint within its
+    limits (``samples`` configurations drawn uniformly in the limits, each brought onto the held
+    hand by bounded least squares; a fixed seed)."""
     grid = np.round(np.arange(0.1, robot.tip_parameter, 0.1), 1)
     point = float(next(s for s in grid if robot.reach(s) >= TRACKED_SHARE * robot.reach()))
     hand = robot.tip_position(robot.start())
@@ -471,7 +470,7 @@ def arm_tracked_point(path: Path, samples: int = 100) -> tuple[float, tuple]:
     reached = []
     for _ in range(samples):
         held = least_squares(lambda q: robot.tip_position(q) - hand, rng.uniform(low, high),
-                             jac=lambda q: robot.point_and_jacobian(q, robot.tip_parameter)[1], bounds=(robot.lower, robot.upper))
+                             jac=lambda q: robot.point_jacobian(q, robot.tip_parameter), bounds=(robot.lower, robot.upper))
         if np.linalg.norm(held.fun) < 1e-6:
             reached.append(robot.point(held.x, point))
     if not reached:
@@ -482,18 +481,19 @@ def arm_tracked_point(path: Path, samples: int = 100) -> tuple[float, tuple]:
 
 def add_arm_midpoint(recipe: Recipe, path: Path, tip_obstacle: tuple) -> bool:
     """Give the arm scene ``path`` (its tip study's obstacle placed) a [midpoint]: the tracked point of
-    :func:`arm_tracked_point`, its path centred where that point starts and scaled by the first of
-    :data:`MIDPOINT_SCALES` whose obstacle (placed as the continuum robot's, on the body beyond the
-    tracked point) passes the checks. Where none does, the scene keeps its tip study alone, and one
-    line says why; returns whether it has a [midpoint]."""
+    :func:`arm_tracked_point`, its path centred where that point goes with the hand held and scaled
+    by the first of :data:`MIDPOINT_SCALES` whose obstacle (placed as the continuum robot's, on the
+    body beyond the tracked point) passes the checks. Where none does, the scene keeps its tip study
+    alone, and one line says why; returns whether it has a [midpoint]."""
     far = ((0.0, 0.0, -2.0), 0.01)  # out of the way while the obstacle is placed
+    robot = make_robot(TIP.load_scene(path))
+    assert isinstance(robot, ArmRobot)
     try:
-        point, placement = arm_tracked_point(path)
+        point, placement = arm_tracked_point(robot)
     except RuntimeError as error:
         print(f"{recipe.name}: no [midpoint] ({error})")
         return False
-    tip = make_robot(TIP.load_scene(path)).tip_parameter
-    arcs = point + (tip - point) * np.array([0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8])
+    arcs = point + (robot.tip_parameter - point) * np.array([0.0, 0.1, 0.2, 0.35, 0.5, 0.65, 0.8])
     problems: list[str] = []
     for scale in MIDPOINT_SCALES:
         keys = ArmMidpoint(point, placement, scale)
