@@ -106,13 +106,10 @@ class Ranking:
         within the robot's limits; with ``contact``, free of contact; with both, three tiers (2: both,
         1: within the limits in contact, 0: beyond the limits: a motion the robot cannot make is worse
         than one that touches); None with neither (all alike)."""
-        if not (self.limits or self.contact):
-            return None
-        within = problem.within_limits(trials) if self.limits else np.ones(len(trials.returns), dtype=bool)
         if not self.contact:
-            return within
+            return problem.within_limits(trials) if self.limits else None
         free = problem.contact_free_trials(trials)
-        return within.astype(np.int64) * (1 + free) if self.limits else free
+        return problem.within_limits(trials).astype(np.int64) * (1 + free) if self.limits else free
 
     @property
     def counts_passes(self) -> bool:
